@@ -11,6 +11,15 @@ A trajectory that still breaks a hard constraint (joint limits, collisions,
 gouging the target beyond gouge_tolerance_m) is not written under the output
 name: exit status 3, and optimise-report.json beside the output says what
 fails and where. Settings: the "optimise" section of cell.json.
+
+Per patch (what ``make`` runs, so that independent patches run in parallel):
+``--list-patches`` prints the ids of the patches that have paths, one per line;
+``--patch-id ID`` (or ``--patch NAME``) optimises one patch, the earlier ones
+counted as cut, and writes its report to ``<output stem>-report.json``;
+``--merge PART ...`` joins such parts (each with its report beside it) into the
+trajectory and optimise-report.json the whole run writes, bit for bit the same
+trajectory, after checking that they are all of these inputs, feasible, and
+cover every patch with paths once.
 """
 
 from __future__ import annotations
@@ -20,13 +29,14 @@ from pathlib import Path
 import numpy as np
 
 from sculpt import log
-from sculpt.artefacts import load_npz, make_meta, save_json, save_npz, sha256_arrays, sha256_file
+from sculpt.artefacts import load_json, load_npz, make_meta, save_json, save_npz, sha256_arrays, sha256_file
 from sculpt.config import load_cell, public
 from sculpt.errors import InfeasibleError, UserError
+from sculpt.optimise.merge import Part, merge_parts, patches_with_paths
 from sculpt.optimise.patch import WORKPIECE_MODEL, optimise_patches
 from sculpt.robot import Cell
 from sculpt.tool import check_tools, describe_tools, tools_from_cell
-from stages._common import add_input, add_output, beside
+from stages._common import add_input, beside
 
 NAME = "optimise"
 SUMMARY = "Poses to a collision-free, surface-matching joint trajectory by Newton's method (Section 5)."
@@ -34,26 +44,53 @@ ORDER = 40
 
 
 def configure(parser) -> None:
-    add_input(parser, "--patches", "patches.npz from decompose (the scaled target mesh and its patches)")
-    add_input(parser, "--poses", "poses.npz from tool-directions (TCP poses of every path)")
-    add_input(parser, "--cell", "cell.json (robot, tools, turntable, obstacles, the 'optimise' settings)")
-    add_output(parser, "trajectory.npz to write (optimise-report.json is written beside it)")
-    parser.add_argument("--patch", metavar="NAME", default=None,
-                        help="optimise only this patch (earlier patches count as already cut)")
+    add_input(parser, "--patches", "patches.npz from decompose (the scaled target mesh and its patches)",
+              required=False)
+    add_input(parser, "--poses", "poses.npz from tool-directions (TCP poses of every path)", required=False)
+    add_input(parser, "--cell", "cell.json (robot, tools, turntable, obstacles, the 'optimise' settings)",
+              required=False)
+    parser.add_argument("-o", "--output", metavar="FILE", default=None,
+                        help="trajectory.npz to write (optimise-report.json is written beside it; with "
+                             "--patch/--patch-id the report is <output stem>-report.json)")
+    one = parser.add_mutually_exclusive_group()
+    one.add_argument("--patch", metavar="NAME", default=None,
+                     help="optimise only this patch (earlier patches count as already cut)")
+    one.add_argument("--patch-id", metavar="ID", type=int, default=None,
+                     help="as --patch, the patch given by its id (index into patches.npz patch_names)")
+    one.add_argument("--merge", metavar="PART", nargs="*", default=None,
+                     help="join per-patch trajectories (written with --patch/--patch-id on the same --patches, "
+                          "--poses, --cell; each with its <stem>-report.json beside it) into the whole trajectory")
+    one.add_argument("--list-patches", action="store_true",
+                     help="print the ids of the patches that have paths in --poses, one per line, and exit")
     parser.add_argument("--allow-infeasible", action="store_true",
                         help="write a trajectory that breaks hard constraints to <output stem>.infeasible.npz "
                              "for inspection (never under the output name)")
 
 
+def part_report_path(part) -> Path:
+    """The report of a per-patch trajectory: ``<stem>-report.json`` beside it."""
+    part = Path(part)
+    return part.with_name(part.stem + "-report.json")
+
+
 def run(args) -> int:
+    if args.list_patches:
+        if args.poses is None:
+            raise UserError("--list-patches needs --poses", field="--poses")
+        poses = load_npz(args.poses, "sculpt.poses")
+        for pid in patches_with_paths(poses["path_patch"]):
+            print(pid)
+        return 0
+    for flag, value in (("--patches", args.patches), ("--poses", args.poses), ("--cell", args.cell),
+                        ("--output", args.output)):
+        if value is None:
+            raise UserError(f"{flag} is required", field=flag)
     out = Path(args.output)
     patches = load_npz(args.patches, "sculpt.patches")
     poses = load_npz(args.poses, "sculpt.poses")
     cell_cfg = load_cell(args.cell)
     tools = tools_from_cell(cell_cfg)
     pm, qm = patches.meta, poses.meta
-    V = np.asarray(patches["vertices"], np.float64)
-    F = np.asarray(patches["faces"], np.int64)
     if sha256_arrays(patches["vertices"], patches["faces"]) != pm["mesh_sha256"]:
         raise UserError("the mesh in the file does not match its mesh_sha256", file=args.patches, field="mesh_sha256")
     if qm["mesh_sha256"] != pm["mesh_sha256"]:
@@ -64,21 +101,50 @@ def run(args) -> int:
                         file=args.poses, field="patch_names")
     check_tools(qm["tools"], tools, file=args.poses, other=args.cell)
     names = list(pm["patch_names"])
+    patch = args.patch
+    if args.patch_id is not None:
+        if not 0 <= args.patch_id < len(names):
+            raise UserError(f"unknown patch id {args.patch_id}: {args.patches} has ids 0 to {len(names) - 1}",
+                            field="--patch-id")
+        patch = names[args.patch_id]
     only = None
-    if args.patch is not None:
-        if args.patch not in names:
-            raise UserError(f"unknown patch {args.patch!r}: {args.patches} has {', '.join(names)}", field="--patch")
-        only = [names.index(args.patch)]
+    if patch is not None:
+        if patch not in names:
+            raise UserError(f"unknown patch {patch!r}: {args.patches} has {', '.join(names)}", field="--patch")
+        only = [names.index(patch)]
         if not np.any(poses["path_patch"] == only[0]):
-            raise UserError(f"patch {args.patch!r} has no paths in {args.poses}", field="--patch")
+            raise UserError(f"patch {patch!r} has no paths in {args.poses}",
+                            field="--patch" if args.patch_id is None else "--patch-id")
     off = poses["path_offsets"]
     path_tool = poses["path_tool"]
     if len(path_tool) and (path_tool.min() < 0 or path_tool.max() >= len(qm["tools"])):
         raise UserError("path_tool must index meta tools", file=args.poses, field="path_tool")
-    tool_names = [qm["tools"][int(i)]["name"] for i in path_tool]
     params = cell_cfg["optimise"]
     cell = Cell.from_config(cell_cfg, tools)
+    inputs = {"patches": args.patches, "poses": args.poses, "cell": args.cell}
+
+    def trajectory_meta(patch_name, feasible, patches_optimised):
+        """The meta of a trajectory of these inputs (the whole job when patch_name is None)."""
+        return make_meta("sculpt.trajectory", 1, inputs, {"optimise": params, "patch": patch_name},
+                         joint_names=list(cell.joint_names), tools=describe_tools(tools), patch_names=names,
+                         mesh_sha256=pm["mesh_sha256"], cell_sha256=sha256_file(args.cell),
+                         poses_sha256=sha256_file(args.poses), feasible=feasible,
+                         patches_optimised=patches_optimised)
+
+    def report_doc(patch_name, feasible, target, seconds, points, patch_docs):
+        return make_meta("sculpt.optimise-report", 1, inputs, {"optimise": public(params), "patch": patch_name},
+                         mesh_sha256=pm["mesh_sha256"], feasible=feasible,
+                         written=None if target is None else str(target), seconds=round(seconds, 3),
+                         trajectory_points=int(points), workpiece_model=WORKPIECE_MODEL, patches=patch_docs)
+
+    if args.merge is not None:
+        return _merge(args, out, names, patches_with_paths(poses["path_patch"]), cell.nq, trajectory_meta,
+                      report_doc)
+
+    tool_names = [qm["tools"][int(i)]["name"] for i in path_tool]
     pf = patches.ragged("patch_faces")
+    V = np.asarray(patches["vertices"], np.float64)
+    F = np.asarray(patches["faces"], np.int64)
     job = optimise_patches(cell, V, F, np.asarray(patches["face_label"]), pf, names,
                            {"position": poses["position"], "rotation": poses["rotation"], "path_offsets": off,
                             "path_patch": poses["path_patch"], "path_tool_name": tool_names}, params, only)
@@ -92,20 +158,12 @@ def run(args) -> int:
         if sel.any():
             P = cell.tool_poses(job.q[sel], n)
             pos[sel], rot[sel] = P[:, :3, 3], P[:, :3, :3]
-    inputs = {"patches": args.patches, "poses": args.poses, "cell": args.cell}
-    run_params = {"optimise": params, "patch": args.patch}
-    meta = make_meta("sculpt.trajectory", 1, inputs, run_params, joint_names=list(cell.joint_names),
-                     tools=describe_tools(tools), patch_names=names, mesh_sha256=pm["mesh_sha256"],
-                     cell_sha256=sha256_file(args.cell), poses_sha256=sha256_file(args.poses),
-                     feasible=job.feasible, patches_optimised=[r["name"] for r in job.patches])
+    meta = trajectory_meta(patch, job.feasible, [r["name"] for r in job.patches])
     arrays = {"q": job.q, "segment": job.segment, "cut_id": job.cut_id, "patch_id": job.patch_id,
               "tool_index": tool_index, "tool_position": pos, "tool_rotation": rot}
     target = out if job.feasible else (out.with_name(out.stem + ".infeasible.npz") if args.allow_infeasible else None)
-    report = make_meta("sculpt.optimise-report", 1, inputs, {"optimise": public(params), "patch": args.patch},
-                       mesh_sha256=pm["mesh_sha256"], feasible=job.feasible,
-                       written=None if target is None else str(target), seconds=round(job.seconds, 3),
-                       trajectory_points=int(len(job.q)), workpiece_model=WORKPIECE_MODEL, patches=job.patches)
-    report_path = beside(out, "optimise-report.json")
+    report = report_doc(patch, job.feasible, target, job.seconds, len(job.q), job.patches)
+    report_path = beside(out, "optimise-report.json") if patch is None else part_report_path(out)
     if target is not None:
         save_npz(target, meta, arrays)
     save_json(report_path, report)
@@ -122,4 +180,30 @@ def run(args) -> int:
         raise InfeasibleError(f"{n} hard constraints fail, first {where}; trajectory not written (see {report_path})",
                               file=out)
     log.info(f"wrote {out} and {report_path}")
+    return 0
+
+
+def _merge(args, out: Path, names: list, required: list, nq: int, trajectory_meta, report_doc) -> int:
+    """--merge: load, check and join the parts; write the trajectory and report of the whole job."""
+    parts = []
+    for src in args.merge:
+        rsrc = part_report_path(src)
+        if not Path(src).is_file():
+            raise UserError("no such part (optimise the patch first)", file=src, field="--merge")
+        tr = load_npz(src, "sculpt.trajectory")
+        report = load_json(rsrc, "sculpt.optimise-report") if rsrc.is_file() else None
+        parts.append(Part(str(src), tr.meta, {k: tr[k] for k in tr.arrays}, report, str(rsrc)))
+    merged = merge_parts(parts, names, required,
+                         lambda name: trajectory_meta(name, True, [name]))
+    done = [names[p] for p in merged.patch_ids]
+    # no patch with paths: the empty trajectory the whole run writes too
+    arrays = merged.arrays or {"q": np.zeros((0, nq)), "segment": np.zeros(0, np.int8),
+                               "cut_id": np.zeros(0, np.int64), "patch_id": np.zeros(0, np.int64),
+                               "tool_index": np.zeros(0, np.int64), "tool_position": np.zeros((0, 3)),
+                               "tool_rotation": np.zeros((0, 3, 3))}
+    report = report_doc(None, True, out, merged.seconds, len(arrays["q"]), merged.patches)
+    report_path = beside(out, "optimise-report.json")
+    save_npz(out, trajectory_meta(None, True, done), arrays)
+    save_json(report_path, report)
+    log.info(f"merged {len(parts)} parts ({', '.join(done)}) into {out} and {report_path}")
     return 0

@@ -1,0 +1,169 @@
+"""Join per-patch trajectories into the trajectory of the whole job (Section 5, Fig. 12).
+
+Patches are optimised one after the other on a workpiece that the earlier patches have already cut
+(:func:`.patch.optimise_patches` with ``only``), and every patch's trajectory starts and ends at the
+rest configuration. So the patches of a job can be optimised as separate runs (in parallel: a
+patch's optimisation needs only *which* patches come before it, not their trajectories) and joined
+afterwards: in patch-id order, each part after the first without its first row, the rest point it
+shares with the part before (as :func:`.patch.optimise_patches` joins them). The joined trajectory
+is the one the whole run gives, bit for bit.
+
+:func:`merge_parts` checks that the parts belong together before joining anything: every part is
+of one patch, feasible, and carries exactly the meta the run of that patch on the same inputs
+writes (same mesh, poses, cell, tools, joint names, settings); no patch is in two parts; every
+patch that has paths is in one. Its report entries are moved to the points of the joined
+trajectory. File names enter only as the ``source`` labels of error messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..artefacts import canonical_json
+from ..errors import UserError
+
+#: Meta fields compared first, so that a part of another job is refused by the field that says why.
+_FIRST = ("schema", "version", "mesh_sha256", "poses_sha256", "cell_sha256", "inputs", "patch_names",
+          "joint_names", "tools", "params", "sculpt_version")
+
+
+@dataclass
+class Part:
+    """One per-patch trajectory and its optimise report.
+
+    meta, arrays : the ``sculpt.trajectory`` meta dict and arrays (``q`` (T, nq) rad, ``segment``,
+        ``cut_id``, ``patch_id``, ``tool_index`` (T,), ``tool_position`` (T, 3) m, ``tool_rotation``
+        (T, 3, 3))
+    report : its ``sculpt.optimise-report`` document (None: missing, refused by :func:`merge_parts`)
+    source, report_source : where they came from, for error messages only
+    """
+    source: str
+    meta: dict
+    arrays: dict
+    report: dict
+    report_source: str
+
+
+@dataclass
+class Merged:
+    arrays: dict           # the joined trajectory arrays, names as in a Part
+    patches: list          # per patch: its report entry, trajectory points moved to the joined rows
+    patch_ids: list        # patch ids in trajectory order
+    seconds: float         # sum of the parts' optimisation seconds
+
+
+def patches_with_paths(path_patch: np.ndarray) -> list[int]:
+    """Patch ids that have paths (poses.npz ``path_patch`` (P,)), in the order they are optimised."""
+    return sorted({int(p) for p in np.asarray(path_patch)})
+
+
+def _same(a, b) -> bool:
+    """Equal as JSON values (so 1 != true, and key order does not matter)."""
+    return canonical_json(a) == canonical_json(b)
+
+
+def _check_meta(part: Part, expected: dict) -> None:
+    keys = [k for k in _FIRST if k in expected or k in part.meta]
+    keys += sorted((set(expected) | set(part.meta)) - set(keys))
+    for k in keys:
+        if k not in part.meta:
+            raise UserError(f"has no {k!r}, which a part of this job has", file=part.source, field=k)
+        if not _same(part.meta[k], expected.get(k)):
+            have, want = str(part.meta[k]), str(expected.get(k))
+            raise UserError(f"{k} {have[:60]} differs from this job's {want[:60]} (a part of other inputs, "
+                            f"or of another sculpt version: optimise the patch again)", file=part.source, field=k)
+
+
+def merge_parts(parts: list[Part], patch_names: list[str], required: list[int],
+                expected_meta: Callable[[str], dict]) -> Merged:
+    """Check the per-patch parts of one job and join them in patch-id order.
+
+    patch_names : patch id -> name (patches.npz meta)
+    required : patch ids that have paths (:func:`patches_with_paths`): each must be in exactly one part
+    expected_meta : patch name -> the trajectory meta that the run of that patch alone on this job's
+        inputs writes (a part must carry exactly this meta)
+
+    Raises :class:`UserError` naming the file and field of the first part that does not belong.
+    """
+    by_patch: dict[int, Part] = {}
+    for part in parts:
+        names = part.meta.get("patches_optimised")
+        if not isinstance(names, list) or len(names) != 1:
+            raise UserError(f"a part holds the trajectory of one patch, this file has patches {names}",
+                            file=part.source, field="patches_optimised")
+        name = names[0]
+        if part.meta.get("feasible") is not True:
+            raise UserError(f"the trajectory of patch {name!r} breaks hard constraints (feasible: "
+                            f"{part.meta.get('feasible')}); an infeasible part is never merged",
+                            file=part.source, field="feasible")
+        if name not in patch_names:
+            raise UserError(f"unknown patch {name!r}: the job has {', '.join(patch_names)}",
+                            file=part.source, field="patches_optimised")
+        _check_meta(part, expected_meta(name))
+        pid = patch_names.index(name)
+        if pid not in required:
+            raise UserError(f"patch {name!r} has no paths in this job's poses", file=part.source,
+                            field="patches_optimised")
+        if pid in by_patch:
+            raise UserError(f"patch {name!r} is also in {by_patch[pid].source}: patches of the parts must not "
+                            f"overlap", file=part.source, field="patches_optimised")
+        ids = np.asarray(part.arrays["patch_id"])
+        if len(ids) < 2 or np.any(ids != pid):
+            raise UserError(f"patch_id must be {pid} ({name!r}) on every point of its part", file=part.source,
+                            field="patch_id")
+        _check_report(part, name, len(ids))
+        by_patch[pid] = part
+    missing = [patch_names[p] for p in required if p not in by_patch]
+    if missing:
+        raise UserError(f"no part for patch{'es' if len(missing) > 1 else ''} {', '.join(map(repr, missing))} "
+                        f"(every patch with paths needs one)", field="--merge")
+    order = sorted(by_patch)
+    keys = sorted(by_patch[order[0]].arrays) if order else []
+    rows = {k: [] for k in keys}
+    patches, seconds, n = [], 0.0, 0
+    for i, pid in enumerate(order):
+        part = by_patch[pid]
+        start = 0 if i == 0 else 1                       # consecutive patches share the rest point
+        if i and not np.array_equal(part.arrays["q"][0], rows["q"][-1][-1]):
+            raise UserError(f"starts at another configuration than {by_patch[order[i - 1]].source} ends at "
+                            f"(consecutive parts share the rest point)", file=part.source, field="q")
+        if set(part.arrays) != set(keys):
+            raise UserError(f"arrays {sorted(part.arrays)} differ from {keys}", file=part.source, field="arrays")
+        for k in keys:
+            rows[k].append(np.asarray(part.arrays[k])[start:])
+        base = n - start                                  # joined row of the part's first row
+        n += len(part.arrays["q"]) - start
+        for doc in part.report["patches"]:
+            patches.append(_moved(doc, base))
+        seconds += float(part.report["seconds"])
+    arrays = {k: np.concatenate(v) for k, v in rows.items()}
+    return Merged(arrays, patches, order, seconds)
+
+
+def _check_report(part: Part, name: str, points: int) -> None:
+    rep = part.report
+    if rep is None:
+        raise UserError(f"the report of part {part.source} is missing (written beside it with the part)",
+                        file=part.report_source, field="--merge")
+    if rep.get("inputs") != part.meta.get("inputs"):
+        raise UserError(f"is the report of other inputs than {part.source}", file=part.report_source, field="inputs")
+    got = [p.get("name") for p in rep.get("patches", [])]
+    if got != [name]:
+        raise UserError(f"reports patches {got}, {part.source} holds {name!r}", file=part.report_source,
+                        field="patches")
+    if rep.get("trajectory_points") != points or rep.get("feasible") is not True:
+        raise UserError(f"reports {rep.get('trajectory_points')} trajectory points (feasible "
+                        f"{rep.get('feasible')}), {part.source} has {points} (feasible): not its report",
+                        file=part.report_source, field="trajectory_points")
+
+
+def _moved(doc: dict, base: int) -> dict:
+    """A patch's report entry with its trajectory point indices moved by ``base`` rows."""
+    out = dict(doc)
+    out["figures"] = {k: ({**f, "point": f["point"] + base} if "point" in f else dict(f))
+                      for k, f in doc["figures"].items()}
+    out["failures"] = [{**f, "point": f["point"] + base} for f in doc["failures"]]
+    return out
