@@ -45,8 +45,32 @@ build/%/toolpaths.npz: build/%/patches.npz examples/%/design.json examples/%/cel
 build/%/poses.npz: build/%/toolpaths.npz examples/%/design.json examples/%/cell.json $(STAMP)
 	$(SCULPT) tool-directions $(V) --toolpaths $< --design examples/$*/design.json --cell examples/$*/cell.json -o $@
 
-build/%/trajectory.npz: build/%/poses.npz build/%/patches.npz examples/%/cell.json $(STAMP)
-	$(SCULPT) optimise $(V) --patches build/$*/patches.npz --poses $< --cell examples/$*/cell.json -o $@
+# optimise, one target per patch, then the merge: build/X/optimise/<patch id>.npz (+ <id>-report.json).
+# The ids of the patches that have paths are known once poses.npz exists: build/X/optimise/parts.mk
+# lists them (make remakes it, and reads it again, whenever poses.npz is newer; also under make -n).
+# Patch k is optimised on the workpiece with patches 0..k-1 cut (the workpiece order is fixed by the
+# patch ids, not by the order make runs them in), so the parts are independent and make -j2 runs two at
+# once; the merge joins them in id order into the trajectory the whole run gives, bit for bit.
+build/%/optimise/parts.mk: build/%/poses.npz $(STAMP)
+	ids=$$($(BIN)/sculpt optimise -q --list-patches --poses $<) && mkdir -p $(@D) && \
+	  { printf 'OPTIMISE_PARTS_$* :='; for i in $$ids; do printf ' build/$*/optimise/%s.npz' $$i; done; echo; } > $@
+
+# goals that need no per-patch list (reading it would run decompose .. tool-directions to make it)
+NO_PARTS_GOALS := clean distclean venv test bench golden docs examples \
+	build/%/patches.npz build/%/toolpaths.npz build/%/poses.npz build/%/initial/carved.ply build/%/optimise/parts.mk
+GOALS := $(filter-out $(NO_PARTS_GOALS),$(or $(MAKECMDGOALS),all))
+PART_EXAMPLES := $(sort $(if $(filter all pipeline,$(GOALS)),$(EXAMPLE)) \
+	$(foreach g,$(filter build/%,$(GOALS)),$(word 2,$(subst /, ,$(g)))))
+include $(foreach e,$(PART_EXAMPLES),build/$(e)/optimise/parts.mk)
+
+define OPTIMISE_PART
+build/$(1)/optimise/%.npz: build/$(1)/poses.npz build/$(1)/patches.npz examples/$(1)/cell.json $$(STAMP)
+	$$(SCULPT) optimise $$(V) --patch-id $$* --patches build/$(1)/patches.npz --poses $$< --cell examples/$(1)/cell.json -o $$@
+endef
+$(foreach e,$(PART_EXAMPLES),$(eval $(call OPTIMISE_PART,$(e))))
+
+build/%/trajectory.npz: $$(OPTIMISE_PARTS_$$*) build/%/poses.npz build/%/patches.npz examples/%/cell.json $(STAMP)
+	$(SCULPT) optimise $(V) --merge $(OPTIMISE_PARTS_$*) --patches build/$*/patches.npz --poses build/$*/poses.npz --cell examples/$*/cell.json -o $@
 
 build/%/timed.npz: build/%/trajectory.npz examples/%/cell.json $(STAMP)
 	$(SCULPT) retime $(V) --trajectory $< --cell examples/$*/cell.json -o $@
