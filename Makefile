@@ -51,6 +51,8 @@ build/%/poses.npz: build/%/toolpaths.npz examples/%/design.json examples/%/cell.
 # Patch k is optimised on the workpiece with patches 0..k-1 cut (the workpiece order is fixed by the
 # patch ids, not by the order make runs them in), so the parts are independent and make -j2 runs two at
 # once; the merge joins them in id order into the trajectory the whole run gives, bit for bit.
+# --reuse: a part whose own inputs (its paths, the mesh, the patches before it, cell.json) did not
+# change when poses.npz did is kept, not optimised again (see patch_inputs_sha256 in trajectory.v1).
 build/%/optimise/parts.mk: build/%/poses.npz $(STAMP)
 	ids=$$($(BIN)/sculpt optimise -q --list-patches --poses $<) && mkdir -p $(@D) && \
 	  { printf 'OPTIMISE_PARTS_$* :='; for i in $$ids; do printf ' build/$*/optimise/%s.npz' $$i; done; echo; } > $@
@@ -65,7 +67,7 @@ include $(foreach e,$(PART_EXAMPLES),build/$(e)/optimise/parts.mk)
 
 define OPTIMISE_PART
 build/$(1)/optimise/%.npz: build/$(1)/poses.npz build/$(1)/patches.npz examples/$(1)/cell.json $$(STAMP)
-	$$(SCULPT) optimise $$(V) --patch-id $$* --patches build/$(1)/patches.npz --poses $$< --cell examples/$(1)/cell.json -o $$@
+	$$(SCULPT) optimise $$(V) --reuse --patch-id $$* --patches build/$(1)/patches.npz --poses $$< --cell examples/$(1)/cell.json -o $$@
 endef
 $(foreach e,$(PART_EXAMPLES),$(eval $(call OPTIMISE_PART,$(e))))
 

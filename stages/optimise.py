@@ -19,7 +19,11 @@ counted as cut, and writes its report to ``<output stem>-report.json``;
 ``--merge PART ...`` joins such parts (each with its report beside it) into the
 trajectory and optimise-report.json the whole run writes, bit for bit the same
 trajectory, after checking that they are all of these inputs, feasible, and
-cover every patch with paths once.
+cover every patch with paths once. With ``--reuse`` a per-patch run keeps an
+existing output whose ``patch_inputs_sha256`` (what that patch's optimisation
+reads: its own paths, the mesh, the patches cut before it, cell.json) is this
+run's, refreshing only its meta: after a change to one patch's paths, make
+optimises that patch again and keeps the others.
 """
 
 from __future__ import annotations
@@ -28,11 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sculpt import log
+from sculpt import __version__, log
 from sculpt.artefacts import load_json, load_npz, make_meta, save_json, save_npz, sha256_arrays, sha256_file
 from sculpt.config import load_cell, public
 from sculpt.errors import InfeasibleError, UserError
-from sculpt.optimise.merge import Part, merge_parts, patches_with_paths
+from sculpt.optimise.merge import Part, merge_parts, patch_inputs_sha256, patches_with_paths
 from sculpt.optimise.patch import WORKPIECE_MODEL, optimise_patches
 from sculpt.robot import Cell
 from sculpt.tool import check_tools, describe_tools, tools_from_cell
@@ -62,6 +66,10 @@ def configure(parser) -> None:
                           "--poses, --cell; each with its <stem>-report.json beside it) into the whole trajectory")
     one.add_argument("--list-patches", action="store_true",
                      help="print the ids of the patches that have paths in --poses, one per line, and exit")
+    parser.add_argument("--reuse", action="store_true",
+                        help="with --patch/--patch-id: keep an existing output whose patch_inputs_sha256 equals this "
+                             "run's (the patch's own inputs unchanged; only its meta is refreshed) instead of "
+                             "optimising again")
     parser.add_argument("--allow-infeasible", action="store_true",
                         help="write a trajectory that breaks hard constraints to <output stem>.infeasible.npz "
                              "for inspection (never under the output name)")
@@ -122,14 +130,25 @@ def run(args) -> int:
     params = cell_cfg["optimise"]
     cell = Cell.from_config(cell_cfg, tools)
     inputs = {"patches": args.patches, "poses": args.poses, "cell": args.cell}
+    tool_names = [qm["tools"][int(i)]["name"] for i in path_tool]
+    pf = patches.ragged("patch_faces")
+    V = np.asarray(patches["vertices"], np.float64)
+    F = np.asarray(patches["faces"], np.int64)
+    face_label = np.asarray(patches["face_label"])
+    job_poses = {"position": poses["position"], "rotation": poses["rotation"], "path_offsets": off,
+                 "path_patch": poses["path_patch"], "path_tool_name": tool_names}
+    cell_sha = sha256_file(args.cell)
 
     def trajectory_meta(patch_name, feasible, patches_optimised):
         """The meta of a trajectory of these inputs (the whole job when patch_name is None)."""
+        part = {} if patch_name is None else {"patch_inputs_sha256": patch_inputs_sha256(
+            V, F, face_label, pf[names.index(patch_name)], names.index(patch_name), patch_name, job_poses,
+            cell_sha, __version__)}
         return make_meta("sculpt.trajectory", 1, inputs, {"optimise": params, "patch": patch_name},
                          joint_names=list(cell.joint_names), tools=describe_tools(tools), patch_names=names,
-                         mesh_sha256=pm["mesh_sha256"], cell_sha256=sha256_file(args.cell),
+                         mesh_sha256=pm["mesh_sha256"], cell_sha256=cell_sha,
                          poses_sha256=sha256_file(args.poses), feasible=feasible,
-                         patches_optimised=patches_optimised)
+                         patches_optimised=patches_optimised, **part)
 
     def report_doc(patch_name, feasible, target, seconds, points, patch_docs):
         return make_meta("sculpt.optimise-report", 1, inputs, {"optimise": public(params), "patch": patch_name},
@@ -141,13 +160,9 @@ def run(args) -> int:
         return _merge(args, out, names, patches_with_paths(poses["path_patch"]), cell.nq, trajectory_meta,
                       report_doc)
 
-    tool_names = [qm["tools"][int(i)]["name"] for i in path_tool]
-    pf = patches.ragged("patch_faces")
-    V = np.asarray(patches["vertices"], np.float64)
-    F = np.asarray(patches["faces"], np.int64)
-    job = optimise_patches(cell, V, F, np.asarray(patches["face_label"]), pf, names,
-                           {"position": poses["position"], "rotation": poses["rotation"], "path_offsets": off,
-                            "path_patch": poses["path_patch"], "path_tool_name": tool_names}, params, only)
+    if args.reuse and patch is not None and _reuse(out, patch, trajectory_meta(patch, True, [patch]), report_doc):
+        return 0
+    job = optimise_patches(cell, V, F, face_label, pf, names, job_poses, params, only)
 
     cell_names = list(tools)
     tool_index = np.array([cell_names.index(n) for n in job.tool_name], np.int64)
@@ -207,3 +222,28 @@ def _merge(args, out: Path, names: list, required: list, nq: int, trajectory_met
     save_json(report_path, report)
     log.info(f"merged {len(parts)} parts ({', '.join(done)}) into {out} and {report_path}")
     return 0
+
+
+def _reuse(out: Path, patch: str, meta: dict, report_doc) -> bool:
+    """--reuse: keep the part ``out`` when it was optimised from the same patch inputs (its
+    patch_inputs_sha256 is that of ``meta``), rewriting it and its report with this run's meta."""
+    report_path = part_report_path(out)
+    if not (out.is_file() and report_path.is_file()):
+        return False
+    try:
+        old = load_npz(out, "sculpt.trajectory")
+        report = load_json(report_path, "sculpt.optimise-report")
+    except UserError as e:
+        log.info(f"{NAME}: {out} is not reusable ({e}): optimising {patch!r}")
+        return False
+    arrays = {k: old[k] for k in old.arrays}
+    if (old.meta.get("patch_inputs_sha256") != meta["patch_inputs_sha256"] or old.meta.get("feasible") is not True
+            or [p.get("name") for p in report["patches"]] != [patch]
+            or report["trajectory_points"] != len(arrays["q"])):
+        log.info(f"{NAME}: the inputs of patch {patch!r} changed since {out} was written: optimising it")
+        return False
+    fresh = report_doc(patch, True, out, report["seconds"], len(arrays["q"]), report["patches"])
+    save_npz(out, meta, arrays)
+    save_json(report_path, fresh)
+    log.progress(f"{NAME}: {patch}: its inputs are those {out} was optimised from; kept it (--reuse)")
+    return True

@@ -194,3 +194,65 @@ def test_patch_id_out_of_range_and_patch_without_paths(job, tmp_path, run_cli):
     rc, _, err = run_cli("optimise", *common, "--patch-id", "2", "-o", tmp_path / "2.npz")
     assert rc == 2 and "'under' has no paths" in err
     assert not list(tmp_path.iterdir())
+
+
+def _poses_with(d, path, shift_path, dy):
+    """A copy of the job's poses with path ``shift_path`` moved by ``dy`` (m) along y."""
+    src = load_npz(d / "poses.npz", "sculpt.poses")
+    arrays = {k: src[k].copy() for k in src.arrays}
+    off = arrays["path_offsets"]
+    arrays["position"][off[shift_path]:off[shift_path + 1], 1] += dy
+    save_npz(path, src.meta, arrays)
+    return path
+
+
+def test_patch_inputs_sha256_changes_with_what_the_patch_reads_only(job, tmp_path):
+    from sculpt.optimise.merge import patch_inputs_sha256
+
+    d, _ = job
+    patches = load_npz(d / "patches.npz", "sculpt.patches")
+    pf = patches.ragged("patch_faces")
+    V, F, label = patches["vertices"], patches["faces"], patches["face_label"]
+
+    def keys(poses_path, label=label, cell="c" * 64):
+        p = load_npz(poses_path, "sculpt.poses")
+        poses = {"position": p["position"], "rotation": p["rotation"], "path_offsets": p["path_offsets"],
+                 "path_patch": p["path_patch"], "path_tool_name": ["rect-10"] * len(p["path_patch"])}
+        return [patch_inputs_sha256(V, F, label, pf[i], i, n, poses, cell, "1") for i, n in ((0, "left"), (1, "right"))]
+
+    base = keys(d / "poses.npz")
+    moved = keys(_poses_with(d, tmp_path / "p.npz", 3, 0.0005))     # path 3 is patch 1's
+    assert moved[0] == base[0] and moved[1] != base[1]
+    assert keys(_poses_with(d, tmp_path / "q.npz", 0, 0.0005))[1] == base[1]
+    relabel = label.copy()
+    relabel[np.flatnonzero(label == 0)[:3]] = 2                       # patch 0 cuts less before patch 1
+    assert keys(d / "poses.npz", label=relabel)[1] != base[1]
+    assert all(a != b for a, b in zip(keys(d / "poses.npz", cell="d" * 64), base))
+
+
+def test_reuse_keeps_unchanged_parts_and_the_merge_is_still_the_whole_run(job, tmp_path, run_cli):
+    d, common = job
+    poses = _poses_with(d, tmp_path / "poses.npz", 3, 0.0005)        # only patch 1 ('right') changes
+    args = ["--patches", d / "patches.npz", "--poses", poses, "--cell", d / "cell.json"]
+    parts = tmp_path / "parts"
+    parts.mkdir()
+    for f in ("0.npz", "0-report.json", "1.npz", "1-report.json"):
+        shutil.copy(d / "parts" / f, parts / f)
+    old = {i: load_npz(d / "parts" / f"{i}.npz", "sculpt.trajectory") for i in (0, 1)}
+    rc, _, err = run_cli("optimise", *args, "--reuse", "--patch-id", "0", "-o", parts / "0.npz")
+    assert rc == 0 and "kept it" in err, err
+    kept = load_npz(parts / "0.npz", "sculpt.trajectory")
+    assert np.array_equal(kept["q"], old[0]["q"]) and kept.meta["poses_sha256"] != old[0].meta["poses_sha256"]
+    assert load_json(parts / "0-report.json", "sculpt.optimise-report")["seconds"] == \
+        load_json(d / "parts" / "0-report.json", "sculpt.optimise-report")["seconds"]
+    rc, _, err = run_cli("optimise", *args, "--reuse", "--patch-id", "1", "-o", parts / "1.npz")
+    assert rc == 0 and "kept it" not in err, err
+    assert not np.array_equal(load_npz(parts / "1.npz", "sculpt.trajectory")["q"], old[1]["q"])
+    rc, _, err = run_cli("optimise", "-q", *args, "--merge", parts / "0.npz", parts / "1.npz", "-o", tmp_path / "m.npz")
+    assert rc == 0, err
+    rc, _, err = run_cli("optimise", "-q", *args, "-o", tmp_path / "whole" / "trajectory.npz")
+    assert rc == 0, err
+    assert _sha(tmp_path / "m.npz") == _sha(tmp_path / "whole" / "trajectory.npz")
+    # a part of the old poses (not refreshed) is refused by the merge
+    rc, _, err = run_cli("optimise", *args, "--merge", d / "parts" / "0.npz", parts / "1.npz", "-o", tmp_path / "x.npz")
+    assert rc == 2 and "poses_sha256" in err and not (tmp_path / "x.npz").exists()

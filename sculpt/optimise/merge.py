@@ -13,16 +13,22 @@ of one patch, feasible, and carries exactly the meta the run of that patch on th
 writes (same mesh, poses, cell, tools, joint names, settings); no patch is in two parts; every
 patch that has paths is in one. Its report entries are moved to the points of the joined
 trajectory. File names enter only as the ``source`` labels of error messages.
+
+:func:`patch_inputs_sha256` fingerprints what one patch's optimisation reads, so that a part whose
+own inputs did not change (another patch's paths did) can be kept instead of optimised again. It
+must list everything :func:`.patch.optimise_patches` reads for ``only=[patch]``; the merge test
+(parts equal the whole run) and its reuse case check that.
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from ..artefacts import canonical_json
+from ..artefacts import canonical_json, sha256_arrays
 from ..errors import UserError
 
 #: Meta fields compared first, so that a part of another job is refused by the field that says why.
@@ -58,6 +64,33 @@ class Merged:
 def patches_with_paths(path_patch: np.ndarray) -> list[int]:
     """Patch ids that have paths (poses.npz ``path_patch`` (P,)), in the order they are optimised."""
     return sorted({int(p) for p in np.asarray(path_patch)})
+
+
+def patch_inputs_sha256(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces: np.ndarray,
+                        patch_id: int, patch_name: str, poses: dict, cell_sha256: str, sculpt_version: str) -> str:
+    """sha256 of everything the optimisation of patch ``patch_id`` alone reads.
+
+    That is what :func:`.patch.optimise_patches` with ``only=[patch_id]`` reads: the mesh (V (V, 3) m,
+    F (F, 3)); ``face_label`` (F,), which says what the patches cut before this one removed; which
+    patches those are (the ids with paths below ``patch_id``); the patch's overlapped faces
+    ``patch_faces`` (its row of the patches.npz CSR); the indices, TCP poses and tool names of its
+    paths (``poses`` as for ``optimise_patches``); the cell.json bytes (robot, tools, settings); the
+    sculpt version. Two runs with the same value write the same trajectory, whatever else in the
+    poses (the other patches' paths) changed.
+    """
+    off, pp = np.asarray(poses["path_offsets"]), np.asarray(poses["path_patch"])
+    ks = [k for k in range(len(pp)) if pp[k] == patch_id and off[k + 1] > off[k]]
+    rows = np.concatenate([np.arange(off[k], off[k + 1]) for k in ks]) if ks else np.zeros(0, np.int64)
+    arrays = sha256_arrays(np.asarray(V, np.float64), np.asarray(F, np.int64), np.asarray(face_label, np.int64),
+                           np.asarray(patch_faces, np.int64), np.asarray(ks, np.int64),
+                           np.asarray([off[k + 1] - off[k] for k in ks], np.int64),
+                           np.asarray(poses["position"], np.float64)[rows],
+                           np.asarray(poses["rotation"], np.float64)[rows])
+    doc = {"arrays": arrays, "patch_id": int(patch_id), "patch_name": patch_name,
+           "cut_before": [p for p in patches_with_paths(pp) if p < patch_id],
+           "tools": [poses["path_tool_name"][k] for k in ks], "cell_sha256": cell_sha256,
+           "sculpt_version": sculpt_version}
+    return hashlib.sha256(canonical_json(doc).encode()).hexdigest()
 
 
 def _same(a, b) -> bool:
