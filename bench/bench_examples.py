@@ -66,6 +66,9 @@ def run_example(name: str) -> dict:
     opt = _load(build / "optimise-report.json")
     if opt:
         doc["optimise"] = {k: opt.get(k) for k in ("status", "seconds", "patches") if k in opt}
+    # make optimises each patch as its own run, then merges: their seconds and peak memory apiece
+    doc["optimise_runs"] = [{k: s.get(k) for k in ("step", "seconds", "peak_rss_mib", "exit")}
+                            for s in stages if s["stage"] == "optimise"]
     ret = _load(build / "retime-report.json")
     if ret:
         doc["fabrication_s"] = ret.get("duration_s")

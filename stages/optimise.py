@@ -36,7 +36,7 @@ from sculpt import __version__, log
 from sculpt.artefacts import load_json, load_npz, make_meta, save_json, save_npz, sha256_arrays, sha256_file
 from sculpt.config import load_cell, public
 from sculpt.errors import InfeasibleError, UserError
-from sculpt.optimise.merge import Part, merge_parts, patch_inputs_sha256, patches_with_paths
+from sculpt.optimise.merge import Part, merge_parts, meta_difference, patch_inputs_sha256, patches_with_paths
 from sculpt.optimise.patch import WORKPIECE_MODEL, optimise_patches
 from sculpt.robot import Cell
 from sculpt.tool import check_tools, describe_tools, tools_from_cell
@@ -143,7 +143,7 @@ def run(args) -> int:
         """The meta of a trajectory of these inputs (the whole job when patch_name is None)."""
         part = {} if patch_name is None else {"patch_inputs_sha256": patch_inputs_sha256(
             V, F, face_label, pf[names.index(patch_name)], names.index(patch_name), patch_name, job_poses,
-            cell_sha, __version__)}
+            public(cell_cfg), __version__)}
         return make_meta("sculpt.trajectory", 1, inputs, {"optimise": params, "patch": patch_name},
                          joint_names=list(cell.joint_names), tools=describe_tools(tools), patch_names=names,
                          mesh_sha256=pm["mesh_sha256"], cell_sha256=cell_sha,
@@ -237,10 +237,13 @@ def _reuse(out: Path, patch: str, meta: dict, report_doc) -> bool:
         log.info(f"{NAME}: {out} is not reusable ({e}): optimising {patch!r}")
         return False
     arrays = {k: old[k] for k in old.arrays}
-    if (old.meta.get("patch_inputs_sha256") != meta["patch_inputs_sha256"] or old.meta.get("feasible") is not True
-            or [p.get("name") for p in report["patches"]] != [patch]
-            or report["trajectory_points"] != len(arrays["q"])):
-        log.info(f"{NAME}: the inputs of patch {patch!r} changed since {out} was written: optimising it")
+    # the files of the job may differ (other patches' paths), what this patch's optimisation reads not
+    changed = meta_difference(old.meta, meta, ignore=("inputs", "poses_sha256", "cell_sha256"))
+    if changed is None and not ([p.get("name") for p in report["patches"]] == [patch]
+                                and report["trajectory_points"] == len(arrays["q"])):
+        changed = ("report", f"{report_path} is not the report of {out}")
+    if changed is not None:
+        log.info(f"{NAME}: {changed[1]} of patch {patch!r} changed since {out} was written: optimising it")
         return False
     fresh = report_doc(patch, True, out, report["seconds"], len(arrays["q"]), report["patches"])
     save_npz(out, meta, arrays)

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from sculpt.artefacts import load_json, load_npz, make_meta, save_json, save_npz
-from sculpt.config import load_cell
+from sculpt.config import load_cell, public
 from sculpt.tool import describe_tools, tools_from_cell
 from stages.cli import main
 from tests.conftest import ROOT, write_json
@@ -138,7 +138,7 @@ def _copy_part(d, pid, dst, name=None, meta=None, q0=None):
 
 
 @pytest.mark.parametrize("case, field, words", [
-    ("other mesh", "mesh_sha256", "differs"),
+    ("other mesh", "mesh_sha256", "this job's is"),
     ("infeasible", "feasible", "never merged"),
     ("overlap", "patches_optimised", "also in"),
     ("missing", "--merge", "'right'"),
@@ -214,7 +214,9 @@ def test_patch_inputs_sha256_changes_with_what_the_patch_reads_only(job, tmp_pat
     pf = patches.ragged("patch_faces")
     V, F, label = patches["vertices"], patches["faces"], patches["face_label"]
 
-    def keys(poses_path, label=label, cell="c" * 64):
+    cell0 = public(load_cell(d / "cell.json"))
+
+    def keys(poses_path, label=label, cell=cell0):
         p = load_npz(poses_path, "sculpt.poses")
         poses = {"position": p["position"], "rotation": p["rotation"], "path_offsets": p["path_offsets"],
                  "path_patch": p["path_patch"], "path_tool_name": ["rect-10"] * len(p["path_patch"])}
@@ -227,7 +229,9 @@ def test_patch_inputs_sha256_changes_with_what_the_patch_reads_only(job, tmp_pat
     relabel = label.copy()
     relabel[np.flatnonzero(label == 0)[:3]] = 2                       # patch 0 cuts less before patch 1
     assert keys(d / "poses.npz", label=relabel)[1] != base[1]
-    assert all(a != b for a, b in zip(keys(d / "poses.npz", cell="d" * 64), base))
+    other = json.loads(json.dumps(cell0))
+    other["limits"] = {**other["limits"], "joint_accel_rad_s2": 9.0}  # any setting of the cell, defaults included
+    assert all(a != b for a, b in zip(keys(d / "poses.npz", cell=other), base))
 
 
 def test_reuse_keeps_unchanged_parts_and_the_merge_is_still_the_whole_run(job, tmp_path, run_cli):
@@ -253,6 +257,11 @@ def test_reuse_keeps_unchanged_parts_and_the_merge_is_still_the_whole_run(job, t
     rc, _, err = run_cli("optimise", "-q", *args, "-o", tmp_path / "whole" / "trajectory.npz")
     assert rc == 0, err
     assert _sha(tmp_path / "m.npz") == _sha(tmp_path / "whole" / "trajectory.npz")
+    # a part whose settings differ (a default of the cell schema changed since) is optimised again
+    _copy_part(d, 0, tmp_path / "stale", meta={"params": {**old[0].meta["params"], "optimise": {
+        **old[0].meta["params"]["optimise"], "seed": 99}}})
+    rc, _, err = run_cli("optimise", *args, "-v", "--reuse", "--patch-id", "0", "-o", tmp_path / "stale" / "0.npz")
+    assert rc == 0 and "kept it" not in err and "params.optimise.seed of patch 'left' changed" in err, err
     # a part of the old poses (not refreshed) is refused by the merge
     rc, _, err = run_cli("optimise", *args, "--merge", d / "parts" / "0.npz", parts / "1.npz", "-o", tmp_path / "x.npz")
     assert rc == 2 and "poses_sha256" in err and not (tmp_path / "x.npz").exists()

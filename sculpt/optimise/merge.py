@@ -67,15 +67,15 @@ def patches_with_paths(path_patch: np.ndarray) -> list[int]:
 
 
 def patch_inputs_sha256(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces: np.ndarray,
-                        patch_id: int, patch_name: str, poses: dict, cell_sha256: str, sculpt_version: str) -> str:
+                        patch_id: int, patch_name: str, poses: dict, cell: dict, sculpt_version: str) -> str:
     """sha256 of everything the optimisation of patch ``patch_id`` alone reads.
 
     That is what :func:`.patch.optimise_patches` with ``only=[patch_id]`` reads: the mesh (V (V, 3) m,
     F (F, 3)); ``face_label`` (F,), which says what the patches cut before this one removed; which
     patches those are (the ids with paths below ``patch_id``); the patch's overlapped faces
     ``patch_faces`` (its row of the patches.npz CSR); the indices, TCP poses and tool names of its
-    paths (``poses`` as for ``optimise_patches``); the cell.json bytes (robot, tools, settings); the
-    sculpt version. Two runs with the same value write the same trajectory, whatever else in the
+    paths (``poses`` as for ``optimise_patches``); ``cell``, the loaded cell.json with its defaults
+    filled (robot, tools, obstacles, settings; without the loader's private keys); the sculpt version. Two runs with the same value write the same trajectory, whatever else in the
     poses (the other patches' paths) changed.
     """
     off, pp = np.asarray(poses["path_offsets"]), np.asarray(poses["path_patch"])
@@ -88,7 +88,7 @@ def patch_inputs_sha256(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, pa
                            np.asarray(poses["rotation"], np.float64)[rows])
     doc = {"arrays": arrays, "patch_id": int(patch_id), "patch_name": patch_name,
            "cut_before": [p for p in patches_with_paths(pp) if p < patch_id],
-           "tools": [poses["path_tool_name"][k] for k in ks], "cell_sha256": cell_sha256,
+           "tools": [poses["path_tool_name"][k] for k in ks], "cell": cell,
            "sculpt_version": sculpt_version}
     return hashlib.sha256(canonical_json(doc).encode()).hexdigest()
 
@@ -98,16 +98,52 @@ def _same(a, b) -> bool:
     return canonical_json(a) == canonical_json(b)
 
 
-def _check_meta(part: Part, expected: dict) -> None:
-    keys = [k for k in _FIRST if k in expected or k in part.meta]
-    keys += sorted((set(expected) | set(part.meta)) - set(keys))
+_MISSING = object()
+
+
+def _difference(have, want, path: str):
+    """(dotted path, value, wanted value) of the first difference of two JSON values, or None."""
+    if isinstance(have, dict) and isinstance(want, dict):
+        for k in sorted(set(have) | set(want)):
+            d = _difference(have.get(k, _MISSING), want.get(k, _MISSING), f"{path}.{k}")
+            if d:
+                return d
+        return None
+    if isinstance(have, list) and isinstance(want, list) and len(have) == len(want):
+        for i, (a, b) in enumerate(zip(have, want)):
+            d = _difference(a, b, f"{path}[{i}]")
+            if d:
+                return d
+        return None
+    if have is _MISSING or want is _MISSING or not _same(have, want):
+        return path, have, want
+    return None
+
+
+def meta_difference(have: dict, want: dict, ignore=()) -> tuple | None:
+    """The first field where the meta ``have`` differs from ``want``, as (top-level field, dotted path
+    of the difference, its value, the wanted value) (``<missing>`` for an absent one); None when
+    they agree on every field but those in ``ignore``. Fields of :data:`_FIRST` are compared first,
+    so that a file of another job is told by the field that says why."""
+    keys = [k for k in _FIRST if k in want or k in have]
+    keys += sorted((set(want) | set(have)) - set(keys))
     for k in keys:
-        if k not in part.meta:
-            raise UserError(f"has no {k!r}, which a part of this job has", file=part.source, field=k)
-        if not _same(part.meta[k], expected.get(k)):
-            have, want = str(part.meta[k]), str(expected.get(k))
-            raise UserError(f"{k} {have[:60]} differs from this job's {want[:60]} (a part of other inputs, "
-                            f"or of another sculpt version: optimise the patch again)", file=part.source, field=k)
+        if k in ignore:
+            continue
+        d = _difference(have.get(k, _MISSING), want.get(k, _MISSING), k)
+        if d:
+            show = ["<missing>" if v is _MISSING else str(v) for v in d[1:]]
+            return (k, d[0], *show)
+    return None
+
+
+def _check_meta(part: Part, expected: dict) -> None:
+    d = meta_difference(part.meta, expected)
+    if d:
+        field, path, have, want = d
+        cut = lambda v: v if len(v) <= 70 else v[:67] + "..."  # noqa: E731
+        raise UserError(f"{path} is {cut(have)}, this job's is {cut(want)} (a part of other inputs, settings or "
+                        f"sculpt version: remove it and optimise the patch again)", file=part.source, field=field)
 
 
 def merge_parts(parts: list[Part], patch_names: list[str], required: list[int],
