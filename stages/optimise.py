@@ -48,10 +48,12 @@ ORDER = 40
 
 
 def configure(parser) -> None:
-    add_input(parser, "--patches", "patches.npz from decompose (the scaled target mesh and its patches)",
+    add_input(parser, "--patches", "patches.npz from decompose (the scaled target mesh and its patches); required except with "
+              "--list-patches",
               required=False)
     add_input(parser, "--poses", "poses.npz from tool-directions (TCP poses of every path)", required=False)
-    add_input(parser, "--cell", "cell.json (robot, tools, turntable, obstacles, the 'optimise' settings)",
+    add_input(parser, "--cell", "cell.json (robot, tools, turntable, obstacles, the 'optimise' settings); required except with "
+              "--list-patches",
               required=False)
     parser.add_argument("-o", "--output", metavar="FILE", default=None,
                         help="trajectory.npz to write (optimise-report.json is written beside it; with "
@@ -115,6 +117,8 @@ def run(args) -> int:
             raise UserError(f"unknown patch id {args.patch_id}: {args.patches} has ids 0 to {len(names) - 1}",
                             field="--patch-id")
         patch = names[args.patch_id]
+    if args.reuse and patch is None:
+        raise UserError("--reuse keeps a per-patch trajectory: it needs --patch or --patch-id", field="--reuse")
     only = None
     if patch is not None:
         if patch not in names:

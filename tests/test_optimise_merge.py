@@ -193,6 +193,8 @@ def test_patch_id_out_of_range_and_patch_without_paths(job, tmp_path, run_cli):
     assert rc == 2 and "--patch-id" in err and "unknown patch id" in err
     rc, _, err = run_cli("optimise", *common, "--patch-id", "2", "-o", tmp_path / "2.npz")
     assert rc == 2 and "'under' has no paths" in err
+    rc, _, err = run_cli("optimise", *common, "--reuse", "-o", tmp_path / "t.npz")
+    assert rc == 2 and "--reuse" in err and "needs --patch" in err
     assert not list(tmp_path.iterdir())
 
 
