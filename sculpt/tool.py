@@ -164,6 +164,44 @@ class Tool:
         z = self.samples()[:, 2]
         return np.where(z <= self.straight_leg_bottom + 1e-12, 0, 1).astype(np.int64)
 
+    def loop_interior(self, spacing: float) -> np.ndarray:
+        """(M, 3) points of the plane region the loop encloses (tool frame, x = 0), on a square
+        grid of ``spacing`` (m), each at least a wire radius plus a quarter spacing inside the
+        wire's centre line and below the handle end: clay that the enclosed region sweeps is cut
+        as surely as clay the wire touches (what the gouge check must see)."""
+        poly = self.loop_polygon(64)                               # (M, 2) y, z; closed by the top chord
+        r = 0.5 * self.wire_diameter
+        margin = r + 0.25 * spacing
+        lo, hi = poly.min(axis=0), poly.max(axis=0)
+        ny, nz = (np.floor((hi - lo) / spacing).astype(int) + 1)
+        y = lo[0] + 0.5 * (hi[0] - lo[0] - (ny - 1) * spacing) + spacing * np.arange(ny)
+        z = lo[1] + 0.5 * (hi[1] - lo[1] - (nz - 1) * spacing) + spacing * np.arange(nz)
+        G = np.stack(np.meshgrid(y, z, indexing="ij"), axis=-1).reshape(-1, 2)
+        a, b = poly, np.roll(poly, -1, axis=0)                       # edges, the closing chord included
+        # even-odd rule: edges whose z-span contains the point's z, crossed to the right of it
+        za, zb = a[None, :, 1], b[None, :, 1]
+        span = (za > G[:, None, 1]) != (zb > G[:, None, 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            yc = a[None, :, 0] + (G[:, None, 1] - za) * (b[None, :, 0] - a[None, :, 0]) / (zb - za)
+        inside = (span & (yc > G[:, None, 0])).sum(axis=1) % 2 == 1
+        ab = b - a
+        t = np.clip(np.einsum("pex,ex->pe", G[:, None, :] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-300),
+                    0.0, 1.0)
+        d = np.linalg.norm(G[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=2)
+        wire = np.arange(len(a)) < len(a) - 1                        # the chord is not wire
+        keep = inside & (d[:, wire].min(axis=1) >= margin) & (G[:, 1] <= self.depth - 0.5 * spacing)
+        G = G[keep]
+        return np.concatenate([np.zeros((len(G), 1)), G], axis=1)
+
+    def half_turn_symmetric(self, tol: float = 1e-9) -> bool:
+        """True when a half turn about the incline axis (x, y, z) -> (-x, -y, z) maps the wire onto
+        itself (the handle lies on that axis): the tool then cuts the same moving either way along
+        its facing axis, so a pose and its half-turned twin are interchangeable."""
+        S = self.samples()
+        T = S * np.array([-1.0, -1.0, 1.0])
+        d = np.linalg.norm(T[:, None, :] - S[None, :, :], axis=2).min(axis=1)
+        return bool(d.max() <= tol + 1e-6 * self.width)
+
     def loop_polygon(self, arc_segments: int = 32) -> np.ndarray:
         """(M, 2) closed outline (y, z) of the region the loop encloses in its plane,
         the region that removes clay when the tool sweeps along x."""

@@ -280,3 +280,78 @@ def test_patches_in_turn_are_deterministic(cell_and_params):
     # turntable angles on the grid
     steps = a.q[:, -1] / cell.turntable_step
     assert np.allclose(steps, np.round(steps), atol=1e-9)
+
+
+def test_loop_interior_sees_what_the_wire_misses(cell_and_params):
+    """A thin finger along the cut direction passes through the loop's enclosed region while every
+    wire sample stays outside it: the clay the loop sweeps is cut all the same, so the gouge
+    figure must see it (interior samples), and its rows' gradient must match finite differences."""
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    Vs, Fs = slab()
+    finger = trimesh.creation.cylinder(radius=0.0015, height=0.03, sections=24)
+    finger.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    # ~12 mm above the top, inside the loop; off the grid's symmetry lines (no ties between facets)
+    finger.apply_translation([0.0, 0.0004, 0.03 + 0.0117])
+    V = np.vstack([Vs, finger.vertices])
+    F = np.vstack([Fs, finger.faces + len(Vs)])
+    P, R = straight_cut(0.0315, n=7)
+    lay0 = build_layout([(0, P, R)], p)
+    q, lay, _ = seed(cell, tool, lay0, p)
+    tg = np.zeros((1, 3))
+    figs = {}
+    for spacing in (0.0, 0.0025):
+        prob = PatchProblem(cell, tool, lay, Clay(V, F, 0.003), tg, np.ones(1), {**p, "gouge_interior_spacing_m": spacing})
+        figs[spacing] = prob.figures(q).values["gouge_m"][0]
+    assert figs[0.0] > 0.0                     # the wire alone never touches the finger
+    assert figs[0.0025] < -0.0005              # the enclosed region does
+    # the penalties alone (the secondary terms hold their weights fixed within a step, eqs. 6-7)
+    quiet = {k: 0.0 for k in ("orthogonal_weight_per_m", "smooth_weight_per_m", "joint_step_weight_per_m2",
+                              "tool_step_weight_per_m2", "regularisation_weight_per_m2",
+                              "turntable_hold_weight_per_rad2")}
+    prob = PatchProblem(cell, tool, lay, Clay(V, F, 0.003), tg, np.ones(1), {**p, **quiet})
+    prob.pose_weight = 0.0
+    asm = prob.evaluate(q, True)[0]
+    assert asm.energy["gouge"] > 0
+    g = asm.grad
+    h = 1e-6
+    t = int(np.flatnonzero(lay.segment == CUT)[len(P) // 2])
+    for j in range(cell.nq):
+        e = np.zeros_like(q)
+        e[t, j] = h
+        fd = (prob.evaluate(q + e, False)[0].total - prob.evaluate(q - e, False)[0].total) / (2 * h)
+        assert abs(fd - g[t, j]) <= 1e-4 * max(1.0, abs(g[t]).max()), (j, fd, g[t, j])
+
+
+def test_free_motion_hops_over_a_wall(cell_and_params):
+    """Two cuts either side of a wall (an analytic clearance: wire points crossing |y| < 6 mm must
+    be above z = 0.1 m): the joint-space line between them runs through it; the free-motion plan
+    lifts the tool out along its incline axis, crosses over the wall and comes down, with few points,
+    instead of a straight line or the long way through the rest pose."""
+    from sculpt.optimise import free_motion
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    cuts = [(0, *straight_cut(0.0315, y=-0.02, n=5)), (1, *straight_cut(0.0315, y=0.02, n=5))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)          # no clearance: straight lines
+    a, b = q[lay.cuts[0][2] - 1], q[lay.cuts[1][1]]                # retract end of cut 0, approach start of cut 1
+    probe = tool.samples()[[0, len(tool.samples()) // 2, -1]]
+
+    def wall(qs):
+        X = cell.tool_points(qs, tool, probe)[0]
+        over = np.abs(X[..., 1]) < 0.006
+        return float(np.where(over, X[..., 2] - 0.1, 0.05).min())
+
+    assert wall(np.stack([a, b])) >= 0.0
+    s = np.linspace(0.0, 1.0, 33)[:, None]
+    assert wall(a + s * (b - a)) < 0.0                              # the straight line hits the wall
+    way, c = free_motion.plan(cell, tool, a, b, cell.rest_q, wall, p)
+    assert c >= 0.0 and len(way) == 4                               # lift, cross, descend
+    assert not any(np.allclose(w, cell.rest_q) for w in way)
+    lift = cell.tool_poses(np.stack(way[1:3]), tool)[:, :3, 3] - cell.tool_poses(np.stack([a, b]), tool)[:, :3, 3]
+    assert np.allclose(np.linalg.norm(lift, axis=1), p["free_lift_m"][-1], atol=1e-4)   # 20, 50 mm: not enough
+    run = free_motion.points(cell, tool, way, p)
+    assert p["free_points_min"] <= len(run) < 20
+    pts = np.vstack([a, run, b])
+    dense = np.concatenate([x + s * (y - x) for x, y in zip(pts[:-1], pts[1:])])
+    assert wall(dense) >= -1e-3                                     # points on the clear polyline

@@ -111,14 +111,14 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     p = params
     paths = [(k, *resample_path(P, R, p["cut_point_spacing_m"])) for k, P, R in paths]
     layout0 = build_layout(paths, p)
-    cap = 4.0 * p["clearance_margin_m"]   # enough clearance: then least travel decides the branch
+    cap = 2.0 * p["clearance_margin_m"]   # enough clearance: then least travel decides the branch
 
     def score(q_run):
         return min(cap, sphere_clearance(cell, tool, clay, q_run))
 
     score.enough = cap
-    score.free_enough = p["clearance_margin_m"]
-    q, layout, unreachable = seed(cell, tool, layout0, p, q_start, score=score)
+    q, layout, unreachable = seed(cell, tool, layout0, p, q_start, score=score,
+                                  clearance=free_clearance(cell, tool, clay, p))
     V, F = clay.sd.V, clay.sd.F
     targets, weights = target_samples(V, F, patch_faces, int(p["match_samples"]), int(p["seed"]),
                                       offset=0.5 * tool.wire_diameter)
@@ -169,6 +169,24 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
                       fails, unreachable, time.perf_counter() - t0, status)
     out.problem = prob
     return out
+
+
+def free_clearance(cell, tool, clay: Clay, params: dict):
+    """clearance(q (N, nq)) -> least clearance minus margin (m) of configurations on a free run:
+    the robot's spheres (handle included) against obstacles, workpiece and each other, and 15
+    points along the wire against the workpiece W (the free-motion seed's test, :mod:`.free_motion`)."""
+    lam, lam_f = params["clearance_margin_m"], params["free_workpiece_margin_m"]
+    wire = tool.samples()
+    probe = wire[np.unique(np.round(np.linspace(0, len(wire) - 1, 15)).astype(np.int64))]
+    r = 0.5 * tool.wire_diameter
+
+    def clearance(q):
+        spheres = sphere_clearance(cell, tool, clay, q) - lam
+        X = cell.tool_points(q, tool, probe)[0].reshape(-1, 3)
+        dW = clay.query(X, lam_f + r + 0.01)[1] - r
+        return min(spheres, float(dW.min()) - lam_f)
+
+    return clearance
 
 
 def quantise_turntable(cell, q: np.ndarray, layout) -> np.ndarray:

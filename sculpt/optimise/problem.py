@@ -20,7 +20,7 @@ obstacles          P_lambda robot spheres vs obstacles O (5)       all
 robot_workpiece    P_lambda robot spheres vs workpiece W (5)       all
 tool_obstacles     P_lambda tool samples vs O (5)                  all
 free_workpiece     P_lambda tool samples vs W (5)                  free
-gouge              P_lambda tool samples vs target T (5)           inter, cut
+gouge              P_lambda tool samples and loop interior vs T (5) inter, cut
 orthogonal         l sin^4 H*(d_W) (6)                             interior inter/cut
 smooth             l alpha^2 H*(d_T) (7)                           interior points
 joint_step         (r_k (1 - cos(beta / 2)))^2 (8, 9)              consecutive pairs
@@ -65,13 +65,6 @@ def _thin(res: Residual, keep: np.ndarray) -> Residual:
     return res.select(keep) if keep.mean() < 0.4 else res
 
 
-def _rows_below(d: np.ndarray, dq: np.ndarray, t: np.ndarray, lam: float) -> Residual:
-    """Scalar distance rows d (M,) with Jacobians dq (M, nq) at points t, kept where they matter
-    (d < lam: active; or within the activation's band above lam)."""
-    keep = d < lam
-    return Residual(d[keep, None], t[keep, None], dq[keep, None, None, :])
-
-
 class PatchProblem:
     """Energy of one patch's trajectory.
 
@@ -94,6 +87,8 @@ class PatchProblem:
         n = int(params.get("collision_samples") or tool.n_samples)
         self.P_coll = tool.samples() if n == tool.n_samples else _wire_points(tool, n)
         self.P_wire = _wire_points(tool, int(params["match_wire_points"]))
+        spacing = float(params["gouge_interior_spacing_m"])
+        self.P_in = tool.loop_interior(spacing) if spacing > 0 else np.zeros((0, 3))
         n_sec = min(int(params["secondary_samples"]), len(self.P_coll))
         self.secondary = np.unique(np.round(np.linspace(0, len(self.P_coll) - 1, n_sec)).astype(np.int64))
         self.wire_radius = 0.5 * tool.wire_diameter
@@ -135,18 +130,20 @@ class PatchProblem:
             pose, Jt = cell.tool_jacobians(q, tool, kin=kin)
             X, JX = cell.tool_points(q, tool, self.P_coll, kin=kin)
             Xm, JXm = cell.tool_points(q, tool, self.P_wire, kin=kin)
+            Xi, JXi = cell.tool_points(q, tool, self.P_in, kin=kin)
             C, radii, link, JC = cell.spheres(q, tool=tool, kin=kin)
         else:
             pose = cell.tool_poses(q, tool, kin=kin)
-            Jt = JX = JXm = JC = None
+            Jt = JX = JXm = JXi = JC = None
             Rt = pose[:, :3, :3].transpose(0, 2, 1)
             X = np.matmul(self.P_coll, Rt) + pose[:, None, :3, 3]
             Xm = np.matmul(self.P_wire, Rt) + pose[:, None, :3, 3]
+            Xi = np.matmul(self.P_in, Rt) + pose[:, None, :3, 3]
             local, radii, link = cell.collision.sphere_set(tool)
             M = kin.oMi[:, link]
             C = np.matmul(M[..., :3, :3], local[None, :, :, None])[..., 0] + M[..., :3, 3]
         W = cell.world_to_workpiece(None, kin=kin)
-        return kin, pose, Jt, X, JX, Xm, JXm, C, radii, JC, W
+        return kin, pose, Jt, X, JX, Xm, JXm, Xi, JXi, C, radii, JC, W
 
     # ------------------------------------------------------------------ energy
 
@@ -161,7 +158,7 @@ class PatchProblem:
             return Activation("one_sided", lam, band)
 
         fig = Figures() if figures else None
-        kin, pose, Jt, X, JX, Xm, JXm, C, radii, JC, W = self._kinematics(q, derivatives)
+        kin, pose, Jt, X, JX, Xm, JXm, Xi, JXi, C, radii, JC, W = self._kinematics(q, derivatives)
         S = X.shape[1]
         D = derivatives
         zeros_J = lambda *shape: np.zeros(shape)  # noqa: E731
@@ -274,19 +271,35 @@ class PatchProblem:
         a_sm, tau_sm = p["smooth_tolerance_m"], p["smooth_tau_m"]
         far = max(cutoff, a_orth + tau_orth, a_sm + tau_sm)
         dT, dW, g, _ = self.clay.query(X.reshape(-1, 3), far, key="tool")
-        dqT = np.einsum("mx,mxn->mn", g, JXf) if D else np.zeros((T * S, nq))
+
+        def rows(d, sel, lam, grad, J, t):
+            """Residual of the rows ``sel`` of d whose value lies below lam (+ band), with q-Jacobians."""
+            k = sel[d[sel] < lam + band]
+            dq = np.einsum("mx,mxn->mn", grad[k], J[k]) if D else np.zeros((len(k), nq))
+            return Residual(d[k, None], t[k, None], dq[:, None, None, :])
+
         free = segS == FREE
         lam_f = p["free_workpiece_margin_m"]
         asm.add("free_workpiece", p["constraint_weight_per_m2"],
-                _rows_below(dW[free], dqT[free], tS[free], lam_f + band), one_sided(lam_f), D)
+                rows(dW, np.flatnonzero(free), lam_f, g, JXf, tS), one_sided(lam_f), D)
         lam_g = -0.5 * p["gouge_tolerance_m"]   # penalise from half the tolerance: the hard check allows all of it
-        eng = ~free
-        dTe = dT[eng] - self.wire_radius         # the wire's surface, not its centre line, cuts the clay
-        asm.add("gouge", p["constraint_weight_per_m2"],
-                _rows_below(dTe, dqT[eng], tS[eng], lam_g + band), one_sided(lam_g), D)
+        eng = np.flatnonzero(~free)
+        dTw = dT - self.wire_radius              # the wire's surface, not its centre line, cuts the clay
+        asm.add("gouge", p["constraint_weight_per_m2"], rows(dTw, eng, lam_g, g, JXf, tS), one_sided(lam_g), D)
+        # the region the loop encloses cuts too: its points must stay out of the target
+        te = np.flatnonzero(lay.segment != FREE)
+        if len(self.P_in) and len(te):
+            M = len(self.P_in)
+            dTi, _, gi, _ = self.clay.query(Xi[te].reshape(-1, 3), max(band, 0.0) + 1e-3, key="interior")
+            ti = np.repeat(te, M)
+            JXi_ = JXi[te].reshape(-1, 3, nq) if D else None
+            asm.add("gouge", p["constraint_weight_per_m2"], rows(dTi, np.arange(len(dTi)), lam_g, gi, JXi_, ti),
+                    one_sided(lam_g), D)
+            if fig is not None:
+                fig.put("gouge_m", dTi, ti)
         if fig is not None:
             fig.put("free_tool_workpiece_m", dW[free], tS[free])
-            fig.put("gouge_m", dTe, tS[eng])
+            fig.put("gouge_m", dTw[eng], tS[eng])
 
         # --- secondary terms, on an evenly spread subset of the tool samples
         sub = self.secondary

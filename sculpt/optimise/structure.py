@@ -9,8 +9,8 @@ points, a straight lead-in / lead-out for inter points).
 
 The seed: inter + cut + inter poses of each cut go through the cell's IK as one
 sequence (one consistent branch and turntable angle per cut); free motion is
-the straight line in joint space between the neighbouring seeds, with as many
-points as the largest joint step allows.
+the shortest clear one of a straight joint-space line, a hop over the clay or
+a detour through the rest pose (:mod:`.free_motion`).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 
 from .. import log
 from ..tool import pose_matrices
+from . import free_motion
 
 FREE, INTER, CUT = 0, 1, 2
 
@@ -157,23 +158,33 @@ def posture_seeds(cell, q_from: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = None, score=None):
-    """Initial joint trajectory for a layout: IK per cut, joint-space lines for free motion.
+def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = None, score=None,
+         clearance=None):
+    """Initial joint trajectory for a layout: IK per cut, planned hops for free motion.
 
     Each cut's inter + cut + inter poses go through ``cell.ik`` from several posture seeds
     (:func:`posture_seeds`); the run that reaches most poses and, among those, scores best with
     ``score(q_run) -> float`` (higher is better, e.g. the least clearance) is kept.
 
     The placeholders of :func:`build_layout` (one free point between runs) are replaced by free
-    runs of ``ceil(max |dq| / free_step_rad)`` points (between ``free_points_min`` and
-    ``free_points_max``). Returns (q (T', nq), the new Layout, unreachable: list of
+    runs planned by :func:`.free_motion.plan` with ``clearance(q (N, nq)) -> least clearance
+    minus margin`` (None: straight joint-space lines), with points as :func:`.free_motion.points`
+    spaces them. Returns (q (T', nq), the new Layout, unreachable: list of
     (path index, point within the run)).
     """
     rest = cell.rest_q if q_start is None else q_start
     runs, unreachable = [], []
     q_prev = rest
+    # a symmetric loop cuts the same moving backwards: turning a cut's frames by pi about the incline
+    # axis where they face against the previous one spares the wrist a half turn between zigzag cuts
+    half_turn = tool.half_turn_symmetric()
+    R_ref = layout.ref_rotation.copy()
     for k, a, b in layout.cuts:
-        poses = pose_matrices(layout.ref_position[a:b], layout.ref_rotation[a:b])
+        if half_turn:
+            u_prev = cell.tool_poses(q_prev[None], tool)[0][:3, 0]
+            if float(R_ref[a][:, 0] @ u_prev) < 0.0:
+                R_ref[a:b] = R_ref[a:b] * np.array([-1.0, -1.0, 1.0])     # columns x, y negated
+        poses = pose_matrices(layout.ref_position[a:b], R_ref[a:b])
         best = None
         # first the previous cut's branch and turntable angle (short free motion), then every
         # posture with the IK's own choice of turntable angle
@@ -214,31 +225,19 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     if unreachable:
         log.warn(f"IK found no solution for {len(unreachable)} inter/cut poses (first: path {unreachable[0][0]}, "
                  f"point {unreachable[0][1]}); the optimiser starts them from their neighbours")
-    # assemble with free runs
+    # assemble with free runs (:mod:`.free_motion`: straight, a hop over the clay, or via rest)
     seg, cid, P, R, qs, cuts = [], [], [], [], [], []
-    step = float(params["free_step_rad"])
-    lo, hi = int(params["free_points_min"]), int(params["free_points_max"])
 
-    delta = float(params["free_tool_step_max_m"])
-    probe = tool.samples()[[0, len(tool.samples()) // 2, -1]]      # wire ends and middle
-
-    def add_free(q_from, q_to, include_from, via_rest=True):
-        # a straight joint-space line that collides goes through the rest pose instead (its two
-        # halves checked the same way, once)
-        line = q_from + np.linspace(0.0, 1.0, 33)[:, None] * (q_to - q_from)
-        if via_rest and score is not None and not np.allclose(q_from, rest) and not np.allclose(q_to, rest):
-            if score(line) < getattr(score, "free_enough", 0.0):
-                add_free(q_from, rest, include_from, via_rest=False)
-                add_free(rest, q_to, False, via_rest=False)
-                return
-        # enough points that neither a joint nor the tool moves more than its step limit
-        X, _ = cell.tool_points(line, tool, probe)
-        travel = float(np.linalg.norm(np.diff(X, axis=0), axis=2).max(axis=1).sum())
-        n = int(np.clip(max(np.ceil(np.max(np.abs(q_to - q_from)) / step), np.ceil(travel / (0.7 * delta))) - 1,
-                        lo, hi))
-        s = np.arange(0 if include_from else 1, n + 1) / (n + 1)
-        for x in s:
-            qs.append(q_from + x * (q_to - q_from))
+    def add_free(q_from, q_to, include_from):
+        if clearance is not None:
+            way, _ = free_motion.plan(cell, tool, q_from, q_to, rest, clearance, params)
+        else:
+            way = [q_from, q_to]
+        run = free_motion.points(cell, tool, way, params)
+        if include_from:
+            run = np.vstack([q_from[None], run])
+        for x in run:
+            qs.append(x)
             seg.append(FREE), cid.append(-1), P.append(np.full(3, np.nan)), R.append(np.full((3, 3), np.nan))
 
     q_prev = rest
@@ -251,7 +250,7 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
         seg += list(layout.segment[a:b])
         cid += list(layout.cut_id[a:b])
         P += list(layout.ref_position[a:b])
-        R += list(layout.ref_rotation[a:b])
+        R += list(R_ref[a:b])
         cuts.append((k, start, len(seg)))
         q_prev = q_run[-1]
     add_free(q_prev, rest, include_from=first)
