@@ -1,9 +1,9 @@
 """Closest points and signed distances to a triangle mesh, in batch.
 
-One :class:`SurfaceDistance` is built per mesh (an AABB tree from libigl, plus
-angle-weighted vertex and edge pseudonormals) and then queried with arrays of
-points. Every stage that snaps points to a surface or measures clearance to
-the clay uses it.
+One :class:`SurfaceDistance` is built per mesh (a bounding-volume hierarchy
+over its faces, plus angle-weighted vertex and edge pseudonormals) and then
+queried with arrays of points. Every stage that snaps points to a surface or
+measures clearance to the clay uses it.
 
 Sign convention (the one used throughout sculpt): **negative inside**, i.e.
 on the side opposite to the faces' normals (counter-clockwise winding seen
@@ -11,23 +11,46 @@ from outside). The sign comes from the pseudonormal of the closest feature
 (Baerentzen & Aanaes 2005), which is exact for closed, consistently oriented
 meshes and well defined near open ones.
 
-Speed (measured on an 80k-face sphere, 50k points): the libigl AABB query is
-~97% of the time, the pseudonormal sign ~2%. The query's cost depends on
-where the points are: ~5 us per point within a few millimetres of the
-surface, 30-90 us for points far outside and hundreds of microseconds deep
-inside a round shape (every box is then about as near as the best face, so the
-tree cannot prune). Two remedies here: queries are issued in spatially sorted
-order (cache-friendly traversal, ~20%), and ``signed(P, cutoff=c)`` answers
-points farther than ``c`` outside the mesh's bounding box with that box
-distance (a positive lower bound) without touching the tree, and points
-outside the box get a second, tighter test against the boxes of 64 runs of
-faces along the Morton curve; distance penalties with a margin below ``c``
-see no difference.
+The query is exact (the closest point of the closest face, in double
+precision; it agrees with libigl's AABB ``squared_distance`` to ~1e-17 m):
+a binary tree of axis-aligned boxes (median split of face centroids along the
+longest axis, at most 4 faces a leaf) traversed nearest box first, the point-
+triangle step by Voronoi regions (Ericson, Real-Time Collision Detection,
+5.1.5), compiled with numba and run over the points in parallel. A box is
+skipped only when it is strictly farther than the best face so far, and among
+faces at exactly the same distance the lowest index wins, so every point's
+answer depends on that point alone: not on the batch, its order or the
+number of threads (same inputs, same bytes).
+
+``signed(P, cutoff=c)`` answers points farther than ``c`` outside the mesh's
+bounding box with that box distance (a positive lower bound) without touching
+the tree; distance penalties with a margin below ``c`` see no difference.
+
+Speed (81,920-face sphere of radius 70 mm; 2 shared cores): points 0-28 mm
+from the surface (a loop tool's samples) ~2.2 us per point of CPU time
+against ~3.9 us for libigl 2.6's AABB ``squared_distance``, used here before;
+the cost grows with the distance from a round surface,
+since more boxes are about as near as the best face. The first call in a
+process compiles the kernels (~15 s) or loads them from numba's on-disk cache
+(~0.2 s). Numba's threading layer is set to a fork-safe one (workqueue) unless
+``NUMBA_THREADING_LAYER`` says otherwise; it must not be called from several
+Python threads at once.
 """
 
 from __future__ import annotations
 
+import os
+
+import numba
 import numpy as np
+from numba import njit, prange
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # GNU OpenMP, numba's usual choice, aborts a forked child (the benchmarks fork after querying)
+    numba.config.THREADING_LAYER = "forksafe"
+
+LEAF_FACES = 4          # at most this many faces in a leaf of the tree
+_NO_FACE = np.iinfo(np.int64).max
 
 
 def face_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -85,22 +108,184 @@ def morton_key(P: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 10) ->
     return key
 
 
+@njit(cache=True)
+def _build_tree(tri_lo, tri_hi, centroid, leaf_faces):
+    """Box tree over faces: per node its box (M, 6) [lo, hi], ``first`` (M,) (internal: index of
+    the left child, the right one is next to it; leaf: first slot in ``order``), ``count`` (M,)
+    faces of a leaf (0 for internal nodes), and ``order`` (F,) the faces in leaf order."""
+    n = len(centroid)
+    order = np.arange(n)
+    box = np.empty((2 * n, 6))
+    first = np.empty(2 * n, np.int64)
+    count = np.zeros(2 * n, np.int64)
+    st_node = np.empty(256, np.int64)
+    st_a = np.empty(256, np.int64)
+    st_b = np.empty(256, np.int64)
+    st_node[0], st_a[0], st_b[0] = 0, 0, n
+    sp, used = 1, 1
+    while sp > 0:
+        sp -= 1
+        node, a, b = st_node[sp], st_a[sp], st_b[sp]
+        axis, extent = 0, -1.0
+        for k in range(3):
+            lo, hi, clo, chi = np.inf, -np.inf, np.inf, -np.inf
+            for i in range(a, b):
+                f = order[i]
+                lo = min(lo, tri_lo[f, k])
+                hi = max(hi, tri_hi[f, k])
+                clo = min(clo, centroid[f, k])
+                chi = max(chi, centroid[f, k])
+            box[node, k], box[node, 3 + k] = lo, hi
+            if chi - clo > extent:
+                axis, extent = k, chi - clo
+        if b - a <= leaf_faces:
+            first[node], count[node] = a, b - a
+            continue
+        part = order[a:b].copy()
+        order[a:b] = part[np.argsort(centroid[part, axis], kind="mergesort")]
+        m = (a + b) // 2
+        first[node] = used
+        st_node[sp], st_a[sp], st_b[sp] = used + 1, m, b
+        st_node[sp + 1], st_a[sp + 1], st_b[sp + 1] = used, a, m
+        sp += 2
+        used += 2
+    return box[:used].copy(), first[:used].copy(), count[:used].copy(), order
+
+
+@njit(cache=True, inline="always")
+def _box_sq(box, node, p0, p1, p2):
+    """Squared distance of point (p0, p1, p2) to the box of ``node`` (0 inside)."""
+    d = 0.0
+    t = max(box[node, 0] - p0, p0 - box[node, 3], 0.0)
+    d += t * t
+    t = max(box[node, 1] - p1, p1 - box[node, 4], 0.0)
+    d += t * t
+    t = max(box[node, 2] - p2, p2 - box[node, 5], 0.0)
+    return d + t * t
+
+
+@njit(cache=True, inline="always")
+def _segment_point(p0, p1, p2, a0, a1, a2, b0, b1, b2):
+    """Closest point of segment ab to p (for degenerate triangles)."""
+    e0, e1, e2 = b0 - a0, b1 - a1, b2 - a2
+    ee = e0 * e0 + e1 * e1 + e2 * e2
+    t = 0.0
+    if ee > 0.0:
+        t = min(1.0, max(0.0, ((p0 - a0) * e0 + (p1 - a1) * e1 + (p2 - a2) * e2) / ee))
+    return a0 + t * e0, a1 + t * e1, a2 + t * e2
+
+
+@njit(cache=True, inline="always")
+def _triangle_point(p0, p1, p2, T, j):
+    """Closest point (x0, x1, x2) of triangle ``T[j]`` (corners a, b, c flattened) to p, by the
+    Voronoi region of p (vertex, edge or face), and its squared distance."""
+    a0, a1, a2, b0, b1, b2, c0, c1, c2 = T[j, 0], T[j, 1], T[j, 2], T[j, 3], T[j, 4], T[j, 5], T[j, 6], T[j, 7], T[j, 8]
+    ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
+    ac0, ac1, ac2 = c0 - a0, c1 - a1, c2 - a2
+    ap0, ap1, ap2 = p0 - a0, p1 - a1, p2 - a2
+    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
+    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
+    bp0, bp1, bp2 = p0 - b0, p1 - b1, p2 - b2
+    d3 = ab0 * bp0 + ab1 * bp1 + ab2 * bp2
+    d4 = ac0 * bp0 + ac1 * bp1 + ac2 * bp2
+    cp0, cp1, cp2 = p0 - c0, p1 - c1, p2 - c2
+    d5 = ab0 * cp0 + ab1 * cp1 + ab2 * cp2
+    d6 = ac0 * cp0 + ac1 * cp1 + ac2 * cp2
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+    if d1 <= 0.0 and d2 <= 0.0:                                     # vertex a
+        x0, x1, x2 = a0, a1, a2
+    elif d3 >= 0.0 and d4 <= d3:                                    # vertex b
+        x0, x1, x2 = b0, b1, b2
+    elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:                     # edge ab
+        v = d1 / (d1 - d3)
+        x0, x1, x2 = a0 + v * ab0, a1 + v * ab1, a2 + v * ab2
+    elif d6 >= 0.0 and d5 <= d6:                                    # vertex c
+        x0, x1, x2 = c0, c1, c2
+    elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:                     # edge ac
+        w = d2 / (d2 - d6)
+        x0, x1, x2 = a0 + w * ac0, a1 + w * ac1, a2 + w * ac2
+    elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:           # edge bc
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        x0, x1, x2 = b0 + w * (c0 - b0), b1 + w * (c1 - b1), b2 + w * (c2 - b2)
+    elif va + vb + vc > 0.0:                                        # inside the face
+        v = vb / (va + vb + vc)
+        w = vc / (va + vb + vc)
+        x0, x1, x2 = a0 + ab0 * v + ac0 * w, a1 + ab1 * v + ac1 * w, a2 + ab2 * v + ac2 * w
+    else:                                                           # degenerate: nearest of its edges
+        x0, x1, x2 = _segment_point(p0, p1, p2, a0, a1, a2, b0, b1, b2)
+        best = (p0 - x0) ** 2 + (p1 - x1) ** 2 + (p2 - x2) ** 2
+        for u0, u1, u2, w0, w1, w2 in ((b0, b1, b2, c0, c1, c2), (c0, c1, c2, a0, a1, a2)):
+            y0, y1, y2 = _segment_point(p0, p1, p2, u0, u1, u2, w0, w1, w2)
+            dy = (p0 - y0) ** 2 + (p1 - y1) ** 2 + (p2 - y2) ** 2
+            if dy < best:
+                x0, x1, x2, best = y0, y1, y2, dy
+    e0, e1, e2 = p0 - x0, p1 - x1, p2 - x2
+    return x0, x1, x2, e0 * e0 + e1 * e1 + e2 * e2
+
+
+@njit(cache=True, parallel=True)
+def _closest_in_tree(P, T, box, first, count, order):
+    """Closest face of each point P[i]: squared distance sq (N,), face (N,), closest point C (N, 3)."""
+    N = len(P)
+    sq = np.empty(N)
+    face = np.empty(N, np.int64)
+    C = np.empty((N, 3))
+    for i in prange(N):
+        stack = np.empty(128, np.int64)
+        stack_sq = np.empty(128)
+        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
+        best, best_face = np.inf, _NO_FACE
+        c0, c1, c2 = 0.0, 0.0, 0.0
+        stack[0], stack_sq[0], sp = 0, 0.0, 1
+        while sp > 0:
+            sp -= 1
+            node = stack[sp]
+            if stack_sq[sp] > best:           # only strictly farther boxes are skipped (ties)
+                continue
+            if count[node] > 0:
+                for j in range(first[node], first[node] + count[node]):
+                    x0, x1, x2, d = _triangle_point(p0, p1, p2, T, j)
+                    f = order[j]
+                    if d < best or (d == best and f < best_face):
+                        best, best_face, c0, c1, c2 = d, f, x0, x1, x2
+            else:
+                left = first[node]
+                dl = _box_sq(box, left, p0, p1, p2)
+                dr = _box_sq(box, left + 1, p0, p1, p2)
+                if dl <= dr:                  # push the nearer child last: it is searched first
+                    near, near_sq, far, far_sq = left, dl, left + 1, dr
+                else:
+                    near, near_sq, far, far_sq = left + 1, dr, left, dl
+                if far_sq <= best:
+                    stack[sp], stack_sq[sp] = far, far_sq
+                    sp += 1
+                if near_sq <= best:
+                    stack[sp], stack_sq[sp] = near, near_sq
+                    sp += 1
+        sq[i], face[i], C[i, 0], C[i, 1], C[i, 2] = best, best_face, c0, c1, c2
+    return sq, face, C
+
+
 class SurfaceDistance:
     """Batch closest-point and signed-distance queries against one triangle mesh.
 
     Parameters
     ----------
     V : (n, 3) float array, vertices (m)
-    F : (m, 3) int array, triangles
+    F : (m, 3) int array, triangles (at least one)
     """
 
     def __init__(self, V: np.ndarray, F: np.ndarray):
-        import igl
-
         self.V = np.ascontiguousarray(V, dtype=np.float64)
         self.F = np.ascontiguousarray(F, dtype=np.int64)
-        self.tree = igl.AABB()
-        self.tree.init(self.V, self.F)
+        if self.F.ndim != 2 or self.F.shape[1] != 3 or len(self.F) == 0:
+            raise ValueError(f"SurfaceDistance needs (m, 3) triangles with m >= 1, got shape {self.F.shape}")
+        tri = self.V[self.F]                                          # (F, 3 corners, 3)
+        self._box, self._first, self._count, self._order = _build_tree(
+            tri.min(axis=1), tri.max(axis=1), tri.mean(axis=1), LEAF_FACES)
+        self._tri = np.ascontiguousarray(tri[self._order].reshape(-1, 9))   # corners in leaf order
         self.bounds = (self.V.min(axis=0), self.V.max(axis=0))   # (3,), (3,) axis-aligned box (m)
         self.fn, self.area = face_normals(self.V, self.F)
         self.vn = vertex_normals(self.V, self.F)
@@ -116,16 +301,17 @@ class SurfaceDistance:
         self._edge_normal = en[face_edge[:, [1, 2, 0]]]  # (F, 3 edges, 3)
 
     def closest(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Unsigned query: distance (N,), closest face (N,), closest point (N, 3)."""
-        P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64)
+        """Unsigned query: distance (N,), closest face (N,), closest point (N, 3). Among faces at
+        exactly the same distance (a shared edge or vertex) the lowest index is returned."""
+        P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64).reshape(-1, 3)
         if len(P) == 0:
             return np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-        order = self._spatial_order(P)
-        sq, face, C = self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(P[order]))
+        order = self._spatial_order(P)               # nearby points in a row: cache-friendly
+        sq, face, C = _closest_in_tree(np.ascontiguousarray(P[order]), self._tri, self._box, self._first,
+                                       self._count, self._order)
         inv = np.empty_like(order)
         inv[order] = np.arange(len(order))
-        return (np.sqrt(np.maximum(np.asarray(sq)[inv], 0.0)), np.asarray(face, dtype=np.int64)[inv],
-                np.asarray(C)[inv])
+        return np.sqrt(sq[inv]), face[inv], C[inv]
 
     def _spatial_order(self, P: np.ndarray) -> np.ndarray:
         """Permutation (N,) visiting P along a Morton (z-order) curve over the mesh's box."""
@@ -133,36 +319,11 @@ class SurfaceDistance:
             return np.arange(len(P))
         return np.argsort(morton_key(P, *self.bounds), kind="stable")
 
-    def _build_clusters(self, n_clusters: int = 64) -> None:
-        """Boxes (C, 3), (C, 3) of runs of faces along the Morton curve of their centroids: a
-        cheap lower bound of the distance to the surface, much tighter than the mesh's box."""
-        order = np.argsort(morton_key(self.V[self.F].mean(axis=1), *self.bounds), kind="stable")
-        starts = np.linspace(0, len(order), min(n_clusters, len(order)) + 1).astype(np.int64)[:-1]
-        tri = self.V[self.F[order]]                                   # (F, 3, 3)
-        self._cluster_lo = np.minimum.reduceat(tri.min(axis=1), starts, axis=0)
-        self._cluster_hi = np.maximum.reduceat(tri.max(axis=1), starts, axis=0)
-
     def box_distance(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (N,) of points P to the mesh's bounding box (0 inside) and the box point (N, 3)."""
         lo, hi = self.bounds
         Q = np.clip(P, lo, hi)
         return np.linalg.norm(P - Q, axis=1), Q
-
-    def cluster_distance(self, P: np.ndarray, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-        """Lower bound (N,) of the distance of P to the surface: the distance to the nearest
-        cluster box, with that box's nearest point (N, 3)."""
-        if not hasattr(self, "_cluster_lo"):
-            self._build_clusters()
-        d = np.empty(len(P))
-        Q = np.empty_like(P)
-        for a in range(0, len(P), chunk):
-            p = P[a:a + chunk, None, :]
-            q = np.clip(p, self._cluster_lo[None], self._cluster_hi[None])     # (n, C, 3)
-            dd = np.einsum("ncx,ncx->nc", p - q, p - q)
-            k = np.argmin(dd, axis=1)
-            d[a:a + chunk] = np.sqrt(dd[np.arange(len(k)), k])
-            Q[a:a + chunk] = q[np.arange(len(k)), k]
-        return d, Q
 
     def feature_normals(self, face: np.ndarray, C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Pseudonormal (N, 3) of the feature (face, edge or vertex) that holds closest point C."""
@@ -186,8 +347,8 @@ class SurfaceDistance:
 
         ``cutoff`` (m, a number or one per point (N,)): points farther than this outside the
         bounding box get the box distance instead (positive, a lower bound of the true
-        distance), face -1, the box point as C and the box distance's gradient; None answers
-        every point exactly.
+        distance), face -1, the box point as C and the box distance's gradient; every other
+        point is answered exactly. None answers every point exactly.
 
         Returns
         -------
@@ -202,18 +363,8 @@ class SurfaceDistance:
             cutoff = np.broadcast_to(np.asarray(cutoff, dtype=float), (len(P),))
             db, Q = self.box_distance(P)
             far = db > cutoff
-            # outside the box (so outside the mesh) but near it: try the tighter cluster bound
-            maybe = (db > 0) & ~far
-            if maybe.any():
-                dc, Qc = self.cluster_distance(P[maybe])
-                hit = dc > cutoff[maybe]
-                idx = np.flatnonzero(maybe)[hit]
-                db[idx], Q[idx] = dc[hit], Qc[hit]
-                far[idx] = True
             if far.any():
-                d = db.copy()
-                face = np.full(len(P), -1, dtype=np.int64)
-                C = Q
+                d, face, C = db.copy(), np.full(len(P), -1, dtype=np.int64), Q
                 grad = (P - Q) / np.maximum(db, 1e-300)[:, None]
                 near = ~far
                 if near.any():

@@ -1,4 +1,5 @@
-"""Signed distances to a mesh against analytic distances to a sphere and a plane."""
+"""Signed distances to a mesh against analytic distances to a sphere and a plane, brute force over
+every triangle, and libigl's AABB."""
 
 from __future__ import annotations
 
@@ -58,18 +59,94 @@ def test_spatially_sorted_queries_keep_point_order():
         np.testing.assert_allclose(C[i], c1[0])
 
 
-def test_cluster_bound_is_a_lower_bound_and_culls_outside_points_only():
+def brute_force_closest(P, V, F):
+    """Distance (N, F) of every point to every triangle, computed without Voronoi regions: the
+    projection onto the plane when it falls inside the triangle, else the nearest of the edges."""
+    A, B, C = (V[F[:, k]][None] for k in range(3))                      # (1, F, 3)
+    p = P[:, None, :]                                                     # (N, 1, 3)
+    n = np.cross(B - A, C - A)
+    nn = np.einsum("ijk,ijk->ij", n, n)
+    h = np.einsum("ijk,ijk->ij", p - A, n) / np.where(nn > 0, nn, 1.0)
+    q = p - h[..., None] * n
+    inside = nn > 0
+    for a, b, c in ((A, B, C), (B, C, A), (C, A, B)):                    # q on the inner side of each edge
+        inside = inside & (np.einsum("ijk,ijk->ij", np.cross(b - a, q - a), n) >= 0)
+    d = np.where(inside, np.linalg.norm(p - q, axis=2), np.inf)
+    for a, b in ((A, B), (B, C), (C, A)):
+        e = b - a
+        t = np.clip(np.einsum("ijk,ijk->ij", p - a, e) / np.maximum(np.einsum("ijk,ijk->ij", e, e), 1e-300), 0, 1)
+        d = np.minimum(d, np.linalg.norm(p - (a + t[..., None] * e), axis=2))
+    return d
+
+
+def test_closest_is_the_brute_force_minimum_over_all_triangles():
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    rng = np.random.default_rng(3)
+    V = m.vertices * rng.uniform(0.8, 1.2, size=(len(m.vertices), 1))  # bumpy: not a sphere any more
+    F = np.vstack([m.faces, [[0, 1, 1]]])                                 # plus a degenerate face
+    sd = SurfaceDistance(V, F)
+    P = np.vstack([rng.uniform(-0.08, 0.08, size=(400, 3)), V[:20], 0.5 * (V[F[:20, 0]] + V[F[:20, 1]])])
+    dist, face, C = sd.closest(P)
+    D = brute_force_closest(P, V, F)
+    np.testing.assert_allclose(dist, D.min(axis=1), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(D[np.arange(len(P)), face], dist, rtol=0, atol=1e-15)   # C lies on `face`
+    np.testing.assert_allclose(np.linalg.norm(P - C, axis=1), dist, rtol=0, atol=1e-15)
+    bc = barycentric(C, *(V[F[face]][:, k] for k in range(3)))
+    assert np.all(bc > -1e-9) and np.all(np.isfinite(C))
+
+
+def test_closest_matches_libigl_aabb():
+    import igl
+
+    m = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    V, F = np.ascontiguousarray(m.vertices), np.ascontiguousarray(m.faces, dtype=np.int64)
+    sd = SurfaceDistance(V, F)
+    P = np.random.default_rng(4).uniform(-0.1, 0.1, size=(3000, 3))
+    tree = igl.AABB()
+    tree.init(V, F)
+    sq, face, C = tree.squared_distance(V, F, P)
+    dist, face_new, C_new = sd.closest(P)
+    np.testing.assert_allclose(dist, np.sqrt(sq), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(C_new, C, rtol=0, atol=1e-12)
+
+
+def test_answers_depend_on_the_point_alone_and_ties_go_to_the_lowest_face():
+    V, F = grid_square(4, 1.0)
+    sd = SurfaceDistance(V, F)
+    inner = np.flatnonzero((V[:, 0] > 0.1) & (V[:, 0] < 0.9) & (V[:, 1] > 0.1) & (V[:, 1] < 0.9))[0]
+    P = np.array([V[inner] + [0.0, 0.0, 0.2], V[inner] - [0.0, 0.0, 0.1]])    # above/below a vertex
+    _, face, C = sd.closest(P)
+    incident = np.flatnonzero((F == inner).any(axis=1))
+    assert len(incident) >= 4 and np.all(face == incident.min())
+    np.testing.assert_array_equal(C, V[[inner, inner]])
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    sd = SurfaceDistance(m.vertices, m.faces)
+    Q = np.random.default_rng(5).uniform(-0.1, 0.1, size=(500, 3))
+    Q = np.vstack([Q, m.vertices[:50] * 1.3])                 # exact ties: nearest point a vertex
+    full = sd.signed(Q)
+    perm = np.random.default_rng(6).permutation(len(Q))
+    shuffled = sd.signed(Q[perm])
+    single = [sd.signed(Q[i:i + 1]) for i in (0, 17, 520, 549)]
+    for a, b in zip(full, shuffled):
+        np.testing.assert_array_equal(a[perm], b)
+    for i, s in zip((0, 17, 520, 549), single):
+        for a, b in zip(full, s):
+            np.testing.assert_array_equal(a[i], b[0])
+
+
+def test_cutoff_culls_only_points_far_outside_the_box_and_answers_the_rest_exactly():
     m = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
     sd = SurfaceDistance(m.vertices, m.faces)
     rng = np.random.default_rng(2)
     P = rng.uniform(-0.12, 0.12, size=(2000, 3))
-    exact, _, _, _ = sd.signed(P)
-    lb, _ = sd.cluster_distance(P)
-    assert np.all(lb <= np.abs(exact) + 1e-12)
-    d, face, _, _ = sd.signed(P, cutoff=0.01)
+    exact, face_exact, C_exact, g_exact = sd.signed(P)
+    cutoff = rng.uniform(0.0, 0.04, size=len(P))
+    d, face, C, g = sd.signed(P, cutoff=cutoff)
     culled = face < 0
     assert culled.any() and (~culled).any()
-    assert np.all(d[culled] > 0.01) and np.all(d[culled] <= exact[culled] + 1e-12)
-    np.testing.assert_allclose(d[~culled], exact[~culled])
-    corner = np.array([[0.048, 0.048, 0.048]])                 # inside the box, outside the sphere
-    assert sd.signed(corner, cutoff=0.001)[1][0] >= 0          # answered exactly
+    np.testing.assert_array_equal(culled, sd.box_distance(P)[0] > cutoff)
+    assert np.all(d[culled] > cutoff[culled]) and np.all(d[culled] <= exact[culled])
+    np.testing.assert_allclose(np.linalg.norm(P[culled] - C[culled], axis=1), d[culled])
+    np.testing.assert_allclose(np.linalg.norm(g[culled], axis=1), 1.0)
+    for a, b in ((d, exact), (face, face_exact), (C, C_exact), (g, g_exact)):
+        np.testing.assert_array_equal(a[~culled], b[~culled])       # the others: the same bytes
