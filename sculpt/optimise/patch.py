@@ -111,7 +111,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     p = params
     paths = [(k, *resample_path(P, R, p["cut_point_spacing_m"])) for k, P, R in paths]
     layout0 = build_layout(paths, p)
-    cap = 2.0 * p["clearance_margin_m"]   # enough clearance: then least travel decides the branch
+    cap = p["clearance_margin_m"]   # enough clearance: then smoothness and least travel decide the branch
 
     def score(q_run):
         return min(cap, sphere_clearance(cell, tool, clay, q_run))

@@ -164,7 +164,8 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
 
     Each cut's inter + cut + inter poses go through ``cell.ik`` from several posture seeds
     (:func:`posture_seeds`); the run that reaches most poses and, among those, scores best with
-    ``score(q_run) -> float`` (higher is better, e.g. the least clearance) is kept.
+    ``score(q_run) -> float`` (higher is better, e.g. the least clearance, capped where it is
+    enough), then starts nearest the previous run, is kept.
 
     The placeholders of :func:`build_layout` (one free point between runs) are replaced by free
     runs planned by :func:`.free_motion.plan` with ``clearance(q (N, nq)) -> least clearance
