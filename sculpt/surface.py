@@ -98,14 +98,15 @@ def barycentric(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> n
 
 
 def morton_key(P: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 10) -> np.ndarray:
-    """Morton (z-order) keys (N,) uint64 of points P (N, 3) quantised in the box [lo, hi]."""
+    """Morton (z-order) keys (N,) uint64 of points P (N, 3) quantised in the box [lo, hi]
+    (``bits`` <= 21 per axis)."""
     g = np.clip((P - lo) / np.maximum(hi - lo, 1e-12), 0.0, 1.0 - 1e-9)
     c = (g * (1 << bits)).astype(np.uint64)
-    key = np.zeros(len(P), dtype=np.uint64)
-    for bit in range(bits):
-        for ax in range(3):
-            key |= ((c[:, ax] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + ax)
-    return key
+    # spread each coordinate's bits three apart (bit b goes to bit 3b), then interleave the axes
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        c = (c | (c << np.uint64(shift))) & np.uint64(mask)
+    return c[:, 0] | (c[:, 1] << np.uint64(1)) | (c[:, 2] << np.uint64(2))
 
 
 @njit(cache=True)
@@ -306,6 +307,8 @@ class SurfaceDistance:
         P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64).reshape(-1, 3)
         if len(P) == 0:
             return np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        if not np.isfinite(P).all():
+            raise ValueError(f"closest: {np.count_nonzero(~np.isfinite(P).all(axis=1))} query points are not finite")
         order = self._spatial_order(P)               # nearby points in a row: cache-friendly
         sq, face, C = _closest_in_tree(np.ascontiguousarray(P[order]), self._tri, self._box, self._first,
                                        self._count, self._order)

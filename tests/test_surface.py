@@ -4,9 +4,10 @@ every triangle, and libigl's AABB."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
-from sculpt.surface import SurfaceDistance, barycentric
+from sculpt.surface import SurfaceDistance, barycentric, morton_key
 from tests.conftest import grid_square
 
 
@@ -150,3 +151,20 @@ def test_cutoff_culls_only_points_far_outside_the_box_and_answers_the_rest_exact
     np.testing.assert_allclose(np.linalg.norm(g[culled], axis=1), 1.0)
     for a, b in ((d, exact), (face, face_exact), (C, C_exact), (g, g_exact)):
         np.testing.assert_array_equal(a[~culled], b[~culled])       # the others: the same bytes
+
+
+def test_morton_key_interleaves_the_bits_of_the_three_axes():
+    P = np.random.default_rng(7).uniform(-1.0, 1.0, size=(200, 3))
+    lo, hi = np.array([-1.0, -0.5, -1.0]), np.array([1.0, 1.0, 0.5])
+    for bits in (10, 21):
+        c = (np.clip((P - lo) / (hi - lo), 0.0, 1.0 - 1e-9) * (1 << bits)).astype(np.int64)
+        key = sum(((c[:, ax] >> b) & 1) << (3 * b + ax) for b in range(bits) for ax in range(3))
+        np.testing.assert_array_equal(morton_key(P, lo, hi, bits), key.astype(np.uint64))
+
+
+def test_bad_meshes_and_points_are_refused():
+    V, F = grid_square(2, 1.0)
+    with pytest.raises(ValueError):
+        SurfaceDistance(V, F[:0])
+    with pytest.raises(ValueError):
+        SurfaceDistance(V, F).closest(np.array([[0.5, 0.5, np.nan]]))
