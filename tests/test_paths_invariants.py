@@ -168,7 +168,6 @@ def test_every_style_no_repeats_no_long_steps_points_on_surface(style):
     a, rep = out["arrays"], out["patches"]["p"]
     off = a["path_offsets"]
     assert len(off) > 2
-    VN = vertex_normals(V, F)
     for k in range(len(off) - 1):
         P = a["points"][off[k]:off[k + 1]]
         step = np.linalg.norm(np.diff(P, axis=0), axis=1)
@@ -176,12 +175,12 @@ def test_every_style_no_repeats_no_long_steps_points_on_surface(style):
         assert step.max() <= 1.05 * STEP, (k, step.max())                     # no jumps
         n = a["normal"][off[k]:off[k + 1]]
         assert np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n[1:], n[:-1]), -1, 1))).max() <= 30.5
-    # on the surface (roughing: on its offset layer), and the barycentric coordinates say where
+    # on the surface, and the barycentric coordinates say where (roughing: on its offset layer,
+    # path_offset along the layer normal from the closest target point that face/bary give)
     offset = np.repeat(a["path_offset"], np.diff(off))
-    layer = V[F[a["face"]]] + offset[:, None, None] * VN[F[a["face"]]]
-    np.testing.assert_allclose(np.einsum("ij,ijk->ik", a["bary"], layer), a["points"], atol=1e-12)
-    if style["kind"] != "rough":
-        assert SurfaceDistance(V, F).closest(a["points"])[0].max() < 1e-9
+    foot = np.einsum("ij,ijk->ik", a["bary"], V[F[a["face"]]])
+    np.testing.assert_allclose(foot + offset[:, None] * a["normal"], a["points"], atol=1e-12)
+    np.testing.assert_allclose(SurfaceDistance(V, F).closest(a["points"])[0], offset, atol=1e-9)
     assert rep["step_max_m"] <= 1.05 * STEP and rep["step_min_m"] >= 0.2 * STEP
     assert rep["max_normal_turn_deg"] <= 30.5 and rep["dropped_paths"] >= 0
     if style["kind"] in ("isoline", "contour", "rough"):

@@ -129,13 +129,15 @@ def test_other_styles_end_to_end(tmp_path, run_cli, kind):
         assert a["path_closed"].all() and rep["coverage"] > 0.99
     if kind == "rough":
         assert a["path_offset"].min() == pytest.approx(0.01) and rep["layers"] >= 2
-        # rough points lie on the target offset along the vertex normals by path_offset
-        from sculpt.surface import vertex_normals
+        # rough points lie on the true offset of the target by path_offset: path_offset along the
+        # (unit) layer normal from the closest target point that face/bary give
+        from sculpt.surface import SurfaceDistance
 
-        VN = vertex_normals(a["vertices"], a["faces"])
         k = np.repeat(np.arange(len(a["path_patch"])), np.diff(a["path_offsets"]))
-        Vo = a["vertices"][a["faces"][a["face"]]] + a["path_offset"][k][:, None, None] * VN[a["faces"][a["face"]]]
-        np.testing.assert_allclose(np.einsum("ij,ijk->ik", a["bary"], Vo), a["points"], atol=1e-12)
+        foot = np.einsum("ij,ijk->ik", a["bary"], a["vertices"][a["faces"][a["face"]]])
+        np.testing.assert_allclose(foot + a["path_offset"][k][:, None] * a["normal"], a["points"], atol=1e-12)
+        d = SurfaceDistance(a["vertices"], a["faces"]).closest(a["points"])[0]
+        np.testing.assert_allclose(d, a["path_offset"][k], atol=1e-9)
 
 
 @pytest.mark.parametrize("patch,field,needle", [

@@ -169,20 +169,25 @@ def test_rough_layers_offset_and_block():
     lo = V.min(axis=0) - np.array([stock, stock, 0])
     hi = V.max(axis=0) + stock
     res = st.rough(patch, W, depth, lo, hi, stock, step=0.003)
-    # the clay is thickest along the normal towards the block's top corners, n = (1, 1, 1) / sqrt 3:
-    # from the stock shape (radius R + stock) to the box corner, (R + stock)(sqrt 3 - 1)
+    # the clay is thickest at the block's top corners (R + stock)(1, 1, 1): from the stock shape
+    # (radius R + stock) to the corner, (R + stock)(sqrt 3 - 1)
     assert res.info["layers"] == int(np.ceil((R + stock) * (np.sqrt(3) - 1) / depth))
     offs = sorted(set(np.round(res.offset, 12)))
     # (the outermost layer only grazes the block's corners, where no path may fall inside)
     assert len(offs) >= res.info["layers"] - 1
     np.testing.assert_allclose(offs, stock + depth * np.arange(len(offs)))
     assert np.all(np.diff(res.offset) <= 1e-12)                     # outermost layer first
-    for p, off in zip(res.paths, res.offset):
+    target = SurfaceDistance(V, F)
+    for p, off, n in zip(res.paths, res.offset, res.normals):
+        # on the true offset of the (faceted) hemisphere: a sphere of radius R + off, less the facets' sag
         r = np.linalg.norm(p.points, axis=1)
-        assert np.all(r <= R + off + 1e-12) and np.all(r >= (R + off) * np.cos(np.pi / 48) - 1e-9)
+        assert np.all(r <= R + off + 1e-9) and np.all(r >= R * np.cos(np.pi / 48) + off - 1e-9)
+        np.testing.assert_allclose(target.closest(p.points)[0], off, atol=1e-9)
         assert np.all((p.points >= lo - 1e-12) & (p.points <= hi + 1e-12))
-        Vj = V + off * patch.normals
-        np.testing.assert_allclose(np.einsum("ij,ijk->ik", p.bary, Vj[F[p.face]]), p.points, atol=1e-12)
-    # direction 0 deg: paths run along x, i.e. each lies in a plane y = const
-    assert max(np.ptp(p.points[:, 1]) for p in res.paths) < 1e-9
+        # face/bary give the closest target point, the normal the way out to the path point
+        foot = np.einsum("ij,ijk->ik", p.bary, V[F[p.face]])
+        np.testing.assert_allclose(foot + off * n, p.points, atol=1e-12)
+        np.testing.assert_allclose(np.einsum("ij,ij->i", n, p.points / r[:, None]), 1.0, atol=2e-3)
+    # direction 0 deg: paths run along x, i.e. each lies in a plane y = const (to the grid's rounding)
+    assert max(np.ptp(p.points[:, 1]) for p in res.paths) < 1e-4
     assert res.min_overlap >= 0.3 - 1e-9

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import log
 from ..errors import UserError
-from ..surface import vertex_normals
+from ..surface import SurfaceDistance, vertex_normals
 from . import styles as st
 from .boundary import check_distribution
 from .coverage import coverage
@@ -87,7 +87,8 @@ def init_paths(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces
                 field=job.field_prefix.rstrip("."))
     VN = vertex_normals(V, F)
     lo, hi = V.min(axis=0), V.max(axis=0)
-    out_paths, out_patch, out_offset = [], [], []
+    out_paths, out_patch, out_offset, out_normals = [], [], [], []
+    target = None      # distance queries to the target, built for the first roughing patch
     reports, warnings = {}, []
     styles, tools, corners = [None] * n_patches, [None] * n_patches, [None] * n_patches
     for job in jobs:
@@ -130,25 +131,29 @@ def init_paths(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces
             # the clay block: the target's bounding box grown by the stock, except below (it stands on z_min)
             blo = lo - np.array([stock, stock, 0.0])
             bhi = hi + stock
+            if target is None:
+                target = SurfaceDistance(V, F)
             res = st.rough(patch, w, job.tool_depth, blo, bhi, stock, layer, style.get("direction_deg", 0.0),
-                           spacing, min_ov, step, order, turn)
-        # to global faces
-        for p in res.paths:
-            p.face = patch.face_ids[p.face]
+                           spacing, min_ov, step, order, turn, target=target)
+        # to global faces (roughing paths' faces are already the target's)
+        if not res.target_faces:
+            for p in res.paths:
+                p.face = patch.face_ids[p.face]
         out_paths += res.paths
         out_patch += [job.patch_id] * len(res.paths)
         out_offset += list(res.offset)
+        out_normals += res.normals if res.normals is not None else [None] * len(res.paths)
         # measures
         core = np.flatnonzero(face_label == job.patch_id)
+        core = core if len(core) else faces
         if kind == "rough":
-            stock = style.get("stock_mm", 10.0) * 1e-3
-            Vc = V + stock * VN
-            polys = [p.points for p, o in zip(res.paths, res.offset) if abs(o - stock) < 1e-12]
+            # coverage of the stock layer (the innermost one) above the core faces
+            Vc, Fc, li_stock = rough_stock_surface(res, core)
+            polys = [p.points for p, li in zip(res.paths, res.path_layer) if li == li_stock]
         else:
-            Vc = V
+            Vc, Fc = V, F[core]
             polys = [p.points for p in res.paths]
-        cov = coverage(Vc, F[core if len(core) else faces], polys, 0.5 * w, n_samples=coverage_samples,
-                       seed=job.patch_id)
+        cov = coverage(Vc, Fc, polys, 0.5 * w, n_samples=coverage_samples, seed=job.patch_id)
         ratios = res.ratios
         rep = {
             "patch_id": job.patch_id, "style": kind, "tool": job.tool_name, "tool_width_m": w,
@@ -188,7 +193,8 @@ def init_paths(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces
     for msg in warnings:
         log.warn(msg)
     return {"arrays": assemble(V, F, VN, out_paths, out_patch, out_offset,
-                               [reports[j.name]["tool_width_m"] for j in jobs for _ in range(reports[j.name]["n_paths"])]),
+                               [reports[j.name]["tool_width_m"] for j in jobs for _ in range(reports[j.name]["n_paths"])],
+                               out_normals),
             "patches": reports, "warnings": warnings, "styles": styles, "tools": tools, "corners": corners}
 
 
@@ -210,8 +216,23 @@ def step_measures(paths, VN: np.ndarray, F: np.ndarray) -> dict:
             "max_normal_turn_deg": float(np.degrees(t.max()))}
 
 
-def assemble(V, F, VN, paths, path_patch, path_offset, path_width) -> dict:
-    """The toolpaths.npz arrays of paths (global faces) in cutting order."""
+def rough_stock_surface(res, core: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The stock layer (offset ``stock_m``) of a roughing result above the faces ``core`` (global
+    target faces): its vertices, the triangles whose three vertices' closest target points lie on
+    them, and its index in ``res.layers`` (-1 and no triangles when it has none)."""
+    for li, L in enumerate(res.layers):
+        if abs(L.offset - res.info["stock_m"]) <= 1e-12:
+            on_core = np.isin(L.foot_face, core)
+            return L.V, L.F[np.all(on_core[L.F], axis=1)], li
+    return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), -1
+
+
+def assemble(V, F, VN, paths, path_patch, path_offset, path_width, path_normals=None) -> dict:
+    """The toolpaths.npz arrays of paths (global faces) in cutting order.
+
+    ``path_normals``: per path its (k, 3) unit normals, or None for the
+    target's vertex normals interpolated at its face/bary (every path by default).
+    """
     counts = np.array([len(p.points) for p in paths], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     cat = (lambda xs, shape: np.concatenate(xs) if xs else np.zeros(shape))
@@ -219,6 +240,10 @@ def assemble(V, F, VN, paths, path_patch, path_offset, path_width) -> dict:
     bary = cat([p.bary for p in paths], (0, 3)).astype(np.float64)
     n = np.einsum("ij,ijk->ik", bary, VN[F[face]]) if len(face) else np.zeros((0, 3))
     n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+    if path_normals is not None:
+        for k, nk in enumerate(path_normals):
+            if nk is not None:
+                n[offsets[k]:offsets[k + 1]] = nk
     return {
         "points": cat([p.points for p in paths], (0, 3)).astype(np.float64),
         "face": face, "bary": bary, "normal": n,

@@ -29,10 +29,12 @@ the surface normal turns faster than ``max_turn`` per step (down to step/4;
 :func:`.isolines.resample`); isoline, contour and roughing paths shorter than
 :data:`MIN_LENGTH_WIDTHS` tool widths, and strokes with less than half their
 length, are dropped and counted (``info["dropped_paths"]``).
-- ``rough``: parallel paths (isolines of the height across ``direction_deg`` in
-  the xy plane) over the target offset outward by ``stock_mm`` plus whole
-  layers of the tool's cutting depth, outermost layer first, clipped to the
-  clay block.
+- ``rough``: parallel paths (isolines of the coordinate across ``direction_deg``
+  in the xy plane) on the true offsets of the target (level sets of the
+  distance to it, :mod:`.offset`) by ``stock_mm`` plus whole layers of the
+  tool's cutting depth, above the patch, outermost layer first, clipped to
+  the clay block. Their points lie on the layer, not on the target; their
+  ``face``/``bary`` give each point's closest target point.
 """
 
 from __future__ import annotations
@@ -43,13 +45,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import UserError
-from ..surface import vertex_normals
+from ..surface import SurfaceDistance, vertex_normals
 from . import boundary as bnd
-from .coverage import sample_surface, smallest_overlap
+from .coverage import densify, sample_surface, smallest_overlap
 from .harmonic import HarmonicSolver, boundary_distance
 from .isolines import MAX_TURN_DEG, Curve, Marcher, Path, levels_even, levels_for_spacing, resample
 from .trace import Walk, face_adjacency, trace
 from .laplacian import cotangent_laplacian, face_gradient, submesh
+from .offset import layer_voxel, offset_layer, onto_level
 from .order import order_paths
 
 KINDS = ("isoline", "stipple", "short-stroke", "contour", "rough")
@@ -169,8 +172,11 @@ class PatchPaths:
     group : (len(paths),) level / layer index of each path (neighbours for overlap)
     min_overlap : smallest neighbour overlap found (fraction of the width), None if not measured
     ratios : (len(paths),) length / tool width
-    layer_vertices : rough only, the offset vertex positions (n, 3) of each layer
-    path_layer : rough only, (len(paths),) index into layer_vertices of each path
+    layers : rough only, the :class:`.offset.OffsetLayer` of each layer (outermost first)
+    path_layer : rough only, (len(paths),) index into ``layers`` of each path
+    normals : rough only, per path (k, 3) unit normals of its layer at its points
+    target_faces : the paths' ``face`` are faces of the whole target mesh (rough with a
+        ``target``), not of the patch
     info : generator-specific counts (levels, layers, centres, ...)
     """
 
@@ -179,8 +185,10 @@ class PatchPaths:
     group: np.ndarray
     min_overlap: float | None
     ratios: np.ndarray
-    layer_vertices: list = field(default_factory=list)
+    layers: list = field(default_factory=list)
     path_layer: np.ndarray | None = None
+    normals: list | None = None
+    target_faces: bool = False
     info: dict = field(default_factory=dict)
 
 
@@ -203,7 +211,7 @@ def _level_paths(V, F, z, levels, step, min_length, normals=None, max_turn=np.ra
 def field_paths(V: np.ndarray, F: np.ndarray, z: np.ndarray, lo: float, hi: float, width: float,
                 n_paths: int | None, spacing: float | None, min_overlap: float, step: float,
                 min_length: float | None = None, max_rounds: int = 6, normals=None,
-                max_turn: float = np.radians(MAX_TURN_DEG), inward_only: bool = False):
+                max_turn: float = np.radians(MAX_TURN_DEG), inward_only: bool = False, keep=None):
     """Isolines of z between lo and hi, with levels from ``n_paths`` or a spacing; ``(groups, levels, overlap, dropped)``.
 
     With a spacing, the largest allowed gap is ``min(spacing, (1 - min_overlap) * width)``;
@@ -218,12 +226,18 @@ def field_paths(V: np.ndarray, F: np.ndarray, z: np.ndarray, lo: float, hi: floa
     measured from each level to the one before only
     (:func:`.coverage.smallest_overlap`); measured both ways, the ridges of a
     distance field made the tightening run away (431 levels on the head's chin).
+    ``keep``: a function of a :class:`.isolines.Path` giving the (k,) bool mask
+    of its points that are cut (roughing: above the patch, in the block); the
+    overlap is then measured from the kept points of each level to the whole
+    paths of its neighbours (:func:`kept_overlap`), so where the cut part
+    ends on the surface, paths ending at different places are not taken for
+    far apart.
     """
     min_length = MIN_LENGTH_WIDTHS * width if min_length is None else min_length
     if n_paths is not None:
         levels = levels_even(int(n_paths), lo, hi)
         groups, dropped = _level_paths(V, F, z, levels, step, min_length, normals, max_turn)
-        ov, _ = smallest_overlap([[p.points for p in g] for g in groups if g], width, inward_only=inward_only)
+        ov = _overlap(groups, width, inward_only, keep)
         return groups, levels, ov, dropped
     gap = (1.0 - min_overlap) * width
     s = gap if spacing is None else min(spacing, gap)
@@ -231,12 +245,54 @@ def field_paths(V: np.ndarray, F: np.ndarray, z: np.ndarray, lo: float, hi: floa
     for _ in range(max_rounds):
         levels = levels_for_spacing(V, F, z, s, lo, hi)
         groups, dropped = _level_paths(V, F, z, levels, step, min_length, normals, max_turn)
-        ov, _ = smallest_overlap([[p.points for p in g] for g in groups if g], width, inward_only=inward_only)
+        ov = _overlap(groups, width, inward_only, keep)
         measured = (1.0 - ov) * width if ov is not None else 0.0
         if ov is None or measured <= target * (1 + 1e-9):
             break
         s *= 0.98 * target / measured
     return groups, levels, ov, dropped
+
+
+def _overlap(groups, width, inward_only, keep):
+    if keep is None:
+        return smallest_overlap([[p.points for p in g] for g in groups if g], width, inward_only=inward_only)[0]
+    return kept_overlap(groups, width, keep)
+
+
+def kept_overlap(groups: list[list[Path]], width: float, keep, resolution: float | None = None) -> float | None:
+    """Smallest overlap ``1 - gap / width`` of slicing levels, measured from their kept points.
+
+    ``keep(path)`` -> (k,) bool: the points of a path that are cut. ``gap`` is
+    the largest, over the kept points of every non-empty level, of the
+    distance to the nearer of the two neighbouring levels (whole paths,
+    densified to ``resolution``). Every cut point then has a path within the
+    gap on one side. (Not on both: a slicing field has local extrema on a
+    curved layer, where a level closes into a small loop round a bump and the
+    next level beyond has no points nearby; measured both ways that gap is as
+    large as the bump, and tightening the spacing only adds loops round it.)
+    None when fewer than two levels are non-empty or none has kept points.
+    """
+    res = resolution or width / 50.0
+    full = [g for g in groups if g]
+    if len(full) < 2:
+        return None
+    trees = [cKDTree(densify([p.points for p in g], res)) for g in full]
+    gap = None
+    for k, g in enumerate(full):
+        runs = []
+        for p in g:
+            idx = np.flatnonzero(np.asarray(keep(p), dtype=bool))
+            if len(idx):
+                runs += [p.points[r] for r in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)]
+        if not runs:
+            continue
+        P = densify(runs, res)
+        d = np.full(len(P), np.inf)
+        for j in (k - 1, k + 1):
+            if 0 <= j < len(full):
+                d = np.minimum(d, trees[j].query(P)[0])
+        gap = float(d.max()) if gap is None else max(gap, float(d.max()))
+    return None if gap is None else 1.0 - gap / width
 
 
 def isoline(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_overlap=0.3, step=0.003,
@@ -466,51 +522,73 @@ def strokes(patch: PatchMesh, width: float, ratio: float, spacing: float | None,
 
 def rough(patch: PatchMesh, width: float, tool_depth: float, block_lo: np.ndarray, block_hi: np.ndarray,
           stock: float, layer: float | None = None, direction_deg: float = 0.0, spacing=None,
-          min_overlap=0.3, step=0.003, path_order="zigzag", max_turn=np.radians(MAX_TURN_DEG)) -> PatchPaths:
-    """Roughing (Section 6.1): parallel paths on offsets of the target, layer by layer.
+          min_overlap=0.3, step=0.003, path_order="zigzag", max_turn=np.radians(MAX_TURN_DEG),
+          target: SurfaceDistance | None = None, voxel: float | None = None) -> PatchPaths:
+    """Roughing (Section 6.1): parallel paths on true offsets of the target, layer by layer.
 
-    Layer j is the patch offset along its vertex normals by ``stock + j *
-    layer`` (layer default: ``tool_depth``); j runs from the outermost layer
-    that still meets the clay block [block_lo, block_hi] (axis-aligned, m)
-    down to 0, the stock shape. On each layer the paths are isolines of the
-    coordinate across ``direction_deg`` (in the xy plane), spaced so
-    neighbours overlap by ``min_overlap``, and only their parts inside the
-    block are kept (there is no clay outside it).
+    Layer j is the level set ``d_T = stock + j * layer`` of the signed
+    distance to the target (layer default: ``tool_depth``), the part of it
+    above the patch (whose closest target points lie on the patch's faces)
+    and inside the clay block [block_lo, block_hi] (axis-aligned, m): see
+    :mod:`.offset` (it does not fold where the target is more concave than
+    the offset, as moving vertices along their normals did). j runs from the
+    outermost layer that still meets clay above the patch down to 0, the
+    stock shape; the number of layers covers the thickest clay above the
+    patch, ``max (d_T - stock)`` over the block, sampled on a lattice of the
+    block (with its corners) at most a quarter layer apart. On each layer the
+    paths are isolines of the coordinate across ``direction_deg`` (in the xy
+    plane) on the layer mesh, spaced so neighbours overlap by
+    ``min_overlap`` (:func:`field_paths`), then every point is moved onto the
+    exact level set (:func:`.offset.onto_level`) and only the parts above
+    the patch and inside the block are kept. The layer is sliced with a rim
+    of one tool width beyond that part, and the overlap is measured from the
+    kept parts to the whole neighbouring paths (:func:`kept_overlap`).
+
+    ``target``: distance queries to the whole target mesh (default: the
+    patch's own faces); the paths' ``face``/``bary`` give the *closest target
+    point* of each path point, on a face of ``target``'s mesh
+    (``PatchPaths.target_faces``), and ``PatchPaths.normals`` the layer's
+    unit normals, so ``point = foot + offset * normal``. ``voxel``: the grid
+    of the layers (default :func:`.offset.layer_voxel`; at most a quarter of
+    the layer's offset, for the band about it).
     """
     layer = tool_depth if layer is None else layer
+    if target is None:
+        target, faces = SurfaceDistance(patch.V, patch.F), np.arange(len(patch.F), dtype=np.int64)
+    else:
+        faces = np.asarray(patch.face_ids, dtype=np.int64)
+    h = layer_voxel(width, step) if voxel is None else float(voxel)
     th = np.radians(direction_deg)
     across = np.array([-np.sin(th), np.cos(th), 0.0])
-    N = patch.normals
     lo, hi = np.asarray(block_lo, float), np.asarray(block_hi, float)
-    # how far the block reaches above the stock shape, along each vertex normal
-    Ps = patch.V + stock * N
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_hi = np.where(N > 1e-12, (hi - Ps) / N, np.inf)
-        t_lo = np.where(N < -1e-12, (lo - Ps) / N, np.inf)
-    reach = np.minimum(t_hi, t_lo).min(axis=1)
-    inside = np.all((Ps >= lo - 1e-12) & (Ps <= hi + 1e-12), axis=1)
-    reach = np.where(inside, np.maximum(reach, 0.0), 0.0)
-    n_layers = max(1, int(np.ceil(reach.max() / layer - 1e-9)))
-    paths, offsets, groups, layer_of, layer_V = [], [], [], [], []
+    reach = _clay_above(target, faces, lo, hi, 0.25 * layer) - stock
+    n_layers = max(1, int(np.ceil(reach / layer - 1e-9)))
+    paths, offsets, groups, layer_of, layers, normals_out = [], [], [], [], [], []
     ov_all = []
     g0 = dropped = 0
     for j in reversed(range(n_layers)):
         off = stock + j * layer
-        Vj = patch.V + off * N
-        f = Vj @ across
+        L = offset_layer(target, faces, off, min(h, off / 4), lo, hi, margin=width)
+        if len(L.F) == 0:
+            continue
+        f = L.V @ across
         lo_f, hi_f = float(f.min()), float(f.max())
         if hi_f - lo_f <= 0:
             continue
-        # overlap is measured on the whole layer, before clipping drops the parts in the air
-        groups_j, _, ov, drop_j = field_paths(Vj, patch.F, f, lo_f, hi_f, width, None, spacing, min_overlap, step,
-                                              normals=(patch.F, N), max_turn=max_turn)
+        core_face = np.all(L.core[L.F], axis=1)
+        groups_j, _, ov, drop_j = field_paths(L.V, L.F, f, lo_f, hi_f, width, None, spacing, min_overlap, step,
+                                              normals=(L.F, L.normal), max_turn=max_turn,
+                                              keep=lambda p: core_face[p.face])
         dropped += drop_j
         kept_groups = []
         for g in groups_j:
             kept = []
             for p in g:
-                pieces = _clip_to_box(p, lo, hi, min_points=2)
-                long_enough = [q for q in pieces if q.length >= MIN_LENGTH_WIDTHS * width]
+                on = onto_level(target, p.points, off, plane_normal=across)
+                q = Path(on.points, on.face, on.bary, on.points @ across, p.closed)
+                cut = np.isin(on.face, faces) & np.all((on.points >= lo) & (on.points <= hi), axis=1)
+                pieces = _runs(q, cut, min_points=2)
+                long_enough = [r for r in pieces if r.length >= MIN_LENGTH_WIDTHS * width]
                 dropped += len(pieces) - len(long_enough)
                 kept += long_enough
             kept_groups.append(kept)
@@ -519,34 +597,53 @@ def rough(patch: PatchMesh, width: float, tool_depth: float, block_lo: np.ndarra
         flat = [p for g in kept_groups for p in g]
         grp = [g0 + k for k, g in enumerate(kept_groups) for _ in g]
         g0 += len(kept_groups)
-        normals = [_normals_at(Vj, patch.F, p) for p in flat]
-        flat = order_paths(flat, normals, path_order)
-        li = len(layer_V)
-        layer_V.append(Vj)
+        flat = order_paths(flat, [layer_normals(target, p, off) for p in flat], path_order)
+        flat_n = [layer_normals(target, p, off) for p in flat]
+        li = len(layers)
+        layers.append(L)
         paths += flat
+        normals_out += flat_n
         offsets += [off] * len(flat)
         groups += grp
         layer_of += [li] * len(flat)
     ratios = np.array([p.length / width for p in paths])
     return PatchPaths(paths, np.array(offsets), np.array(groups, dtype=np.int64),
-                      min(ov_all) if ov_all else None, ratios, layer_vertices=layer_V,
-                      path_layer=np.array(layer_of, dtype=np.int64),
-                      info={"layers": n_layers, "layer_m": layer, "stock_m": stock, "dropped_paths": dropped})
+                      min(ov_all) if ov_all else None, ratios, layers=layers,
+                      path_layer=np.array(layer_of, dtype=np.int64), normals=normals_out, target_faces=True,
+                      info={"layers": n_layers, "layer_m": layer, "stock_m": stock, "voxel_m": h,
+                            "dropped_paths": dropped})
 
 
-def _normals_at(V, F, p):
-    from ..surface import face_normals
+def _clay_above(target: SurfaceDistance, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                spacing: float, max_per_axis: int = 64) -> float:
+    """Largest distance to the target (m) of the block's points whose closest target point is on ``faces``.
 
-    return face_normals(V, F)[0][p.face]
+    Sampled on a lattice of the block [lo, hi] with its corners, at most
+    ``spacing`` apart (at most ``max_per_axis`` points per axis); 0 when no
+    lattice point lies above the faces.
+    """
+    axes = [np.linspace(a, b, int(min(max_per_axis, max(2, np.ceil((b - a) / spacing) + 1))))
+            for a, b in zip(lo, hi)]
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    d, face, _, _ = target.signed(X)
+    above = np.isin(face, faces) & (d > 0)
+    return float(d[above].max()) if above.any() else 0.0
 
 
-def _clip_to_box(p: Path, lo, hi, min_points: int = 2) -> list[Path]:
-    """The runs of a path's points inside the box, as separate paths."""
-    inside = np.all((p.points >= lo) & (p.points <= hi), axis=1)
-    if inside.all():
+def layer_normals(target: SurfaceDistance, p: Path, offset: float) -> np.ndarray:
+    """Unit normals (k, 3) of a roughing path's layer at its points: ``(point - foot) / offset``,
+    with the foot (closest target point) given by the path's target face and barycentric coordinates."""
+    foot = np.einsum("ij,ijk->ik", p.bary, target.V[target.F[p.face]])
+    n = p.points - foot
+    return n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+
+
+def _runs(p: Path, mask: np.ndarray, min_points: int = 2) -> list[Path]:
+    """The runs of a path's points where ``mask`` (k,) holds, as separate open paths (of at least ``min_points``)."""
+    if mask.all():
         return [p]
     out = []
-    idx = np.flatnonzero(inside)
+    idx = np.flatnonzero(mask)
     if len(idx) == 0:
         return out
     breaks = np.flatnonzero(np.diff(idx) > 1)

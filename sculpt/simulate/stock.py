@@ -64,7 +64,7 @@ def _interpolate(d: np.ndarray, g: np.ndarray, brick: int, voxel: float) -> np.n
 
 def build_stock(target: SurfaceDistance, voxel: float, stock: float, below: float,
                 stock_surface: SurfaceDistance | None = None, cut_depth: float | None = None,
-                brick: int = BRICK, clip: float | None = None) -> BrickGrid:
+                brick: int = BRICK, clip: float | None = None, bounds=None) -> BrickGrid:
     """The stock as a :class:`~sculpt.simulate.grid.BrickGrid`.
 
     Parameters
@@ -72,11 +72,16 @@ def build_stock(target: SurfaceDistance, voxel: float, stock: float, below: floa
     target : distance queries to the target mesh (workpiece frame, m)
     voxel : voxel edge h (m)
     stock : stock thickness: the stock is the target offset outward by this (m)
-    below : depth under the target down to which removal is tracked (m)
+    below : depth under the target down to which removal is tracked (m); a negative value
+        starts the band ``-below`` above the target (a thin band about an offset surface,
+        as the roughing layers of :mod:`sculpt.paths.offset` use)
     stock_surface : optional distance queries to a closed stock mesh; then the stock is
         that mesh intersected with the offset of the target by ``cut_depth``
     cut_depth : the tool's cutting depth (m), needed with ``stock_surface``
     clip : initial value of the tool field (default: beyond every stock value in the band)
+    bounds : optional ``(lo (3,), hi (3,))`` box (m) the grid covers; default the target's
+        bounding box grown by the band and two bricks. Clay beyond the box is not stored
+        (marching cubes closes the surface at the box's faces).
     """
     if stock_surface is not None:
         if cut_depth is None:
@@ -85,8 +90,12 @@ def build_stock(target: SurfaceDistance, voxel: float, stock: float, below: floa
     else:
         outer = float(stock)
     h, B = float(voxel), int(brick)
-    lo, hi = target.V.min(axis=0), target.V.max(axis=0)
-    margin = outer + 2 * B * h
+    if bounds is None:
+        lo, hi = target.V.min(axis=0), target.V.max(axis=0)
+        margin = outer + 2 * B * h
+    else:
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        margin = 0.0
     shape = tuple(int(s) for s in np.ceil((hi - lo + 2 * margin) / (B * h)).astype(np.int64) + 1)
     origin = lo - margin
     index = np.full(shape, EMPTY, dtype=np.int32)
