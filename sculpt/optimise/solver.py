@@ -6,10 +6,9 @@ Each iteration solves (H + mu I) dx = -g with H the Gauss-Newton Hessian of
 Armijo condition holds. mu (Levenberg-Marquardt) shrinks after full steps and grows
 after short or failed ones. Stops as
 
-- ``converged``: the relative energy decrease of two full (not cut back) steps in a row is
-  below ``rel_tol``, or the largest gradient entry is below ``grad_tol``;
-- ``stalled``: no step decreases the energy even with the largest damping, or four cut-back
-  steps in a row decrease it by less than ``rel_tol``;
+- ``converged``: the relative energy decrease of two accepted steps in a row is below
+  ``rel_tol``, or the largest gradient entry is below ``grad_tol``;
+- ``stalled``: no step decreases the energy even with the largest damping;
 - ``capped``: the iteration cap is reached first.
 
 Fixed variables (the rest poses, a quantised turntable) are kept by zeroing
@@ -121,7 +120,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     history = []
     status = "capped"
     it = 0
-    small = short = 0
+    small = 0
     while it < cap:
         g = asm.grad.reshape(-1) * free
         gmax = float(np.abs(g).max()) if g.size else 0.0
@@ -189,13 +188,8 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         log.progress(f"{label} it {it:3d} E={E:.6g} [{_fmt(asm.energy)}] step={step:.3g} rad alpha={alpha:.3g} "
                      f"damping={mu:.2g} {time.perf_counter() - t0:.2f}s")
         rel = (E_old - E) / max(abs(E_old), 1e-30)
-        full = alpha >= alpha0
-        small = small + 1 if (rel < rel_tol and full) else 0
-        short = short + 1 if (rel < rel_tol and not full) else 0
+        small = small + 1 if rel < rel_tol else 0
         if small >= 2:
             status = "converged"
-            break
-        if short >= 4:       # tiny decreases from cut-back steps only: the model keeps overshooting
-            status = "stalled"
             break
     return SolveResult(q, status, it, time.perf_counter() - t0, dict(asm.energy), history, calls[0])

@@ -1,0 +1,78 @@
+"""The damped Newton solver on small banded least-squares problems with known minimisers:
+its answer, its statuses (converged, capped, stalled) and its fixed variables."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from sculpt.artefacts import schema_defaults
+from sculpt.optimise.residuals import QUADRATIC, Assembly, Residual
+from sculpt.optimise.solver import newton
+
+T, NQ = 12, 2
+PARAMS = {**schema_defaults("sculpt.cell", 1, "optimise"), "max_step_rad": 10.0}
+
+
+def residuals(q):
+    """A chain: springs between neighbours (rest length 0.1), and a nonlinear pull sin(q) -> 0.3
+    on every point: r (2T - 1 rows of NQ) with their two-point Jacobians."""
+    springs = q[1:] - q[:-1] - 0.1                                       # (T-1, NQ)
+    pull = np.sin(q) - 0.3                                               # (T, NQ)
+    return springs, pull
+
+
+def energy(flat):
+    s, p = residuals(flat.reshape(T, NQ))
+    return np.concatenate([s.ravel(), p.ravel()])
+
+
+def evaluate(q, derivatives=True, flip=False):
+    s, p = residuals(q)
+    asm = Assembly(T, NQ, bands=2)
+    I = np.eye(NQ)
+    i = np.arange(1, T)
+    Js = np.stack([np.repeat(-I[None], T - 1, 0), np.repeat(I[None], T - 1, 0)], axis=1)   # (T-1, 2, NQ, NQ)
+    asm.add("springs", 1.0, Residual(s, np.stack([i - 1, i], 1), Js), QUADRATIC, derivatives)
+    Jp = (np.cos(q)[:, :, None] * I[None])[:, None]                                         # (T, 1, NQ, NQ)
+    asm.add("pull", 1.0, Residual(p, np.arange(T)[:, None], Jp), QUADRATIC, derivatives)
+    if flip and derivatives:
+        asm.grad = -asm.grad                   # a wrong gradient: no descent direction exists
+    return asm
+
+
+def test_converges_to_the_least_squares_minimiser():
+    q0 = np.zeros((T, NQ))
+    fixed = np.zeros((T, NQ), bool)
+    r = newton(evaluate, q0, fixed, PARAMS, max_iterations=50)
+    ref = least_squares(energy, q0.ravel(), xtol=1e-15, ftol=1e-15, gtol=1e-15).x.reshape(T, NQ)
+    assert r.status == "converged"
+    np.testing.assert_allclose(r.q, ref, atol=1e-6)
+    assert r.iterations < 20
+
+
+def test_fixed_variables_stay_and_the_rest_is_optimal():
+    q0 = np.zeros((T, NQ))
+    q0[0] = [0.5, -0.5]
+    fixed = np.zeros((T, NQ), bool)
+    fixed[0] = True
+    r = newton(evaluate, q0, fixed, PARAMS, max_iterations=50)
+    assert np.array_equal(r.q[0], q0[0])
+
+    def reduced(x):
+        return energy(np.concatenate([q0[0], x]))
+
+    ref = least_squares(reduced, np.zeros((T - 1) * NQ), xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    np.testing.assert_allclose(r.q[1:].ravel(), ref, atol=1e-6)
+
+
+def test_capped_and_stalled_statuses():
+    q0 = np.full((T, NQ), 1.2)
+    fixed = np.zeros((T, NQ), bool)
+    capped = newton(evaluate, q0, fixed, PARAMS, max_iterations=1)
+    assert capped.status == "capped" and capped.iterations == 1
+    # near the minimiser, where the energy is convex, a reversed gradient points uphill only
+    near = least_squares(energy, q0.ravel()).x.reshape(T, NQ) + 0.01
+    stalled = newton(lambda q, d: evaluate(q, d, flip=True), near, fixed, PARAMS, max_iterations=50)
+    assert stalled.status == "stalled"
+    assert np.abs(stalled.q - near).max() < 1e-9             # nothing (but round-off) accepted
