@@ -16,25 +16,27 @@ precision; it agrees with libigl's AABB ``squared_distance`` to ~1e-17 m):
 a binary tree of axis-aligned boxes (median split of face centroids along the
 longest axis, at most 4 faces a leaf) traversed nearest box first, the point-
 triangle step by Voronoi regions (Ericson, Real-Time Collision Detection,
-5.1.5), compiled with numba and run over the points in parallel. A box is
-skipped only when it is strictly farther than the best face so far, and among
-faces at exactly the same distance the lowest index wins, so every point's
-answer depends on that point alone: not on the batch, its order or the
-number of threads (same inputs, same bytes).
+5.1.5), compiled with numba and run over the points in parallel; ``signed``
+also takes the feature's pseudonormal, the sign and the gradient in the same
+compiled loop. A box is skipped only when it is strictly farther than the
+best face so far, and among faces at exactly the same distance the lowest
+index wins, so every point's answer depends on that point alone: not on the
+batch, its order or the number of threads (same inputs, same bytes).
 
 ``signed(P, cutoff=c)`` answers points farther than ``c`` outside the mesh's
 bounding box with that box distance (a positive lower bound) without touching
 the tree; distance penalties with a margin below ``c`` see no difference.
 
-Speed (81,920-face sphere of radius 70 mm; 2 shared cores): points 0-28 mm
-from the surface (a loop tool's samples) ~2.2 us per point of CPU time
-against ~3.9 us for libigl 2.6's AABB ``squared_distance``, used here before;
-the cost grows with the distance from a round surface,
-since more boxes are about as near as the best face. The first call in a
+Speed (81,920-face sphere of radius 70 mm, 70,000 loop-tool samples 2 mm
+inside to 28 mm outside, 2 shared cores with one busy): ``signed`` 2.0 us
+per point of CPU time (the tree search 1.8) against 5.6 us with libigl's
+AABB (libigl 2.6, ~4 us of it in its ``squared_distance``), which this
+module used before. The cost grows with the distance from a round surface:
+more boxes are then about as near as the best face. The first call in a
 process compiles the kernels (~15 s) or loads them from numba's on-disk cache
-(~0.2 s). Numba's threading layer is set to a fork-safe one (workqueue) unless
-``NUMBA_THREADING_LAYER`` says otherwise; it must not be called from several
-Python threads at once.
+(~0.2 s). Numba's threading layer is set to a fork-safe one (workqueue)
+unless ``NUMBA_THREADING_LAYER`` says otherwise; it must not be called from
+several Python threads at once.
 """
 
 from __future__ import annotations
@@ -226,6 +228,40 @@ def _triangle_point(p0, p1, p2, T, j):
     return x0, x1, x2, e0 * e0 + e1 * e1 + e2 * e2
 
 
+@njit(cache=True, inline="always")
+def _search(p0, p1, p2, T, box, first, count, order, stack, stack_sq):
+    """Closest face of point p in the tree: (squared distance, face, x0, x1, x2 closest point)."""
+    best, best_face = np.inf, _NO_FACE
+    c0, c1, c2 = 0.0, 0.0, 0.0
+    stack[0], stack_sq[0], sp = 0, 0.0, 1
+    while sp > 0:
+        sp -= 1
+        node = stack[sp]
+        if stack_sq[sp] > best:           # only strictly farther boxes are skipped (ties)
+            continue
+        if count[node] > 0:
+            for j in range(first[node], first[node] + count[node]):
+                x0, x1, x2, d = _triangle_point(p0, p1, p2, T, j)
+                f = order[j]
+                if d < best or (d == best and f < best_face):
+                    best, best_face, c0, c1, c2 = d, f, x0, x1, x2
+        else:
+            left = first[node]
+            dl = _box_sq(box, left, p0, p1, p2)
+            dr = _box_sq(box, left + 1, p0, p1, p2)
+            if dl <= dr:                  # push the nearer child last: it is searched first
+                near, near_sq, far, far_sq = left, dl, left + 1, dr
+            else:
+                near, near_sq, far, far_sq = left + 1, dr, left, dl
+            if far_sq <= best:
+                stack[sp], stack_sq[sp] = far, far_sq
+                sp += 1
+            if near_sq <= best:
+                stack[sp], stack_sq[sp] = near, near_sq
+                sp += 1
+    return best, best_face, c0, c1, c2
+
+
 @njit(cache=True, parallel=True)
 def _closest_in_tree(P, T, box, first, count, order):
     """Closest face of each point P[i]: squared distance sq (N,), face (N,), closest point C (N, 3)."""
@@ -236,37 +272,63 @@ def _closest_in_tree(P, T, box, first, count, order):
     for i in prange(N):
         stack = np.empty(128, np.int64)
         stack_sq = np.empty(128)
-        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
-        best, best_face = np.inf, _NO_FACE
-        c0, c1, c2 = 0.0, 0.0, 0.0
-        stack[0], stack_sq[0], sp = 0, 0.0, 1
-        while sp > 0:
-            sp -= 1
-            node = stack[sp]
-            if stack_sq[sp] > best:           # only strictly farther boxes are skipped (ties)
-                continue
-            if count[node] > 0:
-                for j in range(first[node], first[node] + count[node]):
-                    x0, x1, x2, d = _triangle_point(p0, p1, p2, T, j)
-                    f = order[j]
-                    if d < best or (d == best and f < best_face):
-                        best, best_face, c0, c1, c2 = d, f, x0, x1, x2
-            else:
-                left = first[node]
-                dl = _box_sq(box, left, p0, p1, p2)
-                dr = _box_sq(box, left + 1, p0, p1, p2)
-                if dl <= dr:                  # push the nearer child last: it is searched first
-                    near, near_sq, far, far_sq = left, dl, left + 1, dr
-                else:
-                    near, near_sq, far, far_sq = left + 1, dr, left, dl
-                if far_sq <= best:
-                    stack[sp], stack_sq[sp] = far, far_sq
-                    sp += 1
-                if near_sq <= best:
-                    stack[sp], stack_sq[sp] = near, near_sq
-                    sp += 1
-        sq[i], face[i], C[i, 0], C[i, 1], C[i, 2] = best, best_face, c0, c1, c2
+        sq[i], face[i], C[i, 0], C[i, 1], C[i, 2] = _search(P[i, 0], P[i, 1], P[i, 2], T, box, first, count,
+                                                            order, stack, stack_sq)
     return sq, face, C
+
+
+@njit(cache=True, parallel=True)
+def _signed_in_tree(P, T, box, first, count, order, V, F, fn, vn, en, tol):
+    """Signed distance d (N,), face (N,), closest point C (N, 3) and gradient (N, 3) of each point.
+
+    The sign is that of (P - C) . n with n the pseudonormal of the feature holding C: the edge
+    whose opposite barycentric coordinate is the one below ``tol``, the vertex when two are
+    (face normals fn (F, 3), vertex normals vn (V, 3), edge normals en (F, 3 edges, 3))."""
+    N = len(P)
+    out_d = np.empty(N)
+    face = np.empty(N, np.int64)
+    C = np.empty((N, 3))
+    grad = np.empty((N, 3))
+    for i in prange(N):
+        stack = np.empty(128, np.int64)
+        stack_sq = np.empty(128)
+        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
+        sq, f, x0, x1, x2 = _search(p0, p1, p2, T, box, first, count, order, stack, stack_sq)
+        ia, ib, ic = F[f, 0], F[f, 1], F[f, 2]
+        # barycentric coordinates of C in face f (the formula of ``barycentric``)
+        v00, v01, v02 = V[ib, 0] - V[ia, 0], V[ib, 1] - V[ia, 1], V[ib, 2] - V[ia, 2]
+        v10, v11, v12 = V[ic, 0] - V[ia, 0], V[ic, 1] - V[ia, 1], V[ic, 2] - V[ia, 2]
+        v20, v21, v22 = x0 - V[ia, 0], x1 - V[ia, 1], x2 - V[ia, 2]
+        d00 = v00 * v00 + v01 * v01 + v02 * v02
+        d01 = v00 * v10 + v01 * v11 + v02 * v12
+        d11 = v10 * v10 + v11 * v11 + v12 * v12
+        d20 = v20 * v00 + v21 * v01 + v22 * v02
+        d21 = v20 * v10 + v21 * v11 + v22 * v12
+        den = d00 * d11 - d01 * d01
+        if not abs(den) > 0.0:
+            den = 1.0
+        bv = (d11 * d20 - d01 * d21) / den
+        bw = (d00 * d21 - d01 * d20) / den
+        bu = 1.0 - bv - bw
+        zu, zv, zw = bu < tol, bv < tol, bw < tol
+        nz = int(zu) + int(zv) + int(zw)
+        if nz == 1:                       # on the edge opposite the zero coordinate
+            k = 0 if zu else (1 if zv else 2)
+            n0, n1, n2 = en[f, k, 0], en[f, k, 1], en[f, k, 2]
+        elif nz >= 2:                     # on the vertex of the (first) non-zero coordinate
+            vtx = ia if not zu else (ib if not zv else (ic if not zw else ia))
+            n0, n1, n2 = vn[vtx, 0], vn[vtx, 1], vn[vtx, 2]
+        else:
+            n0, n1, n2 = fn[f, 0], fn[f, 1], fn[f, 2]
+        e0, e1, e2 = p0 - x0, p1 - x1, p2 - x2
+        dist = np.sqrt(sq)
+        d = -dist if e0 * n0 + e1 * n1 + e2 * n2 < 0.0 else dist
+        out_d[i], face[i], C[i, 0], C[i, 1], C[i, 2] = d, f, x0, x1, x2
+        if dist > 1e-12:
+            grad[i, 0], grad[i, 1], grad[i, 2] = e0 / d, e1 / d, e2 / d
+        else:                             # on the surface: the pseudonormal
+            grad[i, 0], grad[i, 1], grad[i, 2] = n0, n1, n2
+    return out_d, face, C, grad
 
 
 class SurfaceDistance:
@@ -301,20 +363,23 @@ class SurfaceDistance:
         # slot k holds the edge opposite corner k, i.e. half-edge (k+1 -> k+2)
         self._edge_normal = en[face_edge[:, [1, 2, 0]]]  # (F, 3 edges, 3)
 
+    def _run(self, kernel, P: np.ndarray, *extra):
+        """``kernel`` over points P (N, 3) visited in spatial order; its outputs in P's order."""
+        P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64).reshape(-1, 3)
+        if not np.isfinite(P).all():
+            raise ValueError(f"{np.count_nonzero(~np.isfinite(P).all(axis=1))} query points are not finite")
+        order = self._spatial_order(P)               # nearby points in a row: cache-friendly
+        out = kernel(np.ascontiguousarray(P[order]), self._tri, self._box, self._first, self._count, self._order,
+                     *extra)
+        inv = np.empty_like(order)
+        inv[order] = np.arange(len(order))
+        return tuple(a[inv] for a in out)
+
     def closest(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unsigned query: distance (N,), closest face (N,), closest point (N, 3). Among faces at
         exactly the same distance (a shared edge or vertex) the lowest index is returned."""
-        P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64).reshape(-1, 3)
-        if len(P) == 0:
-            return np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-        if not np.isfinite(P).all():
-            raise ValueError(f"closest: {np.count_nonzero(~np.isfinite(P).all(axis=1))} query points are not finite")
-        order = self._spatial_order(P)               # nearby points in a row: cache-friendly
-        sq, face, C = _closest_in_tree(np.ascontiguousarray(P[order]), self._tri, self._box, self._first,
-                                       self._count, self._order)
-        inv = np.empty_like(order)
-        inv[order] = np.arange(len(order))
-        return np.sqrt(sq[inv]), face[inv], C[inv]
+        sq, face, C = self._run(_closest_in_tree, P)
+        return np.sqrt(sq), face, C
 
     def _spatial_order(self, P: np.ndarray) -> np.ndarray:
         """Permutation (N,) visiting P along a Morton (z-order) curve over the mesh's box."""
@@ -328,25 +393,12 @@ class SurfaceDistance:
         Q = np.clip(P, lo, hi)
         return np.linalg.norm(P - Q, axis=1), Q
 
-    def feature_normals(self, face: np.ndarray, C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-        """Pseudonormal (N, 3) of the feature (face, edge or vertex) that holds closest point C."""
-        tri = self.F[face]
-        bc = barycentric(C, self.V[tri[:, 0]], self.V[tri[:, 1]], self.V[tri[:, 2]])
-        n = self.fn[face].copy()
-        zero = bc < tol
-        nz = zero.sum(axis=1)
-        on_edge = nz == 1
-        if on_edge.any():
-            k = np.argmax(zero[on_edge], axis=1)            # the edge opposite the zero coordinate
-            n[on_edge] = self._edge_normal[face[on_edge], k]
-        on_vertex = nz >= 2
-        if on_vertex.any():
-            k = np.argmax(~zero[on_vertex], axis=1)          # the one non-zero coordinate
-            n[on_vertex] = self.vn[tri[on_vertex, k]]
-        return n
-
     def signed(self, P: np.ndarray, cutoff=None):
         """Signed query (negative inside).
+
+        The sign is that of (P - C) . n, n the pseudonormal of the feature holding the closest
+        point C: the face; an edge where the barycentric coordinate opposite it is below 1e-9;
+        a vertex where two are.
 
         ``cutoff`` (m, a number or one per point (N,)): points farther than this outside the
         bounding box get the box distance instead (positive, a lower bound of the true
@@ -373,16 +425,7 @@ class SurfaceDistance:
                 if near.any():
                     d[near], face[near], C[near], grad[near] = self.signed(P[near])
                 return d, face, C, grad
-        dist, face, C = self.closest(P)
-        n = self.feature_normals(face, C)
-        diff = P - C
-        s = np.einsum("ij,ij->i", diff, n)
-        sign = np.where(s < 0, -1.0, 1.0)
-        d = sign * dist
-        grad = n.copy()
-        far = dist > 1e-12
-        grad[far] = diff[far] / d[far, None]
-        return d, face, C, grad
+        return self._run(_signed_in_tree, P, self.V, self.F, self.fn, self.vn, self._edge_normal, 1e-9)
 
     def snap(self, P: np.ndarray):
         """Closest surface points with their face and barycentric coordinates: (C, face, bary, dist)."""

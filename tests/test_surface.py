@@ -96,6 +96,26 @@ def test_closest_is_the_brute_force_minimum_over_all_triangles():
     assert np.all(bc > -1e-9) and np.all(np.isfinite(C))
 
 
+def test_sign_is_inside_outside_of_a_closed_bumpy_mesh_and_gradients_are_unit():
+    import igl
+
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    rng = np.random.default_rng(8)
+    V = np.ascontiguousarray(m.vertices * rng.uniform(0.85, 1.15, size=(len(m.vertices), 1)))
+    F = np.ascontiguousarray(m.faces, dtype=np.int64)
+    sd = SurfaceDistance(V, F)
+    P = np.vstack([rng.uniform(-0.07, 0.07, size=(3000, 3)), V * 1.001, V * 0.999,
+                   0.5 * (V[F[:, 0]] + V[F[:, 1]]) * 1.002])               # near vertices and edges
+    d, face, C, g = sd.signed(P)
+    inside = igl.winding_number(V, F, P) > 0.5
+    np.testing.assert_array_equal(d < 0, inside)
+    np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0)
+    np.testing.assert_allclose(P - C, d[:, None] * g, atol=1e-15)          # grad = (P - C) / d
+    on = sd.signed(C[:50])                                                  # on the surface: d = 0
+    np.testing.assert_allclose(on[0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(on[3], axis=1), 1.0)          # a pseudonormal
+
+
 def test_closest_matches_libigl_aabb():
     import igl
 
