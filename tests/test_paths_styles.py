@@ -183,7 +183,7 @@ def test_rough_layers_offset_and_block():
         r = np.linalg.norm(p.points, axis=1)
         assert np.all(r <= R + off + 1e-9) and np.all(r >= R * np.cos(np.pi / 48) + off - 1e-9)
         np.testing.assert_allclose(target.closest(p.points)[0], off, atol=1e-9)
-        assert np.all((p.points >= lo - 1e-12) & (p.points <= hi + 1e-12))
+        assert np.all((p.points >= lo - 1e-9) & (p.points <= hi + 1e-9))
         # face/bary give the closest target point, the normal the way out to the path point
         foot = np.einsum("ij,ijk->ik", p.bary, V[F[p.face]])
         np.testing.assert_allclose(foot + off * n, p.points, atol=1e-12)

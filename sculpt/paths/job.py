@@ -218,11 +218,11 @@ def step_measures(paths, VN: np.ndarray, F: np.ndarray) -> dict:
 
 def rough_stock_surface(res, core: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """The stock layer (offset ``stock_m``) of a roughing result above the faces ``core`` (global
-    target faces): its vertices, the triangles whose three vertices' closest target points lie on
-    them, and its index in ``res.layers`` (-1 and no triangles when it has none)."""
+    target faces) and in the clay block: its vertices, the triangles whose three vertices' closest
+    target points lie on them, and its index in ``res.layers`` (-1 and no triangles when it has none)."""
     for li, L in enumerate(res.layers):
         if abs(L.offset - res.info["stock_m"]) <= 1e-12:
-            on_core = np.isin(L.foot_face, core)
+            on_core = np.isin(L.foot_face, core) & L.core     # (L.core: in the clay block)
             return L.V, L.F[np.all(on_core[L.F], axis=1)], li
     return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), -1
 

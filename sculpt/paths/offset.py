@@ -73,6 +73,14 @@ class OffsetLayer:
         return float(0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1).sum())
 
 
+BOX_TOLERANCE = 1e-9   #: m; a point this close outside the clay block counts as in it (a flat top on its face)
+
+
+def in_block(P: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(k,) bool: points P (k, 3) in the box [lo, hi], up to :data:`BOX_TOLERANCE`."""
+    return np.all((P >= np.asarray(lo) - BOX_TOLERANCE) & (P <= np.asarray(hi) + BOX_TOLERANCE), axis=1)
+
+
 def layer_voxel(width: float, step: float) -> float:
     """Voxel edge (m) of the roughing layers for a tool ``width`` and path ``step`` (module docstring)."""
     return 0.5 * min(float(step), 0.25 * float(width))
@@ -122,7 +130,10 @@ def onto_level(target: SurfaceDistance, P: np.ndarray, offset: float, plane_norm
         step = np.where(flat[:, None], n, t / np.maximum(tn, 1e-300)[:, None])
         X = X + (s - dist)[:, None] * step
         C, face, bary, dist = target.snap(X)
-    n = (X - C) / np.maximum(dist, 1e-300)[:, None]
+    # the foot as its barycentric coordinates give it, so that point = foot + offset * normal to rounding
+    C = np.einsum("ij,ijk->ik", bary, target.V[target.F[face]])
+    n = X - C
+    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
     return LayerPoints(C + s * n, face, bary, n, dist0)
 
 
@@ -163,7 +174,7 @@ def offset_layer(target: SurfaceDistance, patch_faces: np.ndarray, offset: float
     if len(F) == 0:
         return empty
     on = onto_level(target, V, s)
-    in_box = np.all((on.points >= lo) & (on.points <= hi), axis=1)
+    in_box = in_block(on.points, lo, hi)
     core = in_box & np.isin(on.face, patch_faces)
     if not core.any():
         return empty

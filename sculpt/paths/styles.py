@@ -52,7 +52,7 @@ from .harmonic import HarmonicSolver, boundary_distance
 from .isolines import MAX_TURN_DEG, Curve, Marcher, Path, levels_even, levels_for_spacing, resample
 from .trace import Walk, face_adjacency, trace
 from .laplacian import cotangent_laplacian, face_gradient, submesh
-from .offset import layer_voxel, offset_layer, onto_level
+from .offset import in_block, layer_voxel, offset_layer, onto_level
 from .order import order_paths
 
 KINDS = ("isoline", "stipple", "short-stroke", "contour", "rough")
@@ -586,7 +586,7 @@ def rough(patch: PatchMesh, width: float, tool_depth: float, block_lo: np.ndarra
             for p in g:
                 on = onto_level(target, p.points, off, plane_normal=across)
                 q = Path(on.points, on.face, on.bary, on.points @ across, p.closed)
-                cut = np.isin(on.face, faces) & np.all((on.points >= lo) & (on.points <= hi), axis=1)
+                cut = np.isin(on.face, faces) & in_block(on.points, lo, hi)
                 pieces = _runs(q, cut, min_points=2)
                 long_enough = [r for r in pieces if r.length >= MIN_LENGTH_WIDTHS * width]
                 dropped += len(pieces) - len(long_enough)
