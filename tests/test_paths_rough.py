@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.mesh import clean_mesh, height_field_mesh, load_mesh, workpiece_transform
+from sculpt.mesh import height_field_mesh, load_mesh
 from sculpt.paths import styles as st
 from sculpt.paths.job import PatchJob, init_paths
 from sculpt.paths.offset import layer_voxel, offset_layer
@@ -100,13 +100,13 @@ def test_concave_channel_does_not_fold_and_keeps_few_paths():
 
 
 def _head_chin():
-    V_raw, F_raw = load_mesh(ROOT / "examples" / "head" / "head.off")
-    T = workpiece_transform(V_raw, "mm", fit_size=150.0, up="y")
-    cm = clean_mesh(V_raw @ T[:3, :3].T + T[:3, 3], F_raw)
-    V, F = cm.vertices, cm.faces
-    chin = np.array([-6.6075, 6.03, 0.0029]) @ T[:3, :3].T + T[:3, 3]
-    faces = np.flatnonzero(np.linalg.norm(V[F].mean(axis=1) - chin, axis=1) < 0.035)
-    return V, F, faces
+    """The head example's decomposition: its mesh and the chin patch's faces (with overlap)."""
+    from sculpt.config import load_design
+    from sculpt.decompose import decompose
+
+    design = load_design(ROOT / "examples" / "head" / "design.json")
+    r = decompose(*load_mesh(ROOT / "examples" / "head" / "head.off"), design)
+    return r.vertices, r.faces, np.asarray(r.patch_faces[r.patch_names.index("chin")], dtype=np.int64)
 
 
 def test_head_chin_bounded_paths_overlap_and_coverage():
@@ -116,10 +116,10 @@ def test_head_chin_bounded_paths_overlap_and_coverage():
 
     V, F, faces = _head_chin()
     stock = 0.01
-    # moved along the vertex normals by the stock, a sixth of the chin turns over
+    # moved along the vertex normals by the stock, a twentieth of the chin turns over
     fn_old, area_old = face_normals(V + stock * vertex_normals(V, F), F[faces])
     back = np.einsum("ij,ij->i", fn_old, face_normals(V, F[faces])[0]) < 0
-    assert area_old[back].sum() > 0.1 * area_old.sum()
+    assert area_old[back].sum() > 0.03 * area_old.sum()
     patch = st.PatchMesh.from_arrays(V, F, faces, None)
     target = SurfaceDistance(V, F)
     lo, hi = _block(V, stock)
@@ -130,12 +130,25 @@ def test_head_chin_bounded_paths_overlap_and_coverage():
         assert _folded_area(L) < 1e-3
         Fc = L.F[np.all(L.core[L.F], axis=1)]
         on = [p.points for p, k in zip(res.paths, res.path_layer) if k == li]
-        # parallel paths at spacing s cover an area A with about A / s of length: allow twice that
+        # parallel paths at spacing s cover an area A with about A / s of length; the levels are spaced
+        # for the steepest part of the layer in each band of the slicing coordinate, so on the chin,
+        # which wraps round that coordinate, the rest of a level runs closer (2.2 times here): allow 3
         length = sum(np.linalg.norm(np.diff(q, axis=0), axis=1).sum() for q in on)
-        area = L.area if len(Fc) == len(L.F) else float(face_normals(L.V, Fc)[1].sum())
-        assert length <= 2.0 * area / ((1 - 0.3) * W)
+        area = float(face_normals(L.V, Fc)[1].sum())
+        assert length <= 3.0 * area / ((1 - 0.3) * W)
         assert coverage(L.V, Fc, on, 0.5 * W, n_samples=4000) >= 0.99
     assert len(res.paths) < 100
+    # no path doubles back on itself (thin loops round extrema of the slicing coordinate are opened,
+    # points thrown across a crease of the layer dropped)
+    for q in res.paths:
+        d = np.diff(q.points, axis=0)
+        d /= np.linalg.norm(d, axis=1)[:, None]
+        assert np.einsum("ij,ij->i", d[:-1], d[1:]).min() >= np.cos(np.radians(150.0)) - 1e-9
+    # same inputs, same paths
+    again = st.rough(patch, W, 0.03, lo, hi, stock, step=STEP, target=target)
+    assert len(again.paths) == len(res.paths)
+    for p1, p2 in zip(res.paths, again.paths):
+        assert p1.points.tobytes() == p2.points.tobytes() and p1.face.tobytes() == p2.face.tobytes()
 
 
 def _channel_job():

@@ -164,7 +164,7 @@ def init_paths(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces
                       "mean": float(ratios.mean()) if len(ratios) else None},
             "coverage": cov, "min_overlap": res.min_overlap, "faces": int(len(faces)),
             "dropped_paths": int(res.info.get("dropped_paths", 0)),
-            **step_measures(res.paths, VN, F),
+            **step_measures(res.paths, VN, F, res.normals),
         }
         if "levels" in res.info:
             rep["levels"] = int(res.info["levels"])
@@ -198,16 +198,20 @@ def init_paths(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces
             "patches": reports, "warnings": warnings, "styles": styles, "tools": tools, "corners": corners}
 
 
-def step_measures(paths, VN: np.ndarray, F: np.ndarray) -> dict:
+def step_measures(paths, VN: np.ndarray, F: np.ndarray, normals: list | None = None) -> dict:
     """Shortest and longest step (m) between consecutive points, and the largest turn (deg) of the
-    interpolated normal between them, over paths whose faces are global ids of F."""
+    normal between them, over paths whose faces are global ids of F: the interpolated vertex
+    normal, or per path the given ``normals`` (k, 3) (roughing: its layer's normals)."""
     steps, turns = [], []
-    for p in paths:
+    for k, p in enumerate(paths):
         if len(p.points) < 2:
             continue
         steps.append(np.linalg.norm(np.diff(p.points, axis=0), axis=1))
-        n = np.einsum("ij,ijk->ik", p.bary, VN[F[p.face]])
-        n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+        if normals is not None and normals[k] is not None:
+            n = np.asarray(normals[k], dtype=np.float64)
+        else:
+            n = np.einsum("ij,ijk->ik", p.bary, VN[F[p.face]])
+            n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
         turns.append(np.arctan2(np.linalg.norm(np.cross(n[1:], n[:-1]), axis=1), np.einsum("ij,ij->i", n[1:], n[:-1])))
     if not steps:
         return {"step_min_m": None, "step_max_m": None, "max_normal_turn_deg": None}

@@ -585,9 +585,9 @@ def rough(patch: PatchMesh, width: float, tool_depth: float, block_lo: np.ndarra
             kept = []
             for p in g:
                 on = onto_level(target, p.points, off, plane_normal=across)
-                q = Path(on.points, on.face, on.bary, on.points @ across, p.closed)
-                cut = np.isin(on.face, faces) & in_block(on.points, lo, hi)
-                pieces = _runs(q, cut, min_points=2)
+                q = _open_sliver(Path(on.points, on.face, on.bary, on.points @ across, p.closed), 0.5 * width)
+                cut = np.isin(q.face, faces) & in_block(q.points, lo, hi)
+                pieces = [_drop_reversals(r) for r in _runs(q, cut, min_points=2)]
                 long_enough = [r for r in pieces if r.length >= MIN_LENGTH_WIDTHS * width]
                 dropped += len(pieces) - len(long_enough)
                 kept += long_enough
@@ -636,6 +636,57 @@ def layer_normals(target: SurfaceDistance, p: Path, offset: float) -> np.ndarray
     foot = np.einsum("ij,ijk->ik", p.bary, target.V[target.F[p.face]])
     n = p.points - foot
     return n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+
+
+def _open_sliver(p: Path, thickness: float) -> Path:
+    """A closed path thinner than ``thickness`` (m) across its long axis, opened into one of its sides.
+
+    A slicing level just past a local extremum of the across-coordinate closes
+    into a thin loop (on the head's chin: 10 mm long, 0.6 mm wide) that
+    doubles back on itself, turning the tool round by 180 deg at each end. Its
+    two sides are less than ``thickness`` apart, so one side, from one end of
+    the long axis to the other (the side with more points), cuts the same
+    clay. Other paths are returned as they are.
+    """
+    if not p.closed or len(p.points) < 4:
+        return p
+    q = p.points[:-1]
+    c = q - q.mean(axis=0)
+    _, _, Vt = np.linalg.svd(c, full_matrices=False)
+    if np.ptp(c @ Vt[1]) >= thickness:
+        return p
+    i, j = sorted((int(np.argmin(c @ Vt[0])), int(np.argmax(c @ Vt[0]))))
+    m = len(q)
+    a = np.arange(i, j + 1)
+    b = np.concatenate([np.arange(j, m), np.arange(0, i + 1)])
+    idx = a if len(a) >= len(b) else b
+    return Path(q[idx], p.face[:-1][idx], p.bary[:-1][idx], p.value[:-1][idx], False)
+
+
+def _drop_reversals(p: Path, max_turn_deg: float = 150.0) -> Path:
+    """The path without its points where it doubles back (turns by more than ``max_turn_deg``).
+
+    Over a concave crease of the layer the points of a slicing curve, moved
+    onto the level set one by one, can land on the far side of the crease
+    from their neighbours: a step forward and back (or the tip of a hairpin)
+    that would turn the tool round on the spot. Such points are removed (the
+    ends stay) until no turn exceeds the limit; a genuine corner of the slice
+    over a crease turns by less.
+    """
+    keep = np.ones(len(p.points), dtype=bool)
+    cos_lim = np.cos(np.radians(max_turn_deg))
+    while keep.sum() > 2:
+        idx = np.flatnonzero(keep)
+        d = np.diff(p.points[idx], axis=0)
+        d /= np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]
+        c = np.einsum("ij,ij->i", d[:-1], d[1:])
+        bad = np.flatnonzero(c < cos_lim)
+        if not len(bad):
+            break
+        keep[idx[1 + bad[np.argmin(c[bad])]]] = False       # the sharpest first, one at a time
+    if keep.all():
+        return p
+    return Path(p.points[keep], p.face[keep], p.bary[keep], p.value[keep], p.closed)
 
 
 def _runs(p: Path, mask: np.ndarray, min_points: int = 2) -> list[Path]:
