@@ -29,9 +29,10 @@ level set must resolve the path spacing (at most ``(1 - overlap) * width``,
 7 mm for a 10 mm tool) and the path step, with a few triangles across each, so
 that the slicing isolines on the layer mesh are smooth to well below a step;
 half the smaller of the step and a quarter width gives that (1.25 mm for a
-10 mm tool at 3 mm steps), and since only a band of a few voxels about the
-layer above one patch is sampled, a head-sized patch stays at a few thousand
-distance queries and triangles per layer.
+10 mm tool at 3 mm steps). Only a band of a few voxels about the layer,
+inside the patch's box grown by the offset, is sampled: the head example's
+chin layer is 25 k triangles and the whole 150 mm head's 54 k, built in
+a few tenths of a second.
 """
 
 from __future__ import annotations
@@ -66,11 +67,6 @@ class OffsetLayer:
     core: np.ndarray
     offset: float
     voxel: float
-
-    @property
-    def area(self) -> float:
-        P = self.V[self.F]
-        return float(0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1).sum())
 
 
 BOX_TOLERANCE = 1e-9   #: m; a point this close outside the clay block counts as in it (a flat top on its face)

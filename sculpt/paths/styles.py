@@ -539,8 +539,11 @@ def rough(patch: PatchMesh, width: float, tool_depth: float, block_lo: np.ndarra
     paths are isolines of the coordinate across ``direction_deg`` (in the xy
     plane) on the layer mesh, spaced so neighbours overlap by
     ``min_overlap`` (:func:`field_paths`), then every point is moved onto the
-    exact level set (:func:`.offset.onto_level`) and only the parts above
-    the patch and inside the block are kept. The layer is sliced with a rim
+    exact level set within its slicing plane (:func:`.offset.onto_level`),
+    a thin loop round an extremum of the slicing coordinate is opened into
+    one side (:func:`_open_sliver`), only the parts above the patch and
+    inside the block are kept, and points thrown across a crease of the
+    layer are dropped (:func:`_drop_reversals`). The layer is sliced with a rim
     of one tool width beyond that part, and the overlap is measured from the
     kept parts to the whole neighbouring paths (:func:`kept_overlap`).
 
