@@ -13,8 +13,9 @@ meshes and well defined near open ones.
 
 The query is exact (the closest point of the closest face, in double
 precision; it agrees with libigl's AABB ``squared_distance`` to ~1e-17 m):
-a binary tree of axis-aligned boxes (median split of face centroids along the
-longest axis, at most 4 faces a leaf) traversed nearest box first, the point-
+a binary tree of axis-aligned boxes (faces split by the surface area
+heuristic over binned centroids, at most 4 a leaf) traversed nearest box
+first, the point-
 triangle step by Voronoi regions (Ericson, Real-Time Collision Detection,
 5.1.5), compiled with numba and run over the points in parallel; ``signed``
 also takes the feature's pseudonormal, the sign and the gradient in the same
@@ -52,6 +53,8 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "forksafe"
 
 LEAF_FACES = 4          # at most this many faces in a leaf of the tree
+SPLIT_BINS = 12         # candidate splits per axis and node of the tree (surface area heuristic)
+MAX_SAH_DEPTH = 48      # below this depth median splits: depth <= 48 + log2(F), the stacks hold 128
 _NO_FACE = np.iinfo(np.int64).max
 
 
@@ -112,10 +115,12 @@ def morton_key(P: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 10) ->
 
 
 @njit(cache=True)
-def _build_tree(tri_lo, tri_hi, centroid, leaf_faces):
-    """Box tree over faces: per node its box (M, 6) [lo, hi], ``first`` (M,) (internal: index of
-    the left child, the right one is next to it; leaf: first slot in ``order``), ``count`` (M,)
-    faces of a leaf (0 for internal nodes), and ``order`` (F,) the faces in leaf order."""
+def _build_tree(tri_lo, tri_hi, centroid, leaf_faces, n_bins):
+    """Box tree over faces, split by the surface area heuristic over ``n_bins`` bins of face
+    centroids per axis (the median when that finds no split). Per node: its box (M, 6) [lo, hi],
+    ``first`` (M,) (internal: index of the left child, the right one is next to it; leaf: first
+    slot in ``order``), ``count`` (M,) faces of a leaf (0 for internal nodes); and ``order`` (F,)
+    the faces in leaf order."""
     n = len(centroid)
     order = np.arange(n)
     box = np.empty((2 * n, 6))
@@ -124,32 +129,75 @@ def _build_tree(tri_lo, tri_hi, centroid, leaf_faces):
     st_node = np.empty(256, np.int64)
     st_a = np.empty(256, np.int64)
     st_b = np.empty(256, np.int64)
-    st_node[0], st_a[0], st_b[0] = 0, 0, n
+    st_depth = np.empty(256, np.int64)
+    bin_box = np.empty((n_bins, 6))
+    bin_count = np.empty(n_bins, np.int64)
+    left_area = np.empty(n_bins)
+    left_count = np.empty(n_bins, np.int64)
+    clo = np.empty(3)
+    chi = np.empty(3)
+    st_node[0], st_a[0], st_b[0], st_depth[0] = 0, 0, n, 0
     sp, used = 1, 1
     while sp > 0:
         sp -= 1
-        node, a, b = st_node[sp], st_a[sp], st_b[sp]
-        axis, extent = 0, -1.0
+        node, a, b, depth = st_node[sp], st_a[sp], st_b[sp], st_depth[sp]
         for k in range(3):
-            lo, hi, clo, chi = np.inf, -np.inf, np.inf, -np.inf
+            lo, hi, clo[k], chi[k] = np.inf, -np.inf, np.inf, -np.inf
             for i in range(a, b):
                 f = order[i]
                 lo = min(lo, tri_lo[f, k])
                 hi = max(hi, tri_hi[f, k])
-                clo = min(clo, centroid[f, k])
-                chi = max(chi, centroid[f, k])
+                clo[k] = min(clo[k], centroid[f, k])
+                chi[k] = max(chi[k], centroid[f, k])
             box[node, k], box[node, 3 + k] = lo, hi
-            if chi - clo > extent:
-                axis, extent = k, chi - clo
         if b - a <= leaf_faces:
             first[node], count[node] = a, b - a
             continue
+        best_cost, best_axis, best_split = np.inf, -1, 0.0
+        for k in range(3 if depth < MAX_SAH_DEPTH else 0):   # deeper: median splits, depth stays bounded
+            extent = chi[k] - clo[k]
+            if not extent > 0.0:
+                continue
+            bin_box[:, :3], bin_box[:, 3:], bin_count[:] = np.inf, -np.inf, 0
+            for i in range(a, b):
+                f = order[i]
+                j = min(n_bins - 1, int((centroid[f, k] - clo[k]) / extent * n_bins))
+                bin_count[j] += 1
+                for q in range(3):
+                    bin_box[j, q] = min(bin_box[j, q], tri_lo[f, q])
+                    bin_box[j, 3 + q] = max(bin_box[j, 3 + q], tri_hi[f, q])
+            # areas of the boxes left of each bin boundary (a sweep from the left) ...
+            l0, l1, l2, h0, h1, h2, c = np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf, 0
+            for j in range(n_bins - 1):
+                l0, l1, l2 = min(l0, bin_box[j, 0]), min(l1, bin_box[j, 1]), min(l2, bin_box[j, 2])
+                h0, h1, h2 = max(h0, bin_box[j, 3]), max(h1, bin_box[j, 4]), max(h2, bin_box[j, 5])
+                c += bin_count[j]
+                e0, e1, e2 = h0 - l0, h1 - l1, h2 - l2
+                left_area[j], left_count[j] = (e0 * e1 + e1 * e2 + e2 * e0) if c > 0 else 0.0, c
+            # ... and right of it (from the right); cost = area x faces on both sides
+            l0, l1, l2, h0, h1, h2, c = np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf, 0
+            for j in range(n_bins - 1, 0, -1):
+                l0, l1, l2 = min(l0, bin_box[j, 0]), min(l1, bin_box[j, 1]), min(l2, bin_box[j, 2])
+                h0, h1, h2 = max(h0, bin_box[j, 3]), max(h1, bin_box[j, 4]), max(h2, bin_box[j, 5])
+                c += bin_count[j]
+                if c == 0 or left_count[j - 1] == 0:
+                    continue
+                e0, e1, e2 = h0 - l0, h1 - l1, h2 - l2
+                cost = left_area[j - 1] * left_count[j - 1] + (e0 * e1 + e1 * e2 + e2 * e0) * c
+                if cost < best_cost:
+                    best_cost, best_axis, best_split = cost, k, clo[k] + extent * j / n_bins
+        axis = best_axis if best_axis >= 0 else int(np.argmax(chi - clo))
         part = order[a:b].copy()
         order[a:b] = part[np.argsort(centroid[part, axis], kind="mergesort")]
-        m = (a + b) // 2
+        m = a
+        if best_axis >= 0:
+            while m < b and centroid[order[m], axis] < best_split:
+                m += 1
+        if m == a or m == b:
+            m = (a + b) // 2
         first[node] = used
-        st_node[sp], st_a[sp], st_b[sp] = used + 1, m, b
-        st_node[sp + 1], st_a[sp + 1], st_b[sp + 1] = used, a, m
+        st_node[sp], st_a[sp], st_b[sp], st_depth[sp] = used + 1, m, b, depth + 1
+        st_node[sp + 1], st_a[sp + 1], st_b[sp + 1], st_depth[sp + 1] = used, a, m, depth + 1
         sp += 2
         used += 2
     return box[:used].copy(), first[:used].copy(), count[:used].copy(), order
@@ -347,7 +395,7 @@ class SurfaceDistance:
             raise ValueError(f"SurfaceDistance needs (m, 3) triangles with m >= 1, got shape {self.F.shape}")
         tri = self.V[self.F]                                          # (F, 3 corners, 3)
         self._box, self._first, self._count, self._order = _build_tree(
-            tri.min(axis=1), tri.max(axis=1), tri.mean(axis=1), LEAF_FACES)
+            tri.min(axis=1), tri.max(axis=1), tri.mean(axis=1), LEAF_FACES, SPLIT_BINS)
         self._tri = np.ascontiguousarray(tri[self._order].reshape(-1, 9))   # corners in leaf order
         self.bounds = (self.V.min(axis=0), self.V.max(axis=0))   # (3,), (3,) axis-aligned box (m)
         self.fn, self.area = face_normals(self.V, self.F)

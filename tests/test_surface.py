@@ -116,6 +116,25 @@ def test_sign_is_inside_outside_of_a_closed_bumpy_mesh_and_gradients_are_unit():
     np.testing.assert_allclose(np.linalg.norm(on[3], axis=1), 1.0)          # a pseudonormal
 
 
+def test_closest_is_exact_on_a_very_uneven_mesh():
+    """Tiny triangles at geometrically growing spacing next to huge ones: unbalanced trees."""
+    rng = np.random.default_rng(9)
+    x = 1.05 ** np.arange(300) * 1e-6
+    tiny = np.stack([np.stack([x, np.zeros_like(x), np.zeros_like(x)], 1),
+                     np.stack([x, 1e-7 + 0 * x, 0 * x], 1),
+                     np.stack([x, 0 * x, 1e-7 + 0 * x], 1)], 1)               # (300, 3, 3)
+    huge = rng.uniform(-10.0, 10.0, size=(10, 3, 3))
+    tris = np.concatenate([tiny, huge])
+    V, F = tris.reshape(-1, 3), np.arange(3 * len(tris)).reshape(-1, 3)
+    sd = SurfaceDistance(V, F)
+    P = np.vstack([rng.uniform(-1, 1, size=(200, 3)) * 10.0 ** rng.uniform(-6, 1, size=(200, 1)),
+                   tiny[:, 0] + 1e-8])
+    dist, face, C = sd.closest(P)
+    D = brute_force_closest(P, V, F)
+    np.testing.assert_allclose(dist, D.min(axis=1), rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(D[np.arange(len(P)), face], dist, rtol=1e-12, atol=1e-18)
+
+
 def test_closest_matches_libigl_aabb():
     import igl
 
