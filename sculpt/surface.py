@@ -29,9 +29,9 @@ bounding box with that box distance (a positive lower bound) without touching
 the tree; distance penalties with a margin below ``c`` see no difference.
 
 Speed (81,920-face sphere of radius 70 mm, 70,000 loop-tool samples 2 mm
-inside to 28 mm outside, 2 shared cores with one busy): ``signed`` 2.0 us
-per point of CPU time (the tree search 1.8) against 5.6 us with libigl's
-AABB (libigl 2.6, ~4 us of it in its ``squared_distance``), which this
+inside to 28 mm outside, 2 shared cores with one busy): ``signed`` 1.8 us
+per point of CPU time (the tree search 1.6) against 5.7 us with libigl's
+AABB (libigl 2.6, 3.9 us of it in its ``squared_distance``), which this
 module used before. The cost grows with the distance from a round surface:
 more boxes are then about as near as the best face. The first call in a
 process compiles the kernels (~15 s) or loads them from numba's on-disk cache
