@@ -20,11 +20,12 @@
   reference measured under the same load, libigl's AABB ``squared_distance`` (what
   ``sculpt.surface`` used before) on the same points in the same spatial order.
 
-Measured 2026-12-13 on the shared 2 cores at load 3.0-3.5, three runs: distances 285, 239 and
-306 ms (goal 300; bench/results/cell.json keeps the 239 ms run), against 613 ms (best of
-three at load 2.4) when ``sculpt.surface`` used libigl's AABB: tool samples vs clay
-388 -> 99-143 ms, spheres vs clay 106 -> 39-41 ms; the rest (coal, sphere pairs, kinematics,
-~90 ms) unchanged. Peak memory 221 -> 283 MiB (numba's compiler).
+Measured 2026-12-13 on the shared 2 cores at load 2.4-2.6, three runs: distances 274, 276 and
+273 ms (goal 300; bench/results/cell.json keeps the last), against 613 ms (best of three at
+load 2.4) when ``sculpt.surface`` used libigl's AABB: tool samples vs clay 388 -> 120-125 ms,
+spheres vs clay 106 -> 36-39 ms; the rest (coal, sphere pairs, kinematics, ~95 ms) unchanged.
+Peak memory 221 -> 281 MiB (numba's compiler). The first of the three calls in each forked
+child is slower (numba loads the compiled kernels from its cache), so the best is the one kept.
 """
 
 from __future__ import annotations
