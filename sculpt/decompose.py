@@ -58,8 +58,8 @@ from .surface import SurfaceDistance
 WHOLE_MESH = "all"
 
 #: design.json fields that shape the decomposition (recorded in params)
-DESIGN_FIELDS = ("units", "scale", "fit_size", "up", "placement", "overlap_rings", "snap_tolerance_mm",
-                 "geodesic")
+DESIGN_FIELDS = ("units", "scale", "fit_size", "up", "placement", "base_height_mm", "overlap_rings",
+                 "snap_tolerance_mm", "geodesic")
 
 
 @dataclass
@@ -559,7 +559,7 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     the surface, touching strokes of different names, or faces no stroke reaches.
     """
     T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
-                            design["placement"])
+                            design["placement"], design["base_height_mm"] * 1e-3)
     clean = clean_mesh(apply_transform(T, V_raw), F_raw)
     V, F = clean.vertices, clean.faces
     log.debug("decompose: mesh cleaned")

@@ -85,13 +85,15 @@ def up_rotation(up: str) -> np.ndarray:
 
 
 def workpiece_transform(V_raw: np.ndarray, units: str = "mm", scale: float = 1.0,
-                        fit_size: float | None = None, up: str = "z", placement: str = "base") -> np.ndarray:
+                        fit_size: float | None = None, up: str = "z", placement: str = "base",
+                        base_height: float = 0.0) -> np.ndarray:
     """4x4 ``mesh_to_workpiece``: raw mesh coordinates -> workpiece frame (m).
 
     ``fit_size`` (in ``units``) replaces ``scale``: the largest bounding-box
     extent of the raw mesh becomes ``fit_size``. ``placement='base'`` centres
     the bounding box of the rotated mesh over the origin in x and y and puts
-    its lowest point on z = 0.
+    its lowest point ``base_height`` (m) above z = 0: the clay block under the
+    model, which is not carved, keeps the tool clear of the turntable top.
     """
     V_raw = np.asarray(V_raw, dtype=np.float64)
     if fit_size is not None:
@@ -106,7 +108,7 @@ def workpiece_transform(V_raw: np.ndarray, units: str = "mm", scale: float = 1.0
     if placement == "base":
         P = V_raw @ T[:3, :3].T
         lo, hi = P.min(axis=0), P.max(axis=0)
-        T[:3, 3] = [-0.5 * (lo[0] + hi[0]), -0.5 * (lo[1] + hi[1]), -lo[2]]
+        T[:3, 3] = [-0.5 * (lo[0] + hi[0]), -0.5 * (lo[1] + hi[1]), float(base_height) - lo[2]]
     elif placement != "none":
         raise UserError(f"expected placement 'base' or 'none', found {placement!r}", field="placement")
     return T

@@ -136,6 +136,9 @@ def test_workpiece_transform_units_fit_size_and_base():
     assert ext[2] == pytest.approx(0.150)                           # y became the height
     assert P[:, 2].min() == pytest.approx(0.0, abs=1e-15)
     np.testing.assert_allclose(0.5 * (P.max(axis=0) + P.min(axis=0))[:2], 0.0, atol=1e-15)
+    # a base height stands the lowest point that far above the origin, nothing else changes
+    Tb = workpiece_transform(V, units="mm", fit_size=150.0, up="y", placement="base", base_height=0.02)
+    np.testing.assert_allclose(apply_transform(Tb, V), P + [0.0, 0.0, 0.02], atol=1e-15)
     # scale is used without fit_size; placement none keeps the origin
     T = workpiece_transform(V, units="cm", scale=2.0, up="z", placement="none")
     np.testing.assert_allclose(apply_transform(T, V), V * 0.02)
