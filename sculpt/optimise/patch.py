@@ -9,7 +9,10 @@
 
 Then the turntable angle is quantised to its grid (one value per cut, held during the cut; the
 free motion rounded point by point), the constraints are checked again and, where the rounding
-broke one, the trajectory is re-solved with the turntable fixed.
+broke one, the trajectory is re-solved with the turntable fixed. Where a hard constraint
+still fails, up to ``repair_rounds`` more runs raise every penalty weight tenfold each
+(penalty continuation): a penalty only approximates its constraint, by a residual violation
+that shrinks as its weight grows.
 
 :func:`optimise_patches` carves the workpiece after each patch (:class:`.geometry.Clay`), so that
 later patches avoid the clay the earlier ones left.
@@ -161,6 +164,18 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
             phases.append(doc)
             qq = r.q
         q = qq
+    # penalty continuation: while a hard constraint still fails, raise every penalty weight tenfold
+    # and solve again (the turntable held on its grid)
+    fixed_now = fixed.copy()
+    if cell.has_turntable:
+        fixed_now[:, -1] = True
+    for _ in range(int(p["repair_rounds"])):
+        if not failures(prob.figures(q), layout, p):
+            break
+        prob.penalty_scale *= 10.0
+        r = newton(ev, q, fixed_now, p, f"{label} repair (penalties x{prob.penalty_scale:g})", p["phase2_iterations"])
+        phases.append(_phase_doc(f"repair x{prob.penalty_scale:g}", r))
+        q = r.q
     fig = prob.figures(q)
     fails = failures(fig, layout, p)
     status = "infeasible" if fails else ("converged" if all(ph["status"] == "converged" for ph in phases)

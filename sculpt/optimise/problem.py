@@ -116,6 +116,7 @@ class PatchProblem:
         self.radius = np.asarray(params["joint_step_radius_m"], float)[: self.nq]
         self.pose_weight = 1.0
         self.match_weight = 0.0
+        self.penalty_scale = 1.0   # raised by the repair rounds of .patch when a hard constraint still fails
         # distances are exact only within the cutoff: it must exceed every margin (plus the guard band)
         self.cutoff = max(float(params["distance_cutoff_m"]),
                           1.5 * (max(params["clearance_margin_m"], params["tool_obstacle_margin_m"],
@@ -152,6 +153,7 @@ class PatchProblem:
         and, when ``figures``, the constraint Figures."""
         p, T, nq, lay = self.p, self.T, self.nq, self.layout
         asm = Assembly(T, nq, bands=2)
+        wc = self.penalty_scale * p["constraint_weight_per_m2"]
         band = p["penalty_band_m"]
 
         def one_sided(lam):
@@ -176,7 +178,7 @@ class PatchProblem:
         # --- joint limits (eq. 5 on q)
         res = terms.joint_limits(q, self.cell.lower, self.cell.upper)
         lam = p["joint_limit_margin_rad"]
-        asm.add("limits", p["joint_limit_weight_per_rad2"], res.select(res.r[:, 0] < lam),
+        asm.add("limits", self.penalty_scale * p["joint_limit_weight_per_rad2"], res.select(res.r[:, 0] < lam),
                 Activation("one_sided", lam), D)
         if fig is not None:
             fig.put("joint_limit_margin_rad", res.r[:, 0], res.idx[:, 0])
@@ -198,7 +200,7 @@ class PatchProblem:
                                          JC[t_, i[k_]], JC[t_, j[k_]], t_)
             else:
                 res = Residual(dist[dist < lam + band][:, None], np.argwhere(dist < lam + band)[:, :1], None)
-            asm.add("self", p["constraint_weight_per_m2"], res, one_sided(lam), D)
+            asm.add("self", wc, res, one_sided(lam), D)
             if fig is not None:
                 fig.put("self_m", dist.min(axis=1), np.arange(T))
         if self.obstacles:
@@ -210,7 +212,7 @@ class PatchProblem:
             k_all, o_all = np.nonzero(Dob < lam + band)
             d = Dob[k_all, o_all]
             dq = np.einsum("mx,mxn->mn", Gob[k_all, o_all], JCf[k_all]) if D else np.zeros((len(d), nq))
-            asm.add("obstacles", p["constraint_weight_per_m2"], Residual(d[:, None], tK[k_all, None],
+            asm.add("obstacles", wc, Residual(d[:, None], tK[k_all, None],
                     dq[:, None, None, :]), one_sided(lam), D)
             if fig is not None:
                 fig.put("robot_obstacle_m", Dob.min(axis=1), tK)
@@ -229,7 +231,7 @@ class PatchProblem:
             dq = np.einsum("mx,mxn->mn", gw, JC[t_, k_] - Jwp[t_, k_])
         else:
             dq = np.zeros((int(keep.sum()), nq))
-        asm.add("robot_workpiece", p["constraint_weight_per_m2"],
+        asm.add("robot_workpiece", wc,
                 Residual(dW[keep, None], tK[keep, None], dq[:, None, None, :]), one_sided(lam), D)
         if fig is not None:
             fig.put("robot_workpiece_m", dW, tK)
@@ -263,7 +265,7 @@ class PatchProblem:
                 dq = np.einsum("mx,mxn->mn", gwp, JX[t_, s_]) + np.einsum("mx,mxn->mn", gk, Jwp[t_, s_])
             else:
                 dq = np.zeros((len(d), nq))
-            asm.add("tool_obstacles", p["constraint_weight_per_m2"],
+            asm.add("tool_obstacles", wc,
                     Residual(d[:, None], tS[k_all, None], dq[:, None, None, :]), one_sided(lam_o), D)
             if fig is not None:
                 fig.put("tool_obstacle_m", np.minimum(Dob.min(axis=1), 1.0), tS)
@@ -280,12 +282,12 @@ class PatchProblem:
 
         free = segS == FREE
         lam_f = p["free_workpiece_margin_m"]
-        asm.add("free_workpiece", p["constraint_weight_per_m2"],
+        asm.add("free_workpiece", wc,
                 rows(dW, np.flatnonzero(free), lam_f, g, JXf, tS), one_sided(lam_f), D)
         lam_g = -0.5 * p["gouge_tolerance_m"]   # penalise from half the tolerance: the hard check allows all of it
         eng = np.flatnonzero(~free)
         dTw = dT - self.wire_radius              # the wire's surface, not its centre line, cuts the clay
-        asm.add("gouge", p["constraint_weight_per_m2"], rows(dTw, eng, lam_g, g, JXf, tS), one_sided(lam_g), D)
+        asm.add("gouge", wc, rows(dTw, eng, lam_g, g, JXf, tS), one_sided(lam_g), D)
         # the region the loop encloses cuts too: its points must stay out of the target
         te = np.flatnonzero(lay.segment != FREE)
         if len(self.P_in) and len(te):
@@ -293,7 +295,7 @@ class PatchProblem:
             dTi, _, gi, _ = self.clay.query(Xi[te].reshape(-1, 3), max(band, 0.0) + 1e-3, key="interior")
             ti = np.repeat(te, M)
             JXi_ = JXi[te].reshape(-1, 3, nq) if D else None
-            asm.add("gouge", p["constraint_weight_per_m2"], rows(dTi, np.arange(len(dTi)), lam_g, gi, JXi_, ti),
+            asm.add("gouge", wc, rows(dTi, np.arange(len(dTi)), lam_g, gi, JXi_, ti),
                     one_sided(lam_g), D)
             if fig is not None:
                 fig.put("gouge_m", dTi, ti)
