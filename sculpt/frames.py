@@ -17,7 +17,7 @@ inv(blade_frame)``). Lead and tilt turn the blade frame about its aligning
 axis (lead: incline towards facing) and then its facing axis (tilt: incline
 towards aligning) before that conversion.
 
-The incline is the interpolated normal itself, not smoothed along the path:
+On the target the incline is the interpolated normal itself, not smoothed along the path:
 on the examples the large steps of the normal between path points (> 30 deg)
 are mostly tight bends sampled coarsely (the Moebius rim, radius ~3 mm at 3 mm
 steps, no mesh edge sharper than 18 deg), where a smoothed incline would tilt
@@ -75,6 +75,34 @@ re-aligned stretches are bridged by interpolation. Per point the applied angle
 (rad, positive from facing towards aligning, |angle| <= max_turn) and whether
 any was applied are returned. Arc length does not wrap around closed paths: a
 stretch at the seam fades out on both sides of it.
+
+Roughing paths (Section 6.1; a path offset s > 0, the points on the level set
+of the distance to the target at s, as init-paths' ``rough`` style makes them)
+lie above the target, so the target's normal at the closest point (face/bary)
+is not the surface the loop moves over: round a convex rim the layer is a
+cylinder of radius s about it, whose normal turns with the path while the
+interpolated target normal blends the two faces of the rim (up to 63 deg apart
+on the head example). There the incline is the layer's normal (toolpaths
+``normal``). Curvature re-alignment is not applied to them: eq. 2 fits the
+straight blade to the finished surface, which a roughing layer is not (the
+stock left on it takes up the blade's sag), and its principal directions would
+be the target's at another place; their recorded curvature is the target's at
+the closest point, for information only.
+
+The layer's normal jumps at its concave creases (where two parts of the
+target are equally near; up to 90 deg between neighbouring points on the
+head's chin), and the path turns a corner there. On roughing paths the frames
+are therefore limited to turn at most ``max_step`` (the patch's
+``max_normal_turn_deg``, the turn init-paths keeps between consecutive points
+by shortening the step where it can) from one point to the next, by
+:func:`limit_frame_turns`: the frames are re-parametrised along their own
+rotation path by cumulative turning angle, and that parameter is replaced by
+its closest (max-norm) sequence that rises by at most ``max_step`` per point
+(the mean of the largest such sequence below it and the smallest above), so a
+jump is spread evenly over the points before and after it, at most half of
+it is still missing at the crease itself (the tool stands on the bisector
+there), and everywhere the turn per step stays within ``max_step`` the frames
+are exactly the unlimited ones.
 """
 
 from __future__ import annotations
@@ -153,6 +181,7 @@ class Frames:
     realign_angle: np.ndarray   #: (N,) rad, rotation of the facing direction about the normal, |.| <= max_turn
     realigned: np.ndarray       #: (N,) bool, True where a non-zero re-alignment weight applies
     curvature: np.ndarray       #: (N,) largest absolute principal curvature at the point (1/m)
+    turn_limited: np.ndarray | None = None  #: (N,) bool, frames moved by :func:`limit_frame_turns`
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -546,6 +575,78 @@ def rotate_facing(R: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return frames_from(f, R[:, :, 2])
 
 
+# ----------------------------------------------------------------------------- roughing layers
+
+#: A point farther than this (m) from its closest point on the target (face/bary) lies on an offset
+#: layer (the toolpaths' points on the target are on their faces to rounding, 1e-9 m by contract).
+ON_TARGET = 1e-9
+
+
+def path_layer_offsets(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_offsets: np.ndarray,
+                       V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(P,) largest distance (m) of a path's points from their closest target points ``face``/``bary``;
+    0 for paths on the target (within :data:`ON_TARGET`) and for empty ones."""
+    off = _check_offsets(path_offsets, len(points))
+    foot = np.einsum("nk,nkd->nd", bary, V[F[face]])
+    d = np.linalg.norm(points - foot, axis=1)
+    out = np.zeros(len(off) - 1)
+    np.maximum.at(out, _path_ids(off), d)
+    return np.where(out > ON_TARGET, out, 0.0)
+
+
+def lipschitz_midpoint(phi: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """The sequence closest to the non-decreasing ``phi`` (n,) in the max norm whose consecutive
+    values differ by at most ``step``: the mean of the largest such sequence below it,
+    min_j (phi_j + step |i - j|), and the smallest above it, max_j (phi_j - step |i - j|). Returns it
+    and a mask (n,) of the entries that are ``phi`` itself (bit for bit), which is every entry where
+    ``phi`` already rises by at most ``step`` on both sides."""
+    phi = np.asarray(phi, dtype=np.float64)
+    ramp = step * np.arange(len(phi))
+    g = phi - ramp                 # phi non-decreasing: only j <= i can bind the min, only j >= i the max
+    below = np.minimum.accumulate(g)
+    above = np.maximum.accumulate(g[::-1])[::-1]
+    same = (below == g) & (above == g)
+    return np.where(same, phi, ramp + 0.5 * (below + above)), same
+
+
+def limit_frame_turns(R: np.ndarray, path_offsets: np.ndarray, paths: np.ndarray,
+                      max_step: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Frames (N, 3, 3) of the paths ``paths`` (P,) bool turned so that consecutive frames of a path
+    differ by at most ``max_step`` (scalar or (P,) rad, > 0) and a mask (N,) of the frames changed.
+
+    Each path's frames are a polyline on SO(3); phi (its cumulative rotation angle) is replaced by
+    :func:`lipschitz_midpoint` and the frames by the polyline's point at that parameter (geodesic
+    interpolation between the two frames around it), so the rotation between consecutive results
+    is at most their difference of parameter (triangle inequality), i.e. ``max_step``. Frames whose
+    parameter stays are returned bit for bit. Other paths are not touched.
+    """
+    from scipy.spatial.transform import Rotation
+
+    off = _check_offsets(path_offsets, len(R))
+    cap = np.broadcast_to(np.asarray(max_step, dtype=np.float64), (len(off) - 1,))
+    out = R.copy()
+    changed = np.zeros(len(R), dtype=bool)
+    for k in np.flatnonzero(np.asarray(paths, dtype=bool)):
+        a, b = int(off[k]), int(off[k + 1])
+        if b - a < 2:
+            continue
+        Rk = R[a:b]
+        rel = Rotation.from_matrix(np.swapaxes(Rk[:-1], 1, 2) @ Rk[1:]).as_rotvec()   # (n-1, 3)
+        turn = np.linalg.norm(rel, axis=1)
+        if turn.max() <= cap[k]:
+            continue
+        phi = np.concatenate([[0.0], np.cumsum(turn)])
+        psi, same = lipschitz_midpoint(phi, float(cap[k]))
+        move = np.flatnonzero(~same)
+        seg = np.clip(np.searchsorted(phi, psi[move], side="right") - 1, 0, len(turn) - 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frac = np.where(turn[seg] > 0, (psi[move] - phi[seg]) / np.where(turn[seg] > 0, turn[seg], 1.0), 0.0)
+        frac = np.clip(frac, 0.0, 1.0)
+        out[a + move] = Rk[seg] @ Rotation.from_rotvec(frac[:, None] * rel[seg]).as_matrix()
+        changed[a + move] = True
+    return out, changed
+
+
 # ----------------------------------------------------------------------------- everything
 
 
@@ -554,7 +655,8 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
                 blade_frames: np.ndarray | None = None, lead: np.ndarray | float = 0.0,
                 tilt: np.ndarray | float = 0.0, realign: list[Realign] | Realign | None = None,
                 path_setting: np.ndarray | None = None, curvature: Curvature | None = None,
-                closed: np.ndarray | None = None) -> Frames:
+                closed: np.ndarray | None = None, path_offset: np.ndarray | None = None,
+                max_step: np.ndarray | float | None = None) -> Frames:
     """TCP poses for every point of every path (Section 4.4).
 
     Parameters
@@ -563,8 +665,9 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
     face, bary : (N,), (N, 3) the face holding each point and its barycentric coordinates
     path_offsets : (P + 1,) points of path k are ``points[path_offsets[k]:path_offsets[k + 1]]``
     V, F : (n, 3), (m, 3) the mesh (m), outward winding
-    normals : (N, 3) optional outward normals; only their orientation is used (see
-        :func:`interpolated_normals`)
+    normals : (N, 3) optional outward normals; on the target only their orientation is used (see
+        :func:`interpolated_normals`); on roughing paths they are the layer's normals, the incline
+        (required there)
     blade_frames : (P, 4, 4) blade frame in the tool frame per path (``Tool.blade_frame``);
         default the bottom blade (identity)
     lead, tilt : scalar or (P,) rad
@@ -573,6 +676,11 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
     curvature : precomputed :func:`principal_curvatures` of (V, F), else computed here
         when re-alignment is enabled for some path
     closed : (P,) bool, paths that are closed loops (last point = first); their tangents wrap
+    path_offset : (P,) m, height of each path above the target (toolpaths ``path_offset``); > 0 marks
+        a roughing path (see the module docstring); default measured from the points
+        (:func:`path_layer_offsets`)
+    max_step : scalar or (P,) rad, largest turn between consecutive frames of a roughing path;
+        default the design schema's ``max_normal_turn_deg``
 
     Returns
     -------
@@ -588,8 +696,17 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
     n_paths = len(off) - 1
     pid = _path_ids(off)
 
+    if path_offset is None:
+        path_offset = path_layer_offsets(points, face, bary, off, V, F) if n else np.zeros(n_paths)
+    rough_path = np.asarray(path_offset, dtype=np.float64) > 0
+    rough = rough_path[pid]
+    if rough.any() and normals is None:
+        raise ValueError("roughing paths (path_offset > 0) need their layer normals")
+
     vn = vertex_normals(V, F)
     nrm = interpolated_normals(V, F, face, bary, hint=normals, vn=vn)
+    if rough.any():
+        nrm[rough], _ = _unit(np.asarray(normals, dtype=np.float64)[rough])
     T, t_ok = path_tangents(points, off, closed)
     R0, projected = surface_frames(nrm, T, t_ok, off)
 
@@ -598,6 +715,9 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
     if isinstance(realign, Realign):
         realign = [realign]
     path_setting = np.zeros(n_paths, dtype=np.int64) if path_setting is None else np.asarray(path_setting, np.int64)
+    if rough_path.any():                                # no eq. 2 on roughing layers (module docstring)
+        realign = list(realign) + [Realign(enabled=False)]
+        path_setting = np.where(rough_path, len(realign) - 1, path_setting)
     need_curv = any(s.enabled for s in realign) or curvature is not None
     if curvature is None and need_curv and n:
         curvature = principal_curvatures(V, F)
@@ -607,6 +727,13 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
     else:
         angle, realigned = np.zeros(n), np.zeros(n, dtype=bool)
     Rb = rotate_facing(R0, angle) if realigned.any() else R0
+    limited = np.zeros(n, dtype=bool)
+    if rough_path.any():
+        if max_step is None:
+            from .artefacts import schema_defaults
+
+            max_step = np.radians(schema_defaults("sculpt.design", 1, "patch")["max_normal_turn_deg"])
+        Rb, limited = limit_frame_turns(Rb, off, rough_path, max_step)
 
     lead_p = np.broadcast_to(np.asarray(lead, dtype=np.float64), (n_paths,))[pid]
     tilt_p = np.broadcast_to(np.asarray(tilt, dtype=np.float64), (n_paths,))[pid]
@@ -620,4 +747,4 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
         R_tool = Rb @ np.swapaxes(BR, 1, 2)
         p_tool = points - np.einsum("nij,nj->ni", R_tool, B[:, :3, 3])
     return Frames(position=p_tool, rotation=R_tool, blade_rotation=Rb, normal=nrm, tangent=projected,
-                  realign_angle=angle, realigned=realigned, curvature=kappa)
+                  realign_angle=angle, realigned=realigned, curvature=kappa, turn_limited=limited)

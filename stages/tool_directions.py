@@ -6,6 +6,13 @@ lead/tilt; curvature re-alignment of the facing direction (eq. 2) where the
 surface bends more than realign.threshold_per_m; the chosen blade (bottom or
 side) is put on the surface. The tool, blade, lead/tilt and re-alignment are
 per-patch settings of design.json; the tools come from cell.json.
+
+Roughing paths (toolpaths ``path_offset`` > 0, on an offset layer of the
+target) are inclined along the layer's normal, not re-aligned, and their
+frames turn by at most the patch's ``max_normal_turn_deg`` between
+consecutive points (see sculpt.frames); their ``path_offset`` is carried to
+poses.npz (written only when some path has one: absent means every path lies
+on the target).
 """
 
 from __future__ import annotations
@@ -76,7 +83,7 @@ def run(args) -> int:
 
     # per-patch settings, validated before any work
     settings, per_patch = [], {}
-    patch_tool, patch_blade, patch_lead, patch_tilt, patch_realign = [], [], [], [], []
+    patch_tool, patch_blade, patch_lead, patch_tilt, patch_realign, patch_step = [], [], [], [], [], []
     spaced_for = tp.meta.get("tools") or [None] * len(names)
     for k, name in enumerate(names):
         ps = patch_settings(design, name)
@@ -99,6 +106,7 @@ def run(args) -> int:
         patch_lead.append(np.radians(ps["lead_deg"]))
         patch_tilt.append(np.radians(ps["tilt_deg"]))
         patch_realign.append(settings.index(realign))
+        patch_step.append(np.radians(ps["max_normal_turn_deg"]))
         per_patch[name] = {"tool": tool.name, "blade": ps["blade"], "lead_deg": ps["lead_deg"],
                            "tilt_deg": ps["tilt_deg"], "realign": ps["realign"]}
 
@@ -108,6 +116,10 @@ def run(args) -> int:
     # blade frame (in the tool frame) of every (tool, blade) pair, then of every path
     table = np.array([[tools[t].blade_frame(b) for b in sorted(BLADE_INDEX, key=BLADE_INDEX.get)] for t in tool_names])
     blade_frames = table[path_tool, path_blade]
+
+    # roughing layers: 0 for every path of toolpaths made before them
+    path_offset = (np.asarray(a["path_offset"], dtype=np.float64) if "path_offset" in a
+                   else np.zeros(len(pp)))
 
     n = len(a["points"])
     log.progress(f"{NAME}: {n} points on {len(pp)} paths, mesh of {len(F)} faces")
@@ -121,7 +133,9 @@ def run(args) -> int:
                      lead=np.asarray(patch_lead)[pp] if len(pp) else 0.0,
                      tilt=np.asarray(patch_tilt)[pp] if len(pp) else 0.0,
                      realign=settings, path_setting=np.asarray(patch_realign, np.int64)[pp] if len(pp) else None,
-                     curvature=curv, closed=a["path_closed"] if "path_closed" in a else None)
+                     curvature=curv, closed=a["path_closed"] if "path_closed" in a else None,
+                     path_offset=path_offset,
+                     max_step=np.asarray(patch_step)[pp] if len(pp) else 0.0)
     off = a["path_offsets"].astype(np.int64)
     point_index = np.arange(n, dtype=np.int64) - np.repeat(off[:-1], np.diff(off))
     n_re = int(fr.realigned.sum())
@@ -135,6 +149,10 @@ def run(args) -> int:
         log.info(f"largest frame change between neighbouring points: {step.max() if len(step) else 0.0:.1f} deg")
     log.progress(f"{NAME}: re-aligned {n_re} of {n} points (largest turn from the path tangent "
                  f"{largest_turn:.1f} deg)")
+    n_rough = int((path_offset > 0).sum())
+    if n_rough:
+        log.progress(f"{NAME}: {n_rough} roughing paths inclined along their layer's normal; "
+                     f"{int(fr.turn_limited.sum())} frames turned less at the layer's creases")
 
     meta = make_meta(
         "sculpt.poses", 1,
@@ -149,6 +167,8 @@ def run(args) -> int:
         "realign_angle": fr.realign_angle, "realigned": fr.realigned, "curvature": fr.curvature,
         "normal": fr.normal, "surface_point": np.asarray(a["points"], dtype=np.float64),
     }
+    if n_rough:
+        arrays["path_offset"] = path_offset
     save_npz(args.output, meta, arrays)
     log.info(f"wrote {args.output}")
     return 0

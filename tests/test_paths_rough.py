@@ -181,10 +181,6 @@ def test_job_artefact_rough_contract_and_frames():
     assert np.einsum("ij,ij->i", incline[inner], a["normal"][inner]).min() > np.cos(np.radians(1.0))
 
 
-@pytest.mark.xfail(strict=True, reason="sculpt.frames inclines the tool along the target's interpolated normal at "
-                                       "face/bary; on roughing paths round a rim or a sharp convex edge of the target "
-                                       "the layer's normal (toolpaths 'normal') differs: tool-directions should take "
-                                       "it where path_offset > 0 (asked of its owner)")
 def test_frames_incline_along_the_layer_normal_round_the_rim():
     from sculpt.frames import tool_frames
 
