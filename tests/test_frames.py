@@ -469,3 +469,143 @@ def test_every_rotation_is_proper_orthonormal(seed, lead, tilt, side, cap_deg):
     _assert_rotations(fr.blade_rotation)
     assert np.isfinite(fr.position).all()
     assert np.abs(fr.realign_angle).max() <= np.radians(cap_deg) + 1e-15     # no turn beyond the cap
+
+
+# ---------------------------------------------------------------------------- roughing layers (Section 6.1)
+
+
+def _profile_mesh(profile, normals_yz, half=0.05, nx=11):
+    """A polyline profile (K, 2) in the (y, z) plane extruded along x over [-half, half]: the
+    surface of an edge. ``normals_yz`` (K - 1, 2): outward normal of each segment (sets the winding)."""
+    profile = np.asarray(profile, dtype=np.float64)
+    xs = np.linspace(-half, half, nx)
+    K = len(profile)
+    V = np.array([[x, y, z] for x in xs for y, z in profile])
+    F = []
+    for i in range(nx - 1):
+        for k in range(K - 1):
+            a, b, c, d = i * K + k, i * K + k + 1, (i + 1) * K + k + 1, (i + 1) * K + k
+            F += [[a, b, c], [a, c, d]]
+    F = np.array(F, dtype=np.int64)
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    want = np.array([[0.0, *normals_yz[k]] for _ in range(nx - 1) for k in range(K - 1) for _ in range(2)])
+    flip = np.einsum("ij,ij->i", fn, want) < 0
+    F[flip] = F[flip][:, ::-1]
+    return V, F
+
+
+def _layer_path(V, F, points, normals, s):
+    """A roughing path's toolpaths arrays: face/bary of each point's foot (point - s * normal)."""
+    _, face, bary, dist = SurfaceDistance(V, F).snap(points - s * normals)
+    assert dist.max() < 1e-12
+    np.testing.assert_allclose(SurfaceDistance(V, F).closest(points)[0], s, atol=1e-12)   # on the layer
+    return face, bary
+
+
+def test_lipschitz_midpoint_is_the_closest_capped_sequence():
+    from sculpt.frames import lipschitz_midpoint
+
+    # one jump of 90 spread at a cap of 30 per step: half of it before, half after, (90 - 30) / 2 short
+    phi = np.repeat([0.0, 90.0], 5)
+    psi, same = lipschitz_midpoint(phi, 30.0)
+    np.testing.assert_allclose(psi, [0, 0, 0, 15, 30, 60, 75, 90, 90, 90], atol=1e-12)
+    np.testing.assert_array_equal(same, [1, 1, 1, 0, 0, 0, 0, 1, 1, 1])
+    # within the cap already: itself, bit for bit
+    rng = np.random.default_rng(5)
+    phi = np.cumsum(rng.uniform(0.0, 0.3, 50))
+    psi, same = lipschitz_midpoint(phi, 0.3)
+    assert same.all() and psi.tobytes() == phi.tobytes()
+    # random rising sequences: steps within the cap, and the error is the least any capped sequence
+    # can have, half the largest excess of a rise over the cap's allowance (brute force over all pairs)
+    for _ in range(20):
+        phi = np.cumsum(rng.exponential(0.2, 30) * (rng.uniform(size=30) < 0.5) + rng.uniform(0, 2.0, 30) * (rng.uniform(size=30) < 0.1))
+        cap = 0.25
+        psi, _ = lipschitz_midpoint(phi, cap)
+        assert np.all(np.abs(np.diff(psi)) <= cap + 1e-12) and np.all(np.diff(psi) >= -1e-12)
+        i, j = np.triu_indices(len(phi), 1)
+        least = 0.5 * max(0.0, float((phi[j] - phi[i] - cap * (j - i)).max()))
+        assert np.abs(psi - phi).max() == pytest.approx(least, abs=1e-12)
+
+
+def test_roughing_path_round_a_sharp_convex_edge_inclines_along_the_layer():
+    """A target with a 90 deg convex edge (top z = 0 for y < 0, side y = 0 for z < 0): its layer at
+    offset s is the cylinder of radius s about the edge, whose normal turns with the path. The incline
+    is that normal (the target's interpolated normal blends the two faces there, 45 deg off), and
+    the frames turn by the layer's own turn per step, within the cap."""
+    s, h = 0.01, 0.0025
+    V, F = _profile_mesh([(-0.05, 0.0), (0.0, 0.0), (0.0, -0.05)], [(0.0, 1.0), (1.0, 0.0)])
+    # arc length u along the layer in the plane x = 0.004: 30 mm on top, a quarter circle, 30 mm down
+    arc = 0.5 * np.pi * s
+    u = np.arange(0.0, 0.06 + arc + 1e-12, h)
+    th = np.clip((u - 0.03) / s, 0.0, 0.5 * np.pi)
+    n = np.stack([0 * u, np.sin(th), np.cos(th)], 1)
+    y = np.where(u < 0.03, u - 0.03, 0.0)
+    z = np.where(u > 0.03 + arc, -(u - 0.03 - arc), 0.0)
+    P = np.stack([np.full_like(u, 0.004), y, z], 1) + s * n
+    face, bary = _layer_path(V, F, P, n, s)
+    off = np.array([0, len(P)])
+    cap = np.radians(30.0)
+    fr = tool_frames(P, face, bary, off, V, F, normals=n, path_offset=np.array([s]), max_step=cap)
+    _assert_rotations(fr.rotation)
+    np.testing.assert_allclose(fr.position, P, atol=1e-15)
+    assert _angle(fr.rotation[:, :, 2], n).max() < 1e-9            # the layer's normal, round the edge too
+    steps = _step_angles(fr.rotation)
+    assert steps.max() <= min(cap, h / s) + 1e-6                   # the layer turns h / s per step (14 deg)
+    assert not fr.turn_limited.any() and not fr.realigned.any()
+    # the same from the points alone (offset measured from face/bary), and from the stage's default cap
+    again = tool_frames(P, face, bary, off, V, F, normals=n)
+    assert again.rotation.tobytes() == fr.rotation.tobytes()
+    # the test can fail: inclined along the target (offset 0), the tool leans up to 45 deg off the layer
+    target = tool_frames(P, face, bary, off, V, F, normals=n, path_offset=np.array([0.0]))
+    assert np.degrees(_angle(target.rotation[:, :, 2], n).max()) > 40.0
+    # a roughing path is not re-aligned, even where its patch asks for it (curvature 1/s > threshold)
+    re = tool_frames(P, face, bary, off, V, F, normals=n, path_offset=np.array([s]),
+                     realign=Realign(threshold_per_m=1.0, min_anisotropy=0.0, min_coherence=0.0))
+    assert re.rotation.tobytes() == fr.rotation.tobytes() and not re.realigned.any()
+
+
+@pytest.mark.parametrize("cap_deg", [15.0, 30.0, 45.0])
+def test_roughing_path_through_a_concave_crease_turns_within_the_cap(cap_deg):
+    """A 90 deg concave corner (floor z = 0 for y > 0, wall y = 0 for z > 0): its layer at offset s is
+    two planes meeting in a crease, where the normal and the path both turn 90 deg between two points.
+    The frames spread that turn symmetrically over the points around it, never more than the cap per
+    step, and are the unlimited ones (incline = layer normal) away from it."""
+    s, h = 0.008, 0.003
+    V, F = _profile_mesh([(0.0, 0.05), (0.0, 0.0), (0.05, 0.0)], [(1.0, 0.0), (0.0, 1.0)])
+    k = 8
+    u = (np.arange(k) + 0.5) * h                                   # the crease falls between two points
+    floor = np.stack([np.zeros(k), s + u[::-1], np.full(k, s)], 1)  # along the floor towards the wall
+    wall = np.stack([np.zeros(k), np.full(k, s), s + u], 1)         # then up the wall
+    P = np.vstack([floor, wall])
+    n = np.vstack([np.tile([0.0, 0.0, 1.0], (k, 1)), np.tile([0.0, 1.0, 0.0], (k, 1))])
+    face, bary = _layer_path(V, F, P, n, s)
+    off = np.array([0, 2 * k])
+    cap = np.radians(cap_deg)
+    free = tool_frames(P, face, bary, off, V, F, normals=n, path_offset=np.array([s]), max_step=np.pi)
+    assert np.degrees(_step_angles(free.rotation).max()) > 80.0    # unlimited: the crease in one step
+    fr = tool_frames(P, face, bary, off, V, F, normals=n, path_offset=np.array([s]), max_step=cap)
+    _assert_rotations(fr.rotation)
+    assert _step_angles(fr.rotation).max() <= cap + 1e-9
+    # away from the crease the frames are the unlimited ones, bit for bit; the spread reaches no
+    # farther than the turn needs (90 deg at cap / 2 per step on each side, plus the tangent stencil)
+    reach = int(np.ceil(np.pi / 2 / cap)) + 1
+    away = np.abs(np.arange(2 * k) - (k - 0.5)) > reach
+    assert away.any() and fr.rotation[away].tobytes() == free.rotation[away].tobytes()
+    assert not fr.turn_limited[away].any() and fr.turn_limited.any()
+    # symmetric: the incline's angle from the floor normal mirrors its angle from the wall normal
+    a_floor = _angle(fr.rotation[:, :, 2], np.tile([0.0, 0.0, 1.0], (2 * k, 1)))
+    a_wall = _angle(fr.rotation[:, :, 2], np.tile([0.0, 1.0, 0.0], (2 * k, 1)))
+    np.testing.assert_allclose(a_floor, a_wall[::-1], atol=1e-9)
+    # the incline stays between the two normals, turning one way (no wobble)
+    assert np.all(np.diff(a_floor) >= -1e-12) and a_floor.max() <= np.pi / 2 + 1e-12
+    # off the layer normal by no more than the least any capped sequence must be (half the excess)
+    assert _angle(fr.rotation[:, :, 2], n).max() <= 0.5 * max(0.0, np.pi / 2 - cap) + 1e-9
+
+
+def test_roughing_without_layer_normals_refused():
+    s = 0.01
+    V, F = _profile_mesh([(-0.05, 0.0), (0.0, 0.0), (0.0, -0.05)], [(0.0, 1.0), (1.0, 0.0)])
+    P = np.array([[0.0, -0.02, s], [0.0, -0.01, s]])
+    face, bary = _layer_path(V, F, P, np.tile([0.0, 0.0, 1.0], (2, 1)), s)
+    with pytest.raises(ValueError, match="layer normals"):
+        tool_frames(P, face, bary, np.array([0, 2]), V, F)

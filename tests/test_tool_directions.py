@@ -12,16 +12,21 @@ from sculpt.artefacts import load_npz, make_meta, save_npz, sha256_arrays
 from sculpt.surface import SurfaceDistance, vertex_normals
 from sculpt.tool import tools_from_cell
 
-def _write_toolpaths(path, V, F, paths, path_patch, names, mesh_sha=None, tools=None):
-    """A toolpaths.npz (schemas/toolpaths.v1, owner init-paths) with paths snapped onto (V, F)."""
+def _write_toolpaths(path, V, F, paths, path_patch, names, mesh_sha=None, tools=None, offsets=None):
+    """A toolpaths.npz (schemas/toolpaths.v1, owner init-paths) with paths snapped onto (V, F);
+    a path with an offset s > 0 (``offsets`` (P,) m) is moved off the surface by s along the normal
+    (a roughing layer of a surface flat under it)."""
     sd = SurfaceDistance(V, F)
     pts, face, bary, normal, value = [], [], [], [], []
     vn = vertex_normals(V, F)
-    for P in paths:
+    offsets = np.zeros(len(paths)) if offsets is None else np.asarray(offsets, dtype=np.float64)
+    for P, s in zip(paths, offsets):
         C, f, b, _ = sd.snap(P)
-        pts.append(C), face.append(f), bary.append(b)
+        face.append(f), bary.append(b)
         n = np.einsum("nk,nkd->nd", b, vn[F[f]])
-        normal.append(n / np.linalg.norm(n, axis=1, keepdims=True))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        pts.append(C + s * n if s > 0 else C)
+        normal.append(n)
         value.append(np.linspace(0, 1, len(P)))
     off = np.concatenate([[0], np.cumsum([len(p) for p in paths])]).astype(np.int64)
     meta = make_meta("sculpt.toolpaths", 1, inputs={}, params={}, patch_names=names,
@@ -33,7 +38,7 @@ def _write_toolpaths(path, V, F, paths, path_patch, names, mesh_sha=None, tools=
         "points": np.concatenate(pts), "face": np.concatenate(face).astype(np.int64),
         "bary": np.concatenate(bary), "normal": np.concatenate(normal), "value": np.concatenate(value),
         "path_offsets": off, "path_patch": np.asarray(path_patch, dtype=np.int64),
-        "path_offset": np.zeros(len(paths)), "path_closed": np.zeros(len(paths), dtype=bool),
+        "path_offset": offsets, "path_closed": np.zeros(len(paths), dtype=bool),
         "path_ratio": np.asarray(lengths) / 0.01, "vertices": V, "faces": F,
     })
     return path
@@ -198,3 +203,34 @@ def test_paths_spaced_for_another_tool_refused(tmp_path, run_cli):
     rc, _, err = run_cli("tool-directions", "--toolpaths", tp, "--design", _design(tmp_path, {"a": {"tool": "flat"}}),
                          "--cell", cell, "-o", out)
     assert rc == 0, err
+
+
+def test_roughing_paths_keep_their_offset_and_layer_normal(tmp_path, run_cli):
+    """A roughing path 10 mm over a plane and a finishing path on it: poses.npz carries path_offset,
+    the roughing path's TCP rides on its layer along the layer's normal; without roughing paths
+    the array is left out (absent = every path on the target)."""
+    V, F = grid_square(10, 0.1)
+    P = np.stack([np.linspace(0.02, 0.08, 9), np.full(9, 0.05), np.zeros(9)], 1)
+    cell, design = _cell(tmp_path), _design(tmp_path, {}, tool="flat")
+    tp = _write_toolpaths(tmp_path / "tp.npz", V, F, [P, P[::-1]], [0, 0], ["a"], offsets=[0.01, 0.0])
+    out = tmp_path / "poses.npz"
+    rc, _, err = run_cli("tool-directions", "--toolpaths", tp, "--design", design, "--cell", cell, "-o", out)
+    assert rc == 0, err
+    assert "1 roughing paths inclined along their layer's normal" in err
+    a = load_npz(out, "sculpt.poses").arrays
+    assert a["path_offset"].dtype == np.float64
+    np.testing.assert_array_equal(a["path_offset"], [0.01, 0.0])
+    src = load_npz(tp, "sculpt.toolpaths").arrays
+    r = 0.5 * tools_from_cell({"tools": [{"name": "flat", "profile": "half"}]})["flat"].wire_diameter
+    np.testing.assert_allclose(a["rotation"][:, :, 2], np.tile([0.0, 0.0, 1.0], (18, 1)), atol=1e-12)
+    np.testing.assert_allclose(a["position"][:, 2], [0.01 + r] * 9 + [r] * 9, atol=1e-12)
+    np.testing.assert_allclose(a["position"][:9, :2], src["points"][:9, :2], atol=1e-12)
+    # no roughing path: no array, the file as before
+    tp0 = _write_toolpaths(tmp_path / "tp0.npz", V, F, [P, P[::-1]], [0, 0], ["a"])
+    rc, _, err = run_cli("tool-directions", "--toolpaths", tp0, "--design", design, "--cell", cell,
+                         "-o", tmp_path / "p0.npz")
+    assert rc == 0, err
+    assert "roughing" not in err
+    a0 = load_npz(tmp_path / "p0.npz", "sculpt.poses").arrays
+    assert "path_offset" not in a0
+    np.testing.assert_array_equal(a0["rotation"][9:], a["rotation"][9:])
