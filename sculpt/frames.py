@@ -99,10 +99,13 @@ by shortening the step where it can) from one point to the next, by
 rotation path by cumulative turning angle, and that parameter is replaced by
 its closest (max-norm) sequence that rises by at most ``max_step`` per point
 (the mean of the largest such sequence below it and the smallest above), so a
-jump is spread evenly over the points before and after it, at most half of
-it is still missing at the crease itself (the tool stands on the bisector
-there), and everywhere the turn per step stays within ``max_step`` the frames
-are exactly the unlimited ones.
+jump is spread evenly over the points before and after it and less than half
+of it is still missing at the crease itself (the tool stands near the
+bisector there). A path whose frames turn by at most ``max_step`` everywhere
+keeps them bit for bit, and so do the points beyond a jump's spread. The limit
+acts on whole frames, so it also spreads the turn of the facing round a corner
+of the path (which then leaves the path tangent by up to half the corner's
+excess over the cap, a slightly wider swath for a roughing cut).
 """
 
 from __future__ import annotations
