@@ -14,9 +14,11 @@ non-negative:
 3. through the rest pose (the old fallback: long, but the rest pose is clear by definition).
 
 If none is clear, the one with the largest least clearance is kept and the optimiser has to
-finish the job. Each segment then gets as many points as the joint step (``free_step_rad``) and
-the tool step (0.7 ``free_tool_step_max_m``, measured at three wire points) need, its corners
-included, and the whole run at least ``free_points_min``.
+finish the job. Each segment then gets as many points (its end corner included; the whole
+run at least ``free_points_min``) as the largest step of the arm's three positioning joints
+(``free_step_rad``) and the tool's travel relative to the workpiece (0.7
+``free_tool_step_max_m``, at three wire points, so wrist and turntable turns count by what
+they move the tool) need.
 """
 
 from __future__ import annotations
@@ -97,7 +99,9 @@ def points(cell, tool, waypoints: list, params: dict) -> np.ndarray:
         line = a + np.linspace(0.0, 1.0, CHECK_SAMPLES)[:, None] * (b - a)
         X, _ = cell.tool_points(line, tool, probe)
         travel = float(np.linalg.norm(np.diff(X, axis=0), axis=2).max(axis=1).sum())
-        counts.append(int(max(np.ceil(np.abs(b - a).max() / step), np.ceil(travel / delta), 1.0)))
+        # the three positioning joints swing the arm's big links; what the wrist and the turntable
+        # do shows in the tool's own travel (relative to the workpiece)
+        counts.append(int(max(np.ceil(np.abs(b - a)[:3].max() / step), np.ceil(travel / delta), 1.0)))
     # counts[k] sub-steps on segment k: counts[k] - 1 interior points plus its end corner
     total = sum(counts) - 1
     lo, hi = int(params["free_points_min"]), int(params["free_points_max"])
