@@ -140,7 +140,9 @@ def run(args) -> int:
     F = np.asarray(patches["faces"], np.int64)
     face_label = np.asarray(patches["face_label"])
     job_poses = {"position": poses["position"], "rotation": poses["rotation"], "path_offsets": off,
-                 "path_patch": poses["path_patch"], "path_tool_name": tool_names}
+                 "path_patch": poses["path_patch"], "path_tool_name": tool_names,
+                 "path_offset": (np.asarray(poses["path_offset"], np.float64) if "path_offset" in poses
+                                 else np.zeros(len(poses["path_patch"])))}
     cell_sha = sha256_file(args.cell)
 
     def trajectory_meta(patch_name, feasible, patches_optimised):

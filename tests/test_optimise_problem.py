@@ -282,6 +282,31 @@ def test_patches_in_turn_are_deterministic(cell_and_params):
     assert np.allclose(steps, np.round(steps), atol=1e-9)
 
 
+def test_roughing_paths_are_not_pulled_onto_the_target(cell_and_params):
+    """A cut 3 mm above the slab top (within match_tau_m): as a roughing pass (path_offset 3 mm)
+    it keeps its height (phase 1 only); as a finishing cut, surface matching pulls its blade down
+    onto the top."""
+    cell, p = cell_and_params
+    V, F = slab()
+    top = top_faces(V, F, 0.03)
+    label = np.zeros(len(F), np.int64)
+    P, R = straight_cut(0.033, n=7)
+    poses = {"position": P, "rotation": R, "path_offsets": np.array([0, 7]), "path_patch": np.array([0]),
+             "path_tool_name": ["rect-10"]}
+    tool = cell.tools["rect-10"]
+    heights = {}
+    for offset in (0.003, 0.0):
+        job = optimise_patches(cell, V, F, label, [top], ["a"], {**poses, "path_offset": np.array([offset])}, p)
+        rep = job.patches[0]
+        assert rep["roughing"] == (offset > 0)
+        assert ("2" in [ph["phase"] for ph in rep["phases"]]) == (offset == 0)
+        cut = job.segment == CUT
+        X = cell.tool_poses(job.q[cut], tool)[:, :3, 3]
+        heights[offset] = np.median(X[:, 2]) - 0.03
+    assert abs(heights[0.003] - 0.003) < 5e-4          # the layer kept
+    assert heights[0.0] < 0.0015                       # matched down towards the top
+
+
 def test_loop_interior_sees_what_the_wire_misses(cell_and_params):
     """A thin finger along the cut direction passes through the loop's enclosed region while every
     wire sample stays outside it: the clay the loop sweeps is cut all the same, so the gouge

@@ -11,7 +11,8 @@ non-negative:
    construction of the inter poses) by ``h`` in ``free_lift_m``, move in a joint-space line to
    the lifted start of the next approach, descend. The lifted poses come from the cell's IK
    on the same branch and turntable angle (least travel from the end they lift);
-3. through the rest pose (the old fallback: long, but the rest pose is clear by definition).
+3. through the rest pose (long, but the rest pose is clear by definition), straight or, for
+   runs round the model, lifted out of the clay by the largest lift first.
 
 If none is clear, the one with the largest least clearance is kept and the optimiser has to
 finish the job. Each segment then gets as many points (its end corner included; the whole
@@ -58,14 +59,19 @@ def candidates(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarra
     """Candidate polylines (lists of joint vectors, q_from first, q_to last), shortest first."""
     out = [[q_from, q_to]]
     at_rest = (np.allclose(q_from, rest), np.allclose(q_to, rest))
+    ups = []
     for h in lifts:
         a = q_from if at_rest[0] else lifted(cell, tool, q_from, h)
         b = q_to if at_rest[1] else lifted(cell, tool, q_to, h)
         if a is None or b is None:
             continue
+        ups.append((a, b))
         out.append([w for w, same in ((q_from, False), (a, at_rest[0]), (b, at_rest[1]), (q_to, False)) if not same])
     if not any(at_rest):
         out.append([q_from, rest, q_to])
+        # round the model: out along the incline, through the rest pose above it, back in
+        for a, b in ups[-1:]:
+            out.append([q_from, a, rest, b, q_to])
     return out
 
 

@@ -235,7 +235,8 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
     """Optimise every patch that has paths, in patch-id order, carving the workpiece after each.
 
     poses : dict with position (N, 3), rotation (N, 3, 3), path_offsets (P+1,), path_patch (P,),
-        path_tool_name (list of P tool names)
+        path_tool_name (list of P tool names), optionally path_offset (P,) m (roughing paths > 0:
+        optimised without surface matching)
     only : patch ids to optimise (others are assumed cut in order before them and skipped)
     """
     t0 = time.perf_counter()
@@ -256,7 +257,12 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
             raise UserError(f"patch {patch_names[pid]!r} mixes tools {names}: one tool per patch", field="path_tool")
         tool = cell.tool(names[0])
         paths = [(k, poses["position"][off[k]:off[k + 1]], poses["rotation"][off[k]:off[k + 1]]) for k in ks]
-        res = optimise_patch(cell, tool, paths, clay, patch_faces[pid], params, label=patch_names[pid])
+        # roughing paths ride on offsets of the target (init-paths' rough style): matching the target
+        # surface would drag them down to it, so they keep phase 1 (their poses, made feasible)
+        offsets = poses.get("path_offset")
+        roughing = offsets is not None and bool(np.any(np.asarray(offsets)[ks] > 0))
+        p_patch = {**params, "fade_factors": []} if roughing else params
+        res = optimise_patch(cell, tool, paths, clay, patch_faces[pid], p_patch, label=patch_names[pid])
         lay = res.layout
         start = 0 if not rows_q else 1          # consecutive patches share the rest point
         base = sum(len(x) for x in rows_q) - start
@@ -282,7 +288,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
         fails = [{**f, "point": base + f["point"]} for f in res.failures]
         feasible &= not fails
         reports.append({
-            "name": patch_names[pid], "status": res.status, "trajectory_points": int(lay.T),
+            "name": patch_names[pid], "status": res.status, "roughing": roughing, "trajectory_points": int(lay.T),
             "cut_points": int((lay.segment == CUT).sum()), "cuts": len(lay.cuts), "seconds": round(res.seconds, 3),
             "unreachable_seed_poses": [{"path": k, "index": i} for k, i in res.unreachable],
             "phases": res.phases, "figures": figs, "failures": fails,

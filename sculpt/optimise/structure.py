@@ -158,6 +158,15 @@ def posture_seeds(cell, q_from: np.ndarray) -> list[np.ndarray]:
     return out
 
 
+def _axis_rotation(axis: int, angle: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle`` (rad) about the coordinate axis ``axis`` (0 x, 1 y, 2 z)."""
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [k for k in range(3) if k != axis]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
 def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = None, score=None,
          clearance=None):
     """Initial joint trajectory for a layout: IK per cut, planned hops for free motion.
@@ -165,7 +174,10 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     Each cut's inter + cut + inter poses go through ``cell.ik`` from several posture seeds
     (:func:`posture_seeds`); the run that reaches most poses and, among those, scores best with
     ``score(q_run) -> float`` (higher is better, e.g. the least clearance, capped where it is
-    enough), then starts nearest the previous run, is kept.
+    enough), then starts nearest the previous run, is kept. When no run is clear enough, the
+    cut's frames are tilted by each of ``seed_tilt_deg`` (roll about the facing axis, then pitch
+    about the aligning axis) and tried again; a tilt that scores better becomes the cut's
+    reference for pose matching.
 
     The placeholders of :func:`build_layout` (one free point between runs) are replaced by free
     runs planned by :func:`.free_motion.plan` with ``clearance(q (N, nq)) -> least clearance
@@ -200,18 +212,34 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
             tries += [(qs, "auto") for qs in posture_seeds(cell, q_prev)]
         else:
             tries = [(qs, None) for qs in posture_seeds(cell, q_prev)]
-        for qs, table in tries:
-            kw = {"turntable": table} if cell.has_turntable else {}
-            q_run, ok = cell.ik(tool, poses, q_seed=qs, **kw)
-            q_run, ok = continuous(cell, np.array(q_run, dtype=float), q_prev), np.asarray(ok, bool)
-            travel = float(np.abs(q_run[0] - q_prev).max())
-            sc = score(q_run) if score is not None else 0.0
-            key = (int(ok.sum()), sc, -travel)
-            if best is None or key > best[0]:
-                best = (key, q_run, ok)
-            if ok.all() and (score is None or sc >= getattr(score, "enough", np.inf)):
-                break     # the nearest branch reaches everything with enough clearance: keep it
-        _, q_run, ok = best
+        enough = getattr(score, "enough", np.inf) if score is not None else -np.inf
+
+        def attempt(poses, tries, best, tilt):
+            for qs, table in tries:
+                kw = {"turntable": table} if cell.has_turntable else {}
+                q_run, ok = cell.ik(tool, poses, q_seed=qs, **kw)
+                q_run, ok = continuous(cell, np.array(q_run, dtype=float), q_prev), np.asarray(ok, bool)
+                travel = float(np.abs(q_run[0] - q_prev).max())
+                sc = score(q_run) if score is not None else 0.0
+                key = (int(ok.sum()), sc, -travel)
+                if best is None or key > best[0]:
+                    best = (key, q_run, ok, tilt)
+                if ok.all() and sc >= enough:
+                    return best, True     # reaches everything with enough clearance: keep it
+            return best, False
+
+        best, done = attempt(poses, tries, None, None)
+        # collision-aware: when no branch and turntable angle keeps the robot clear, tilt the tool
+        # (roll about its facing axis, then pitch about its aligning axis) and try the nearest ones again
+        tilts = [(ax, np.radians(d)) for ax in (0, 1) for d in params["seed_tilt_deg"]] if not done else []
+        for ax, th in tilts:
+            Rk = _axis_rotation(ax, th)
+            best, done = attempt(pose_matrices(layout.ref_position[a:b], R_ref[a:b] @ Rk), tries[:2], best, Rk)
+            if done:
+                break
+        if best[3] is not None:
+            R_ref[a:b] = R_ref[a:b] @ best[3]       # the tilted frames become the cut's reference
+        _, q_run, ok, _ = best
         if not ok.all():
             bad = np.flatnonzero(~ok)
             unreachable += [(int(k), int(i)) for i in bad]
