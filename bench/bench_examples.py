@@ -8,7 +8,8 @@ fabrication time (and its ratio to the paper's movej baseline). Writes
 ``bench/results/<name>.json`` and prints one table.
 
 Run: ``python -m bench.bench_examples [name ...]`` (``make bench`` runs it with
-the other benchmarks).
+the other benchmarks); ``SCULPT_BENCH_JOBS=2`` runs make with ``-j2`` (patches optimised
+two at a time; per-stage seconds are still each run's own, ``wall_seconds`` the whole).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -50,10 +52,14 @@ def run_example(name: str) -> dict:
     log = build / "bench-log.jsonl"
     env = dict(os.environ, SCULPT_BENCH_LOG=str(log))
     sculpt = f"{sys.executable} -m bench.record"
-    proc = subprocess.run(["make", "--no-print-directory", "pipeline", f"EXAMPLE={name}", f"SCULPT={sculpt}",
-                           "V=-q"], cwd=ROOT, env=env, capture_output=True, text=True)
+    jobs = int(os.environ.get("SCULPT_BENCH_JOBS", "1"))     # make -j: patches optimised side by side
+    t0 = time.perf_counter()
+    proc = subprocess.run(["make", "--no-print-directory", f"-j{jobs}", "pipeline", f"EXAMPLE={name}",
+                           f"SCULPT={sculpt}", "V=-q"], cwd=ROOT, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
     stages = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
-    doc: dict = {"example": name, "pipeline_exit": proc.returncode, "stages": stages,
+    doc: dict = {"example": name, "pipeline_exit": proc.returncode, "make_jobs": jobs,
+                 "wall_seconds": round(wall, 3), "stages": stages,
                  "total_seconds": round(sum(s["seconds"] for s in stages), 3),
                  "peak_rss_mib": max((s["peak_rss_mib"] for s in stages), default=None)}
     if proc.returncode:
