@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import log
 from .geometry import Clay
-from .problem import PatchProblem, sphere_clearance
+from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance
 from .solver import newton
 from .structure import CUT, FREE, INTER, build_layout, resample_path, seed
 
@@ -133,14 +133,22 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     # phase 1
     prob.pose_weight, prob.match_weight = 1.0, 0.0
     ev = lambda x, d: prob.evaluate(x, d)[0]  # noqa: E731
-    r = newton(ev, q, fixed, p, f"{label} phase 1", p["phase1_iterations"])
+
+    def settled(asm):
+        # the penalties all but zero: below what a 0.1 mm violation of one row would cost
+        violation = sum(asm.energy.get(k, 0.0) for k in CONSTRAINT_TERMS)
+        return violation < 1e-8 * prob.penalty_scale * p["constraint_weight_per_m2"]
+
+    def solve(q, fixed_, label_, cap):
+        return newton(ev, q, fixed_, p, label_, cap, settled=settled)
+    r = solve(q, fixed, f"{label} phase 1", p["phase1_iterations"])
     phases.append(_phase_doc("1", r))
     q = r.q
     # phase 2: fade the pose term, match the surface
     r2_it, r2_s, r2_e, status2 = 0, 0.0, 0, "converged"
     for f in p["fade_factors"]:
         prob.pose_weight, prob.match_weight = float(f), 1.0
-        r = newton(ev, q, fixed, p, f"{label} phase 2 (pose x{f:g})", p["phase2_iterations"])
+        r = solve(q, fixed, f"{label} phase 2 (pose x{f:g})", p["phase2_iterations"])
         q = r.q
         r2_it += r.iterations
         r2_s += r.seconds
@@ -159,7 +167,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         if len(after) > len(before) or (after and not before):
             fixed_tt = fixed.copy()
             fixed_tt[:, -1] = True
-            r = newton(ev, qq, fixed_tt, p, f"{label} re-solve (turntable on grid)", p["phase2_iterations"])
+            r = solve(qq, fixed_tt, f"{label} re-solve (turntable on grid)", p["phase2_iterations"])
             doc = _phase_doc("quantised", r)
             phases.append(doc)
             qq = r.q
@@ -173,7 +181,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         if not failures(prob.figures(q), layout, p):
             break
         prob.penalty_scale *= 10.0
-        r = newton(ev, q, fixed_now, p, f"{label} repair (penalties x{prob.penalty_scale:g})", p["phase2_iterations"])
+        r = solve(q, fixed_now, f"{label} repair (penalties x{prob.penalty_scale:g})", p["phase2_iterations"])
         phases.append(_phase_doc(f"repair x{prob.penalty_scale:g}", r))
         q = r.q
     fig = prob.figures(q)

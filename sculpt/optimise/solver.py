@@ -7,7 +7,8 @@ Armijo condition holds. mu (Levenberg-Marquardt) shrinks after full steps and gr
 after short or failed ones. Stops as
 
 - ``converged``: the relative energy decrease of two accepted steps in a row is below
-  ``rel_tol``, or the largest gradient entry is below ``grad_tol``;
+  ``rel_tol`` (where the caller's ``settled`` holds), or the largest gradient entry is below
+  ``grad_tol``;
 - ``stalled``: no step decreases the energy even with the largest damping;
 - ``capped``: the iteration cap is reached first.
 
@@ -93,10 +94,13 @@ def _fmt(energy: dict) -> str:
 
 
 def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str = "",
-           max_iterations: int | None = None) -> SolveResult:
+           max_iterations: int | None = None, settled=None) -> SolveResult:
     """Minimise the energy from q0 (T, nq).
 
     evaluate(q, derivatives) -> Assembly; ``fixed`` (T, nq) bool mask of variables held.
+    ``settled(asm) -> bool``: a small relative decrease counts towards convergence only where it
+    holds (e.g. the penalties are all but zero: a run that slows down while a constraint is still
+    violated goes on to its cap, where the caller's repair can take over).
     params: the optimise section (``rel_tol``, ``grad_tol``, ``lm_damping_initial``,
     ``lm_damping_max``, ``line_search_steps``, ``max_iterations``).
     """
@@ -188,7 +192,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         log.progress(f"{label} it {it:3d} E={E:.6g} [{_fmt(asm.energy)}] step={step:.3g} rad alpha={alpha:.3g} "
                      f"damping={mu:.2g} {time.perf_counter() - t0:.2f}s")
         rel = (E_old - E) / max(abs(E_old), 1e-30)
-        small = small + 1 if rel < rel_tol else 0
+        small = small + 1 if rel < rel_tol and (settled is None or settled(asm)) else 0
         if small >= 2:
             status = "converged"
             break
