@@ -54,7 +54,8 @@ def run_example(name: str) -> dict:
     sculpt = f"{sys.executable} -m bench.record"
     jobs = int(os.environ.get("SCULPT_BENCH_JOBS", "1"))     # make -j: patches optimised side by side
     t0 = time.perf_counter()
-    proc = subprocess.run(["make", "--no-print-directory", f"-j{jobs}", "pipeline", f"EXAMPLE={name}",
+    # -k: every patch is optimised (and benchmarked) even when an earlier one is infeasible
+    proc = subprocess.run(["make", "--no-print-directory", "-k", f"-j{jobs}", "pipeline", f"EXAMPLE={name}",
                            f"SCULPT={sculpt}", "V=-q"], cwd=ROOT, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     stages = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
@@ -72,6 +73,13 @@ def run_example(name: str) -> dict:
     opt = _load(build / "optimise-report.json")
     if opt:
         doc["optimise"] = {k: opt.get(k) for k in ("status", "seconds", "patches") if k in opt}
+    else:   # no merge (a part was infeasible): the parts' own reports, in patch order
+        parts = sorted((build / "optimise").glob("*-report.json"), key=lambda f: int(f.stem.split("-")[0]))
+        patches = [x for f in parts for x in (_load(f) or {}).get("patches", [])]
+        if patches:
+            doc["optimise"] = {"status": "not merged", "seconds": round(sum(x["seconds"] for x in patches), 3),
+                               "patches": patches}
+            doc.setdefault("trajectory_points_per_patch", [x["trajectory_points"] for x in patches])
     # make optimises each patch as its own run, then merges: their seconds and peak memory apiece
     doc["optimise_runs"] = [{k: s.get(k) for k in ("step", "seconds", "peak_rss_mib", "exit")}
                             for s in stages if s["stage"] == "optimise"]
