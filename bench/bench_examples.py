@@ -5,7 +5,9 @@ a clean ``build/<name>/`` with every stage going through ``bench.record``
 (time and peak memory per stage), then gathers the figures the reports give:
 trajectory points per patch, optimiser iterations and status, fidelity, and
 fabrication time (and its ratio to the paper's movej baseline). Writes
-``bench/results/<name>.json`` and prints one table.
+``bench/results/<name>.json`` and, from the same run, ``bench/results/optimise-<name>.json``
+(per patch: points, iterations, seconds, final energies, constraint figures, peak memory), and
+prints one table.
 
 Run: ``python -m bench.bench_examples [name ...]`` (``make bench`` runs it with
 the other benchmarks); ``SCULPT_BENCH_JOBS=2`` runs make with ``-j2`` (patches optimised
@@ -65,6 +67,10 @@ def run_example(name: str) -> dict:
                  "peak_rss_mib": max((s["peak_rss_mib"] for s in stages), default=None)}
     if proc.returncode:
         doc["pipeline_stderr_tail"] = proc.stderr[-2000:]
+    if (build / "patches.npz").exists():
+        from sculpt.artefacts import load_npz
+
+        doc["patch_names"] = list(load_npz(build / "patches.npz", "sculpt.patches").meta["patch_names"])
     traj = build / "trajectory.npz"
     if traj.exists():
         with np.load(traj, allow_pickle=False) as z:
@@ -95,6 +101,32 @@ def run_example(name: str) -> dict:
     return doc
 
 
+def optimise_doc(doc: dict) -> dict:
+    """``optimise-<example>.json`` (issue 6's figures) from an example's run: per patch its
+    trajectory points, iterations, seconds, final energies, constraint figures and failures, and
+    the peak memory of its own optimise run."""
+    runs = {r["step"]: r for r in doc.get("optimise_runs", [])}
+    patches = (doc.get("optimise") or {}).get("patches") or []
+    per_patch = []
+    for i, p in enumerate(patches):
+        names = doc.get("patch_names") or []
+        run = runs.get(f"patch {names.index(p['name']) if p['name'] in names else i}") or {}
+        per_patch.append({"name": p["name"], "status": p["status"], "trajectory_points": p["trajectory_points"],
+                          "cut_points": p.get("cut_points"), "cuts": p.get("cuts"), "seconds": p["seconds"],
+                          "iterations": sum(ph["iterations"] for ph in p["phases"]),
+                          "final_energy": p["phases"][-1]["energy"] if p["phases"] else {},
+                          "phases": p["phases"], "figures": p["figures"], "failures": p["failures"],
+                          "peak_rss_mib": run.get("peak_rss_mib")})
+    secs = [p["seconds"] for p in per_patch]
+    points = sum(p["trajectory_points"] for p in per_patch)
+    return {"example": doc["example"], "feasible": bool(per_patch) and all(not p["failures"] for p in per_patch),
+            "patches": per_patch, "seconds": round(float(np.sum(secs)), 3) if secs else None,
+            "seconds_per_patch_max": max(secs) if secs else None,
+            "seconds_per_100_points": round(100.0 * float(np.sum(secs)) / points, 3) if points else None,
+            "trajectory_points": points, "make_jobs": doc.get("make_jobs"), "wall_seconds": doc.get("wall_seconds"),
+            "goal": {"seconds_per_patch_of_450_points": 30.0, "six_patch_face_seconds": 180.0}}
+
+
 def _minutes(s):
     return "-" if s is None else f"{s / 60:.1f}"
 
@@ -120,6 +152,7 @@ def main(argv=None) -> int:
         print(f"bench: example {name}", file=sys.stderr, flush=True)
         doc = run_example(name)
         write_result(name, doc)
+        write_result(f"optimise-{name}", optimise_doc(doc))
         results.append(doc)
     print(table(results))
     return 0 if all(r["pipeline_exit"] == 0 for r in results) else 1
