@@ -232,6 +232,55 @@ def check_tool_poses(timed: Timed, arrays: dict, cell, tools: dict, file=None, t
                         file=file, field="tool_position")
 
 
+def check_target_clearance(timed: Timed, cell, tools: dict, clay, gouge_tolerance: float, file=None,
+                           spacing: float = 5e-4) -> dict:
+    """Re-check the motion the robot will make (the timed samples, not the optimiser's waypoints:
+    between those the interpolated joints move the tool along another curve) against the target.
+
+    clay : :class:`sculpt.optimise.geometry.Clay` of the target (workpiece frame). Samples are
+    taken wherever the TCP has moved ``spacing`` (m) since the last one, and at every run's ends;
+    on each, the wire (centre-line samples, less its radius) may lie at most ``gouge_tolerance``
+    (m) inside the target, and the handle's spheres not inside it at all. Raises
+    :class:`InfeasibleError` naming the first sample that breaks either; returns the figures
+    (least wire and handle clearance, m, and the number of samples checked).
+    """
+    K = timed.K
+    breaks = np.r_[True, (timed.segment[1:] != timed.segment[:-1]) | (timed.tool_index[1:] != timed.tool_index[:-1])]
+    keep = breaks | np.r_[breaks[1:], True]
+    for ti in np.unique(timed.tool_index):
+        sel = np.flatnonzero(timed.tool_index == ti)
+        P = cell.tool_poses(timed.q[sel], tools[timed.tool_names[ti]])[:, :3, 3]
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
+        keep[sel[1:][np.floor(s[1:] / spacing) != np.floor(s[:-1] / spacing)]] = True
+    idx = np.flatnonzero(keep)
+    least = {"wire": (np.inf, -1), "handle": (np.inf, -1)}
+    for ti in np.unique(timed.tool_index[idx]):
+        tool = tools[timed.tool_names[ti]]
+        sel = idx[timed.tool_index[idx] == ti]
+        hs = tool.handle_spheres()
+        parts = (("wire", tool.samples(), np.full(len(tool.samples()), 0.5 * tool.wire_diameter)),
+                 ("handle", hs[:, :3], hs[:, 3]))
+        for a in range(0, len(sel), 4096):
+            chunk = sel[a:a + 4096]
+            for name, P_tool, r in parts:
+                X = tool_points_fk(cell, timed.q[chunk], tool, P_tool)
+                dT = clay.query(X.reshape(-1, 3), 0.01 + r.max())[0].reshape(len(chunk), -1) - r
+                k = np.unravel_index(np.argmin(dT), dT.shape)
+                if dT[k] < least[name][0]:
+                    least[name] = (float(dT[k]), int(chunk[k[0]]))
+    for name, limit in (("wire", -gouge_tolerance), ("handle", 0.0)):
+        d, k = least[name]
+        if d < limit - 1e-12:
+            kind = {0: "free motion", 1: "approach/retract", 2: "cut"}.get(int(timed.segment[k]), "?")
+            what = "cuts" if name == "wire" else "runs"
+            raise InfeasibleError(
+                f"the robot's motion between the optimised waypoints {what} {-d * 1e3:.2f} mm into the target "
+                f"with the tool's {name} at t = {timed.t[k]:.3f} s ({kind}, cut {int(timed.cut_id[k])}; allowed "
+                f"{-limit * 1e3:.2f} mm); no program written", file=file)
+    return {"checked_samples": int(len(idx)), "least_wire_clearance_m": least["wire"][0],
+            "least_handle_clearance_m": least["handle"][0]}
+
+
 # --------------------------------------------------------------------------
 # limits
 
@@ -1032,7 +1081,7 @@ class Export:
 
 
 def export_urscript(timed: Timed, cell, cell_cfg: dict, tools: dict, provenance: dict, file=None,
-                    clay=None) -> Export:
+                    clay=None, target=None) -> Export:
     """Check, plan and format: the programs and the figures of the report.
 
     Parameters
@@ -1044,12 +1093,17 @@ def export_urscript(timed: Timed, cell, cell_cfg: dict, tools: dict, provenance:
     tools : tool name -> :class:`sculpt.tool.Tool`
     provenance : role -> sha256 for the header comment
     clay : optional SurfaceDistance of the target mesh (workpiece frame) for placing the pauses
+    target : optional :class:`sculpt.optimise.geometry.Clay` of the target: the motion is
+        re-checked against it (:func:`check_target_clearance`) and refused where it gouges
     """
     timed.validate(cell.nq, file=file)
     for name in sorted(set(timed.tool_names[i] for i in np.unique(timed.tool_index))):
         if name not in tools:
             raise UserError(f"tool {name!r} of the trajectory is not defined in cell.json", file=file, field="tools")
     limits = check_limits(timed, cell, cell_cfg, tools, file=file)
+    if target is not None:
+        limits["target"] = check_target_clearance(timed, cell, tools, target,
+                                                  cell_cfg["export"]["target_gouge_mm"] * 1e-3, file=file)
     plan = plan_export(timed, cell, cell_cfg, tools, file=file, clay=clay)
     programs = build_programs(timed, plan, cell, cell_cfg, tools, provenance)
     return Export(programs=programs, plan=plan, limits=limits)

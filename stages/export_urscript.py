@@ -20,6 +20,7 @@ from sculpt.artefacts import (atomic_write_bytes, atomic_write_text, canonical_j
                               make_meta, save_json, sha256_file, to_jsonable, validate)
 from sculpt.config import load_cell
 from sculpt.errors import UserError
+from sculpt.optimise.geometry import Clay
 from sculpt.tool import check_tools, tools_from_cell
 
 from ._common import add_input, add_output, beside
@@ -54,7 +55,6 @@ def part_files(out: Path, n: int) -> list[Path]:
 def run(args) -> int:
     from sculpt.mcap_log import mcap_bytes, message_counts
     from sculpt.robot import Cell
-    from sculpt.surface import SurfaceDistance
     from sculpt.urscript import Timed, check_tool_poses, export_urscript, turntable_settings
 
     timed_path, cell_path, out = Path(args.timed), Path(args.cell), Path(args.output)
@@ -77,7 +77,7 @@ def run(args) -> int:
     if art.meta.get("cell_sha256") not in (None, cell_sha):
         log.info(f"{timed_path} was retimed with another version of {cell_path} (joints, tools and kinematics match)")
 
-    mesh, clay, mesh_sha = None, None, art.meta.get("mesh_sha256")
+    mesh, clay, target, mesh_sha = None, None, None, art.meta.get("mesh_sha256")
     inputs = {"timed": str(timed_path), "cell": str(cell_path)}
     if args.patches:
         patches = load_npz(args.patches, "sculpt.patches")
@@ -86,13 +86,16 @@ def run(args) -> int:
                             f"{str(patches.meta.get('mesh_sha256'))[:12]} vs {mesh_sha[:12]})",
                             file=args.patches, field="mesh_sha256")
         mesh = (patches.arrays["vertices"], patches.arrays["faces"])
-        clay = SurfaceDistance(*mesh)
+        target = Clay(*mesh, cell_cfg["optimise"]["stock_thickness_m"])
+        clay = target.sd
         inputs["patches"] = str(args.patches)
     provenance = {role: sha256_file(p) for role, p in inputs.items()}
     if mesh_sha:
         provenance["mesh"] = mesh_sha
 
-    ex = export_urscript(timed, cell, cell_cfg, tools, provenance, file=timed_path, clay=clay)
+    if target is None:
+        log.warn("no --patches: the motion is not re-checked against the target before it is written")
+    ex = export_urscript(timed, cell, cell_cfg, tools, provenance, file=timed_path, clay=clay, target=target)
     files = part_files(out, len(ex.programs))
     names = [f.name for f in files]
     index = ex.index(names, provenance)

@@ -663,3 +663,33 @@ def test_export_of_a_retimed_trajectory(cell_setup):
         check_format(prog.text, prog.name)
     servo = [m for p in ex.programs for m in parse_program(p.text) if m[0] == "servoj"]
     assert sum(m[2]["t"] for m in servo) == pytest.approx(timed.t[-1] - timed.t[0], abs=1e-6)
+
+
+def test_refuses_motion_that_cuts_into_the_target(cell_setup):
+    """The timed motion re-checked against the target: a slab whose top lies 2 mm below the wire's
+    lowest point over the whole job passes (and the figure says 2 mm); raised so that the wire
+    dips 2 mm into it at the lowest point, the export is refused."""
+    import trimesh
+
+    from sculpt.optimise.geometry import Clay
+    from sculpt.urscript import check_target_clearance
+
+    cfg, cell, tools = cell_setup
+    timed = make_timed(job(cell))
+    low = np.inf
+    for ti in np.unique(timed.tool_index):
+        tool = tools[timed.tool_names[ti]]
+        T = cell.tool_poses(timed.q[timed.tool_index == ti], tool)
+        X = np.einsum("tij,mj->tmi", T[:, :3, :3], tool.samples()) + T[:, None, :3, 3]
+        low = min(low, float(X[..., 2].min()) - 0.5 * tool.wire_diameter)
+    wide = trimesh.creation.box(extents=[3.0, 3.0, 0.02])
+    for top, ok in ((low - 0.002, True), (low + 0.002, False)):
+        slab = wide.copy()
+        slab.apply_translation([0.0, 0.0, top - 0.01])
+        clay = Clay(np.asarray(slab.vertices), np.asarray(slab.faces), 0.003)
+        if ok:
+            fig = check_target_clearance(timed, cell, tools, clay, 1e-3)
+            assert fig["least_wire_clearance_m"] == pytest.approx(0.002, abs=2e-4)
+        else:
+            with pytest.raises(InfeasibleError, match="into the target"):
+                check_target_clearance(timed, cell, tools, clay, 1e-3)
