@@ -380,3 +380,38 @@ def test_free_motion_hops_over_a_wall(cell_and_params):
     pts = np.vstack([a, run, b])
     dense = np.concatenate([x + s * (y - x) for x, y in zip(pts[:-1], pts[1:])])
     assert wall(dense) >= -1e-3                                     # points on the clear polyline
+
+
+def test_interpolation_error_is_a_constraint_on_engaged_steps(cell_and_params):
+    """Eq. 8 as a penalty: a joint step between two cut points whose interpolation error
+    r~ (1 - cos(beta / 2)) exceeds interpolation_error_m is penalised (the figure reports it), a
+    free-motion step of the same size is not; the term's gradient matches finite differences."""
+    cell, p = cell_and_params
+    prob, q, lay = _tiny_problem(cell, p)
+    cut = np.flatnonzero(lay.segment == CUT)
+    t = int(cut[len(cut) // 2])
+    q = q.copy()
+    q[t, 0] += 0.1                              # base joint: 0.9 (1 - cos 0.05) = 1.1 mm > 0.5 mm
+    asm, fig = prob.evaluate(q, True, figures=True)
+    assert asm.energy["interpolation"] > 0
+    beta = np.abs(q[[t, t + 1], 0] - q[[t - 1, t], 0])
+    assert -fig.values["neg_interpolation_error_m"][0] == pytest.approx(
+        prob.radius[0] * (1 - np.cos(0.5 * beta.max())), rel=1e-9)
+    h = 1e-6
+    only = PatchProblem(cell, cell.tools["rect-10"], lay, prob.clay, prob.targets, prob.target_w,
+                        {**p, "constraint_weight_per_m2": 1.0, "joint_step_weight_per_m2": 0.0,
+                         "tool_step_weight_per_m2": 0.0, "regularisation_weight_per_m2": 0.0,
+                         "orthogonal_weight_per_m": 0.0, "smooth_weight_per_m": 0.0,
+                         "turntable_hold_weight_per_rad2": 0.0, "joint_limit_weight_per_rad2": 0.0})
+    only.pose_weight = 0.0
+    g = only.evaluate(q, True)[0].grad
+    for tt in (t - 1, t):
+        e = np.zeros_like(q)
+        e[tt, 0] = h
+        E = [only.evaluate(q + s * e, False)[0].energy["interpolation"] for s in (1, -1)]
+        assert (E[0] - E[1]) / (2 * h) == pytest.approx(g[tt, 0], rel=1e-5, abs=1e-12)
+    free = np.flatnonzero(lay.segment == 0)
+    q2 = q.copy()
+    q2[t, 0] -= 0.1
+    q2[free[1], 0] += 0.1
+    assert prob.evaluate(q2, False)[0].energy.get("interpolation", 0.0) == 0.0

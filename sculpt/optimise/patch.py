@@ -284,6 +284,9 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
             t = v["point"]
             figs[name] = {"value": v["value"], "point": base + t, "segment": KIND[int(lay.segment[t])],
                           "cut_id": int(lay.cut_id[t])}
+        if "neg_interpolation_error_m" in figs:
+            f = figs.pop("neg_interpolation_error_m")
+            figs["largest_interpolation_error_m"] = {**f, "value": -f["value"]}
         if "neg_largest_joint_step_rad" in figs:
             f = figs.pop("neg_largest_joint_step_rad")
             figs["largest_joint_step_rad"] = {**f, "value": -f["value"]}

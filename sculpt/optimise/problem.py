@@ -24,6 +24,7 @@ gouge              P_lambda tool samples and loop interior vs T (5) inter, cut
 orthogonal         l sin^4 H*(d_W) (6)                             interior inter/cut
 smooth             l alpha^2 H*(d_T) (7)                           interior points
 joint_step         (r_k (1 - cos(beta / 2)))^2 (8, 9)              consecutive pairs
+interpolation      P_lambda on r_k (1 - cos(beta / 2)) (8, 5)      consecutive inter/cut pairs
 tool_step          P_{-delta}(-|c_i - c_i-1|) (10)                 consecutive pairs
 regularisation     |c_i - c_i-1|^2 (11)                            consecutive pairs
 turntable_hold     (theta_i - theta_i-1)^2                          within each cut's run
@@ -42,7 +43,8 @@ from .geometry import Clay, SweptSurface, primitive_distance
 from .residuals import QUADRATIC, Activation, Assembly, Residual
 from .structure import CUT, FREE, INTER, Layout
 
-CONSTRAINT_TERMS = ("limits", "self", "obstacles", "robot_workpiece", "tool_obstacles", "free_workpiece", "gouge")
+CONSTRAINT_TERMS = ("limits", "self", "obstacles", "robot_workpiece", "tool_obstacles", "free_workpiece", "gouge",
+                    "interpolation")
 
 
 @dataclass
@@ -104,6 +106,7 @@ class PatchProblem:
         self.steps = steps
         engaged = (seg[steps] != FREE) & (seg[steps - 1] != FREE)
         self.step_delta = np.where(engaged, params["tool_step_max_m"], params["free_tool_step_max_m"])
+        self.engaged_steps = steps[engaged]
         inner = np.arange(1, self.T - 1)
         same = (layout.cut_id[inner - 1] == layout.cut_id[inner]) & (layout.cut_id[inner + 1] == layout.cut_id[inner])
         self.orth_rows = inner[same & (layout.cut_id[inner] >= 0) & (seg[inner] == CUT)]
@@ -320,6 +323,15 @@ class PatchProblem:
             asm.add("smooth", p["smooth_weight_per_m"] / S, _thin(res, res.w > 0), QUADRATIC, D)
         asm.add("joint_step", p["joint_step_weight_per_m2"], terms.joint_step(q, self.steps, self.radius),
                 QUADRATIC, D)
+        # eq. 8 as a constraint where the tool engages: between trajectory points the robot
+        # interpolates its joints, and a large step swings the tool off the checked poses
+        eps = float(p["interpolation_error_m"])
+        if eps > 0 and len(self.engaged_steps):
+            res = terms.joint_step(q, self.engaged_steps, self.radius)
+            res.r, res.J = -res.r, -res.J
+            asm.add("interpolation", wc, res.select(res.r[:, 0] < -eps + band), one_sided(-eps), D)
+            if fig is not None:
+                fig.put("neg_interpolation_error_m", res.r[:, 0], res.idx[:, 1])
         # eq. 10 with delta on inter/cut steps and a larger one on steps touching free motion;
         # the residual is shifted so that one activation P_0 serves both
         res = terms.tool_step(Xs, JXz, self.steps)
