@@ -108,8 +108,8 @@ def optimise_doc(doc: dict) -> dict:
     runs = {r["step"]: r for r in doc.get("optimise_runs", [])}
     patches = (doc.get("optimise") or {}).get("patches") or []
     per_patch = []
+    names = doc.get("patch_names") or []
     for i, p in enumerate(patches):
-        names = doc.get("patch_names") or []
         run = runs.get(f"patch {names.index(p['name']) if p['name'] in names else i}") or {}
         per_patch.append({"name": p["name"], "status": p["status"], "trajectory_points": p["trajectory_points"],
                           "cut_points": p.get("cut_points"), "cuts": p.get("cuts"), "seconds": p["seconds"],

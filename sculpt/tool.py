@@ -167,31 +167,17 @@ class Tool:
     def loop_interior(self, spacing: float) -> np.ndarray:
         """(M, 3) points of the plane region the loop encloses (tool frame, x = 0), on a square
         grid of ``spacing`` (m), each at least a wire radius plus a quarter spacing inside the
-        wire's centre line and below the handle end: clay that the enclosed region sweeps is cut
-        as surely as clay the wire touches (what the gouge check must see)."""
-        poly = self.loop_polygon(64)                               # (M, 2) y, z; closed by the top chord
-        r = 0.5 * self.wire_diameter
-        margin = r + 0.25 * spacing
-        lo, hi = poly.min(axis=0), poly.max(axis=0)
-        ny, nz = (np.floor((hi - lo) / spacing).astype(int) + 1)
-        y = lo[0] + 0.5 * (hi[0] - lo[0] - (ny - 1) * spacing) + spacing * np.arange(ny)
-        z = lo[1] + 0.5 * (hi[1] - lo[1] - (nz - 1) * spacing) + spacing * np.arange(nz)
-        G = np.stack(np.meshgrid(y, z, indexing="ij"), axis=-1).reshape(-1, 2)
-        a, b = poly, np.roll(poly, -1, axis=0)                       # edges, the closing chord included
-        # even-odd rule: edges whose z-span contains the point's z, crossed to the right of it
-        za, zb = a[None, :, 1], b[None, :, 1]
-        span = (za > G[:, None, 1]) != (zb > G[:, None, 1])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            yc = a[None, :, 0] + (G[:, None, 1] - za) * (b[None, :, 0] - a[None, :, 0]) / (zb - za)
-        inside = (span & (yc > G[:, None, 0])).sum(axis=1) % 2 == 1
-        ab = b - a
-        t = np.clip(np.einsum("pex,ex->pe", G[:, None, :] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-300),
-                    0.0, 1.0)
-        d = np.linalg.norm(G[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=2)
-        wire = np.arange(len(a)) < len(a) - 1                        # the chord is not wire
-        keep = inside & (d[:, wire].min(axis=1) >= margin) & (G[:, 1] <= self.depth - 0.5 * spacing)
-        G = G[keep]
-        return np.concatenate([np.zeros((len(G), 1)), G], axis=1)
+        wire's centre line and half a spacing below the handle end (:func:`loop_region_sdf`):
+        clay that the enclosed region sweeps is cut as surely as clay the wire touches (what the
+        gouge check must see)."""
+        hw, d = 0.5 * self.width, self.depth
+        ny, nz = int(np.floor(2 * hw / spacing)) + 1, int(np.floor(d / spacing)) + 1
+        y = -hw + 0.5 * (2 * hw - (ny - 1) * spacing) + spacing * np.arange(ny)
+        z = 0.5 * (d - (nz - 1) * spacing) + spacing * np.arange(nz)
+        Y, Z = (a.ravel() for a in np.meshgrid(y, z, indexing="ij"))
+        inner = loop_region_sdf(self.profile == "round", hw, d, Y, Z) <= -(0.5 * self.wire_diameter + 0.25 * spacing)
+        keep = inner & (Z <= d - 0.5 * spacing)
+        return np.stack([np.zeros(int(keep.sum())), Y[keep], Z[keep]], axis=1)
 
     def half_turn_symmetric(self, tol: float = 1e-9) -> bool:
         """True when a half turn about the incline axis (x, y, z) -> (-x, -y, z) maps the wire onto
@@ -274,6 +260,35 @@ def check_tools(recorded: list[dict], tools: dict[str, "Tool"], file=None, other
             raise UserError(f"made with another geometry of tool {name!r} than the cell's{where}: "
                             f"fingerprint {str(rec.get('fingerprint'))[:12]} vs {tools[name].fingerprint()[:12]}",
                             file=file, field=f"tools[{i}].fingerprint")
+
+
+def _box_sdf(y, z, cz, hy, hz):
+    """Signed distance to the rectangle |y| <= hy, |z - cz| <= hz (in place on temporaries)."""
+    qy = np.abs(y)
+    qy -= hy
+    qz = z - cz
+    np.abs(qz, out=qz)
+    qz -= hz
+    inside = np.maximum(qy, qz)
+    np.minimum(inside, 0.0, out=inside)
+    np.maximum(qy, 0.0, out=qy)
+    np.maximum(qz, 0.0, out=qz)
+    out = np.hypot(qy, qz, out=qy)
+    out += inside
+    return out
+
+
+def loop_region_sdf(round_: bool, hw: float, d: float, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Signed distance (m, same shape as y) in the loop plane to the region a loop encloses,
+    negative inside: the rectangle |y| <= hw, 0 <= z <= d (``rect``, ``half``), or for ``round``
+    the same above z = hw closed below by the half disc of radius hw centred at (0, hw)."""
+    if not round_:
+        return _box_sdf(y, z, 0.5 * d, hw, 0.5 * d)
+    disc = np.hypot(y, z - hw) - hw
+    outside = np.minimum(_box_sdf(y, z, 0.5 * (hw + d), hw, 0.5 * (d - hw)), disc)
+    # inside the union, the nearest boundary is the top, a leg (above the disc's centre) or the arc
+    depth = np.minimum(d - z, np.where(z >= hw, hw - np.abs(y), -disc))
+    return np.where(outside < 0, -depth, outside)
 
 
 def pose_matrices(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:

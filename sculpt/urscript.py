@@ -205,14 +205,6 @@ def loop_points(tool) -> np.ndarray:
     return np.vstack([np.zeros((1, 3)), tool.centreline(4)])
 
 
-def tool_points_fk(cell, q: np.ndarray, tool, P_tool: np.ndarray, data=None) -> np.ndarray:
-    """(T, M, 3) points ``P_tool`` (M, 3) of ``tool`` in the workpiece frame for q (T, nq)."""
-    if len(q) == 0:
-        return np.zeros((0, len(P_tool), 3))
-    T = cell.tool_poses(np.asarray(q, dtype=float), tool, data=data)
-    return np.einsum("tij,mj->tmi", T[:, :3, :3], P_tool) + T[:, None, :3, 3]
-
-
 def check_tool_poses(timed: Timed, arrays: dict, cell, tools: dict, file=None, tol: float = 1e-5) -> None:
     """The timed trajectory's recorded tool positions (``tool_position`` (K, 3), when present) must
     be this cell's forward kinematics of its q (same robot, base, turntable, workpiece, tools):
@@ -263,7 +255,7 @@ def check_target_clearance(timed: Timed, cell, tools: dict, clay, gouge_toleranc
         for a in range(0, len(sel), 4096):
             chunk = sel[a:a + 4096]
             for name, P_tool, r in parts:
-                X = tool_points_fk(cell, timed.q[chunk], tool, P_tool)
+                X = cell.tool_positions(timed.q[chunk], tool, P_tool)
                 dT = clay.query(X.reshape(-1, 3), 0.01 + r.max())[0].reshape(len(chunk), -1) - r
                 k = np.unravel_index(np.argmin(dT), dT.shape)
                 if dT[k] < least[name][0]:
@@ -497,7 +489,7 @@ def interval_deviation(q, t, targets, X, cell, tool, P_tool, data=None) -> np.nd
     k = np.flatnonzero(interior)
     s = (t[k] - t[a[k]]) / (t[b[k]] - t[a[k]])
     ql = q[a[k]] + s[:, None] * (q[b[k]] - q[a[k]])
-    d = np.linalg.norm(tool_points_fk(cell, ql, tool, P_tool, data) - X[k], axis=2).max(axis=1)
+    d = np.linalg.norm(cell.tool_positions(ql, tool, P_tool, data=data) - X[k], axis=2).max(axis=1)
     np.maximum.at(out, seg[k], d)
     return out
 
@@ -546,7 +538,7 @@ def sweep_clearance(cell, q: np.ndarray, tool, clay, step_from: int, step_to: in
         qq = np.array(q, float)
         if qq.shape[1] > ARM_DOF:
             qq[:, ARM_DOF] = ang
-        X = tool_points_fk(cell, qq, tool, P, data)                     # (C, M, 3)
+        X = cell.tool_positions(qq, tool, P, data=data)                     # (C, M, 3)
         d = clay.signed(X.reshape(-1, 3))[0].reshape(len(q), -1) - r
         out = np.minimum(out, d.min(axis=1))
     return out
@@ -643,8 +635,8 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
             q_cmd[bounds[c]:bounds[c + 1], ARM_DOF] = steps[c] * step_rad
             tool = tools[timed.tool_names[timed.tool_index[a]]]
             P = loop_points(tool)
-            err = np.linalg.norm(tool_points_fk(cell, timed.q[a:b], tool, P, data)
-                                 - tool_points_fk(cell, q_cmd[a:b], tool, P, data), axis=2).max()
+            err = np.linalg.norm(cell.tool_positions(timed.q[a:b], tool, P, data=data)
+                                 - cell.tool_positions(q_cmd[a:b], tool, P, data=data), axis=2).max()
             if err > tol:
                 raise InfeasibleError(
                     f"cut {int(timed.cut_id[a])}: the turntable angle is not constant on the "

@@ -395,7 +395,7 @@ def test_interpolation_error_is_a_constraint_on_engaged_steps(cell_and_params):
     asm, fig = prob.evaluate(q, True, figures=True)
     assert asm.energy["interpolation"] > 0
     beta = np.abs(q[[t, t + 1], 0] - q[[t - 1, t], 0])
-    assert -fig.values["neg_interpolation_error_m"][0] == pytest.approx(
+    assert -fig.values["neg_largest_interpolation_error_m"][0] == pytest.approx(
         prob.radius[0] * (1 - np.cos(0.5 * beta.max())), rel=1e-9)
     h = 1e-6
     only = PatchProblem(cell, cell.tools["rect-10"], lay, prob.clay, prob.targets, prob.target_w,

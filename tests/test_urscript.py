@@ -534,6 +534,9 @@ class ArcCell:
         J[:, 0, 0, 0], J[:, 0, 1, 0] = -self.r * np.sin(q[:, 0]), self.r * np.cos(q[:, 0])
         return X, J
 
+    def tool_positions(self, q, tool, P, data=None):
+        return self.tool_points(q, tool, P)[0]
+
 
 def test_thinning_matches_the_analytic_deviation():
     """q = a t^2 on an arm of radius r: between targets h apart, linear interpolation is off by

@@ -55,9 +55,10 @@ def _dense(waypoints: list) -> np.ndarray:
     return np.concatenate([a + s * (b - a) for a, b in zip(waypoints[:-1], waypoints[1:])])
 
 
-def candidates(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarray, lifts) -> list:
-    """Candidate polylines (lists of joint vectors, q_from first, q_to last), shortest first."""
-    out = [[q_from, q_to]]
+def candidates(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarray, lifts):
+    """Candidate polylines (lists of joint vectors, q_from first, q_to last), shortest first; a
+    generator, so that the lifts' IK runs only when the candidates before them were not clear."""
+    yield [q_from, q_to]
     at_rest = (np.allclose(q_from, rest), np.allclose(q_to, rest))
     ups = []
     for h in lifts:
@@ -66,13 +67,12 @@ def candidates(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarra
         if a is None or b is None:
             continue
         ups.append((a, b))
-        out.append([w for w, same in ((q_from, False), (a, at_rest[0]), (b, at_rest[1]), (q_to, False)) if not same])
+        yield [w for w, same in ((q_from, False), (a, at_rest[0]), (b, at_rest[1]), (q_to, False)) if not same]
     if not any(at_rest):
-        out.append([q_from, rest, q_to])
+        yield [q_from, rest, q_to]
         # round the model: out along the incline, through the rest pose above it, back in
         for a, b in ups[-1:]:
-            out.append([q_from, a, rest, b, q_to])
-    return out
+            yield [q_from, a, rest, b, q_to]
 
 
 def plan(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarray, clearance, params: dict):
@@ -103,7 +103,7 @@ def points(cell, tool, waypoints: list, params: dict) -> np.ndarray:
     counts = []
     for a, b in zip(waypoints[:-1], waypoints[1:]):
         line = a + np.linspace(0.0, 1.0, CHECK_SAMPLES)[:, None] * (b - a)
-        X, _ = cell.tool_points(line, tool, probe)
+        X = cell.tool_positions(line, tool, probe)
         travel = float(np.linalg.norm(np.diff(X, axis=0), axis=2).max(axis=1).sum())
         # the three positioning joints swing the arm's big links; what the wrist and the turntable
         # do shows in the tool's own travel (relative to the workpiece)

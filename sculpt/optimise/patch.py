@@ -139,8 +139,9 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         violation = sum(asm.energy.get(k, 0.0) for k in CONSTRAINT_TERMS)
         return violation < 1e-8 * prob.penalty_scale * p["constraint_weight_per_m2"]
 
-    def solve(q, fixed_, label_, cap):
-        return newton(ev, q, fixed_, p, label_, cap, settled=settled)
+    def solve(q, fixed_, label_, iterations):
+        return newton(ev, q, fixed_, p, label_, iterations, settled=settled)
+
     r = solve(q, fixed, f"{label} phase 1", p["phase1_iterations"])
     phases.append(_phase_doc("1", r))
     q = r.q
@@ -205,7 +206,7 @@ def free_clearance(cell, tool, clay: Clay, params: dict):
 
     def clearance(q):
         spheres = sphere_clearance(cell, tool, clay, q) - lam
-        X = cell.tool_points(q, tool, probe)[0].reshape(-1, 3)
+        X = cell.tool_positions(q, tool, probe).reshape(-1, 3)
         dW = clay.query(X, lam_f + r + 0.01)[1] - r
         return min(spheres, float(dW.min()) - lam_f)
 
@@ -284,14 +285,11 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
             t = v["point"]
             figs[name] = {"value": v["value"], "point": base + t, "segment": KIND[int(lay.segment[t])],
                           "cut_id": int(lay.cut_id[t])}
-        if "neg_interpolation_error_m" in figs:
-            f = figs.pop("neg_interpolation_error_m")
-            figs["largest_interpolation_error_m"] = {**f, "value": -f["value"]}
-        if "neg_largest_joint_step_rad" in figs:
-            f = figs.pop("neg_largest_joint_step_rad")
-            figs["largest_joint_step_rad"] = {**f, "value": -f["value"]}
+        for name in [n for n in figs if n.startswith("neg_")]:    # figures kept as least values, told as largest
+            f = figs.pop(name)
+            figs[name[len("neg_"):]] = {**f, "value": -f["value"]}
         prob = res.problem
-        dist = prob.sweep.closest(prob.cell.tool_points(res.q, tool, prob.P_wire)[0], prob.targets)[0] \
+        dist = prob.sweep.closest(prob.cell.tool_positions(res.q, tool, prob.P_wire), prob.targets)[0] \
             if len(prob.sweep.F) else np.zeros(0)
         if len(dist):
             figs["match_distance_median_m"] = {"value": float(np.median(dist))}

@@ -107,6 +107,7 @@ class PatchProblem:
         engaged = (seg[steps] != FREE) & (seg[steps - 1] != FREE)
         self.step_delta = np.where(engaged, params["tool_step_max_m"], params["free_tool_step_max_m"])
         self.engaged_steps = steps[engaged]
+        self.engaged_points = np.flatnonzero(seg != FREE)
         inner = np.arange(1, self.T - 1)
         same = (layout.cut_id[inner - 1] == layout.cut_id[inner]) & (layout.cut_id[inner + 1] == layout.cut_id[inner])
         self.orth_rows = inner[same & (layout.cut_id[inner] >= 0) & (seg[inner] == CUT)]
@@ -132,17 +133,15 @@ class PatchProblem:
         kin = cell.forward(q, self.data, jacobians=derivatives)
         if derivatives:
             pose, Jt = cell.tool_jacobians(q, tool, kin=kin)
-            X, JX = cell.tool_points(q, tool, self.P_coll, kin=kin)
-            Xm, JXm = cell.tool_points(q, tool, self.P_wire, kin=kin)
-            Xi, JXi = cell.tool_points(q, tool, self.P_in, kin=kin)
+            X, JX = cell.tool_points(q, tool, self.P_coll, tcp=(pose, Jt))
+            Xm, JXm = cell.tool_points(q, tool, self.P_wire, tcp=(pose, Jt))
+            Xi, JXi = cell.tool_points(q, tool, self.P_in, tcp=(pose, Jt))
             C, radii, link, JC = cell.spheres(q, tool=tool, kin=kin)
         else:
             pose = cell.tool_poses(q, tool, kin=kin)
             Jt = JX = JXm = JXi = JC = None
-            Rt = pose[:, :3, :3].transpose(0, 2, 1)
-            X = np.matmul(self.P_coll, Rt) + pose[:, None, :3, 3]
-            Xm = np.matmul(self.P_wire, Rt) + pose[:, None, :3, 3]
-            Xi = np.matmul(self.P_in, Rt) + pose[:, None, :3, 3]
+            X, Xm, Xi = (cell.tool_positions(q, tool, P, poses=pose)
+                         for P in (self.P_coll, self.P_wire, self.P_in))
             local, radii, link = cell.collision.sphere_set(tool)
             M = kin.oMi[:, link]
             C = np.matmul(M[..., :3, :3], local[None, :, :, None])[..., 0] + M[..., :3, 3]
@@ -292,7 +291,7 @@ class PatchProblem:
         dTw = dT - self.wire_radius              # the wire's surface, not its centre line, cuts the clay
         asm.add("gouge", wc, rows(dTw, eng, lam_g, g, JXf, tS), one_sided(lam_g), D)
         # the region the loop encloses cuts too: its points must stay out of the target
-        te = np.flatnonzero(lay.segment != FREE)
+        te = self.engaged_points
         if len(self.P_in) and len(te):
             M = len(self.P_in)
             dTi, _, gi, _ = self.clay.query(Xi[te].reshape(-1, 3), max(band, 0.0) + 1e-3, key="interior")
@@ -331,7 +330,7 @@ class PatchProblem:
             res.r, res.J = -res.r, -res.J
             asm.add("interpolation", wc, res.select(res.r[:, 0] < -eps + band), one_sided(-eps), D)
             if fig is not None:
-                fig.put("neg_interpolation_error_m", res.r[:, 0], res.idx[:, 1])
+                fig.put("neg_largest_interpolation_error_m", res.r[:, 0], res.idx[:, 1])
         # eq. 10 with delta on inter/cut steps and a larger one on steps touching free motion;
         # the residual is shifted so that one activation P_0 serves both
         res = terms.tool_step(Xs, JXz, self.steps)

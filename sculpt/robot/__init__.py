@@ -23,6 +23,7 @@ API (arrays in SI units; "workpiece" = the clay's frame, which turns with the ta
     cell.tool_jacobians(q, tool) -> poses (T,4,4), J (T,6,nq)   # [lin; ang] of the TCP relative to the workpiece,
                                                                  # workpiece coordinates (turntable column included)
     cell.tool_points(q, tool, P_tool=None) -> X (T,S,3), J (T,S,3,nq)   # P_tool (S,3) tool frame, default tool.samples()
+    cell.tool_positions(q, tool, P_tool=None) -> X (T,S,3)            # the same without Jacobians
     cell.tool_points_world(q, tool, P_tool=None) -> X (T,S,3), J (T,S,3,nq)   # the same in the world frame
     cell.spheres(q, tool=None) -> centres (T,K,3) world, radii (K,), link (K,) joint id, J (T,K,3,nq)
                                                     # tool given: its handle spheres are appended (on the flange joint)

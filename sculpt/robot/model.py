@@ -398,17 +398,30 @@ class Cell:
         return inverse_transform(W) @ X, Jrel
 
     def tool_points(self, q, tool, P_tool: np.ndarray | None = None, data: CellData | None = None,
-                    kin: Kinematics | None = None):
+                    kin: Kinematics | None = None, tcp=None):
         """Points P_tool (S, 3) of the tool frame (default: ``tool.samples()``) in the workpiece
-        frame: X (T, S, 3) and their Jacobians J (T, S, 3, nq)."""
+        frame: X (T, S, 3) and their Jacobians J (T, S, 3, nq). ``tcp``: the (poses, J) that
+        :meth:`tool_jacobians` returned for this q, to map several point sets from one of them."""
         tool = self.tool(tool)
         P_tool = tool.samples() if P_tool is None else np.asarray(P_tool, dtype=float)
-        pose, Jt = self.tool_jacobians(q, tool, data, kin)
+        pose, Jt = self.tool_jacobians(q, tool, data, kin) if tcp is None else tcp
         Ph = np.concatenate([P_tool, np.ones((len(P_tool), 1))], axis=1)          # (S, 4)
         X = Ph @ np.swapaxes(pose[:, :3, :], 1, 2)                                 # (T, S, 3)
         M = point_map(Jt[:, :3], Jt[:, 3:], pose[:, :3, :3])
         JX = (Ph @ M).reshape(len(pose), len(P_tool), 3, self.nq)
         return X, JX
+
+    def tool_positions(self, q, tool, P_tool: np.ndarray | None = None, data: CellData | None = None,
+                       kin: Kinematics | None = None, poses: np.ndarray | None = None) -> np.ndarray:
+        """Points P_tool (S, 3) of the tool frame (default ``tool.samples()``) in the workpiece
+        frame, without Jacobians: X (T, S, 3). ``poses``: the :meth:`tool_poses` of this q."""
+        tool = self.tool(tool)
+        P_tool = tool.samples() if P_tool is None else np.asarray(P_tool, dtype=float)
+        if poses is None:
+            if len(q) == 0:
+                return np.zeros((0, len(P_tool), 3))
+            poses = self.tool_poses(np.asarray(q, dtype=float), tool, data=data, kin=kin)
+        return np.matmul(P_tool, np.swapaxes(poses[:, :3, :3], 1, 2)) + poses[:, None, :3, 3]
 
     def tool_points_world(self, q, tool, P_tool: np.ndarray | None = None, data: CellData | None = None,
                           kin: Kinematics | None = None):

@@ -42,7 +42,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .. import log
-from ..tool import Tool, pose_matrices
+from ..tool import Tool, loop_region_sdf, pose_matrices
 from .grid import BrickGrid, local_offsets
 
 
@@ -65,32 +65,9 @@ class LoopProfile:
         return cls(kind="round" if tool.profile == "round" else "rect", half_width=0.5 * tool.width,
                    depth=tool.depth, wire_radius=0.5 * tool.wire_diameter)
 
-    @staticmethod
-    def _box(y, z, cz, hy, hz):
-        """Signed distance to the rectangle |y| <= hy, |z - cz| <= hz (in place on temporaries)."""
-        qy = np.abs(y)
-        qy -= hy
-        qz = z - cz
-        np.abs(qz, out=qz)
-        qz -= hz
-        inside = np.maximum(qy, qz)
-        np.minimum(inside, 0.0, out=inside)
-        np.maximum(qy, 0.0, out=qy)
-        np.maximum(qz, 0.0, out=qz)
-        out = np.hypot(qy, qz, out=qy)
-        out += inside
-        return out
-
     def sdf(self, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Signed distance (same shape as y) to the region enclosed by the wire's centre line, negative inside (m)."""
-        hw, d = self.half_width, self.depth
-        if self.kind == "rect":
-            return self._box(y, z, 0.5 * d, hw, 0.5 * d)
-        disc = np.hypot(y, z - hw) - hw
-        outside = np.minimum(self._box(y, z, 0.5 * (hw + d), hw, 0.5 * (d - hw)), disc)
-        # inside the union, the nearest boundary is the top, a leg (above the disc's centre) or the arc
-        depth = np.minimum(d - z, np.where(z >= hw, hw - np.abs(y), -disc))
-        return np.where(outside < 0, -depth, outside)
+        return loop_region_sdf(self.kind == "round", self.half_width, self.depth, y, z)
 
     def corners(self) -> np.ndarray:
         """(8, 3) corners of the tool-frame box that holds the wire loop, wire included (m)."""
