@@ -259,11 +259,11 @@ def test_no_tool_motion_is_unbounded_by_the_tool_constraint():
 
 def test_spline_that_would_leave_a_joint_limit_is_monotone_there():
     q = np.zeros((4, 6))
-    q[:, 3] = [0.0, 0.99, 0.999, 0.0]  # a not-a-knot spline overshoots 1.0 between the waypoints
+    q[:, 3] = [0.0, 0.99, 0.999, 0.0]  # the quintic through them overshoots 1.0 between the waypoints
     lim = make_limits(upper=1.0)
-    from scipy.interpolate import CubicSpline
-    s = JointPath(q).s_waypoints
-    assert CubicSpline(s, q[:, 3])(np.linspace(0, s[-1], 200)).max() > 1.0 + 1e-6
+    free = JointPath(q)
+    s = free.s_waypoints
+    assert free(np.linspace(0, s[-1], 200))[:, 3].max() > 1.0 + 1e-6
     path = JointPath(q, lim.lower, lim.upper)
     assert path.monotone_joints.tolist() == [3]
     np.testing.assert_allclose(path(s), q, atol=1e-12)  # still through every waypoint

@@ -63,7 +63,7 @@ class PieceTiming:
     ----------
     piece : Piece
     path : JointPath
-    s, sd : (N+1,) gridpoints (rad of joint-space arc) and path speed (1/s) at them
+    s, sd : (N+1,) gridpoints (rad of joint-space chord length) and path speed (1/s) at them
     u : (N,) path acceleration on each grid interval (1/s^2)
     t : (N+1,) time at each gridpoint of toppra's profile (s, before scaling)
     duration_toppra : float, s (toppra's optimum)

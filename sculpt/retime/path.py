@@ -2,18 +2,20 @@
 
 A trajectory (``trajectory.npz``) is one list of joint waypoints ``q`` (T, nq)
 with a label per waypoint (segment kind 0 free / 1 inter / 2 cut, cut id,
-patch id, tool index). Runs of equal labels become **pieces**; each piece is
-its own cubic spline ``q(s)`` over a path parameter ``s`` (cumulative joint
-space chord length, rad) and is retimed rest to rest (zero speed at both
-ends).
+patch id, tool index). Runs of equal labels become **pieces**
+(:func:`sculpt.joint_path.split_pieces`); each piece is its own curve ``q(s)``
+and is retimed rest to rest (zero speed at both ends). The curve is the
+C2 quintic interpolant of :mod:`sculpt.joint_path`, over the waypoint
+chord length: the same curve the optimiser checks between its points, so the
+motion retimed here is the motion that was checked.
 
-Why one spline per piece with rest at the joins, and not one spline over the
+Why one curve per piece with rest at the joins, and not one curve over the
 whole trajectory with per-gridpoint limits:
 
-- A single C2 spline through every waypoint lets the free motion's waypoints
-  bend the cut's path near the join (the spline overshoots at the corner
-  where the approach turns into the cut), so the tool would leave the
-  optimised, collision-checked path exactly where it enters the clay.
+- A single curve through every waypoint lets the free motion's waypoints
+  bend the cut's path near the join (it overshoots at the corner where the
+  approach turns into the cut), so the tool would leave the optimised,
+  collision-checked path exactly where it enters the clay.
 - Joins are corners: optimise's approach (inter) descends along the tool's
   incline and facing axes onto the cut start, then the cut runs along the
   surface. Passing a corner at non-zero speed needs unbounded acceleration,
@@ -27,19 +29,15 @@ where the tool is slower than the cut window's lower bound (at the UR5's
 3 rad/s^2 about 40 ms and well under a millimetre); retime reports those
 samples (``algorithm.slow_cut_runs``) with the limit that binds. The paper's
 own movej program stops at every waypoint.
-
-Which piece owns the waypoint interval between two runs: the run of the
-lower segment kind (the motion from a cut's last point to the next free
-point is free motion, not cutting); ties go to the earlier run.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from scipy.interpolate import CubicSpline, PchipInterpolator, PPoly
+from scipy.interpolate import PchipInterpolator, PPoly
 from toppra.interpolator import AbstractGeometricPath
+
+from ..joint_path import Piece, polynomial_coefficients, split_pieces
 
 #: Segment kinds, as stored in ``segment`` arrays.
 FREE, INTER, CUT = 0, 1, 2
@@ -47,79 +45,33 @@ KIND_NAMES = {FREE: "free", INTER: "inter", CUT: "cut"}
 
 #: Consecutive waypoints closer than this in joint space (rad) are one point.
 DUPLICATE_TOL = 1e-12
-#: Points per waypoint interval at which a spline is checked against the joint position limits.
+#: Points per waypoint interval at which a curve is checked against the joint position limits.
 LIMIT_CHECK_POINTS = 17
 #: Slack of that check (rad).
 LIMIT_TOL = 1e-9
 
-
-@dataclass(frozen=True)
-class Piece:
-    """Waypoints ``first..last`` (inclusive) of the trajectory, with one label."""
-
-    first: int
-    last: int
-    segment: int
-    cut_id: int
-    patch_id: int
-    tool_index: int
-
-    @property
-    def n_waypoints(self) -> int:
-        return self.last - self.first + 1
-
-
-def split_pieces(segment, cut_id, patch_id, tool_index) -> list[Piece]:
-    """Cut a labelled waypoint list into pieces that share their end waypoints.
-
-    Parameters
-    ----------
-    segment, cut_id, patch_id, tool_index : (T,) int arrays
-        Labels of the waypoints.
-
-    Returns
-    -------
-    list of Piece
-        Consecutive pieces; piece ``k`` ends on the waypoint where piece
-        ``k+1`` starts, so together they cover waypoints ``0..T-1`` once.
-    """
-    labels = np.stack([np.asarray(a, dtype=np.int64) for a in (segment, cut_id, patch_id, tool_index)], 1)
-    T = labels.shape[0]
-    if T == 0:
-        return []
-    change = np.flatnonzero(np.any(labels[1:] != labels[:-1], axis=1)) + 1
-    starts = np.r_[0, change]
-    ends = np.r_[change - 1, T - 1]
-    # boundary waypoint between run r and r+1: b_r (interval to r+1) or a_{r+1} (interval to r)
-    bounds = [0]
-    for r in range(len(starts) - 1):
-        to_next = labels[starts[r + 1], 0] < labels[starts[r], 0]
-        bounds.append(int(ends[r]) if to_next else int(starts[r + 1]))
-    bounds.append(T - 1)
-    pieces = []
-    for r, a in enumerate(starts):
-        s, k, p, t = (int(x) for x in labels[a])
-        pieces.append(Piece(bounds[r], bounds[r + 1], s, k, p, t))
-    return pieces
+__all__ = ["CUT", "FREE", "INTER", "KIND_NAMES", "JointPath", "Piece", "split_pieces"]
 
 
 class JointPath(AbstractGeometricPath):
-    """Cubic spline ``q(s)`` through joint waypoints, ``s`` = cumulative chord length.
+    """The piece's joint curve ``q(s)``: the local C2 quintic of :mod:`sculpt.joint_path`.
 
     Parameters
     ----------
     waypoints : (n, nq) array, rad
-        Consecutive duplicates are dropped. Two distinct points give a
-        straight line, three a parabola, more a not-a-knot cubic spline
-        (it passes through every waypoint exactly).
+        Consecutive duplicates are dropped. ``s`` is the cumulative joint-space chord
+        length (rad) at the waypoints; the curve passes through
+        every waypoint, and each interval depends on its four nearest waypoints only. Two
+        distinct points give a straight line.
     lower, upper : (nq,) arrays, rad, optional
-        Joint position limits. A joint whose not-a-knot spline leaves them
-        between two waypoints (checked at ``LIMIT_CHECK_POINTS`` points per
-        interval) is interpolated by a monotone piecewise cubic (PCHIP,
-        Fritsch-Carlson) instead, which never leaves the range of the two
-        waypoints of an interval; ``monotone_joints`` lists them. PCHIP is
-        only C1, so those joints' accelerations jump at waypoints (toppra and
-        the sample check see both sides).
+        Joint position limits. A joint whose curve leaves them between two waypoints
+        (checked at ``LIMIT_CHECK_POINTS`` points per interval) is interpolated by a
+        monotone piecewise cubic (PCHIP, Fritsch-Carlson) instead, which never leaves the
+        range of the two waypoints of an interval; ``monotone_joints`` lists them. PCHIP is
+        only C1, so those joints' accelerations jump at waypoints (toppra and the sample
+        check see both sides). (The
+        optimiser keeps its points a margin inside the limits, so this is rare; the
+        export re-checks the motion either way.)
     """
 
     def __init__(self, waypoints: np.ndarray, lower=None, upper=None):
@@ -132,7 +84,7 @@ class JointPath(AbstractGeometricPath):
         self._dof = q.shape[1]
         self.monotone_joints = np.zeros(0, dtype=np.int64)
         if len(self.s_waypoints) >= 2:
-            spline = CubicSpline(self.s_waypoints, self.q_waypoints, bc_type="not-a-knot")
+            spline = PPoly(polynomial_coefficients(self.q_waypoints), self.s_waypoints)
             if lower is not None and upper is not None:
                 frac = np.linspace(0.0, 1.0, LIMIT_CHECK_POINTS)
                 ss = (self.s_waypoints[:-1, None] + np.diff(self.s_waypoints)[:, None] * frac).ravel()
@@ -140,7 +92,9 @@ class JointPath(AbstractGeometricPath):
                 out = np.any((Q < np.asarray(lower) - LIMIT_TOL) | (Q > np.asarray(upper) + LIMIT_TOL), axis=0)
                 if out.any():
                     c = spline.c.copy()
-                    c[:, :, out] = PchipInterpolator(self.s_waypoints, self.q_waypoints).c[:, :, out]
+                    cubic = PchipInterpolator(self.s_waypoints, self.q_waypoints).c   # (4, n - 1, nq)
+                    c[:, :, out] = 0.0
+                    c[2:, :, out] = cubic[:, :, out]
                     spline = PPoly(c, spline.x)
                     self.monotone_joints = np.flatnonzero(out)
             self._spline = spline
@@ -153,7 +107,7 @@ class JointPath(AbstractGeometricPath):
 
     @property
     def length(self) -> float:
-        """Path length in joint space (rad); 0 for a piece that does not move."""
+        """Chord length in joint space (rad); 0 for a piece that does not move."""
         return float(self.s_waypoints[-1])
 
     @property
