@@ -131,6 +131,57 @@ def test_whole_energy_gradient_with_turntable(cell_and_params):
     assert np.linalg.eigvalsh(Hd).min() > -1e-6 * np.abs(Hd).max()
 
 
+def test_motion_between_points_rows(cell_and_params):
+    """The rows at configurations between points (swept_samples): their gradient (through the
+    stencil weights too) against central differences, and their least gouge against an
+    independent oracle, retime's own joint curve sampled at the intervals' chord midpoints."""
+    from sculpt.joint_path import split_pieces
+    from sculpt.retime import JointPath
+
+    cell, p = cell_and_params
+    p = {**p, "gouge_tolerance_m": 0.0, "free_workpiece_margin_m": 0.01}
+    with_b, q, lay = _tiny_problem(cell, {**p, "swept_samples": 1}, dip=0.005)
+    without, _, _ = _tiny_problem(cell, {**p, "swept_samples": 0}, dip=0.005)
+    q = q + 0.01 * np.random.default_rng(2).standard_normal(q.shape)
+    a1, f1 = with_b.evaluate(q, True, figures=True)
+    a0, f0 = without.evaluate(q, True, figures=True)
+    g = a1.grad - a0.grad
+    assert a1.total > a0.total and np.abs(g).max() > 0          # the rows are active here
+
+    def between(x):
+        return with_b.evaluate(x, False)[0].total - without.evaluate(x, False)[0].total
+
+    h = 1e-6
+    rng = np.random.default_rng(3)
+    for t in np.flatnonzero(np.abs(g).max(axis=1) > 1e-3 * np.abs(g).max())[:8]:
+        for j in range(cell.nq):
+            e = np.zeros_like(q)
+            e[t, j] = h
+            fd = (between(q + e) - between(q - e)) / (2 * h)
+            assert abs(fd - g[t, j]) <= 1e-5 * np.abs(g).max(), (t, j, fd, g[t, j])
+    v = rng.standard_normal(q.shape) * h
+    assert (between(q + v) - between(q - v)) / 2 == pytest.approx(np.sum(g * v), rel=1e-5)
+    # oracle: the wire at the chord midpoint of every interval of every piece, on retime's curve
+    seg = lay.segment
+    zeros = np.zeros(lay.T, np.int64)
+    tool = cell.tools["rect-10"]
+    least = np.inf
+    for pc in split_pieces(seg, lay.cut_id, zeros, zeros):
+        path = JointPath(q[pc.first: pc.last + 1])
+        s = 0.5 * (path.s_waypoints[:-1] + path.s_waypoints[1:])
+        i = np.arange(pc.first, pc.last)
+        engaged = (seg[i] != 0) | (seg[i + 1] != 0)
+        qm = path(s)[engaged]
+        if len(qm):
+            X = cell.tool_positions(qm, tool, with_b.P_coll)
+            dT = with_b.clay.query(X.reshape(-1, 3), 1.0)[0] - 0.5 * tool.wire_diameter
+            Xi = cell.tool_positions(qm, tool, with_b.P_in)
+            least = min(least, float(dT.min()), float(with_b.clay.query(Xi.reshape(-1, 3), 1.0)[0].min()))
+    assert "gouge_between_m" not in f0.values
+    assert f1.values["gouge_between_m"][0] == pytest.approx(least, abs=1e-12)
+    assert f1.values["gouge_m"] == f0.values["gouge_m"]           # the points' figure is the points' own
+
+
 def test_plane_matching_converges_to_zero_distance(cell_and_params):
     """The input cut floats 2 mm above a flat top: after phase 2 the swept tool surface S_cut
     passes within a fraction of a millimetre of every target sample under the cut (eq. 4)."""

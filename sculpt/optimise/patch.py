@@ -67,6 +67,8 @@ HARD = {
     "tool_obstacle_m": (0.0, "tool vs obstacle"),
     "free_tool_workpiece_m": (0.0, "tool in free motion vs workpiece"),
     "gouge_m": (None, "tool penetrating the target"),
+    "free_tool_workpiece_between_m": (0.0, "tool in free motion vs workpiece, between points"),
+    "gouge_between_m": (None, "tool penetrating the target, between points"),
 }
 
 

@@ -19,8 +19,9 @@ self               P_lambda on sphere-pair distances (5)           all
 obstacles          P_lambda robot spheres vs obstacles O (5)       all
 robot_workpiece    P_lambda robot spheres vs workpiece W (5)       all
 tool_obstacles     P_lambda tool samples vs O (5)                  all
-free_workpiece     P_lambda tool samples vs W (5)                  free
-gouge              P_lambda tool samples and loop interior vs T (5) inter, cut
+free_workpiece     P_lambda tool samples vs W (5)                  free, and between them
+gouge              P_lambda tool samples and loop interior vs T (5) inter, cut, and between
+                   them on the joint curve (S_cut, S_inter vs T)     them (swept_samples)
 orthogonal         l sin^4 H*(d_W) (6)                             interior inter/cut
 smooth             l alpha^2 H*(d_T) (7)                           interior points
 joint_step         (r_k (1 - cos(beta / 2)))^2 (8, 9)              consecutive pairs
@@ -37,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..joint_path import split_pieces, stencils
 from . import activations as act
 from . import terms
 from .geometry import Clay, SweptSurface, primitive_distance
@@ -100,6 +102,12 @@ class PatchProblem:
             idx = np.arange(a, b)
             runs.append(idx[seg[idx] == CUT])
         self.sweep = SweptSurface(runs, len(self.P_wire))
+        # the motion between points: configurations on the joint curve retime will follow
+        n_sw = int(params["swept_samples"])
+        self.swept_fractions = np.arange(1, n_sw + 1) / (n_sw + 1.0)
+        zeros = np.zeros(layout.T, np.int64)
+        self.pieces = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros) if pc.last > pc.first] \
+            if n_sw else []
         self.pose_rows = np.flatnonzero(np.isin(seg, (INTER, CUT)))
         self.pose_w = np.where(seg[self.pose_rows] == CUT, 1.0, float(params["inter_pose_factor"]))
         steps = np.arange(1, self.T)
@@ -154,7 +162,7 @@ class PatchProblem:
         """Energy of q (T, nq): an Assembly (with gradient and GN Hessian when ``derivatives``)
         and, when ``figures``, the constraint Figures."""
         p, T, nq, lay = self.p, self.T, self.nq, self.layout
-        asm = Assembly(T, nq, bands=2)
+        asm = Assembly(T, nq, bands=3)   # the swept rows' stencils span four points
         wc = self.penalty_scale * p["constraint_weight_per_m2"]
         band = p["penalty_band_m"]
 
@@ -304,6 +312,8 @@ class PatchProblem:
         if fig is not None:
             fig.put("free_tool_workpiece_m", dW[free], tS[free])
             fig.put("gouge_m", dTw[eng], tS[eng])
+        if len(self.pieces):
+            self._between(q, asm, fig, wc, one_sided, band, lam_g, lam_f, D)
 
         # --- secondary terms, on an evenly spread subset of the tool samples
         sub = self.secondary
@@ -362,6 +372,64 @@ class PatchProblem:
                 self.last_match = dist
         return asm, fig
 
+    def stencils(self, q: np.ndarray):
+        """Configurations between the trajectory points q (T, nq), on the joint curve of each piece
+        (``sculpt.joint_path``): interval start (M,), stencil points (M, 4), weights (M, 4), their
+        derivatives by the three steps (M, 4, 3) and the piece's segment kind (M,) (an interval
+        between an engaged run and free motion belongs to the free piece)."""
+        parts = [stencils(q, pc.first, pc.last, self.swept_fractions, derivatives=True) for pc in self.pieces]
+        start, idx, coef, dcoef = (np.concatenate(a) for a in zip(*parts))
+        kind = np.concatenate([np.full(len(a[0]), pc.segment) for a, pc in zip(parts, self.pieces)])
+        return start, idx, coef, dcoef, kind
+
+    def _between(self, q, asm, fig, wc, one_sided, band, lam_g, lam_f, D):
+        """Gouge (vs T) and free-motion workpiece (vs W) rows at configurations between points:
+        the tool's wire samples and loop interior there, each row a function of the four points
+        of its stencil, through the weights too (they depend on the step lengths)."""
+        cell, tool, nq, seg = self.cell, self.tool, self.nq, self.layout.segment
+        start, idx, coef, dcoef, _ = self.stencils(q)
+        qb = np.einsum("mk,mkj->mj", coef, q[idx])
+        poses = cell.tool_poses(qb, tool, data=self.data)
+        # an interval whose either end engages is checked against the target: the step from
+        # free motion onto an approach ends in the clay
+        engaged = (seg[start] != FREE) | (seg[start + 1] != FREE)
+        P = np.concatenate([self.P_coll, self.P_in])
+        nw = len(self.P_coll)
+        X = cell.tool_positions(qb, tool, P, poses=poses)                     # (M, S, 3)
+        M, S = X.shape[:2]
+        cut = max(-lam_g, lam_f) + max(band, 0.0) + 1e-3
+        dT, dW, g, _ = self.clay.query(X.reshape(-1, 3), cut, key="between")
+        dT, dW, g = dT.reshape(M, S), dW.reshape(M, S), g.reshape(M, S, 3)
+        wire = np.arange(S) < nw
+        r = np.where(engaged[:, None], dT - np.where(wire, self.wire_radius, 0.0), dW)
+        # the free motion checks the wire samples only, as at the points
+        r[~engaged[:, None] & ~wire[None, :]] = np.inf
+        lam = np.where(engaged, lam_g, lam_f)
+        m_, s_ = np.nonzero(r < lam[:, None] + band)
+        if fig is not None:
+            rg = np.where(engaged[:, None], r, np.inf).min(axis=1)
+            fig.put("gouge_between_m", rg[engaged], start[engaged])
+            rf = np.where(engaged[:, None], np.inf, r).min(axis=1)
+            fig.put("free_tool_workpiece_between_m", rf[~engaged], start[~engaged])
+        for name, sel, lam_k in (("gouge", engaged[m_], lam_g), ("free_workpiece", ~engaged[m_], lam_f)):
+            mm, ss = m_[sel], s_[sel]
+            if D and len(mm):
+                rows, inv = np.unique(mm, return_inverse=True)
+                pose_a, Jt = cell.tool_jacobians(qb[rows], tool, data=self.data)
+                _, JX = cell.tool_points(qb[rows], tool, P, tcp=(pose_a, Jt))  # (R, S, 3, nq)
+                G = np.einsum("mx,mxn->mn", g[mm, ss], JX[inv.ravel(), ss])     # d r / d q_between
+                J = coef[mm][:, :, None, None] * G[:, None, None, :]
+                # through the weights: d q_between / d h_j = sum_k dcoef_kj q_k, h_j = |q_j+1 - q_j|
+                qs = q[idx[mm]]                                                   # (R, 4, nq)
+                sj = np.einsum("rn,rkj,rkn->rj", G, dcoef[mm], qs)                 # (R, 3)
+                du = qs[:, 1:] - qs[:, :-1]
+                u = du / np.maximum(np.linalg.norm(du, axis=2, keepdims=True), 1e-300)
+                J[:, :3, 0] -= sj[:, :, None] * u
+                J[:, 1:, 0] += sj[:, :, None] * u
+            else:
+                J = np.zeros((len(mm), 4, 1, nq))
+            asm.add(name, wc, Residual(r[mm, ss][:, None], idx[mm], J), one_sided(lam_k), D)
+
     def figures(self, q):
         """The constraint figures at q (least clearances and where)."""
         return self.evaluate(q, derivatives=False, figures=True)[1]
@@ -374,25 +442,41 @@ def _wire_points(tool, n: int) -> np.ndarray:
     return _arc_resample(tool.centreline(64), n)[0]
 
 
-def sphere_clearance(cell, tool, clay: Clay, q: np.ndarray, cutoff: float = 0.05) -> float:
-    """Least clearance (m) of the robot's spheres (handle included) to the obstacles, the workpiece
-    and each other over the configurations q (N, nq): the seed's branch choice uses it."""
+def sphere_clearances(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = 0.05,
+                      against: str = "workpiece") -> dict:
+    """Least clearance (m) of the robot's spheres (handle included) over the configurations
+    q (N, nq), per class: ``obstacles``, ``self`` and, with a ``clay``, ``workpiece`` (the
+    current workpiece W, ``against="workpiece"``, or the target T itself, ``"target"``).
+    Each value is (least, index of the configuration); distances beyond ``cutoff`` from the
+    clay are not resolved (reported as at least the cutoff)."""
     C, radii, link, _ = cell.spheres(q, tool=tool)
     N, K = C.shape[:2]
-    least = np.inf
+    out = {}
     if cell.collision.obstacles:
         D, _ = primitive_distance(cell.collision.obstacles, C.reshape(-1, 3))
         D = D - np.tile(radii, N)[:, None]
         for o, ob in enumerate(cell.collision.obstacles):
             if ob.exclude_links:
                 D[np.isin(np.tile(link, N), ob.exclude_links), o] = np.inf
-        least = min(least, float(D.min()))
+        k = int(np.argmin(D.min(axis=1)))
+        out["obstacles"] = (float(D[k].min()), k // K)
     pairs = cell.collision.self_pairs(tool)
     if len(pairs):
         d = np.linalg.norm(C[:, pairs[:, 0]] - C[:, pairs[:, 1]], axis=-1) - radii[pairs[:, 0]] - radii[pairs[:, 1]]
-        least = min(least, float(d.min()))
-    W = cell.world_to_workpiece(q)
-    Wi = np.linalg.inv(W)
-    Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C) + Wi[:, None, :3, 3]
-    _, dW, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())
-    return min(least, float((dW - np.tile(radii, N)).min()))
+        k = int(np.argmin(d.min(axis=1)))
+        out["self"] = (float(d[k].min()), k)
+    if clay is not None:
+        W = cell.world_to_workpiece(q)
+        Wi = np.linalg.inv(W)
+        Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C) + Wi[:, None, :3, 3]
+        dT, dW, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())
+        d = ((dW if against == "workpiece" else dT) - np.tile(radii, N)).reshape(N, K).min(axis=1)
+        k = int(np.argmin(d))
+        out[against] = (float(d[k]), k)
+    return out
+
+
+def sphere_clearance(cell, tool, clay: Clay, q: np.ndarray, cutoff: float = 0.05) -> float:
+    """Least clearance (m) of the robot's spheres (handle included) to the obstacles, the workpiece
+    and each other over the configurations q (N, nq): the seed's branch choice uses it."""
+    return min(v for v, _ in sphere_clearances(cell, tool, clay, q, cutoff).values())
