@@ -574,6 +574,8 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
                                                ("duplicate_faces_removed", "duplicate faces removed"),
                                                ("unreferenced_vertices_removed", "unused vertices removed"))
              if hy[k]]
+    if hy.get("faces_turned_outward"):
+        fixed.append("faces wound inwards turned outwards")
     if fixed:
         log.progress(f"decompose: mesh hygiene: {', '.join(fixed)}")
     if hy["non_manifold_edges"]:

@@ -245,6 +245,7 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
     Vertices keep the order of their first occurrence, faces their order, so
     a clean mesh passes through unchanged. Degenerate faces are those with a
     repeated vertex (after merging) or an area below ``(1e-12 * diagonal)^2``.
+    Faces wound inwards throughout (:func:`inside_out`) are turned outwards.
     The report counts what was removed and what remains: non-manifold edges
     (used by more than two faces), inconsistently oriented edges, components
     (faces connected through edges), boundary edges and boundary loops.
@@ -293,6 +294,12 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
     Fc = new_index[Fm]
     vertex_map = new_index[merged_of]
 
+    # faces wound inwards (the file's convention, or an inverted export): turn them outwards,
+    # since every later stage reads the outside of the target from the winding
+    flipped = inside_out(Vc, Fc)
+    if flipped:
+        Fc = np.ascontiguousarray(Fc[:, ::-1])
+
     # what remains
     E, face_edge, count = edges_of(Fc)
     he = np.stack([Fc, np.roll(Fc, -1, axis=1)], axis=2).reshape(-1, 2)
@@ -314,6 +321,7 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
         "unreferenced_vertices_removed": int(len(Vm) - len(Vc)),
         "degenerate_faces_removed": int(degenerate.sum()),
         "duplicate_faces_removed": n_dup_faces,
+        "faces_turned_outward": flipped,
         "non_manifold_edges": int(np.sum(count > 2)),
         "inconsistently_oriented_edges": inconsistent,
         "components": int(n_comp),
@@ -323,6 +331,40 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
     }
     return CleanMesh(vertices=np.ascontiguousarray(Vc), faces=np.ascontiguousarray(Fc),
                      vertex_map=vertex_map, hygiene=hygiene)
+
+
+def winding_numbers(V: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Generalised winding numbers (Q,) of the points Q (Q, 3) with respect to the triangle
+    mesh (V, F): the solid angles of its faces seen from each point (Van Oosterom and
+    Strackee), summed, over 4 pi. 1 inside a closed outward-oriented surface, 0 outside,
+    fractional for open surfaces; it jumps by one across any face, from its front to its back."""
+    Q = np.asarray(Q, dtype=np.float64)
+    out = np.zeros(len(Q))
+    for lo in range(0, len(Q), 64):                   # (64, F, 3) at a time
+        q = Q[lo: lo + 64, None, :]
+        A, B, C = V[F[:, 0]][None] - q, V[F[:, 1]][None] - q, V[F[:, 2]][None] - q
+        a, b, c = (np.linalg.norm(x, axis=2) for x in (A, B, C))
+        det = np.einsum("qfi,qfi->qf", A, np.cross(B, C))
+        den = (a * b * c + np.einsum("qfi,qfi->qf", A, B) * c + np.einsum("qfi,qfi->qf", B, C) * a
+               + np.einsum("qfi,qfi->qf", C, A) * b)
+        out[lo: lo + 64] = 2.0 * np.arctan2(det, den).sum(axis=1) / (4.0 * np.pi)
+    return out
+
+
+def inside_out(V: np.ndarray, F: np.ndarray, n_probe: int = 200) -> bool:
+    """True when the mesh's faces are consistently oriented *inwards*: the region they enclose
+    has winding number -1 instead of 1. Probed just in front of and just behind up to
+    ``n_probe`` faces: the two winding numbers sum to about 1 (outward: 1 behind, 0 in front),
+    about -1 (inward: 0 behind, -1 in front) or about 0 for an open surface that encloses no
+    side (a relief: +-1/2), which is left as it is."""
+    V = np.asarray(V, dtype=np.float64)
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+    k = np.unique(np.linspace(0, len(F) - 1, min(n_probe, len(F))).astype(np.int64))
+    c = V[F[k]].mean(axis=1)
+    eps = 1e-4 * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    w = winding_numbers(V, F, np.concatenate([c - eps * n[k], c + eps * n[k]]))
+    return bool(np.median(w[: len(k)] + w[len(k):]) < -0.5)
 
 
 def mean_edge_length(V: np.ndarray, F: np.ndarray) -> float:

@@ -163,3 +163,25 @@ def test_height_field_mesh_faces_up_and_covers_the_grid():
     n, area = face_normals(V, F)
     assert np.all(n[:, 2] > 0)                                     # counter-clockwise seen from +z
     np.testing.assert_allclose(area.sum(), 2.0 * np.hypot(1.0, 0.1))  # the tilted rectangle's area
+
+
+def test_inside_out_meshes_are_turned_outward():
+    """A sphere wound inwards is turned outwards (volume positive again); one wound outwards, an
+    open relief either way up, and the same sphere with its winding kept pass unchanged."""
+    import trimesh
+
+    from sculpt.mesh import clean_mesh, height_field_mesh, inside_out, winding_numbers
+
+    s = trimesh.creation.icosphere(2, 0.05)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    np.testing.assert_allclose(winding_numbers(V, F, np.array([[0.0, 0, 0], [0.2, 0, 0]])), [1.0, 0.0], atol=1e-9)
+    assert not inside_out(V, F) and inside_out(V, F[:, ::-1])
+    c = clean_mesh(V, F[:, ::-1])
+    assert c.hygiene["faces_turned_outward"]
+    np.testing.assert_array_equal(c.faces, F)
+    assert trimesh.Trimesh(c.vertices, c.faces).volume > 0
+    assert not clean_mesh(V, F).hygiene["faces_turned_outward"]
+    x = np.linspace(-0.05, 0.05, 12)
+    X, Y = np.meshgrid(x, x, indexing="ij")
+    Vr, Fr = height_field_mesh(X, Y, 0.01 * np.sin(40 * X) * np.cos(30 * Y))
+    assert not inside_out(Vr, Fr) and not inside_out(Vr, Fr[:, ::-1])
