@@ -273,6 +273,39 @@ def check_target_clearance(timed: Timed, cell, tools: dict, clay, gouge_toleranc
             "least_handle_clearance_m": least["handle"][0]}
 
 
+def check_robot_clearance(timed: Timed, cell, tools: dict, target=None, file=None, step_rad: float = 0.01) -> dict:
+    """Re-check the robot's spheres (arm and tool handle) along the timed motion: against the
+    cell's obstacles, each other and, with a ``target`` (:class:`sculpt.optimise.geometry.Clay`),
+    the target itself. The optimiser checks its points only; this checks the motion the robot
+    makes, at samples taken wherever a joint has moved ``step_rad`` since the last one and at
+    every run's ends. Raises :class:`InfeasibleError` naming the first class and sample below
+    zero; returns the least clearance per class (m) and the number of samples checked."""
+    from .optimise.problem import sphere_clearances
+
+    breaks = np.r_[True, (timed.segment[1:] != timed.segment[:-1]) | (timed.tool_index[1:] != timed.tool_index[:-1])]
+    keep = breaks | np.r_[breaks[1:], True]
+    travel = np.r_[0.0, np.cumsum(np.abs(np.diff(timed.q, axis=0)).max(axis=1))]
+    keep[1:] |= np.floor(travel[1:] / step_rad) != np.floor(travel[:-1] / step_rad)
+    idx = np.flatnonzero(keep)
+    least: dict = {}
+    for ti in np.unique(timed.tool_index[idx]):
+        tool = tools[timed.tool_names[ti]]
+        sel = idx[timed.tool_index[idx] == ti]
+        for a in range(0, len(sel), 2048):
+            chunk = sel[a:a + 2048]
+            for name, (d, k) in sphere_clearances(cell, tool, target, timed.q[chunk], against="target").items():
+                if d < least.get(name, (np.inf, -1))[0]:
+                    least[name] = (d, int(chunk[k]))
+    what = {"obstacles": "an obstacle of the cell", "self": "itself", "target": "the target"}
+    for name, (d, k) in least.items():
+        if d < -1e-12:
+            kind = {0: "free motion", 1: "approach/retract", 2: "cut"}.get(int(timed.segment[k]), "?")
+            raise InfeasibleError(
+                f"the robot's motion between the optimised waypoints runs {-d * 1e3:.2f} mm into {what[name]} "
+                f"at t = {timed.t[k]:.3f} s ({kind}, cut {int(timed.cut_id[k])}); no program written", file=file)
+    return {"checked_samples": int(len(idx)), **{f"least_{n}_clearance_m": v[0] for n, v in sorted(least.items())}}
+
+
 # --------------------------------------------------------------------------
 # limits
 
@@ -1086,13 +1119,16 @@ def export_urscript(timed: Timed, cell, cell_cfg: dict, tools: dict, provenance:
     provenance : role -> sha256 for the header comment
     clay : optional SurfaceDistance of the target mesh (workpiece frame) for placing the pauses
     target : optional :class:`sculpt.optimise.geometry.Clay` of the target: the motion is
-        re-checked against it (:func:`check_target_clearance`) and refused where it gouges
+        re-checked against it (:func:`check_target_clearance`) and refused where it gouges.
+        The robot's spheres are re-checked along the motion against the obstacles, each other
+        and (with a target) the target (:func:`check_robot_clearance`).
     """
     timed.validate(cell.nq, file=file)
     for name in sorted(set(timed.tool_names[i] for i in np.unique(timed.tool_index))):
         if name not in tools:
             raise UserError(f"tool {name!r} of the trajectory is not defined in cell.json", file=file, field="tools")
     limits = check_limits(timed, cell, cell_cfg, tools, file=file)
+    limits["robot"] = check_robot_clearance(timed, cell, tools, target, file=file)
     if target is not None:
         limits["target"] = check_target_clearance(timed, cell, tools, target,
                                                   cell_cfg["export"]["target_gouge_mm"] * 1e-3, file=file)

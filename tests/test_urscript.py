@@ -696,3 +696,27 @@ def test_refuses_motion_that_cuts_into_the_target(cell_setup):
         else:
             with pytest.raises(InfeasibleError, match="into the target"):
                 check_target_clearance(timed, cell, tools, clay, 1e-3)
+
+
+def test_refuses_motion_whose_robot_runs_into_an_obstacle(cell_setup):
+    """The robot's spheres re-checked along the timed motion: the job passes in the example cell
+    (its least obstacle clearance is the figure), and a post standing where the arm passes at
+    one moment of the job makes the export refuse, naming the obstacle class."""
+    from sculpt.optimise.problem import sphere_clearances
+    from sculpt.robot import Cell
+    from sculpt.urscript import check_robot_clearance
+
+    cfg, cell, tools = cell_setup
+    timed = make_timed(job(cell))
+    fig = check_robot_clearance(timed, cell, tools)
+    assert fig["least_obstacles_clearance_m"] > 0 and fig["least_self_clearance_m"] > 0
+    # a sphere centred on the wrist's position mid-job (the arm is there then, not at the ends)
+    k = len(timed.t) // 2
+    kin = cell.forward(timed.q[k:k + 1], jacobians=False)
+    c = kin.oMi[0, 4, :3, 3]
+    doc = {**cfg, "obstacles": cfg["obstacles"] + [{"name": "post", "kind": "sphere", "size_m": [0.03],
+                                                     "pose": {"xyz_m": [float(x) for x in c]}}]}
+    blocked = Cell.from_config(doc, tools)
+    assert sphere_clearances(blocked, tools[timed.tool_names[0]], None, timed.q[k:k + 1])["obstacles"][0] < 0
+    with pytest.raises(InfeasibleError, match="into an obstacle"):
+        check_robot_clearance(timed, blocked, tools)
