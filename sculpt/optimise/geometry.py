@@ -26,8 +26,9 @@ class Clay:
     V, F : the target mesh in the workpiece frame (m)
     stock_m : stock thickness s left on faces not yet carved
 
-    Signs come from the pseudonormals (``sculpt.surface``), except that points outside the mesh's
-    bounding box count as outside (so open meshes, reliefs without a bottom, work too).
+    Signs come from the pseudonormals (``sculpt.surface``), except that points beside or above
+    the mesh's bounding box count as outside (so open meshes, reliefs without a bottom, work
+    too); below it (under a relief: its block) they keep theirs. The workpiece frame's z is up.
     """
 
     def __init__(self, V: np.ndarray, F: np.ndarray, stock_m: float):
@@ -67,9 +68,13 @@ class Clay:
         carved_face = np.zeros(N, bool)
         if near.any():
             d, face, _, gr = self.sd.signed(P[near])
-            # outside the mesh's bounding box a point cannot be inside the solid: an open mesh
-            # (a relief without a bottom) would otherwise call everything below it "inside"
-            out = box[near] + self.stock > 0
+            # beside or above the mesh's bounding box a point cannot be inside the solid: an open
+            # mesh's pseudonormals would call points beside its rim "inside". Below it they keep
+            # their sign: under a relief (an open sheet on its block) is clay, and a flip at the
+            # box's bottom plane would make the distance jump there
+            Pn = P[near]
+            beside = np.any((Pn[:, :2] < self.lo[:2]) | (Pn[:, :2] > self.hi[:2]), axis=1) | (Pn[:, 2] > self.hi[2])
+            out = beside
             flip = out & (d < 0)
             d[flip] = -d[flip]
             gr[flip] = -gr[flip]
