@@ -466,3 +466,25 @@ def test_interpolation_error_is_a_constraint_on_engaged_steps(cell_and_params):
     q2[t, 0] -= 0.1
     q2[free[1], 0] += 0.1
     assert prob.evaluate(q2, False)[0].energy.get("interpolation", 0.0) == 0.0
+
+
+def test_relief_clay_is_continuous_below_its_box():
+    """An open relief sheet: under it is its block, so the signed distance stays negative and
+    continuous as a point sinks through the box's bottom plane; beside the box it is outside."""
+    from sculpt.mesh import height_field_mesh
+
+    x = np.linspace(-0.03, 0.03, 31)
+    X, Y = np.meshgrid(x, x, indexing="ij")
+    V, F = height_field_mesh(X, Y, 0.02 + 0.004 * np.cos(60 * X) * np.cos(60 * Y))
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    if n[:, 2].sum() < 0:
+        F = F[:, ::-1]                                                   # faces up: the clay is below
+    clay = Clay(V, F, 0.0)
+    lo = V[:, 2].min()
+    z = lo + np.linspace(-0.004, 0.004, 81)
+    P = np.stack([np.full_like(z, 0.0005), np.full_like(z, 0.0003), z], axis=1)
+    dT = clay.query(P, 1.0)[0]
+    assert np.all(dT[z < lo] < 0)
+    assert np.abs(np.diff(dT)).max() <= np.abs(np.diff(z)).max() + 1e-12     # 1-Lipschitz: no jump
+    beside = clay.query(np.array([[0.04, 0.0, lo - 0.002]]), 1.0)[0]
+    assert beside[0] > 0
