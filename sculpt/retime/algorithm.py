@@ -22,7 +22,7 @@ every limit; where a sample between gridpoints exceeds a speed or
 acceleration limit, gridpoints are added around it and toppra runs again,
 and what still exceeds is mended by slowing the piece by the factor that
 brings it back inside. Joint position limits cannot be mended by timing: a
-joint whose spline would leave them between waypoints is interpolated
+joint whose curve would leave them between waypoints is interpolated
 monotonically instead (``JointPath``), and a sample outside them is an
 :class:`~sculpt.errors.InfeasibleError`.
 """
@@ -344,7 +344,7 @@ def _check_positions(timed: Timed, limits: Limits, file) -> None:
     if out.any():
         k, j = (int(x) for x in np.argwhere(out)[0])
         raise InfeasibleError(
-            f"the spline through the waypoints leaves the limits of joint {limits.joint_names[j]} at "
+            f"the joint curve through the waypoints leaves the limits of joint {limits.joint_names[j]} at "
             f"t = {timed['t'][k]:.3f} s ({q[k, j]:.6g} rad not in [{limits.lower[j]:.6g}, "
             f"{limits.upper[j]:.6g}]); add waypoints there", file=file, field="q")
 
