@@ -61,9 +61,10 @@ class Activation:
 
     kind: str
     param: float = 0.0
-    #: one_sided only: rows within ``band`` above lambda (inactive: value, gradient and curvature 0)
-    #: are kept as guards; the solver's first trial step stops where the first of them would
-    #: reach lambda, instead of the line search finding the overshoot
+    #: one_sided only: rows within ``band`` above lambda (inactive: value and gradient 0) enter
+    #: the Gauss-Newton model with the curvature they get once active, so a step sees the
+    #: constraints it runs into (without it, a row just above lambda stays out of the model and
+    #: every line search stops short of it: the steps shrink to nothing against it)
     band: float = 0.0
 
     def __call__(self, r: np.ndarray):
@@ -75,6 +76,8 @@ class Activation:
             if m != 1:
                 raise ValueError("one_sided activation needs scalar residuals")
             v, d1, d2 = act.one_sided(r[:, 0], self.param)
+            if self.band > 0:
+                d2 = np.where(r[:, 0] < self.param + self.band, 2.0, d2)
             return v, d1[:, None], d2[:, None, None]
         if self.kind == "smooth_step_norm":
             return act.smooth_step_of_norm(r, self.param, psd=True)
@@ -108,7 +111,6 @@ class Assembly:
         self.energy: dict[str, float] = {}
         self.grad = np.zeros((T, nq))
         self.HB = np.zeros((bands + 1, T, nq, nq))
-        self.guards: list = []     # (gap (M,), idx (M, K), J (M, K, nq)) of inactive one-sided rows
 
     def add(self, name: str, weight: float, res: Residual, activation: Activation,
             derivatives: bool = True) -> float:
@@ -124,10 +126,6 @@ class Assembly:
             return e
         M, K = res.idx.shape
         m = res.r.shape[1]
-        if activation.kind == "one_sided" and activation.band > 0:
-            off = res.r[:, 0] >= activation.param
-            if off.any():
-                self.guards.append((res.r[off, 0] - activation.param, res.idx[off], res.J[off, :, 0, :]))
         ww = weight * w
         wg = ww[:, None] * g                                # (M, m)
         if np.any(np.abs(res.idx - res.idx[:, :1]) > self.bands):
@@ -174,17 +172,6 @@ class Assembly:
     @property
     def total(self) -> float:
         return float(sum(self.energy.values()))
-
-    def first_contact(self, dx: np.ndarray) -> float:
-        """Largest step length along dx (T, nq) before an inactive guarded row reaches its lambda
-        (linearised); inf when none approaches."""
-        best = np.inf
-        for gap, idx, J in self.guards:
-            rate = np.einsum("mkn,mkn->m", J, dx[idx])
-            closing = rate < 0
-            if closing.any():
-                best = min(best, float(np.min(gap[closing] / -rate[closing])))
-        return best
 
     def dense_hessian(self) -> np.ndarray:
         """The Hessian as a dense (T nq, T nq) matrix: for tests on tiny problems only."""

@@ -155,8 +155,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             if big > params["max_step_rad"]:     # a trust region on the joints: no joint jumps a turn
                 dx *= params["max_step_rad"] / big
             slope = float(g @ dx)
-            # first trial: the full step, or just past the point where a constraint becomes active
-            alpha, E_new = float(np.clip(1.05 * asm.first_contact(dx.reshape(T, nq)), 0.05, 1.0)), np.inf
+            alpha, E_new = 1.0, np.inf
             alpha0 = alpha
             for _ in range(int(params["line_search_steps"])):
                 trial = q + alpha * dx.reshape(T, nq)
