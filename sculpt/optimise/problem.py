@@ -129,7 +129,7 @@ class PatchProblem:
         self.pose_weight = 1.0
         self.match_weight = 0.0
         self.penalty_scale = 1.0   # raised by the repair rounds of .patch when a hard constraint still fails
-        # distances are exact only within the cutoff: it must exceed every margin (plus the guard band)
+        # distances are exact only within the cutoff: it must exceed every margin (plus the penalty band)
         self.cutoff = max(float(params["distance_cutoff_m"]),
                           1.5 * (max(params["clearance_margin_m"], params["tool_obstacle_margin_m"],
                                      params["free_workpiece_margin_m"]) + params["penalty_band_m"]))
