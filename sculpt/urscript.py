@@ -224,69 +224,71 @@ def check_tool_poses(timed: Timed, arrays: dict, cell, tools: dict, file=None, t
                         file=file, field="tool_position")
 
 
-def check_target_clearance(timed: Timed, cell, tools: dict, clay, gouge_tolerance: float, file=None,
-                           spacing: float = 5e-4) -> dict:
-    """Re-check the motion the robot will make (the timed samples, not the optimiser's waypoints:
-    between those the interpolated joints move the tool along another curve) against the target.
-
-    clay : :class:`sculpt.optimise.geometry.Clay` of the target (workpiece frame). Samples are
-    taken wherever the TCP has moved ``spacing`` (m) since the last one, and at every run's ends;
-    on each, the wire (centre-line samples, less its radius) may lie at most ``gouge_tolerance``
-    (m) inside the target, and the handle's spheres not inside it at all. Raises
-    :class:`InfeasibleError` naming the first sample that breaks either; returns the figures
-    (least wire and handle clearance, m, and the number of samples checked).
-    """
-    K = timed.K
+def motion_samples(timed: Timed, cell, tools: dict, spacing: float = 5e-4, step_rad: float = 0.01) -> np.ndarray:
+    """Indices of the timed samples the export re-checks the motion at: every run's ends, and
+    wherever the TCP has moved ``spacing`` (m, relative to the workpiece) or a joint ``step_rad``
+    since the last one (the arm's far links move more than the tool does when the wrist turns)."""
     breaks = np.r_[True, (timed.segment[1:] != timed.segment[:-1]) | (timed.tool_index[1:] != timed.tool_index[:-1])]
     keep = breaks | np.r_[breaks[1:], True]
+    travel = np.r_[0.0, np.cumsum(np.abs(np.diff(timed.q, axis=0)).max(axis=1))]
+    keep[1:] |= np.floor(travel[1:] / step_rad) != np.floor(travel[:-1] / step_rad)
     for ti in np.unique(timed.tool_index):
         sel = np.flatnonzero(timed.tool_index == ti)
         P = cell.tool_poses(timed.q[sel], tools[timed.tool_names[ti]])[:, :3, 3]
         s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
         keep[sel[1:][np.floor(s[1:] / spacing) != np.floor(s[:-1] / spacing)]] = True
-    idx = np.flatnonzero(keep)
-    least = {"wire": (np.inf, -1), "handle": (np.inf, -1)}
+    return np.flatnonzero(keep)
+
+
+def _kind(timed: Timed, k: int) -> str:
+    return {0: "free motion", 1: "approach/retract", 2: "cut"}.get(int(timed.segment[k]), "?")
+
+
+def check_target_clearance(timed: Timed, cell, tools: dict, clay, gouge_tolerance: float, file=None,
+                           samples: np.ndarray | None = None) -> dict:
+    """Re-check the wire along the motion the robot will make (the timed samples, not the
+    optimiser's points and between-point samples) against the target.
+
+    clay : :class:`sculpt.optimise.geometry.Clay` of the target (workpiece frame). At the
+    ``samples`` (default :func:`motion_samples`) the wire (centre-line samples, less its radius)
+    may lie at most ``gouge_tolerance`` (m) inside the target (the handle is one of the robot's
+    spheres: :func:`check_robot_clearance`). Raises :class:`InfeasibleError` naming the first
+    sample that breaks it; returns the figures (least wire clearance, m, and the number of samples
+    checked).
+    """
+    idx = motion_samples(timed, cell, tools) if samples is None else samples
+    least = (np.inf, -1)
     for ti in np.unique(timed.tool_index[idx]):
         tool = tools[timed.tool_names[ti]]
         sel = idx[timed.tool_index[idx] == ti]
-        hs = tool.handle_spheres()
-        parts = (("wire", tool.samples(), np.full(len(tool.samples()), 0.5 * tool.wire_diameter)),
-                 ("handle", hs[:, :3], hs[:, 3]))
+        r = 0.5 * tool.wire_diameter
         for a in range(0, len(sel), 4096):
             chunk = sel[a:a + 4096]
-            for name, P_tool, r in parts:
-                X = cell.tool_positions(timed.q[chunk], tool, P_tool)
-                dT = clay.query(X.reshape(-1, 3), 0.01 + r.max())[0].reshape(len(chunk), -1) - r
-                k = np.unravel_index(np.argmin(dT), dT.shape)
-                if dT[k] < least[name][0]:
-                    least[name] = (float(dT[k]), int(chunk[k[0]]))
-    for name, limit in (("wire", -gouge_tolerance), ("handle", 0.0)):
-        d, k = least[name]
-        if d < limit - 1e-12:
-            kind = {0: "free motion", 1: "approach/retract", 2: "cut"}.get(int(timed.segment[k]), "?")
-            what = "cuts" if name == "wire" else "runs"
-            raise InfeasibleError(
-                f"the robot's motion between the optimised waypoints {what} {-d * 1e3:.2f} mm into the target "
-                f"with the tool's {name} at t = {timed.t[k]:.3f} s ({kind}, cut {int(timed.cut_id[k])}; allowed "
-                f"{-limit * 1e3:.2f} mm); no program written", file=file)
-    return {"checked_samples": int(len(idx)), "least_wire_clearance_m": least["wire"][0],
-            "least_handle_clearance_m": least["handle"][0]}
+            X = cell.tool_positions(timed.q[chunk], tool, tool.samples())
+            dT = clay.query(X.reshape(-1, 3), 0.01 + r)[0].reshape(len(chunk), -1) - r
+            k = np.unravel_index(np.argmin(dT), dT.shape)
+            if dT[k] < least[0]:
+                least = (float(dT[k]), int(chunk[k[0]]))
+    d, k = least
+    if d < -gouge_tolerance - 1e-12:
+        raise InfeasibleError(
+            f"the robot's motion between the optimised waypoints cuts {-d * 1e3:.2f} mm into the target "
+            f"with the tool's wire at t = {timed.t[k]:.3f} s ({_kind(timed, k)}, cut {int(timed.cut_id[k])}; "
+            f"allowed {gouge_tolerance * 1e3:.2f} mm); no program written", file=file)
+    return {"checked_samples": int(len(idx)), "least_wire_clearance_m": d}
 
 
-def check_robot_clearance(timed: Timed, cell, tools: dict, target=None, file=None, step_rad: float = 0.01) -> dict:
+def check_robot_clearance(timed: Timed, cell, tools: dict, target=None, file=None,
+                          samples: np.ndarray | None = None) -> dict:
     """Re-check the robot's spheres (arm and tool handle) along the timed motion: against the
     cell's obstacles, each other and, with a ``target`` (:class:`sculpt.optimise.geometry.Clay`),
     the target itself. The optimiser checks its points only; this checks the motion the robot
-    makes, at samples taken wherever a joint has moved ``step_rad`` since the last one and at
-    every run's ends. Raises :class:`InfeasibleError` naming the first class and sample below
-    zero; returns the least clearance per class (m) and the number of samples checked."""
+    makes, at the ``samples`` (default :func:`motion_samples`). Raises :class:`InfeasibleError`
+    naming the first class and sample below zero; returns the least clearance per class (m) and
+    the number of samples checked."""
     from .optimise.problem import sphere_clearances
 
-    breaks = np.r_[True, (timed.segment[1:] != timed.segment[:-1]) | (timed.tool_index[1:] != timed.tool_index[:-1])]
-    keep = breaks | np.r_[breaks[1:], True]
-    travel = np.r_[0.0, np.cumsum(np.abs(np.diff(timed.q, axis=0)).max(axis=1))]
-    keep[1:] |= np.floor(travel[1:] / step_rad) != np.floor(travel[:-1] / step_rad)
-    idx = np.flatnonzero(keep)
+    idx = motion_samples(timed, cell, tools) if samples is None else samples
     least: dict = {}
     for ti in np.unique(timed.tool_index[idx]):
         tool = tools[timed.tool_names[ti]]
@@ -299,10 +301,10 @@ def check_robot_clearance(timed: Timed, cell, tools: dict, target=None, file=Non
     what = {"obstacles": "an obstacle of the cell", "self": "itself", "target": "the target"}
     for name, (d, k) in least.items():
         if d < -1e-12:
-            kind = {0: "free motion", 1: "approach/retract", 2: "cut"}.get(int(timed.segment[k]), "?")
             raise InfeasibleError(
                 f"the robot's motion between the optimised waypoints runs {-d * 1e3:.2f} mm into {what[name]} "
-                f"at t = {timed.t[k]:.3f} s ({kind}, cut {int(timed.cut_id[k])}); no program written", file=file)
+                f"at t = {timed.t[k]:.3f} s ({_kind(timed, k)}, cut {int(timed.cut_id[k])}); no program written",
+                file=file)
     return {"checked_samples": int(len(idx)), **{f"least_{n}_clearance_m": v[0] for n, v in sorted(least.items())}}
 
 
@@ -1118,20 +1120,23 @@ def export_urscript(timed: Timed, cell, cell_cfg: dict, tools: dict, provenance:
     tools : tool name -> :class:`sculpt.tool.Tool`
     provenance : role -> sha256 for the header comment
     clay : optional SurfaceDistance of the target mesh (workpiece frame) for placing the pauses
-    target : optional :class:`sculpt.optimise.geometry.Clay` of the target: the motion is
+    target : optional :class:`sculpt.optimise.geometry.Clay` of the target: the wire's motion is
         re-checked against it (:func:`check_target_clearance`) and refused where it gouges.
-        The robot's spheres are re-checked along the motion against the obstacles, each other
-        and (with a target) the target (:func:`check_robot_clearance`).
+        The robot's spheres (arm and handle) are re-checked along the motion against the
+        obstacles, each other and (with a target) the target (:func:`check_robot_clearance`),
+        both at the same :func:`motion_samples`.
     """
     timed.validate(cell.nq, file=file)
     for name in sorted(set(timed.tool_names[i] for i in np.unique(timed.tool_index))):
         if name not in tools:
             raise UserError(f"tool {name!r} of the trajectory is not defined in cell.json", file=file, field="tools")
     limits = check_limits(timed, cell, cell_cfg, tools, file=file)
-    limits["robot"] = check_robot_clearance(timed, cell, tools, target, file=file)
+    samples = motion_samples(timed, cell, tools)
+    limits["robot"] = check_robot_clearance(timed, cell, tools, target, file=file, samples=samples)
     if target is not None:
         limits["target"] = check_target_clearance(timed, cell, tools, target,
-                                                  cell_cfg["export"]["target_gouge_mm"] * 1e-3, file=file)
+                                                  cell_cfg["export"]["target_gouge_mm"] * 1e-3, file=file,
+                                                  samples=samples)
     plan = plan_export(timed, cell, cell_cfg, tools, file=file, clay=clay)
     programs = build_programs(timed, plan, cell, cell_cfg, tools, provenance)
     return Export(programs=programs, plan=plan, limits=limits)

@@ -73,8 +73,7 @@ class Clay:
             # their sign: under a relief (an open sheet on its block) is clay, and a flip at the
             # box's bottom plane would make the distance jump there
             Pn = P[near]
-            beside = np.any((Pn[:, :2] < self.lo[:2]) | (Pn[:, :2] > self.hi[:2]), axis=1) | (Pn[:, 2] > self.hi[2])
-            out = beside
+            out = np.any((Pn[:, :2] < self.lo[:2]) | (Pn[:, :2] > self.hi[:2]), axis=1) | (Pn[:, 2] > self.hi[2])
             flip = out & (d < 0)
             d[flip] = -d[flip]
             gr[flip] = -gr[flip]

@@ -372,45 +372,51 @@ class PatchProblem:
                 self.last_match = dist
         return asm, fig
 
-    def stencils(self, q: np.ndarray):
+    def stencils(self, q: np.ndarray, derivatives: bool = True):
         """Configurations between the trajectory points q (T, nq), on the joint curve of each piece
-        (``sculpt.joint_path``): interval start (M,), stencil points (M, 4), weights (M, 4), their
-        derivatives by the three steps (M, 4, 3) and the piece's segment kind (M,) (an interval
-        between an engaged run and free motion belongs to the free piece)."""
-        parts = [stencils(q, pc.first, pc.last, self.swept_fractions, derivatives=True) for pc in self.pieces]
-        start, idx, coef, dcoef = (np.concatenate(a) for a in zip(*parts))
-        kind = np.concatenate([np.full(len(a[0]), pc.segment) for a, pc in zip(parts, self.pieces)])
-        return start, idx, coef, dcoef, kind
+        (``sculpt.joint_path``): interval start (M,), stencil points (M, 4), weights (M, 4) and,
+        with ``derivatives``, their derivatives by the three steps (M, 4, 3) (else None)."""
+        parts = [stencils(q, pc.first, pc.last, self.swept_fractions, derivatives=derivatives)
+                 for pc in self.pieces]
+        cols = [np.concatenate(a) for a in zip(*parts)]
+        return (*cols[:3], cols[3] if derivatives else None)
 
     def _between(self, q, asm, fig, wc, one_sided, band, lam_g, lam_f, D):
         """Gouge (vs T) and free-motion workpiece (vs W) rows at configurations between points:
-        the tool's wire samples and loop interior there, each row a function of the four points
-        of its stencil, through the weights too (they depend on the step lengths)."""
+        the tool's wire samples (and, where the tool engages, its loop interior) there, each row a
+        function of the four points of its stencil, through the weights too (they depend on the
+        step lengths)."""
         cell, tool, nq, seg = self.cell, self.tool, self.nq, self.layout.segment
-        start, idx, coef, dcoef, _ = self.stencils(q)
+        start, idx, coef, dcoef = self.stencils(q, derivatives=D)
         qb = np.einsum("mk,mkj->mj", coef, q[idx])
         poses = cell.tool_poses(qb, tool, data=self.data)
         # an interval whose either end engages is checked against the target: the step from
         # free motion onto an approach ends in the clay
         engaged = (seg[start] != FREE) | (seg[start + 1] != FREE)
-        P = np.concatenate([self.P_coll, self.P_in])
-        nw = len(self.P_coll)
-        X = cell.tool_positions(qb, tool, P, poses=poses)                     # (M, S, 3)
-        M, S = X.shape[:2]
         cut = max(-lam_g, lam_f) + max(band, 0.0) + 1e-3
+        nw = len(self.P_coll)
+        X = cell.tool_positions(qb, tool, self.P_coll, poses=poses)              # (M, nw, 3)
         dT, dW, g, _ = self.clay.query(X.reshape(-1, 3), cut, key="between")
-        dT, dW, g = dT.reshape(M, S), dW.reshape(M, S), g.reshape(M, S, 3)
-        wire = np.arange(S) < nw
-        r = np.where(engaged[:, None], dT - np.where(wire, self.wire_radius, 0.0), dW)
-        # the free motion checks the wire samples only, as at the points
-        r[~engaged[:, None] & ~wire[None, :]] = np.inf
+        M = len(qb)
+        r = np.where(engaged[:, None], dT.reshape(M, nw) - self.wire_radius, dW.reshape(M, nw))
+        g = g.reshape(M, nw, 3)
+        if len(self.P_in):
+            # the loop interior sweeps clay only where the tool engages, as at the points
+            e = np.flatnonzero(engaged)
+            Xi = cell.tool_positions(qb[e], tool, self.P_in, poses=poses[e])
+            dTi, _, gi, _ = self.clay.query(Xi.reshape(-1, 3), cut, key="between_interior")
+            ri = np.full((M, len(self.P_in)), np.inf)
+            ri[e] = dTi.reshape(len(e), -1)
+            gin = np.zeros((M, len(self.P_in), 3))
+            gin[e] = gi.reshape(len(e), -1, 3)
+            r, g = np.concatenate([r, ri], axis=1), np.concatenate([g, gin], axis=1)
         lam = np.where(engaged, lam_g, lam_f)
         m_, s_ = np.nonzero(r < lam[:, None] + band)
         if fig is not None:
-            rg = np.where(engaged[:, None], r, np.inf).min(axis=1)
-            fig.put("gouge_between_m", rg[engaged], start[engaged])
-            rf = np.where(engaged[:, None], np.inf, r).min(axis=1)
-            fig.put("free_tool_workpiece_between_m", rf[~engaged], start[~engaged])
+            least = r.min(axis=1)
+            fig.put("gouge_between_m", least[engaged], start[engaged])
+            fig.put("free_tool_workpiece_between_m", least[~engaged], start[~engaged])
+        P = np.concatenate([self.P_coll, self.P_in])
         for name, sel, lam_k in (("gouge", engaged[m_], lam_g), ("free_workpiece", ~engaged[m_], lam_f)):
             mm, ss = m_[sel], s_[sel]
             if D and len(mm):
