@@ -166,22 +166,46 @@ def stencils(q: np.ndarray, first: int, last: int, fractions, derivatives: bool 
     fractions : (F,) positions inside each interval, 0 < f < 1, as fractions of its chord length
     derivatives : also return the weights' derivatives with respect to the three steps
 
+    Returns :func:`interval_stencils` of every interval of the piece at every fraction
+    (M = intervals x F rows, interval by interval).
+    """
+    f = np.asarray(fractions, dtype=np.float64)
+    n = last - first
+    start = np.repeat(np.arange(first, last), len(f))
+    return interval_stencils(q, start, np.full(len(start), first), np.full(len(start), last), np.tile(f, n),
+                             derivatives)
+
+
+def interval_stencils(q: np.ndarray, start, first, last, fractions, derivatives: bool = False):
+    """Points on the curve inside given intervals, of any pieces, as waypoint stencils.
+
+    Parameters
+    ----------
+    q : (T, nq) the trajectory's waypoints (their steps give the weights)
+    start : (M,) int, the interval ``[start, start + 1]`` of each point
+    first, last : (M,) int, the end waypoints of its piece (first <= start < last)
+    fractions : (M,) its position inside the interval, 0 < f < 1, as a fraction of the chord length
+    derivatives : also return the weights' derivatives with respect to the three steps
+
     Returns
     -------
-    start : (M,) int, the interval ``[start, start + 1]`` of each point (M = intervals x F)
+    start : (M,) int, as given
     idx : (M, 4) int, the waypoints of its stencil (clipped at the piece's ends: repeats allowed)
     coef : (M, 4) float, ``q(s_start + f h_start) = sum_k coef[:, k] q[idx[:, k]]`` (rows sum to 1)
     dcoef : (M, 4, 3), with ``derivatives``: d coef / d (h_{i-1}, h_i, h_{i+1}), the steps
         between stencil points (0, 1), (1, 2), (2, 3) (zero for a step outside the piece)
     """
+    start = np.asarray(start, dtype=np.int64)
+    first, last = np.asarray(first, dtype=np.int64), np.asarray(last, dtype=np.int64)
     f = np.asarray(fractions, dtype=np.float64)
-    h = chord_steps(np.asarray(q)[first: last + 1])
-    local = np.repeat(np.arange(last - first), len(f))
-    Hv = (np.vander(np.tile(f, last - first), 6, increasing=True) @ HERMITE5.T)[:, None, :]   # (M, 1, 6)
-    steps = _interval_steps(h, local)
+    h = chord_steps(q)
+    at_first, at_last = start == first, start + 1 == last
+    hl = np.where(at_first, 0.0, h[np.maximum(start - 1, 0)])
+    hr = np.where(at_last, 0.0, h[np.minimum(start + 1, len(h) - 1)])
+    steps = (hl, h[start], hr, at_first, at_last)
+    Hv = (np.vander(f, 6, increasing=True) @ HERMITE5.T)[:, None, :]     # (M, 1, 6)
     coef = _weights(Hv, *steps)[:, 0]
-    start = local + first
-    idx = np.clip(start[:, None] + np.arange(-1, 3), first, last)
+    idx = np.clip(start[:, None] + np.arange(-1, 3), first[:, None], last[:, None])
     if not derivatives:
         return start, idx, coef
     # central differences in each step: the weights are smooth rational functions of them
@@ -191,6 +215,6 @@ def stencils(q: np.ndarray, first: int, last: int, fractions, derivatives: bool 
         hi, lo = list(steps), list(steps)
         hi[j], lo[j] = steps[j] + eps, steps[j] - eps
         dcoef[..., j] = (_weights(Hv, *hi)[:, 0] - _weights(Hv, *lo)[:, 0]) / (2 * eps[:, None])
-    dcoef[steps[3], :, 0] = 0.0
-    dcoef[steps[4], :, 2] = 0.0
+    dcoef[at_first, :, 0] = 0.0
+    dcoef[at_last, :, 2] = 0.0
     return start, idx, coef, dcoef

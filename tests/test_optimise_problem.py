@@ -182,6 +182,35 @@ def test_motion_between_points_rows(cell_and_params):
     assert f1.values["gouge_m"] == f0.values["gouge_m"]           # the points' figure is the points' own
 
 
+def test_free_motion_is_checked_densely_between_points(cell_and_params):
+    """In free motion one midpoint per interval misses most of what the wire sweeps: with
+    free_between_spacing_m the least wire clearance to the workpiece between points is within
+    that spacing of the least along retime's joint curve sampled 200 times per interval (the
+    oracle); with the midpoint alone it is more than a centimetre off here."""
+    from sculpt.joint_path import split_pieces
+    from sculpt.retime import JointPath
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    least = {}
+    for spacing in (0.0, 0.004, 0.001):
+        prob, q, lay = _tiny_problem(cell, {**p, "free_between_spacing_m": spacing})
+        least[spacing] = prob.figures(q).values["free_tool_workpiece_between_m"][0]
+    seg, zeros = lay.segment, np.zeros(lay.T, np.int64)
+    dense = np.inf
+    for pc in split_pieces(seg, lay.cut_id, zeros, zeros):
+        path = JointPath(q[pc.first: pc.last + 1])
+        sw = path.s_waypoints
+        for i in range(pc.first, pc.last):
+            if seg[i] == 0 and seg[i + 1] == 0:
+                s = np.linspace(sw[i - pc.first], sw[i - pc.first + 1], 202)[1:-1]
+                X = cell.tool_positions(path(s), tool, prob.P_coll)
+                dense = min(dense, float(prob.clay.query(X.reshape(-1, 3), 1.0)[1].min()))
+    assert least[0.0] - dense > 0.01
+    for spacing in (0.004, 0.001):
+        assert dense - 1e-4 <= least[spacing] <= dense + spacing, (spacing, least[spacing], dense)
+
+
 def test_plane_matching_converges_to_zero_distance(cell_and_params):
     """The input cut floats 2 mm above a flat top: after phase 2 the swept tool surface S_cut
     passes within a fraction of a millimetre of every target sample under the cut (eq. 4)."""
@@ -488,3 +517,36 @@ def test_relief_clay_is_continuous_below_its_box():
     assert np.abs(np.diff(dT)).max() <= np.abs(np.diff(z)).max() + 1e-12     # 1-Lipschitz: no jump
     beside = clay.query(np.array([[0.04, 0.0, lo - 0.002]]), 1.0)[0]
     assert beside[0] > 0
+
+
+def test_workpiece_distance_is_continuous_where_carving_stopped():
+    """The slab's top, half of it carved: d_W is the top offset by the stock over the uncut half
+    and the top itself over the carved half (analytic), with no jump between (the old rule by the
+    closest face jumped by the stock there), and its gradient is that of finite differences."""
+    V, F = slab(subdivide=4)
+    s = 0.003
+    clay = Clay(V, F, s)
+    centre = V[F].mean(axis=1)
+    top = top_faces(V, F, 0.03)
+    clay.carve(top[centre[top, 0] < 0])
+    x = np.linspace(-0.02, 0.02, 401)
+    P = np.stack([x, np.full_like(x, 0.003), np.full_like(x, 0.032)], axis=1)   # 2 mm above the top
+    dT, dW, gT, gW, _ = clay.query(P, 1.0)
+    assert np.allclose(dT, 0.002)
+    # analytic: over the carved half the stock falls off with (distance to the uncut half) - height
+    ramp = np.clip((np.hypot(np.minimum(x, 0.0), 0.002) - 0.002) / s, 0.0, 1.0)
+    assert np.allclose(dW, 0.002 - s * (1.0 - (3.0 - 2.0 * ramp) * ramp**2), atol=1e-12)
+    assert np.allclose(dW[x < -0.005], 0.002)                 # carved: the target itself
+    assert np.allclose(dW[x > 0], 0.002 - s)                  # uncut: the offset target
+    assert np.abs(np.diff(dW)).max() < 4.0 * np.diff(x).max()     # Lipschitz across the ramp
+    h = 1e-7
+    for axis in range(3):
+        e = np.zeros(3)
+        e[axis] = h
+        fd = (clay.query(P + e, 1.0)[1] - clay.query(P - e, 1.0)[1]) / (2 * h)
+        assert np.allclose(fd, gW[:, axis], atol=1e-5), axis
+    # nothing carved, everything carved: the offset target and the target
+    assert np.allclose(Clay(V, F, s).query(P, 1.0)[1], 0.002 - s)
+    full = Clay(V, F, s)
+    full.carve(np.arange(len(F)))
+    assert np.allclose(full.query(P, 1.0)[1], 0.002)

@@ -1,10 +1,10 @@
 """Distances the energy needs, in batch: clay (target and workpiece), obstacle primitives, S_cut.
 
-- :class:`Clay` -- signed distances to the target T and to the current workpiece W from one AABB
-  tree. The workpiece model (Section 5, "Model description"): W is the target offset outward by
-  the stock thickness s on every face no earlier patch has carved, and the target itself on
-  faces that have been carved, i.e. d_W(x) = d_T(x) - s * [closest face of x not yet carved].
-  This is the stock left by the roughing pass (Section 6.1) minus what earlier patches removed.
+- :class:`Clay` -- signed distances to the target T and to the current workpiece W. The
+  workpiece model (Section 5, "Model description"): W is the target offset outward by the stock
+  thickness s where no earlier patch has carved, and the target itself where one has: the stock
+  left by the roughing pass (Section 6.1) minus what earlier patches removed. Between the two the
+  stock falls off over a ramp of width s, so that d_W is continuous (see :meth:`Clay.query`).
 - :func:`primitive_distance` -- exact signed distance and gradient of points to the obstacles'
   boxes, cylinders and spheres (vectorised; coal is kept for the cell's own checks).
 - :class:`SweptSurface` -- the ruled tool surface S_cut between consecutive wire centre lines of
@@ -29,29 +29,63 @@ class Clay:
     Signs come from the pseudonormals (``sculpt.surface``), except that points beside or above
     the mesh's bounding box count as outside (so open meshes, reliefs without a bottom, work
     too); below it (under a relief: its block) they keep theirs. The workpiece frame's z is up.
+
+    The workpiece: d_W(x) = d_T(x) - s * phi(x), phi = 1 - H_1((d_U(x) - |d_T(x)|) / s), with d_U
+    the unsigned distance to the faces not yet carved and H_1 the smooth step of eq. 4. Where
+    the closest point of T is on an uncut face d_U = |d_T| (phi = 1: the stock is all there); over
+    carved faces phi falls to 0 within s of the uncut ones. A rule by the closest face alone
+    ("offset where that face is uncut") makes d_W jump by s where the closest face changes
+    kind, and a Newton step across such a jump is rejected at any length.
     """
 
     def __init__(self, V: np.ndarray, F: np.ndarray, stock_m: float):
         self.sd = SurfaceDistance(V, F)
         self.stock = float(stock_m)
         self.carved = np.zeros(len(F), bool)
+        self.uncut = None             # SurfaceDistance of the faces not carved, while some are
         self.lo, self.hi = self.sd.V.min(axis=0), self.sd.V.max(axis=0)
         self._cache: dict = {}
 
     def carve(self, faces: np.ndarray) -> None:
         """Mark faces as cut to the target (after a patch is done); clears the caches."""
         self.carved[np.asarray(faces, dtype=np.int64)] = True
+        keep = ~self.carved
+        self.uncut = SurfaceDistance(self.sd.V, self.sd.F[keep]) if keep.any() and not keep.all() else None
         self._cache.clear()
 
+    def _stock(self, P: np.ndarray, dT: np.ndarray, gT: np.ndarray, face: np.ndarray):
+        """Stock thickness s phi (N,) at points P (N, 3), closest faces ``face`` (N,), and its
+        gradient (N, 3) (see the class)."""
+        N = len(P)
+        if self.carved.all():
+            return np.zeros(N), np.zeros((N, 3))
+        thick, grad = np.full(N, self.stock), np.zeros((N, 3))
+        if self.uncut is None or self.stock <= 0:
+            return thick, grad
+        # where the closest face is uncut, d_U = |d_T| and the stock is all there
+        k = np.flatnonzero(self.carved[face])
+        if not len(k):
+            return thick, grad
+        P, dT, gT = P[k], dT[k], gT[k]
+        dU, _, C = self.uncut.closest(P)
+        x = (dU - np.abs(dT)) / self.stock
+        inside = (x > 0.0) & (x < 1.0)
+        xc = np.clip(x, 0.0, 1.0)
+        thick[k] = self.stock * (1.0 - (3.0 - 2.0 * xc) * xc * xc)
+        gU = (P - C) / np.maximum(dU, 1e-300)[:, None]
+        slope = np.where(inside, -6.0 * xc * (1.0 - xc), 0.0)        # d thick / d (dU - |dT|)
+        grad[k] = slope[:, None] * (gU - np.sign(dT)[:, None] * gT)
+        return thick, grad
+
     def query(self, P: np.ndarray, cutoff, key: str | None = None):
-        """Signed distances of points P (N, 3) to T and W, and the gradient (N, 3) (same for both).
+        """Signed distances of points P (N, 3) to T and W, with their gradients.
 
         Only points that may lie within ``cutoff`` of W (or T) are queried exactly: first the
         distance to the mesh's bounding box is a lower bound; then, with a ``key``, the last
         exact answer for the same point slot bounds it too (|d| moves no faster than the point).
         ``cutoff`` is a number or one per point (m).
         Others get a lower bound >= cutoff and a zero gradient (every term using them is inactive
-        there). Returns d_T (N,), d_W (N,), grad (N, 3), exact (N,) bool.
+        there). Returns d_T (N,), d_W (N,), grad d_T (N, 3), grad d_W (N, 3), exact (N,) bool.
         """
         P = np.asarray(P, dtype=np.float64)
         N = len(P)
@@ -64,8 +98,9 @@ class Clay:
         cutoff = np.broadcast_to(np.asarray(cutoff, dtype=np.float64), (N,))   # one per point allowed
         near = lb < cutoff
         dT = np.maximum(lb, cutoff) + self.stock
+        dW = np.maximum(lb, cutoff)
         g = np.zeros((N, 3))
-        carved_face = np.zeros(N, bool)
+        gW = np.zeros((N, 3))
         if near.any():
             d, face, _, gr = self.sd.signed(P[near])
             # beside or above the mesh's bounding box a point cannot be inside the solid: an open
@@ -79,8 +114,9 @@ class Clay:
             gr[flip] = -gr[flip]
             dT[near] = d
             g[near] = gr
-            carved_face[near] = self.carved[face]
-        dW = dT - np.where(carved_face, 0.0, self.stock)
+            thick, gthick = self._stock(Pn, d, gr, face)
+            dW[near] = d - thick
+            gW[near] = gr - gthick
         if key is not None:
             if cache is not None and len(cache[0]) == N:
                 P0, d0 = cache[0].copy(), cache[1].copy()
@@ -88,7 +124,7 @@ class Clay:
                 P0, d0 = P.copy(), np.where(near, dT, np.maximum(lb, cutoff) + self.stock)
             P0[near], d0[near] = P[near], dT[near]
             self._cache[key] = (P0, d0)
-        return dT, dW, g, near
+        return dT, dW, g, gW, near
 
 
 def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf):

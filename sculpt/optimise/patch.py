@@ -142,7 +142,12 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         return violation < 1e-8 * prob.penalty_scale * p["constraint_weight_per_m2"]
 
     def solve(q, fixed_, label_, iterations):
+        prob.plan_between(q)
         return newton(ev, q, fixed_, p, label_, iterations, settled=settled)
+
+    def figures(q):
+        prob.plan_between(q)      # the configurations between points for q's own steps
+        return prob.figures(q)
 
     r = solve(q, fixed, f"{label} phase 1", p["phase1_iterations"])
     phases.append(_phase_doc("1", r))
@@ -164,9 +169,9 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         phases.append(doc)
     # turntable quantisation, re-check, re-solve with it fixed where that broke something
     if cell.has_turntable:
-        before = failures(prob.figures(q), layout, p)
+        before = failures(figures(q), layout, p)
         qq = quantise_turntable(cell, q, layout)
-        after = failures(prob.figures(qq), layout, p)
+        after = failures(figures(qq), layout, p)
         if len(after) > len(before) or (after and not before):
             fixed_tt = fixed.copy()
             fixed_tt[:, -1] = True
@@ -181,13 +186,13 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     if cell.has_turntable:
         fixed_now[:, -1] = True
     for _ in range(int(p["repair_rounds"])):
-        if not failures(prob.figures(q), layout, p):
+        if not failures(figures(q), layout, p):
             break
         prob.penalty_scale *= 10.0
         r = solve(q, fixed_now, f"{label} repair (penalties x{prob.penalty_scale:g})", p["phase2_iterations"])
         phases.append(_phase_doc(f"repair x{prob.penalty_scale:g}", r))
         q = r.q
-    fig = prob.figures(q)
+    fig = figures(q)
     fails = failures(fig, layout, p)
     status = "infeasible" if fails else ("converged" if all(ph["status"] == "converged" for ph in phases)
                                          else phases[-1]["status"])
@@ -225,8 +230,9 @@ def quantise_turntable(cell, q: np.ndarray, layout) -> np.ndarray:
     return np.clip(q, cell.lower, cell.upper)
 
 
-WORKPIECE_MODEL = ("target offset outward by stock_thickness_m on every face whose core patch is not yet cut, "
-                   "the target itself on faces of patches already cut (d_W = d_T - s on uncut faces)")
+WORKPIECE_MODEL = ("target offset outward by stock_thickness_m s where no patch is cut yet, the target itself "
+                   "where the patches before have cut, the stock falling off over a ramp of width s between "
+                   "(d_W = d_T - s (1 - H_1((d_U - |d_T|) / s)), d_U the distance to the faces not yet cut)")
 
 
 @dataclass

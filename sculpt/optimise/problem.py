@@ -38,12 +38,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..joint_path import split_pieces, stencils
+from ..joint_path import interval_stencils, split_pieces
 from . import activations as act
 from . import terms
 from .geometry import Clay, SweptSurface, primitive_distance
 from .residuals import QUADRATIC, Activation, Assembly, Residual
 from .structure import CUT, FREE, INTER, Layout
+
+#: most configurations checked inside one interval between points (plan_between)
+MAX_BETWEEN = 24
 
 CONSTRAINT_TERMS = ("limits", "self", "obstacles", "robot_workpiece", "tool_obstacles", "free_workpiece", "gouge",
                     "interpolation")
@@ -104,10 +107,10 @@ class PatchProblem:
         self.sweep = SweptSurface(runs, len(self.P_wire))
         # the motion between points: configurations on the joint curve retime will follow
         n_sw = int(params["swept_samples"])
-        self.swept_fractions = np.arange(1, n_sw + 1) / (n_sw + 1.0)
         zeros = np.zeros(layout.T, np.int64)
         self.pieces = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros) if pc.last > pc.first] \
             if n_sw else []
+        self.plan = None       # the configurations between points checked: plan_between
         self.pose_rows = np.flatnonzero(np.isin(seg, (INTER, CUT)))
         self.pose_w = np.where(seg[self.pose_rows] == CUT, 1.0, float(params["inter_pose_factor"]))
         steps = np.arange(1, self.T)
@@ -229,7 +232,7 @@ class PatchProblem:
         # spheres in the workpiece frame, Jacobians relative to the workpiece
         Wi = np.linalg.inv(W)
         Cw = np.matmul(C, Wi[:, :3, :3].transpose(0, 2, 1)) + Wi[:, None, :3, 3]
-        dT, dW, g, _ = self.clay.query(Cw.reshape(-1, 3), cutoff + np.tile(radii, T), key="spheres")
+        dT, dW, _, g, _ = self.clay.query(Cw.reshape(-1, 3), cutoff + np.tile(radii, T), key="spheres")
         dW = dW - np.tile(radii, T)
         keep = dW < lam + band
         if D and keep.any():
@@ -282,7 +285,7 @@ class PatchProblem:
         a_orth, tau_orth = p["orthogonal_tolerance_m"], p["orthogonal_tau_m"]
         a_sm, tau_sm = p["smooth_tolerance_m"], p["smooth_tau_m"]
         far = max(cutoff, a_orth + tau_orth, a_sm + tau_sm)
-        dT, dW, g, _ = self.clay.query(X.reshape(-1, 3), far, key="tool")
+        dT, dW, g, gW, _ = self.clay.query(X.reshape(-1, 3), far, key="tool")
 
         def rows(d, sel, lam, grad, J, t):
             """Residual of the rows ``sel`` of d whose value lies below lam (+ band), with q-Jacobians."""
@@ -293,7 +296,7 @@ class PatchProblem:
         free = segS == FREE
         lam_f = p["free_workpiece_margin_m"]
         asm.add("free_workpiece", wc,
-                rows(dW, np.flatnonzero(free), lam_f, g, JXf, tS), one_sided(lam_f), D)
+                rows(dW, np.flatnonzero(free), lam_f, gW, JXf, tS), one_sided(lam_f), D)
         lam_g = -0.5 * p["gouge_tolerance_m"]   # penalise from half the tolerance: the hard check allows all of it
         eng = np.flatnonzero(~free)
         dTw = dT - self.wire_radius              # the wire's surface, not its centre line, cuts the clay
@@ -302,7 +305,7 @@ class PatchProblem:
         te = self.engaged_points
         if len(self.P_in) and len(te):
             M = len(self.P_in)
-            dTi, _, gi, _ = self.clay.query(Xi[te].reshape(-1, 3), max(band, 0.0) + 1e-3, key="interior")
+            dTi, _, gi, _, _ = self.clay.query(Xi[te].reshape(-1, 3), max(band, 0.0) + 1e-3, key="interior")
             ti = np.repeat(te, M)
             JXi_ = JXi[te].reshape(-1, 3, nq) if D else None
             asm.add("gouge", wc, rows(dTi, np.arange(len(dTi)), lam_g, gi, JXi_, ti),
@@ -372,14 +375,41 @@ class PatchProblem:
                 self.last_match = dist
         return asm, fig
 
+    def plan_between(self, q: np.ndarray) -> None:
+        """Choose the configurations between points that the between rows check, for the steps of
+        q (T, nq): ``swept_samples`` inside every interval and, in free motion, as many more as
+        keep the wire's travel between two checked configurations under
+        ``free_between_spacing_m`` (a free step may carry the wire 5 cm: one midpoint can miss
+        the clay it sweeps through), at most MAX_BETWEEN. Fixed until the next call (the caller
+        plans before each Newton run), so that the energy of a run is smooth in q."""
+        n_sw = int(self.p["swept_samples"])
+        first = np.concatenate([np.full(pc.last - pc.first, pc.first) for pc in self.pieces]) \
+            if self.pieces else np.zeros(0, np.int64)
+        last = np.concatenate([np.full(pc.last - pc.first, pc.last) for pc in self.pieces]) \
+            if self.pieces else np.zeros(0, np.int64)
+        start = np.concatenate([np.arange(pc.first, pc.last) for pc in self.pieces]) \
+            if self.pieces else np.zeros(0, np.int64)
+        seg = self.layout.segment
+        n = np.full(len(start), n_sw)
+        free = (seg[start] == FREE) & (seg[start + 1] == FREE)
+        spacing = float(self.p["free_between_spacing_m"])
+        if free.any() and spacing > 0:
+            X = self.cell.tool_positions(q, self.tool, self.P_coll)
+            travel = np.linalg.norm(X[start[free] + 1] - X[start[free]], axis=2).max(axis=1)
+            n[free] = np.clip(np.ceil(travel / spacing).astype(np.int64) - 1, n_sw, MAX_BETWEEN)
+        reps = np.repeat(np.arange(len(start)), n)
+        k = np.arange(len(reps)) - np.repeat(np.cumsum(n) - n, n)          # 0 .. n - 1 in each interval
+        self.plan = (start[reps], first[reps], last[reps], (k + 1.0) / (n[reps] + 1.0))
+
     def stencils(self, q: np.ndarray, derivatives: bool = True):
         """Configurations between the trajectory points q (T, nq), on the joint curve of each piece
-        (``sculpt.joint_path``): interval start (M,), stencil points (M, 4), weights (M, 4) and,
-        with ``derivatives``, their derivatives by the three steps (M, 4, 3) (else None)."""
-        parts = [stencils(q, pc.first, pc.last, self.swept_fractions, derivatives=derivatives)
-                 for pc in self.pieces]
-        cols = [np.concatenate(a) for a in zip(*parts)]
-        return (*cols[:3], cols[3] if derivatives else None)
+        (``sculpt.joint_path``), at the plan (:meth:`plan_between`; made from q when there is
+        none): interval start (M,), stencil points (M, 4), weights (M, 4) and, with
+        ``derivatives``, their derivatives by the three steps (M, 4, 3) (else None)."""
+        if self.plan is None:
+            self.plan_between(q)
+        out = interval_stencils(q, *self.plan, derivatives=derivatives)
+        return (*out[:3], out[3] if derivatives else None)
 
     def _between(self, q, asm, fig, wc, one_sided, band, lam_g, lam_f, D):
         """Gouge (vs T) and free-motion workpiece (vs W) rows at configurations between points:
@@ -396,15 +426,15 @@ class PatchProblem:
         cut = max(-lam_g, lam_f) + max(band, 0.0) + 1e-3
         nw = len(self.P_coll)
         X = cell.tool_positions(qb, tool, self.P_coll, poses=poses)              # (M, nw, 3)
-        dT, dW, g, _ = self.clay.query(X.reshape(-1, 3), cut, key="between")
+        dT, dW, gT, gW, _ = self.clay.query(X.reshape(-1, 3), cut, key="between")
         M = len(qb)
         r = np.where(engaged[:, None], dT.reshape(M, nw) - self.wire_radius, dW.reshape(M, nw))
-        g = g.reshape(M, nw, 3)
+        g = np.where(engaged[:, None, None], gT.reshape(M, nw, 3), gW.reshape(M, nw, 3))
         if len(self.P_in):
             # the loop interior sweeps clay only where the tool engages, as at the points
             e = np.flatnonzero(engaged)
             Xi = cell.tool_positions(qb[e], tool, self.P_in, poses=poses[e])
-            dTi, _, gi, _ = self.clay.query(Xi.reshape(-1, 3), cut, key="between_interior")
+            dTi, _, gi, _, _ = self.clay.query(Xi.reshape(-1, 3), cut, key="between_interior")
             ri = np.full((M, len(self.P_in)), np.inf)
             ri[e] = dTi.reshape(len(e), -1)
             gin = np.zeros((M, len(self.P_in), 3))
@@ -475,7 +505,7 @@ def sphere_clearances(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: floa
         W = cell.world_to_workpiece(q)
         Wi = np.linalg.inv(W)
         Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C) + Wi[:, None, :3, 3]
-        dT, dW, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())
+        dT, dW, _, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())
         d = ((dW if against == "workpiece" else dT) - np.tile(radii, N)).reshape(N, K).min(axis=1)
         k = int(np.argmin(d))
         out[against] = (float(d[k]), k)
