@@ -140,7 +140,7 @@ def test_motion_between_points_rows(cell_and_params):
 
     cell, p = cell_and_params
     p = {**p, "gouge_tolerance_m": 0.0, "free_workpiece_margin_m": 0.01}
-    with_b, q, lay = _tiny_problem(cell, {**p, "swept_samples": 1}, dip=0.005)
+    with_b, q, lay = _tiny_problem(cell, {**p, "swept_samples": 1, "between_spacing_m": 0.0}, dip=0.005)
     without, _, _ = _tiny_problem(cell, {**p, "swept_samples": 0}, dip=0.005)
     q = q + 0.01 * np.random.default_rng(2).standard_normal(q.shape)
     a1, f1 = with_b.evaluate(q, True, figures=True)
@@ -184,7 +184,7 @@ def test_motion_between_points_rows(cell_and_params):
 
 def test_free_motion_is_checked_densely_between_points(cell_and_params):
     """In free motion one midpoint per interval misses most of what the wire sweeps: with
-    free_between_spacing_m the least wire clearance to the workpiece between points is within
+    between_spacing_m the least wire clearance to the workpiece between points is within
     that spacing of the least along retime's joint curve sampled 200 times per interval (the
     oracle); with the midpoint alone it is more than a centimetre off here."""
     from sculpt.joint_path import split_pieces
@@ -194,7 +194,7 @@ def test_free_motion_is_checked_densely_between_points(cell_and_params):
     tool = cell.tools["rect-10"]
     least = {}
     for spacing in (0.0, 0.004, 0.001):
-        prob, q, lay = _tiny_problem(cell, {**p, "free_between_spacing_m": spacing})
+        prob, q, lay = _tiny_problem(cell, {**p, "between_spacing_m": spacing})
         least[spacing] = prob.figures(q).values["free_tool_workpiece_between_m"][0]
     seg, zeros = lay.segment, np.zeros(lay.T, np.int64)
     dense = np.inf

@@ -377,9 +377,9 @@ class PatchProblem:
 
     def plan_between(self, q: np.ndarray) -> None:
         """Choose the configurations between points that the between rows check, for the steps of
-        q (T, nq): ``swept_samples`` inside every interval and, in free motion, as many more as
-        keep the wire's travel between two checked configurations under
-        ``free_between_spacing_m`` (a free step may carry the wire 5 cm: one midpoint can miss
+        q (T, nq): ``swept_samples`` inside every interval, or as many more as keep the wire's
+        travel between two checked configurations under ``between_spacing_m`` (a step touching
+        free motion may carry the wire 5 cm, or turn the table 30 degrees: one midpoint can miss
         the clay it sweeps through), at most MAX_BETWEEN. Fixed until the next call (the caller
         plans before each Newton run), so that the energy of a run is smooth in q."""
         n_sw = int(self.p["swept_samples"])
@@ -389,14 +389,12 @@ class PatchProblem:
             if self.pieces else np.zeros(0, np.int64)
         start = np.concatenate([np.arange(pc.first, pc.last) for pc in self.pieces]) \
             if self.pieces else np.zeros(0, np.int64)
-        seg = self.layout.segment
         n = np.full(len(start), n_sw)
-        free = (seg[start] == FREE) & (seg[start + 1] == FREE)
-        spacing = float(self.p["free_between_spacing_m"])
-        if free.any() and spacing > 0:
+        spacing = float(self.p["between_spacing_m"])
+        if len(start) and spacing > 0:
             X = self.cell.tool_positions(q, self.tool, self.P_coll)
-            travel = np.linalg.norm(X[start[free] + 1] - X[start[free]], axis=2).max(axis=1)
-            n[free] = np.clip(np.ceil(travel / spacing).astype(np.int64) - 1, n_sw, MAX_BETWEEN)
+            travel = np.linalg.norm(X[start + 1] - X[start], axis=2).max(axis=1)
+            n = np.clip(np.ceil(travel / spacing).astype(np.int64) - 1, n_sw, MAX_BETWEEN)
         reps = np.repeat(np.arange(len(start)), n)
         k = np.arange(len(reps)) - np.repeat(np.cumsum(n) - n, n)          # 0 .. n - 1 in each interval
         self.plan = (start[reps], first[reps], last[reps], (k + 1.0) / (n[reps] + 1.0))
