@@ -89,6 +89,14 @@ stock left on it takes up the blade's sag), and its principal directions would
 be the target's at another place; their recorded curvature is the target's at
 the closest point, for information only.
 
+On finishing paths a turn rate can be set (the patch's ``max_frame_turn_deg_per_mm``, off by
+default): the same limit, with the frames' turn bounded per unit of arc length instead of per
+point. Where the relief's features are narrower than the loop (the blurred letter of the
+g-relief example: the normal turns 35-60 deg from one 3 mm point to the next over a stroke's
+ridge and at its foot) a frame that follows the normal swings the handle end by 10 cm between
+two points, which no joint motion between them follows; the loop cannot follow such a feature
+anyway, and the optimiser's surface matching (eq. 4) decides where the wire goes.
+
 The layer's normal jumps at its concave creases (where two parts of the
 target are equally near; up to 90 deg between neighbouring points on the
 head's chin), and the path turns a corner there. On roughing paths the frames
@@ -597,14 +605,15 @@ def path_layer_offsets(points: np.ndarray, face: np.ndarray, bary: np.ndarray, p
     return np.where(out > ON_TARGET, out, 0.0)
 
 
-def lipschitz_midpoint(phi: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+def lipschitz_midpoint(phi: np.ndarray, step: float, at: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The sequence closest to the non-decreasing ``phi`` (n,) in the max norm whose consecutive
     values differ by at most ``step``: the mean of the largest such sequence below it,
     min_j (phi_j + step |i - j|), and the smallest above it, max_j (phi_j - step |i - j|). Returns it
     and a mask (n,) of the entries that are ``phi`` itself (bit for bit), which is every entry where
-    ``phi`` already rises by at most ``step`` on both sides."""
+    ``phi`` already rises by at most ``step`` on both sides. With positions ``at`` (n,) increasing
+    (e.g. arc length), ``|i - j|`` is ``|at_i - at_j|``: a bound on the rate, ``step`` per unit."""
     phi = np.asarray(phi, dtype=np.float64)
-    ramp = step * np.arange(len(phi))
+    ramp = step * (np.arange(len(phi)) if at is None else np.asarray(at, dtype=np.float64))
     g = phi - ramp                 # phi non-decreasing: only j <= i can bind the min, only j >= i the max
     below = np.minimum.accumulate(g)
     above = np.maximum.accumulate(g[::-1])[::-1]
@@ -613,9 +622,11 @@ def lipschitz_midpoint(phi: np.ndarray, step: float) -> tuple[np.ndarray, np.nda
 
 
 def limit_frame_turns(R: np.ndarray, path_offsets: np.ndarray, paths: np.ndarray,
-                      max_step: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+                      max_step: np.ndarray | float, points: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Frames (N, 3, 3) of the paths ``paths`` (P,) bool turned so that consecutive frames of a path
     differ by at most ``max_step`` (scalar or (P,) rad, > 0) and a mask (N,) of the frames changed.
+    With the path ``points`` (N, 3), ``max_step`` is a rate (rad per unit of arc length): two
+    frames a step h apart then differ by at most ``max_step * h``.
 
     Each path's frames are a polyline on SO(3); phi (its cumulative rotation angle) is replaced by
     :func:`lipschitz_midpoint` and the frames by the polyline's point at that parameter (geodesic
@@ -636,10 +647,17 @@ def limit_frame_turns(R: np.ndarray, path_offsets: np.ndarray, paths: np.ndarray
         Rk = R[a:b]
         rel = Rotation.from_matrix(np.swapaxes(Rk[:-1], 1, 2) @ Rk[1:]).as_rotvec()   # (n-1, 3)
         turn = np.linalg.norm(rel, axis=1)
-        if turn.max() <= cap[k]:
-            continue
+        if points is None:
+            at = None
+            if turn.max() <= cap[k]:
+                continue
+        else:
+            h = np.linalg.norm(np.diff(points[a:b], axis=0), axis=1)
+            if np.all(turn <= cap[k] * h):
+                continue
+            at = np.concatenate([[0.0], np.cumsum(h)])
         phi = np.concatenate([[0.0], np.cumsum(turn)])
-        psi, same = lipschitz_midpoint(phi, float(cap[k]))
+        psi, same = lipschitz_midpoint(phi, float(cap[k]), at)
         move = np.flatnonzero(~same)
         seg = np.clip(np.searchsorted(phi, psi[move], side="right") - 1, 0, len(turn) - 1)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -659,7 +677,8 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
                 tilt: np.ndarray | float = 0.0, realign: list[Realign] | Realign | None = None,
                 path_setting: np.ndarray | None = None, curvature: Curvature | None = None,
                 closed: np.ndarray | None = None, path_offset: np.ndarray | None = None,
-                max_step: np.ndarray | float | None = None) -> Frames:
+                max_step: np.ndarray | float | None = None,
+                max_turn_rate: np.ndarray | float | None = None) -> Frames:
     """TCP poses for every point of every path (Section 4.4).
 
     Parameters
@@ -684,6 +703,8 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
         (:func:`path_layer_offsets`)
     max_step : scalar or (P,) rad, largest turn between consecutive frames of a roughing path;
         default the design schema's ``max_normal_turn_deg``
+    max_turn_rate : scalar or (P,) rad/m (inf: none), largest turn of the frames of a finishing
+        path per unit of its length (see the module docstring); default none
 
     Returns
     -------
@@ -737,6 +758,12 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
 
             max_step = np.radians(schema_defaults("sculpt.design", 1, "patch")["max_normal_turn_deg"])
         Rb, limited = limit_frame_turns(Rb, off, rough_path, max_step)
+    if max_turn_rate is not None and n:
+        rate = np.broadcast_to(np.asarray(max_turn_rate, dtype=np.float64), (n_paths,))
+        finite = np.isfinite(rate) & ~rough_path
+        if finite.any():
+            Rb, lim_f = limit_frame_turns(Rb, off, finite, np.where(finite, rate, 1.0), points)
+            limited |= lim_f
 
     lead_p = np.broadcast_to(np.asarray(lead, dtype=np.float64), (n_paths,))[pid]
     tilt_p = np.broadcast_to(np.asarray(tilt, dtype=np.float64), (n_paths,))[pid]

@@ -83,7 +83,7 @@ def run(args) -> int:
 
     # per-patch settings, validated before any work
     settings, per_patch = [], {}
-    patch_tool, patch_blade, patch_lead, patch_tilt, patch_realign, patch_step = [], [], [], [], [], []
+    patch_tool, patch_blade, patch_lead, patch_tilt, patch_realign, patch_step, patch_rate = [], [], [], [], [], [], []
     spaced_for = tp.meta.get("tools") or [None] * len(names)
     for k, name in enumerate(names):
         ps = patch_settings(design, name)
@@ -107,8 +107,11 @@ def run(args) -> int:
         patch_tilt.append(np.radians(ps["tilt_deg"]))
         patch_realign.append(settings.index(realign))
         patch_step.append(np.radians(ps["max_normal_turn_deg"]))
+        rate = ps.get("max_frame_turn_deg_per_mm")
+        patch_rate.append(np.inf if rate is None else np.radians(rate) * 1e3)    # rad per m
         per_patch[name] = {"tool": tool.name, "blade": ps["blade"], "lead_deg": ps["lead_deg"],
-                           "tilt_deg": ps["tilt_deg"], "realign": ps["realign"]}
+                           "tilt_deg": ps["tilt_deg"], "realign": ps["realign"],
+                           "max_frame_turn_deg_per_mm": rate}
 
     pp = a["path_patch"].astype(np.int64)
     path_tool = np.asarray(patch_tool, dtype=np.int64)[pp] if len(names) else np.zeros(0, np.int64)
@@ -135,7 +138,8 @@ def run(args) -> int:
                      realign=settings, path_setting=np.asarray(patch_realign, np.int64)[pp] if len(pp) else None,
                      curvature=curv, closed=a["path_closed"] if "path_closed" in a else None,
                      path_offset=path_offset,
-                     max_step=np.asarray(patch_step)[pp] if len(pp) else 0.0)
+                     max_step=np.asarray(patch_step)[pp] if len(pp) else 0.0,
+                     max_turn_rate=np.asarray(patch_rate)[pp] if len(pp) else None)
     off = a["path_offsets"].astype(np.int64)
     point_index = np.arange(n, dtype=np.int64) - np.repeat(off[:-1], np.diff(off))
     n_re = int(fr.realigned.sum())
@@ -149,6 +153,11 @@ def run(args) -> int:
         log.info(f"largest frame change between neighbouring points: {step.max() if len(step) else 0.0:.1f} deg")
     log.progress(f"{NAME}: re-aligned {n_re} of {n} points (largest turn from the path tangent "
                  f"{largest_turn:.1f} deg)")
+    n_fin = int((fr.turn_limited & (path_offset <= 0)[np.repeat(np.arange(len(off) - 1), np.diff(off))]).sum()) \
+        if n else 0
+    if n_fin:
+        log.progress(f"{NAME}: {n_fin} frames of finishing paths turned less than the normal "
+                     f"(max_frame_turn_deg_per_mm)")
     n_rough = int((path_offset > 0).sum())
     if n_rough:
         log.progress(f"{NAME}: {n_rough} roughing paths inclined along their layer's normal; "

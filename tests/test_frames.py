@@ -609,3 +609,56 @@ def test_roughing_without_layer_normals_refused():
     face, bary = _layer_path(V, F, P, np.tile([0.0, 0.0, 1.0], (2, 1)), s)
     with pytest.raises(ValueError, match="layer normals"):
         tool_frames(P, face, bary, np.array([0, 2]), V, F)
+
+
+def test_lipschitz_midpoint_at_positions_bounds_the_rate():
+    """With positions (arc length), consecutive values rise by at most the rate times their gap,
+    and the error is the least any such sequence can have (brute force over all pairs)."""
+    from sculpt.frames import lipschitz_midpoint
+
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        at = np.cumsum(rng.uniform(0.2, 2.0, 30))
+        phi = np.cumsum(rng.exponential(0.3, 30) * (rng.uniform(size=30) < 0.6))
+        rate = 0.2
+        psi, same = lipschitz_midpoint(phi, rate, at)
+        assert np.all(np.diff(psi) <= rate * np.diff(at) + 1e-12) and np.all(np.diff(psi) >= -1e-12)
+        i, j = np.triu_indices(len(phi), 1)
+        least = 0.5 * max(0.0, float((phi[j] - phi[i] - rate * (at[j] - at[i])).max()))
+        assert np.abs(psi - phi).max() == pytest.approx(least, abs=1e-12)
+        assert psi[same].tobytes() == phi[same].tobytes()
+
+
+def test_finishing_path_over_a_sharp_edge_turns_within_the_rate():
+    """A finishing path over a chamfered 90 deg convex edge (2 mm chamfer): the interpolated
+    normal turns 90 deg within a few millimetres. With max_turn_rate the frames turn by at most
+    the rate times the step, the turn is spread symmetrically over the points around the edge and
+    the frames beyond the spread are the normal's, bit for bit; without it (the default) a step
+    turns more than twice as much."""
+    c = 0.002
+    V, F = _profile_mesh([(-0.05, 0.0), (-c, 0.0), (0.0, -c), (0.0, -0.05)],
+                         [(0.0, 1.0), (np.sqrt(0.5), np.sqrt(0.5)), (1.0, 0.0)])
+    h = 0.001
+    u = np.arange(-0.03, 0.03 + 1e-12, h)                  # arc length from the chamfer's middle
+    half = c * np.sqrt(0.5)                                 # half the chamfer's length
+    y = np.where(u < -half, u + half - c, np.where(u > half, 0.0, -c + (u + half) * np.sqrt(0.5)))
+    z = np.where(u < -half, 0.0, np.where(u > half, -c - (u - half), -(u + half) * np.sqrt(0.5)))
+    P = np.stack([np.full_like(u, 0.004), y, z], 1)
+    _, face, bary, dist = SurfaceDistance(V, F).snap(P)
+    assert dist.max() < 1e-12
+    off = np.array([0, len(P)])
+    rate = np.radians(5.0) / 1e-3                          # 5 deg per mm
+    free = tool_frames(P, face, bary, off, V, F)
+    assert _step_angles(free.rotation).max() > 2.0 * rate * h          # the default follows the normal
+    lim = tool_frames(P, face, bary, off, V, F, max_turn_rate=rate)
+    _assert_rotations(lim.rotation)
+    assert _step_angles(lim.rotation).max() <= rate * h + 1e-9
+    assert lim.turn_limited.any() and not lim.turn_limited.all()
+    keep = ~lim.turn_limited
+    assert lim.rotation[keep].tobytes() == free.rotation[keep].tobytes()
+    # spread symmetrically: at the chamfer's middle the incline is half way between the faces
+    mid = len(u) // 2
+    assert np.degrees(_angle(lim.rotation[mid:mid + 1, :, 2], np.array([[0.0, np.sqrt(0.5), np.sqrt(0.5)]]))[0]) < 1.0
+    # an infinite rate is none
+    inf = tool_frames(P, face, bary, off, V, F, max_turn_rate=np.inf)
+    assert inf.rotation.tobytes() == free.rotation.tobytes()
