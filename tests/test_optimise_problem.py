@@ -550,3 +550,31 @@ def test_workpiece_distance_is_continuous_where_carving_stopped():
     full = Clay(V, F, s)
     full.carve(np.arange(len(F)))
     assert np.allclose(full.query(P, 1.0)[1], 0.002)
+
+
+def test_quantised_turntable_keeps_the_tool_on_the_workpiece(cell_and_params):
+    """Rounding the turntable to its 1.8 deg grid turns the clay under the tool; the arm takes
+    the tool back: every TCP pose relative to the workpiece is the one before (to 1e-9 m and
+    rad), the turntable is on the grid, the rest poses are untouched; without the arm's
+    correction the tool would be off by millimetres."""
+    from scipy.spatial.transform import Rotation
+
+    from sculpt.optimise.patch import quantise_turntable
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    prob, q, lay = _tiny_problem(cell, p)
+    q = q.copy()
+    q[~lay.fixed, -1] += 0.37 * cell.turntable_step + 0.004 * np.sin(np.arange((~lay.fixed).sum()))
+    before = cell.tool_poses(q, tool)
+    qq = quantise_turntable(cell, q, lay, tool)
+    steps = qq[:, -1] / cell.turntable_step
+    assert np.allclose(steps, np.round(steps), atol=1e-9)
+    plain_q = quantise_turntable(cell, q, lay)
+    assert np.array_equal(qq[lay.fixed], plain_q[lay.fixed])
+    after = cell.tool_poses(qq, tool)
+    assert np.abs(after[:, :3, 3] - before[:, :3, 3]).max() < 1e-9
+    rot = Rotation.from_matrix(after[:, :3, :3] @ np.swapaxes(before[:, :3, :3], 1, 2)).magnitude()
+    assert rot.max() < 1e-9
+    plain = cell.tool_poses(plain_q, tool)
+    assert np.abs(plain[:, :3, 3] - before[:, :3, 3]).max() > 1e-3

@@ -170,7 +170,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     # turntable quantisation, re-check, re-solve with it fixed where that broke something
     if cell.has_turntable:
         before = failures(figures(q), layout, p)
-        qq = quantise_turntable(cell, q, layout)
+        qq = quantise_turntable(cell, q, layout, tool)
         after = failures(figures(qq), layout, p)
         if len(after) > len(before) or (after and not before):
             fixed_tt = fixed.copy()
@@ -220,14 +220,52 @@ def free_clearance(cell, tool, clay: Clay, params: dict):
     return clearance
 
 
-def quantise_turntable(cell, q: np.ndarray, layout) -> np.ndarray:
+def quantise_turntable(cell, q: np.ndarray, layout, tool=None) -> np.ndarray:
     """q with the turntable (last joint) on its stepper grid: one value per cut run (the run's
-    mean, rounded), free points rounded one by one."""
+    mean, rounded), free points rounded one by one. With the ``tool``, the arm then takes the
+    tool back to where it was on the workpiece (:func:`hold_tool_poses`): a step of 1.8 deg moves
+    the clay 1.6 mm under a tool 10 cm from the axis, five times the gouge tolerance."""
+    q0 = q
     q = q.copy()
     q[:, -1] = cell.clamp_turntable(q[:, -1])
     for _, a, b in layout.cuts:
         q[a:b, -1] = cell.clamp_turntable(np.mean(q[a:b, -1]))
-    return np.clip(q, cell.lower, cell.upper)
+    q = np.clip(q, cell.lower, cell.upper)
+    if tool is not None:
+        held = hold_tool_poses(cell, tool, q0, q)
+        move = ~layout.fixed                       # the rest poses stay as they are
+        q[move] = held[move]
+    return q
+
+
+def hold_tool_poses(cell, tool, q_ref: np.ndarray, q: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """q (T, nq) with the arm's joints (all but the turntable) changed so that the TCP pose
+    relative to the workpiece is that of q_ref (T, nq): Gauss-Newton on the six arm joints per
+    point, from q (a small change of the turntable needs a small change of the arm). Points
+    where that would leave the joint limits or the arm's Jacobian is singular keep q."""
+    from scipy.spatial.transform import Rotation
+
+    target = cell.tool_poses(q_ref, tool)
+    arm = np.arange(cell.nq - 1)
+    x = q.copy()
+    for _ in range(iterations):
+        pose, J = cell.tool_jacobians(x, tool)
+        e = np.concatenate([target[:, :3, 3] - pose[:, :3, 3],
+                            Rotation.from_matrix(target[:, :3, :3] @ np.swapaxes(pose[:, :3, :3], 1, 2)).as_rotvec()],
+                           axis=1)
+        if np.abs(e).max() < 1e-12:
+            break
+        Ja = J[:, :, arm]
+        try:
+            dq = np.linalg.solve(Ja, e[:, :, None])[..., 0]
+        except np.linalg.LinAlgError:
+            dq = np.einsum("tij,tj->ti", np.linalg.pinv(Ja, rcond=1e-6), e)
+        x[:, arm] += dq
+    pose = cell.tool_poses(x, tool)
+    err = np.linalg.norm(pose[:, :3, 3] - target[:, :3, 3], axis=1)
+    bad = (err > 1e-7) | np.any((x < cell.lower) | (x > cell.upper), axis=1) | (np.abs(x - q).max(axis=1) > 0.2)
+    x[bad] = q[bad]
+    return x
 
 
 WORKPIECE_MODEL = ("target offset outward by stock_thickness_m s where no patch is cut yet, the target itself "
