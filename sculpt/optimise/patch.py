@@ -10,9 +10,11 @@
 Then the turntable angle is quantised to its grid (one value per cut, held during the cut; the
 free motion rounded point by point), the constraints are checked again and, where the rounding
 broke one, the trajectory is re-solved with the turntable fixed. Where a hard constraint
-still fails, up to ``repair_rounds`` more runs raise every penalty weight tenfold each
-(penalty continuation): a penalty only approximates its constraint, by a residual violation
-that shrinks as its weight grows.
+still fails, up to ``repair_rounds`` more runs raise the weight of the failing constraints'
+penalties tenfold each (penalty continuation): a penalty only approximates its constraint, by a
+residual violation that shrinks as its weight grows. Only those: raising every penalty made the
+soft bound of eq. 8 (``interpolation``, unsatisfiable where a cut turns fast) the bulk of the
+energy, and the repair of a gouge then went to it.
 
 :func:`optimise_patches` carves the workpiece after each patch (:class:`.geometry.Clay`), so that
 later patches avoid the clay the earlier ones left.
@@ -58,30 +60,31 @@ def target_samples(V: np.ndarray, F: np.ndarray, faces: np.ndarray, n: int, seed
     return P, np.full(n, 1.0 / n)
 
 
-#: figure name -> (hard limit, what it is). A figure below its limit is a hard-constraint failure.
+#: figure name -> (hard limit, what it is, the energy term that penalises it). A figure below its
+#: limit is a hard-constraint failure.
 HARD = {
-    "joint_limit_margin_rad": (0.0, "joint limit"),
-    "self_m": (0.0, "robot self-collision"),
-    "robot_obstacle_m": (0.0, "robot vs obstacle"),
-    "robot_workpiece_m": (0.0, "robot vs workpiece"),
-    "tool_obstacle_m": (0.0, "tool vs obstacle"),
-    "free_tool_workpiece_m": (0.0, "tool in free motion vs workpiece"),
-    "gouge_m": (None, "tool penetrating the target"),
-    "free_tool_workpiece_between_m": (0.0, "tool in free motion vs workpiece, between points"),
-    "gouge_between_m": (None, "tool penetrating the target, between points"),
+    "joint_limit_margin_rad": (0.0, "joint limit", "limits"),
+    "self_m": (0.0, "robot self-collision", "self"),
+    "robot_obstacle_m": (0.0, "robot vs obstacle", "obstacles"),
+    "robot_workpiece_m": (0.0, "robot vs workpiece", "robot_workpiece"),
+    "tool_obstacle_m": (0.0, "tool vs obstacle", "tool_obstacles"),
+    "free_tool_workpiece_m": (0.0, "tool in free motion vs workpiece", "free_workpiece"),
+    "gouge_m": (None, "tool penetrating the target", "gouge"),
+    "free_tool_workpiece_between_m": (0.0, "tool in free motion vs workpiece, between points", "free_workpiece"),
+    "gouge_between_m": (None, "tool penetrating the target, between points", "gouge"),
 }
 
 
 def failures(fig, layout, params) -> list[dict]:
     """Hard constraints that fail at the figures ``fig``: what, least value, where."""
     out = []
-    for name, (limit, what) in HARD.items():
+    for name, (limit, what, term) in HARD.items():
         if name not in fig.values:
             continue
         lim = -params["gouge_tolerance_m"] if limit is None else limit
         value, t = fig.values[name]
         if value < lim - 1e-9:
-            out.append({"constraint": name, "what": what, "value": value, "limit": lim, "point": t,
+            out.append({"constraint": name, "what": what, "term": term, "value": value, "limit": lim, "point": t,
                         "segment": KIND[int(layout.segment[t])], "cut_id": int(layout.cut_id[t])})
     return out
 
@@ -138,8 +141,8 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
 
     def settled(asm):
         # the penalties all but zero: below what a 0.1 mm violation of one row would cost
-        violation = sum(asm.energy.get(k, 0.0) for k in CONSTRAINT_TERMS)
-        return violation < 1e-8 * prob.penalty_scale * p["constraint_weight_per_m2"]
+        violation = sum(asm.energy.get(k, 0.0) / prob.penalty_scale.get(k, 1.0) for k in CONSTRAINT_TERMS)
+        return violation < 1e-8 * p["constraint_weight_per_m2"]
 
     def solve(q, fixed_, label_, iterations):
         prob.plan_between(q)
@@ -186,11 +189,14 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     if cell.has_turntable:
         fixed_now[:, -1] = True
     for _ in range(int(p["repair_rounds"])):
-        if not failures(figures(q), layout, p):
+        failing = sorted({f["term"] for f in failures(figures(q), layout, p)})
+        if not failing:
             break
-        prob.penalty_scale *= 10.0
-        r = solve(q, fixed_now, f"{label} repair (penalties x{prob.penalty_scale:g})", p["phase2_iterations"])
-        phases.append(_phase_doc(f"repair x{prob.penalty_scale:g}", r))
+        for term in failing:
+            prob.penalty_scale[term] = 10.0 * prob.penalty_scale.get(term, 1.0)
+        scales = " ".join(f"{k} x{v:g}" for k, v in sorted(prob.penalty_scale.items()))
+        r = solve(q, fixed_now, f"{label} repair ({scales})", p["phase2_iterations"])
+        phases.append(_phase_doc(f"repair {scales}", r))
         q = r.q
     fig = figures(q)
     fails = failures(fig, layout, p)

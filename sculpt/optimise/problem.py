@@ -131,7 +131,9 @@ class PatchProblem:
         self.radius = np.asarray(params["joint_step_radius_m"], float)[: self.nq]
         self.pose_weight = 1.0
         self.match_weight = 0.0
-        self.penalty_scale = 1.0   # raised by the repair rounds of .patch when a hard constraint still fails
+        # term name -> factor on its weight: raised by the repair rounds of .patch for the
+        # constraints that still fail
+        self.penalty_scale: dict = {}
         # distances are exact only within the cutoff: it must exceed every margin (plus the penalty band)
         self.cutoff = max(float(params["distance_cutoff_m"]),
                           1.5 * (max(params["clearance_margin_m"], params["tool_obstacle_margin_m"],
@@ -165,8 +167,8 @@ class PatchProblem:
         """Energy of q (T, nq): an Assembly (with gradient and GN Hessian when ``derivatives``)
         and, when ``figures``, the constraint Figures."""
         p, T, nq, lay = self.p, self.T, self.nq, self.layout
-        asm = Assembly(T, nq, bands=3)   # the swept rows' stencils span four points
-        wc = self.penalty_scale * p["constraint_weight_per_m2"]
+        asm = Assembly(T, nq, bands=3, scale=self.penalty_scale)   # the swept rows' stencils span four points
+        wc = p["constraint_weight_per_m2"]
         band = p["penalty_band_m"]
 
         def one_sided(lam):
@@ -191,7 +193,7 @@ class PatchProblem:
         # --- joint limits (eq. 5 on q)
         res = terms.joint_limits(q, self.cell.lower, self.cell.upper)
         lam = p["joint_limit_margin_rad"]
-        asm.add("limits", self.penalty_scale * p["joint_limit_weight_per_rad2"], res.select(res.r[:, 0] < lam),
+        asm.add("limits", p["joint_limit_weight_per_rad2"], res.select(res.r[:, 0] < lam),
                 Activation("one_sided", lam), D)
         if fig is not None:
             fig.put("joint_limit_margin_rad", res.r[:, 0], res.idx[:, 0])

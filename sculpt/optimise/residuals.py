@@ -104,10 +104,12 @@ class Assembly:
     ----------
     T, nq : number of trajectory points and joints
     bands : number of block bands below the diagonal to keep (2 for 3-point stencils)
+    scale : term name -> factor on the weight of every ``add`` of that term (default none)
     """
 
-    def __init__(self, T: int, nq: int, bands: int = 2):
+    def __init__(self, T: int, nq: int, bands: int = 2, scale: dict | None = None):
         self.T, self.nq, self.bands = T, nq, bands
+        self.scale = scale or {}
         self.energy: dict[str, float] = {}
         self.grad = np.zeros((T, nq))
         self.HB = np.zeros((bands + 1, T, nq, nq))
@@ -116,6 +118,7 @@ class Assembly:
             derivatives: bool = True) -> float:
         """Add ``weight * sum w a(r)``; with ``derivatives`` also its gradient and GN Hessian."""
         w = np.ones(res.rows) if res.w is None else res.w
+        weight = weight * self.scale.get(name, 1.0)
         if res.rows == 0 or weight == 0.0:
             self.energy[name] = self.energy.get(name, 0.0) + 0.0
             return 0.0
