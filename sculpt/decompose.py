@@ -58,8 +58,8 @@ from .surface import SurfaceDistance
 WHOLE_MESH = "all"
 
 #: design.json fields that shape the decomposition (recorded in params)
-DESIGN_FIELDS = ("units", "scale", "fit_size", "up", "placement", "base_height_mm", "overlap_rings",
-                 "snap_tolerance_mm", "geodesic")
+DESIGN_FIELDS = ("units", "scale", "fit_size", "up", "placement", "base_height_mm", "fill_holes_fraction",
+                 "overlap_rings", "snap_tolerance_mm", "geodesic")
 
 
 @dataclass
@@ -560,7 +560,7 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     """
     T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
                             design["placement"], design["base_height_mm"] * 1e-3)
-    clean = clean_mesh(apply_transform(T, V_raw), F_raw)
+    clean = clean_mesh(apply_transform(T, V_raw), F_raw, hole_fraction=design["fill_holes_fraction"])
     V, F = clean.vertices, clean.faces
     log.debug("decompose: mesh cleaned")
     graph = MeshGraph(V, F)
@@ -572,7 +572,8 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     fixed = [f"{hy[k]} {what}" for k, what in (("duplicate_vertices_merged", "duplicate vertices merged"),
                                                ("degenerate_faces_removed", "degenerate faces removed"),
                                                ("duplicate_faces_removed", "duplicate faces removed"),
-                                               ("unreferenced_vertices_removed", "unused vertices removed"))
+                                               ("unreferenced_vertices_removed", "unused vertices removed"),
+                                               ("holes_filled", "small holes closed"))
              if hy[k]]
     if hy.get("faces_turned_outward"):
         fixed.append("faces wound inwards turned outwards")

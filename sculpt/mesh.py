@@ -232,7 +232,8 @@ class CleanMesh:
     hygiene: dict
 
 
-def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = None) -> CleanMesh:
+def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = None,
+               hole_fraction: float = 0.25) -> CleanMesh:
     """Merge duplicate vertices, remove degenerate/duplicate faces and unreferenced vertices.
 
     Parameters
@@ -241,11 +242,14 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
     F : (F, 3) int faces
     merge_tolerance : vertices closer than this (same unit as V, on a grid of
         this pitch) are one vertex; default 1e-9 of the bounding-box diagonal.
+    hole_fraction : holes smaller than this fraction of the part they bound are closed
+        (:func:`fill_small_holes`); 0 keeps every hole.
 
     Vertices keep the order of their first occurrence, faces their order, so
     a clean mesh passes through unchanged. Degenerate faces are those with a
     repeated vertex (after merging) or an area below ``(1e-12 * diagonal)^2``.
-    Faces wound inwards throughout (:func:`inside_out`) are turned outwards.
+    Holes smaller than ``hole_fraction`` of the part they bound are closed; faces wound
+    inwards throughout (:func:`inside_out`) are turned outwards.
     The report counts what was removed and what remains: non-manifold edges
     (used by more than two faces), inconsistently oriented edges, components
     (faces connected through edges), boundary edges and boundary loops.
@@ -293,6 +297,7 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
     Vc = Vm[used]
     Fc = new_index[Fm]
     vertex_map = new_index[merged_of]
+    Vc, Fc, n_holes = fill_small_holes(Vc, Fc, hole_fraction) if hole_fraction > 0 else (Vc, Fc, 0)
 
     # faces wound inwards (the file's convention, or an inverted export): turn them outwards,
     # since every later stage reads the outside of the target from the winding
@@ -322,6 +327,7 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
         "degenerate_faces_removed": int(degenerate.sum()),
         "duplicate_faces_removed": n_dup_faces,
         "faces_turned_outward": flipped,
+        "holes_filled": n_holes,
         "non_manifold_edges": int(np.sum(count > 2)),
         "inconsistently_oriented_edges": inconsistent,
         "components": int(n_comp),
@@ -331,6 +337,64 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
     }
     return CleanMesh(vertices=np.ascontiguousarray(Vc), faces=np.ascontiguousarray(Fc),
                      vertex_map=vertex_map, hygiene=hygiene)
+
+
+def fill_small_holes(V: np.ndarray, F: np.ndarray, max_fraction: float = 0.25):
+    """Close the boundary loops of (V, F) smaller than ``max_fraction`` of the bounding-box
+    diagonal of the part they bound (their own box's diagonal against that of the faces connected
+    to them): a fan from a new vertex at the loop's centroid, wound like the faces around it. Larger loops (a relief's rim, a bust's cut-off base) stay open.
+    Loops through a vertex with more than one outgoing boundary edge are left as they are.
+
+    A small hole (a scan's eye sockets) leaves the surface open where the tool works: just past
+    its rim the sign of the distance comes from one face seen edge-on and flips, and a clearance
+    penalty jumps there. Returns (V', F', number of holes filled); V' appends the new vertices.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    E, face_edge, count = edges_of(F)
+    he = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)    # half-edges a -> b
+    on_rim = np.flatnonzero(count[face_edge.ravel()] == 1)
+    if not len(on_rim):
+        return V, F, 0
+    # the size a loop is measured against: its own component's (faces connected through edges)
+    P_ = face_pairs(face_edge, count)
+    A = sp.csr_matrix((np.ones(len(P_)), (P_[:, 0], P_[:, 1])), shape=(len(F), len(F)))
+    n_comp, comp = connected_components(A, directed=False)
+    lo = np.full((n_comp, 3), np.inf)
+    hi = np.full((n_comp, 3), -np.inf)
+    np.minimum.at(lo, np.repeat(comp, 3), V[F.ravel()])
+    np.maximum.at(hi, np.repeat(comp, 3), V[F.ravel()])
+    comp_diag = np.linalg.norm(hi - lo, axis=1)
+    nxt, owner, clash = {}, {}, set()
+    for k, (a_, b_) in zip(on_rim.tolist(), he[on_rim].tolist()):
+        if a_ in nxt:
+            clash.add(a_)
+        nxt[a_] = b_
+        owner[a_] = comp[k // 3]
+    seen, new_V, new_F = set(), [], []
+    for start in sorted(nxt):
+        if start in seen:
+            continue
+        loop, v, ok = [], start, True
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            if v in clash or v not in nxt:
+                ok = False
+                break
+            v = nxt[v]
+        if not ok or v != start or len(loop) < 3:
+            continue
+        P = V[loop]
+        if np.linalg.norm(P.max(axis=0) - P.min(axis=0)) > max_fraction * comp_diag[owner[start]]:
+            continue
+        c = len(V) + len(new_V)
+        new_V.append(P.mean(axis=0))
+        ring = np.array(loop)
+        new_F.append(np.stack([np.roll(ring, -1), ring, np.full(len(ring), c)], axis=1))   # b -> a: the hole's side
+    if not new_V:
+        return V, F, 0
+    return np.concatenate([V, np.array(new_V)]), np.concatenate([F] + new_F), len(new_V)
 
 
 def winding_numbers(V: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.ndarray:

@@ -391,7 +391,8 @@ def test_overlap_is_reduced_where_it_would_wrap_a_patch_around_a_small_hole(caps
     ys = [0.005, 0.05, 0.095]
     strokes = [{"patch": "left", "points": [[0.02, y, 0.0] for y in ys]},
                {"patch": "right", "points": [[0.07, y, 0.0] for y in ys]}]
-    r = decompose(V, F, design(units="m", placement="none", overlap_rings=3, strokes=strokes))
+    r = decompose(V, F, design(units="m", placement="none", overlap_rings=3, strokes=strokes,
+                               fill_holes_fraction=0.0))          # keep the hole
     assert r.patch_is_disk.all()
     assert r.patch_rings.min() < 3                      # at least one patch had to give up rings
     for p in range(2):

@@ -148,8 +148,9 @@ def test_head_mesh_of_the_example_is_clean():
     # examples/head/head.off is shared/data/meshes/head.off copied unchanged (see its README)
     V, F = load_mesh(ROOT / "examples" / "head" / "head.off")
     c = clean_mesh(V, F)
-    assert c.hygiene["faces"] == 2918 and c.hygiene["vertices"] == 1487
-    assert c.hygiene["boundary_loops"] == 3                          # neck and the two eye openings
+    # the two eye openings (10 edges each) are closed by fans, the neck stays open
+    assert c.hygiene["faces"] == 2918 + 20 and c.hygiene["vertices"] == 1487 + 2
+    assert c.hygiene["holes_filled"] == 2 and c.hygiene["boundary_loops"] == 1
     assert mean_edge_length(V, F) > 0
 
 
@@ -185,3 +186,35 @@ def test_inside_out_meshes_are_turned_outward():
     X, Y = np.meshgrid(x, x, indexing="ij")
     Vr, Fr = height_field_mesh(X, Y, 0.01 * np.sin(40 * X) * np.cos(30 * Y))
     assert not inside_out(Vr, Fr) and not inside_out(Vr, Fr[:, ::-1])
+
+
+def test_small_holes_are_closed_and_large_ones_left_open():
+    """A sphere with two small holes (the faces around two vertices removed) comes out closed,
+    consistently wound outwards, with the sphere's volume to within the two fans' flattening and
+    a signed distance that no longer flips just past the holes' rims; a hemisphere (its hole as
+    large as the mesh) and a relief keep their boundaries."""
+    import trimesh
+
+    from sculpt.mesh import clean_mesh, fill_small_holes, height_field_mesh
+    from sculpt.surface import SurfaceDistance
+
+    s = trimesh.creation.icosphere(3, 0.05)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    top, side = int(np.argmax(V[:, 2])), int(np.argmax(V[:, 0]))
+    Fh = F[~np.isin(F, [top, side]).any(axis=1)]
+    c = clean_mesh(V, Fh)
+    assert c.hygiene["holes_filled"] == 2 and c.hygiene["boundary_edges"] == 0
+    assert c.hygiene["inconsistently_oriented_edges"] == 0
+    m = trimesh.Trimesh(c.vertices, c.faces, process=False)
+    assert m.is_watertight and m.is_winding_consistent
+    assert m.volume == pytest.approx(s.volume, rel=2e-3)
+    # just above the top hole's rim, off-centre: outside (the open mesh's sign was a coin toss there)
+    P = V[top] * 1.02 + np.array([0.004, 0.0, 0.0])
+    assert SurfaceDistance(c.vertices, c.faces).signed(P[None])[0][0] > 0
+    # a hole as large as the mesh stays open, so does a relief's rim
+    half = F[(V[F][:, :, 2] > -1e-9).all(axis=1)]
+    assert fill_small_holes(V, half)[2] == 0
+    x = np.linspace(-0.05, 0.05, 12)
+    X, Y = np.meshgrid(x, x, indexing="ij")
+    Vr, Fr = height_field_mesh(X, Y, 0.01 * np.sin(40 * X) * np.cos(30 * Y))
+    assert clean_mesh(Vr, Fr).hygiene["holes_filled"] == 0
