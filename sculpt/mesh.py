@@ -297,6 +297,7 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
     Vc = Vm[used]
     Fc = new_index[Fm]
     vertex_map = new_index[merged_of]
+    n_unreferenced = len(Vm) - len(Vc)
     Vc, Fc, n_holes = fill_small_holes(Vc, Fc, hole_fraction) if hole_fraction > 0 else (Vc, Fc, 0)
 
     # faces wound inwards (the file's convention, or an inverted export): turn them outwards,
@@ -323,7 +324,7 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
         "edges": int(len(E)),
         "merge_tolerance": float(tol),
         "duplicate_vertices_merged": int(n_merged),
-        "unreferenced_vertices_removed": int(len(Vm) - len(Vc)),
+        "unreferenced_vertices_removed": int(n_unreferenced),
         "degenerate_faces_removed": int(degenerate.sum()),
         "duplicate_faces_removed": n_dup_faces,
         "faces_turned_outward": flipped,

@@ -151,6 +151,7 @@ def test_head_mesh_of_the_example_is_clean():
     # the two eye openings (10 edges each) are closed by fans, the neck stays open
     assert c.hygiene["faces"] == 2918 + 20 and c.hygiene["vertices"] == 1487 + 2
     assert c.hygiene["holes_filled"] == 2 and c.hygiene["boundary_loops"] == 1
+    assert c.hygiene["unreferenced_vertices_removed"] == 0
     assert mean_edge_length(V, F) > 0
 
 
