@@ -244,7 +244,7 @@ def quantise_turntable(cell, q: np.ndarray, layout, tool=None) -> np.ndarray:
     return q
 
 
-def hold_tool_poses(cell, tool, q_ref: np.ndarray, q: np.ndarray, iterations: int = 8) -> np.ndarray:
+def hold_tool_poses(cell, tool, q_ref: np.ndarray, q: np.ndarray, iterations: int = 12) -> np.ndarray:
     """q (T, nq) with the arm's joints (all but the turntable) changed so that the TCP pose
     relative to the workpiece is that of q_ref (T, nq): Gauss-Newton on the six arm joints per
     point, from q (a small change of the turntable needs a small change of the arm). Points
@@ -262,14 +262,17 @@ def hold_tool_poses(cell, tool, q_ref: np.ndarray, q: np.ndarray, iterations: in
         if np.abs(e).max() < 1e-12:
             break
         Ja = J[:, :, arm]
-        try:
-            dq = np.linalg.solve(Ja, e[:, :, None])[..., 0]
-        except np.linalg.LinAlgError:
-            dq = np.einsum("tij,tj->ti", np.linalg.pinv(Ja, rcond=1e-6), e)
+        dq = np.einsum("tij,tj->ti", np.linalg.pinv(Ja, rcond=1e-6), e)
+        # at most 0.1 rad a joint per iteration: near a singular arm a full step runs away
+        dq *= np.minimum(1.0, 0.1 / np.maximum(np.abs(dq).max(axis=1, keepdims=True), 1e-300))
         x[:, arm] += dq
+        if not np.isfinite(x).all():
+            break
+    bad = ~np.isfinite(x).all(axis=1)
+    x[bad] = q[bad]
     pose = cell.tool_poses(x, tool)
     err = np.linalg.norm(pose[:, :3, 3] - target[:, :3, 3], axis=1)
-    bad = (err > 1e-7) | np.any((x < cell.lower) | (x > cell.upper), axis=1) | (np.abs(x - q).max(axis=1) > 0.2)
+    bad |= (err > 1e-7) | np.any((x < cell.lower) | (x > cell.upper), axis=1) | (np.abs(x - q).max(axis=1) > 0.2)
     x[bad] = q[bad]
     return x
 
