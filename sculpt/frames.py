@@ -647,15 +647,11 @@ def limit_frame_turns(R: np.ndarray, path_offsets: np.ndarray, paths: np.ndarray
         Rk = R[a:b]
         rel = Rotation.from_matrix(np.swapaxes(Rk[:-1], 1, 2) @ Rk[1:]).as_rotvec()   # (n-1, 3)
         turn = np.linalg.norm(rel, axis=1)
-        if points is None:
-            at = None
-            if turn.max() <= cap[k]:
-                continue
-        else:
-            h = np.linalg.norm(np.diff(points[a:b], axis=0), axis=1)
-            if np.all(turn <= cap[k] * h):
-                continue
-            at = np.concatenate([[0.0], np.cumsum(h)])
+        # the gap between consecutive frames: one step, or the arc length between their points
+        h = np.ones(b - a - 1) if points is None else np.linalg.norm(np.diff(points[a:b], axis=0), axis=1)
+        if np.all(turn <= cap[k] * h):
+            continue
+        at = np.concatenate([[0.0], np.cumsum(h)])
         phi = np.concatenate([[0.0], np.cumsum(turn)])
         psi, same = lipschitz_midpoint(phi, float(cap[k]), at)
         move = np.flatnonzero(~same)

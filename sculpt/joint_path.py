@@ -131,13 +131,13 @@ def _weights(T: np.ndarray, hl, hc, hr, at_first, at_last) -> np.ndarray:
     return W
 
 
-def _interval_steps(h: np.ndarray, local: np.ndarray):
-    """Steps (h_{i-1}, h_i, h_{i+1}) and end flags of intervals ``local`` of a piece with steps h."""
-    n = len(h)
-    at_first, at_last = local == 0, local == n - 1
-    hl = np.where(at_first, 0.0, h[np.maximum(local - 1, 0)])
-    hr = np.where(at_last, 0.0, h[np.minimum(local + 1, n - 1)])
-    return hl, h[local], hr, at_first, at_last
+def _interval_steps(h: np.ndarray, start: np.ndarray, first, last):
+    """Steps (h_{i-1}, h_i, h_{i+1}) and end flags of the intervals ``start`` (M,) between the
+    waypoints with steps h, each in a piece ``first..last`` (scalars or (M,))."""
+    at_first, at_last = start == first, start + 1 == last
+    hl = np.where(at_first, 0.0, h[np.maximum(start - 1, 0)])
+    hr = np.where(at_last, 0.0, h[np.minimum(start + 1, len(h) - 1)])
+    return hl, h[start], hr, at_first, at_last
 
 
 def polynomial_coefficients(q: np.ndarray) -> np.ndarray:
@@ -149,7 +149,7 @@ def polynomial_coefficients(q: np.ndarray) -> np.ndarray:
     h = chord_steps(q)
     local = np.arange(n - 1)
     B = np.broadcast_to(HERMITE5.T, (n - 1, 6, 6))                 # (interval, power, basis)
-    W = _weights(B, *_interval_steps(h, local))                    # (interval, power, stencil)
+    W = _weights(B, *_interval_steps(h, local, 0, n - 1))          # (interval, power, stencil)
     idx = np.clip(local[:, None] + np.arange(-1, 3), 0, n - 1)
     c = np.einsum("ips,isj->pij", W, q[idx])                       # powers of t = (s - s_i) / h_i
     c /= np.maximum(h, MIN_STEP)[None, :, None] ** np.arange(6)[:, None, None]
@@ -198,11 +198,8 @@ def interval_stencils(q: np.ndarray, start, first, last, fractions, derivatives:
     start = np.asarray(start, dtype=np.int64)
     first, last = np.asarray(first, dtype=np.int64), np.asarray(last, dtype=np.int64)
     f = np.asarray(fractions, dtype=np.float64)
-    h = chord_steps(q)
-    at_first, at_last = start == first, start + 1 == last
-    hl = np.where(at_first, 0.0, h[np.maximum(start - 1, 0)])
-    hr = np.where(at_last, 0.0, h[np.minimum(start + 1, len(h) - 1)])
-    steps = (hl, h[start], hr, at_first, at_last)
+    steps = _interval_steps(chord_steps(q), start, first, last)
+    at_first, at_last = steps[3], steps[4]
     Hv = (np.vander(f, 6, increasing=True) @ HERMITE5.T)[:, None, :]     # (M, 1, 6)
     coef = _weights(Hv, *steps)[:, 0]
     idx = np.clip(start[:, None] + np.arange(-1, 3), first[:, None], last[:, None])

@@ -343,8 +343,9 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
 def fill_small_holes(V: np.ndarray, F: np.ndarray, max_fraction: float = 0.25):
     """Close the boundary loops of (V, F) smaller than ``max_fraction`` of the bounding-box
     diagonal of the part they bound (their own box's diagonal against that of the faces connected
-    to them): a fan from a new vertex at the loop's centroid, wound like the faces around it. Larger loops (a relief's rim, a bust's cut-off base) stay open.
-    Loops through a vertex with more than one outgoing boundary edge are left as they are.
+    to them): a fan from a new vertex at the loop's centroid, wound like the faces around it.
+    Larger loops (a relief's rim, a bust's cut-off base) stay open, and so do loops through a
+    vertex with more than one outgoing boundary edge.
 
     A small hole (a scan's eye sockets) leaves the surface open where the tool works: just past
     its rim the sign of the distance comes from one face seen edge-on and flips, and a clearance

@@ -141,20 +141,20 @@ def run(args) -> int:
                      max_step=np.asarray(patch_step)[pp] if len(pp) else 0.0,
                      max_turn_rate=np.asarray(patch_rate)[pp] if len(pp) else None)
     off = a["path_offsets"].astype(np.int64)
-    point_index = np.arange(n, dtype=np.int64) - np.repeat(off[:-1], np.diff(off))
+    point_path = np.repeat(np.arange(len(off) - 1), np.diff(off))          # (N,) path of each point
+    point_index = np.arange(n, dtype=np.int64) - off[point_path]
     n_re = int(fr.realigned.sum())
     # |realign_angle| <= max_turn_deg <= 90 by construction (sculpt.frames.capped_turn)
     largest_turn = float(np.degrees(np.abs(fr.realign_angle).max())) if n else 0.0
     if n > 1:
         R = fr.rotation
-        same_path = np.diff(np.repeat(np.arange(len(off) - 1), np.diff(off))) == 0
+        same_path = np.diff(point_path) == 0
         rel = np.einsum("nji,njk->nik", R[:-1][same_path], R[1:][same_path])
         step = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)))
         log.info(f"largest frame change between neighbouring points: {step.max() if len(step) else 0.0:.1f} deg")
     log.progress(f"{NAME}: re-aligned {n_re} of {n} points (largest turn from the path tangent "
                  f"{largest_turn:.1f} deg)")
-    n_fin = int((fr.turn_limited & (path_offset <= 0)[np.repeat(np.arange(len(off) - 1), np.diff(off))]).sum()) \
-        if n else 0
+    n_fin = int((fr.turn_limited & (path_offset <= 0)[point_path]).sum())
     if n_fin:
         log.progress(f"{NAME}: {n_fin} frames of finishing paths turned less than the normal "
                      f"(max_frame_turn_deg_per_mm)")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..surface import SurfaceDistance, barycentric
+from .activations import smooth_step
 
 
 class Clay:
@@ -68,13 +69,11 @@ class Clay:
             return thick, grad
         P, dT, gT = P[k], dT[k], gT[k]
         dU, _, C = self.uncut.closest(P)
-        x = (dU - np.abs(dT)) / self.stock
-        inside = (x > 0.0) & (x < 1.0)
-        xc = np.clip(x, 0.0, 1.0)
-        thick[k] = self.stock * (1.0 - (3.0 - 2.0 * xc) * xc * xc)
+        # d_U >= |d_T| (a subset of the faces), up to rounding
+        ramp, slope, _ = smooth_step(np.maximum(dU - np.abs(dT), 0.0), self.stock)
+        thick[k] = self.stock * (1.0 - ramp)
         gU = (P - C) / np.maximum(dU, 1e-300)[:, None]
-        slope = np.where(inside, -6.0 * xc * (1.0 - xc), 0.0)        # d thick / d (dU - |dT|)
-        grad[k] = slope[:, None] * (gU - np.sign(dT)[:, None] * gT)
+        grad[k] = -self.stock * slope[:, None] * (gU - np.sign(dT)[:, None] * gT)
         return thick, grad
 
     def query(self, P: np.ndarray, cutoff, key: str | None = None):
