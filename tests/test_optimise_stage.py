@@ -25,22 +25,28 @@ def job(tmp_path_factory):
     return d
 
 
-def write_poses(path, d, ys=(-0.006, 0.006), z=0.0203, mesh_sha=None):
-    """Straight cuts along +x over the box top (the target top is at z = 20 mm)."""
+def write_poses(path, d, ys=(-0.006, 0.006), z=0.0203, mesh_sha=None, extra=()):
+    """Straight cuts along +x over the box top (the target top is at z = 20 mm), then the
+    paths ``extra``: (position (n, 3), rotation (3, 3)) each."""
     patches = load_npz(d / "patches.npz", "sculpt.patches")
     assert np.isclose(patches["vertices"][:, 2].max(), 0.02)
     tools = tools_from_cell(load_cell(d / "cell.json"))
-    pos, off = [], [0]
+    pos, rot, off = [], [], [0]
     for y in ys:
         x = np.linspace(-0.015, 0.015, 7)
         pos.append(np.stack([x, np.full_like(x, y), np.full_like(x, z)], axis=1))
+        rot.append(np.repeat(np.eye(3)[None], len(x), axis=0))
         off.append(off[-1] + len(x))
+    for p_, r_ in extra:
+        pos.append(p_)
+        rot.append(np.repeat(np.asarray(r_, float)[None], len(p_), axis=0))
+        off.append(off[-1] + len(p_))
     pos = np.concatenate(pos)
-    n, P = len(pos), len(ys)
+    n, P = len(pos), len(off) - 1
     meta = make_meta("sculpt.poses", 1, {"patches": d / "patches.npz"}, {}, patch_names=patches.meta["patch_names"],
                      mesh_sha256=mesh_sha or patches.meta["mesh_sha256"], tools=describe_tools(tools))
     save_npz(path, meta, {
-        "position": pos, "rotation": np.repeat(np.eye(3)[None], n, axis=0), "path_offsets": np.array(off),
+        "position": pos, "rotation": np.concatenate(rot), "path_offsets": np.array(off),
         "path_patch": np.zeros(P, np.int64), "path_tool": np.zeros(P, np.int64), "path_blade": np.zeros(P, np.int64),
         "point_index": np.concatenate([np.arange(b - a) for a, b in zip(off[:-1], off[1:])]).astype(np.int64),
         "realign_angle": np.zeros(n), "realigned": np.zeros(n, bool), "curvature": np.zeros(n)})
@@ -105,6 +111,26 @@ def test_unavoidable_collision_exits_3_and_writes_no_trajectory(job, tmp_path, r
     assert rc == 0
     assert not out.exists() and (out.parent / "trajectory.infeasible.npz").exists()
     assert load_npz(out.parent / "trajectory.infeasible.npz", "sculpt.trajectory").meta["feasible"] is False
+
+
+def test_points_no_pose_reaches_are_left_uncut_and_reported(job, tmp_path, run_cli):
+    """A path along the box's foot with the handle pointing down into the turntable: dropped before
+    the seed (named in uncut_points); the two cuts on the top are optimised as before."""
+    y = np.linspace(-0.015, 0.015, 7)
+    foot = np.stack([np.full_like(y, 0.0205), y, np.full_like(y, 0.002)], axis=1)
+    down = np.diag([1.0, -1.0, -1.0])                 # incline -z: the handle below the clay
+    poses = write_poses(tmp_path / "poses.npz", job, extra=[(foot, down)])
+    out = tmp_path / "trajectory.npz"
+    rc, _, err = run_cli("optimise", "--patches", job / "patches.npz", "--poses", poses,
+                         "--cell", job / "cell.json", "-o", out)
+    assert rc == 0, err
+    assert "7 of 21 cut points left uncut" in err
+    rep = load_json(tmp_path / "optimise-report.json", "sculpt.optimise-report")
+    patch = rep["patches"][0]
+    assert patch["uncut_points"] == [{"path": 2, "first": 0, "end": 7}]
+    assert patch["cuts"] == 2 and rep["feasible"] is True
+    tr = load_npz(out, "sculpt.trajectory")
+    assert set(np.unique(tr["cut_id"][tr["segment"] == 2])) == {0, 1}
 
 
 def test_refuses_poses_of_another_mesh_and_unknown_patch(job, tmp_path, run_cli):

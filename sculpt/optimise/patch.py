@@ -30,8 +30,9 @@ import numpy as np
 from .. import log
 from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance
+from .reach import body_clearance, reachable_runs
 from .solver import newton
-from .structure import CUT, FREE, INTER, build_layout, resample_path, seed
+from .structure import CUT, FREE, INTER, Layout, build_layout, resample_path, seed
 
 KIND = {FREE: "free", INTER: "inter", CUT: "cut"}
 
@@ -99,6 +100,7 @@ class PatchResult:
     unreachable: list = field(default_factory=list)
     seconds: float = 0.0
     status: str = "converged"
+    dropped: list = field(default_factory=list)   #: (path index, first, end) cut points no pose reaches clear
 
 
 def _phase_doc(name, res):
@@ -118,6 +120,29 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     t0 = time.perf_counter()
     p = params
     paths = [(k, *resample_path(P, R, p["cut_point_spacing_m"])) for k, P, R in paths]
+    # points whose handle and wrist meet an obstacle or the workpiece at every table angle and tilt
+    # are beyond any configuration (:mod:`.reach`): cut the rest, say which were left
+    clear = [body_clearance(cell, tool, clay, P, R, p["seed_tilt_deg"]) for _, P, R in paths]
+    first_path = paths[0][0] if paths else -1
+    paths, dropped = reachable_runs(paths, [c >= 0.0 for c in clear])
+    if dropped:
+        n_drop = sum(b - a for _, a, b in dropped)
+        log.warn(f"{label}: {n_drop} of {n_drop + sum(len(P) for _, P, _ in paths)} cut points left uncut: "
+                 f"the handle and wrist would meet an obstacle or the workpiece at every turntable angle "
+                 f"and tilt (first: path {dropped[0][0]}, points {dropped[0][1]}-{dropped[0][2] - 1})")
+    if not paths:
+        rest = cell.rest_q if q_start is None else q_start
+        lay = Layout(np.array([FREE], np.int8), np.array([-1], np.int64), np.full((1, 3), np.nan),
+                     np.full((1, 3, 3), np.nan), np.array([True]), [])
+        # nothing of the patch can be cut: a failure, not a quiet empty program
+        fail = {"constraint": "reach", "what": "no cut point reachable clear: the handle and wrist meet an "
+                "obstacle or the workpiece at every turntable angle and tilt", "term": None,
+                "value": float(max((c.max() for c in clear if len(c)), default=-np.inf)), "limit": 0.0,
+                "point": 0, "segment": "cut", "cut_id": int(first_path)}
+        out = PatchResult(np.asarray(rest, float)[None].copy(), lay, failures=[fail],
+                          seconds=time.perf_counter() - t0, status="unreachable", dropped=dropped)
+        out.problem = None
+        return out
     layout0 = build_layout(paths, p)
     cap = p["clearance_margin_m"]   # enough clearance: then smoothness and least travel decide the branch
 
@@ -203,7 +228,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     status = "infeasible" if fails else ("converged" if all(ph["status"] == "converged" for ph in phases)
                                          else phases[-1]["status"])
     out = PatchResult(q, layout, phases, {k: {"value": v[0], "point": v[1]} for k, v in sorted(fig.values.items())},
-                      fails, unreachable, time.perf_counter() - t0, status)
+                      fails, unreachable, time.perf_counter() - t0, status, dropped)
     out.problem = prob
     return out
 
@@ -345,7 +370,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
             figs[name[len("neg_"):]] = {**f, "value": -f["value"]}
         prob = res.problem
         dist = prob.sweep.closest(prob.cell.tool_positions(res.q, tool, prob.P_wire), prob.targets)[0] \
-            if len(prob.sweep.F) else np.zeros(0)
+            if prob is not None and len(prob.sweep.F) else np.zeros(0)
         if len(dist):
             figs["match_distance_median_m"] = {"value": float(np.median(dist))}
             figs["match_within_tau_fraction"] = {"value": float(np.mean(dist < params["match_tau_m"]))}
@@ -355,6 +380,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
             "name": patch_names[pid], "status": res.status, "roughing": roughing, "trajectory_points": int(lay.T),
             "cut_points": int((lay.segment == CUT).sum()), "cuts": len(lay.cuts), "seconds": round(res.seconds, 3),
             "unreachable_seed_poses": [{"path": k, "index": i} for k, i in res.unreachable],
+            "uncut_points": [{"path": k, "first": a, "end": b} for k, a, b in res.dropped],
             "phases": res.phases, "figures": figs, "failures": fails,
         })
         clay.carve(np.flatnonzero(face_label == pid))
