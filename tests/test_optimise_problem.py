@@ -578,3 +578,40 @@ def test_quantised_turntable_keeps_the_tool_on_the_workpiece(cell_and_params):
     assert rot.max() < 1e-9
     plain = cell.tool_poses(plain_q, tool)
     assert np.abs(plain[:, :3, 3] - before[:, :3, 3]).max() > 1e-3
+
+
+def test_free_motion_search_goes_round_what_blocks_every_candidate():
+    """The joint-space search (RRT-connect) in a plane with a disc in the way: its path is clear
+    along every edge (checked here 20 times as densely), shorter than the tree it came from
+    (greedy shortcut), goes round the disc, and is the same path for the same ends."""
+    from sculpt.optimise import free_motion
+
+    def clearance(X):                      # clear outside a disc of radius 0.5 at the origin
+        return float((np.linalg.norm(X, axis=1) - 0.5).min())
+
+    clearance.per_config = lambda X: np.linalg.norm(X, axis=1) - 0.5
+    a, b = np.array([-1.0, 0.0]), np.array([1.0, 0.0])
+    assert free_motion.edge_clearances(clearance, a[None], b[None], 0.05)[0] < 0      # straight: through it
+
+    def clear_edges(A, B):
+        return free_motion.edge_clearances(clearance, A, B, 0.05) >= 0.0
+
+    lo, hi = np.array([-1.5, -1.5]), np.array([1.5, 1.5])
+    ways = [free_motion.connect(a, b, clear_edges, lo, hi, np.random.default_rng(7), rounds=60, step=0.3)
+            for _ in range(2)]
+    way = ways[0]
+    assert way is not None and np.array_equal(np.array(way), np.array(ways[1]))
+    assert np.array_equal(way[0], a) and np.array_equal(way[-1], b) and 3 <= len(way) <= 8
+    W = np.array(way)
+    s = np.linspace(0.0, 1.0, 400)[:, None]
+    dense = np.concatenate([x + s * (y - x) for x, y in zip(W[:-1], W[1:])])
+    assert clearance(dense) >= -1e-3
+    # what a straight edge reaches is one edge after shortening
+    assert len(free_motion.shortcut([a, np.array([-1.0, 1.0]), np.array([0.0, 1.2]), np.array([1.0, 1.2])],
+                                    clear_edges)) == 2
+    # per-edge least clearance against a dense evaluation of each edge
+    A = np.array([[-1.0, 0.6], [-1.0, -1.0]])
+    B = np.array([[1.0, 0.6], [0.2, 1.0]])
+    got = free_motion.edge_clearances(clearance, A, B, 0.01)
+    want = [clearance(x + s * (y - x)) for x, y in zip(A, B)]
+    assert np.allclose(got, want, atol=2e-4)

@@ -14,8 +14,12 @@ non-negative:
 3. through the rest pose (long, but the rest pose is clear by definition), straight or, for
    runs round the model, lifted out of the clay by the largest lift first.
 
-If none is clear, the one with the largest least clearance is kept and the optimiser has to
-finish the job. Each segment then gets as many points (its end corner included; the whole
+If none is clear, a bidirectional rapidly-exploring random tree (RRT-connect, Kuffner and LaValle
+2000) searches joint space between the two ends (:func:`connect`), its path shortened greedily;
+only if that finds nothing either is the candidate with the largest least clearance kept, and the
+optimiser has to finish the job. (On the head's cheeks a third of the free runs had no clear
+candidate: the next cut on another IK branch or turntable angle, a reconfiguration of several
+radians beside the clay that no lift or rest detour clears.) Each segment then gets as many points (its end corner included; the whole
 run at least ``free_points_min``) as the largest step of the arm's three positioning joints
 (``free_step_rad``) and the tool's travel relative to the workpiece (0.7
 ``free_tool_step_max_m``, at three wire points, so wrist and turntable turns count by what
@@ -91,7 +95,109 @@ def plan(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarray, cle
             return way, c
         if best is None or c > best[1]:
             best = (way, c)
+    rounds = int(params["free_search_rounds"])
+    if rounds > 0:
+        def clear_edges(A, B):
+            return edge_clearances(clearance, A, B, EDGE_STEP_RAD) >= base - 1e-9
+
+        # the box the search samples: the ends' span widened by a radian per arm joint, the
+        # turntable between its two ends (turning it farther only moves the clay past the tool)
+        lo = np.minimum(q_from, q_to) - 1.0
+        hi = np.maximum(q_from, q_to) + 1.0
+        if cell.has_turntable:
+            lo[-1], hi[-1] = min(q_from[-1], q_to[-1]), max(q_from[-1], q_to[-1])
+        lo, hi = np.maximum(lo, cell.lower), np.minimum(hi, cell.upper)
+        # seeded by the ends themselves: the same run gets the same path
+        rng = np.random.default_rng(np.frombuffer(np.concatenate([q_from, q_to]).tobytes(), np.uint32))
+        way = connect(q_from, q_to, clear_edges, lo, hi, rng, rounds=rounds)
+        if way is not None:
+            return way, float(clearance(_dense(way)))
     return best
+
+
+#: largest joint step (rad) between the configurations checked along an edge of the search
+EDGE_STEP_RAD = 0.05
+
+
+def edge_clearances(clearance, A: np.ndarray, B: np.ndarray, step: float) -> np.ndarray:
+    """Least clearance along each joint-space segment A[i] -> B[i] (m,), sampled at most ``step``
+    rad apart (ends included), all segments in one call of ``clearance`` per segment's samples."""
+    n = np.maximum(2, np.ceil(np.abs(B - A).max(axis=1) / step).astype(np.int64) + 1)
+    s = np.concatenate([np.linspace(0.0, 1.0, k) for k in n])
+    i = np.repeat(np.arange(len(A)), n)
+    X = A[i] + s[:, None] * (B[i] - A[i])
+    c = np.asarray(clearance_per_config(clearance, X))
+    out = np.full(len(A), np.inf)
+    np.minimum.at(out, i, c)
+    return out
+
+
+def clearance_per_config(clearance, X: np.ndarray) -> np.ndarray:
+    """Per-configuration clearances (N,): ``clearance.per_config`` when the function has one,
+    else one call per configuration."""
+    per = getattr(clearance, "per_config", None)
+    if per is not None:
+        return per(X)
+    return np.array([float(clearance(x[None])) for x in X])
+
+
+def connect(q_from: np.ndarray, q_to: np.ndarray, clear_edges, lo: np.ndarray, hi: np.ndarray, rng,
+            rounds: int = 40, batch: int = 16, step: float = 0.4, tries: int = 4):
+    """A clear joint-space polyline q_from -> q_to by bidirectional RRT (RRT-connect), batched:
+    each round grows one tree (alternately) towards ``batch`` random configurations in the box
+    [lo, hi] by at most ``step`` rad (max norm), then tries to join its ``tries`` new nodes nearest
+    the other tree to it straight. ``clear_edges(A (m, nq), B (m, nq)) -> (m,) bool``.
+    The path found is then shortened greedily (from each waypoint, the farthest one reachable
+    straight). Returns a list of joint vectors (q_from first, q_to last) or None."""
+    nodes = [[np.asarray(q_from, float)], [np.asarray(q_to, float)]]
+    parent = [[-1], [-1]]
+    for r in range(rounds):
+        a = r % 2
+        N, O = np.array(nodes[a]), np.array(nodes[1 - a])
+        X = lo + rng.random((batch, len(lo))) * (hi - lo)
+        near = np.argmin(((X[:, None] - N[None]) ** 2).sum(axis=2), axis=1)
+        d = X - N[near]
+        new = N[near] + d * np.minimum(1.0, step / np.maximum(np.abs(d).max(axis=1), 1e-12))[:, None]
+        ok = clear_edges(N[near], new)
+        if not ok.any():
+            continue
+        first = len(nodes[a])
+        for x, p in zip(new[ok], near[ok]):
+            nodes[a].append(x)
+            parent[a].append(int(p))
+        fresh = np.arange(first, len(nodes[a]))
+        Nf = np.array(nodes[a])[fresh]
+        dist = ((Nf[:, None] - O[None]) ** 2).sum(axis=2)
+        other = np.argmin(dist, axis=1)
+        pick = np.argsort(dist[np.arange(len(fresh)), other], kind="stable")[:tries]
+        joined = clear_edges(Nf[pick], O[other[pick]])
+        if joined.any():
+            k = int(np.flatnonzero(joined)[0])
+            ends = [int(fresh[pick[k]]), int(other[pick[k]])]       # node in tree a, node in the other
+
+            def branch(t, i):
+                out = []
+                while i >= 0:
+                    out.append(nodes[t][i])
+                    i = parent[t][i]
+                return out                                  # from node i back to the tree's root
+
+            here, there = branch(a, ends[0]), branch(1 - a, ends[1])
+            way = here[::-1] + there if a == 0 else there[::-1] + here
+            return shortcut(way, clear_edges)
+    return None
+
+
+def shortcut(way: list, clear_edges) -> list:
+    """``way`` with every waypoint skipped that a straight clear edge jumps over: from each kept
+    waypoint, the farthest later one it reaches clear (one batch of edge checks per kept one)."""
+    out, i = [way[0]], 0
+    while i < len(way) - 1:
+        later = np.arange(i + 1, len(way))
+        ok = clear_edges(np.repeat(way[i][None], len(later), axis=0), np.array([way[j] for j in later]))
+        i = int(later[np.flatnonzero(ok)[-1]]) if ok.any() else i + 1
+        out.append(way[i])
+    return out
 
 
 def points(cell, tool, waypoints: list, params: dict) -> np.ndarray:

@@ -29,7 +29,7 @@ import numpy as np
 
 from .. import log
 from .geometry import Clay
-from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance
+from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance, sphere_clearance_arrays
 from .reach import body_clearance, reachable_runs
 from .solver import newton
 from .structure import CUT, FREE, INTER, Layout, build_layout, resample_path, seed
@@ -242,12 +242,16 @@ def free_clearance(cell, tool, clay: Clay, params: dict):
     probe = wire[np.unique(np.round(np.linspace(0, len(wire) - 1, 15)).astype(np.int64))]
     r = 0.5 * tool.wire_diameter
 
-    def clearance(q):
-        spheres = sphere_clearance(cell, tool, clay, q) - lam
+    def per_config(q):
+        spheres = np.min(list(sphere_clearance_arrays(cell, tool, clay, q).values()), axis=0) - lam
         X = cell.tool_positions(q, tool, probe).reshape(-1, 3)
-        dW = clay.query(X, lam_f + r + 0.01)[1] - r
-        return min(spheres, float(dW.min()) - lam_f)
+        dW = (clay.query(X, lam_f + r + 0.01)[1] - r).reshape(len(q), -1).min(axis=1)
+        return np.minimum(spheres, dW - lam_f)
 
+    def clearance(q):
+        return float(per_config(q).min())
+
+    clearance.per_config = per_config
     return clearance
 
 

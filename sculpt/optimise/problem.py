@@ -478,13 +478,12 @@ def _wire_points(tool, n: int) -> np.ndarray:
     return _arc_resample(tool.centreline(64), n)[0]
 
 
-def sphere_clearances(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = 0.05,
-                      against: str = "workpiece") -> dict:
-    """Least clearance (m) of the robot's spheres (handle included) over the configurations
-    q (N, nq), per class: ``obstacles``, ``self`` and, with a ``clay``, ``workpiece`` (the
-    current workpiece W, ``against="workpiece"``, or the target T itself, ``"target"``).
-    Each value is (least, index of the configuration); distances beyond ``cutoff`` from the
-    clay are not resolved (reported as at least the cutoff)."""
+def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = 0.05,
+                            against: str = "workpiece") -> dict:
+    """Per class (``obstacles``, ``self`` and, with a ``clay``, ``workpiece`` (the current
+    workpiece W, ``against="workpiece"``) or ``target`` (the target T itself)): the least clearance
+    (m) of the robot's spheres (handle included) at each configuration of q (N, nq), (N,).
+    Distances beyond ``cutoff`` from the clay are not resolved (reported as at least the cutoff)."""
     C, radii, link, _ = cell.spheres(q, tool=tool)
     N, K = C.shape[:2]
     out = {}
@@ -494,25 +493,30 @@ def sphere_clearances(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: floa
         for o, ob in enumerate(cell.collision.obstacles):
             if ob.exclude_links:
                 D[np.isin(np.tile(link, N), ob.exclude_links), o] = np.inf
-        k = int(np.argmin(D.min(axis=1)))
-        out["obstacles"] = (float(D[k].min()), k // K)
+        out["obstacles"] = D.min(axis=1).reshape(N, K).min(axis=1)
     pairs = cell.collision.self_pairs(tool)
     if len(pairs):
         d = np.linalg.norm(C[:, pairs[:, 0]] - C[:, pairs[:, 1]], axis=-1) - radii[pairs[:, 0]] - radii[pairs[:, 1]]
-        k = int(np.argmin(d.min(axis=1)))
-        out["self"] = (float(d[k].min()), k)
+        out["self"] = d.min(axis=1)
     if clay is not None:
         W = cell.world_to_workpiece(q)
         Wi = np.linalg.inv(W)
         Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C) + Wi[:, None, :3, 3]
         dT, dW, _, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())
-        d = ((dW if against == "workpiece" else dT) - np.tile(radii, N)).reshape(N, K).min(axis=1)
-        k = int(np.argmin(d))
-        out[against] = (float(d[k]), k)
+        out[against] = ((dW if against == "workpiece" else dT) - np.tile(radii, N)).reshape(N, K).min(axis=1)
     return out
+
+
+def sphere_clearances(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = 0.05,
+                      against: str = "workpiece") -> dict:
+    """Least clearance (m) of the robot's spheres (handle included) over the configurations
+    q (N, nq), per class of :func:`sphere_clearance_arrays`: (least, index of the configuration)."""
+    return {k: (float(v.min()), int(np.argmin(v)))
+            for k, v in sphere_clearance_arrays(cell, tool, clay, q, cutoff, against).items()}
 
 
 def sphere_clearance(cell, tool, clay: Clay, q: np.ndarray, cutoff: float = 0.05) -> float:
     """Least clearance (m) of the robot's spheres (handle included) to the obstacles, the workpiece
     and each other over the configurations q (N, nq): the seed's branch choice uses it."""
     return min(v for v, _ in sphere_clearances(cell, tool, clay, q, cutoff).values())
+
