@@ -131,6 +131,14 @@ def test_points_no_pose_reaches_are_left_uncut_and_reported(job, tmp_path, run_c
     assert patch["cuts"] == 2 and rep["feasible"] is True
     tr = load_npz(out, "sculpt.trajectory")
     assert set(np.unique(tr["cut_id"][tr["segment"] == 2])) == {0, 1}
+    # a patch with nothing reachable is a failure (exit 3), not a quiet empty program
+    only = write_poses(tmp_path / "only.npz", job, ys=(), extra=[(foot, down)])
+    rc, _, err = run_cli("optimise", "-q", "--patches", job / "patches.npz", "--poses", only,
+                         "--cell", job / "cell.json", "-o", tmp_path / "none" / "trajectory.npz")
+    assert rc == 3 and "no cut point reachable clear" in err
+    rep = load_json(tmp_path / "none" / "optimise-report.json", "sculpt.optimise-report")
+    assert rep["patches"][0]["status"] == "unreachable" and rep["patches"][0]["failures"][0]["constraint"] == "reach"
+    assert not (tmp_path / "none" / "trajectory.npz").exists()
 
 
 def test_refuses_poses_of_another_mesh_and_unknown_patch(job, tmp_path, run_cli):
