@@ -17,9 +17,9 @@ non-negative:
 If none is clear, a bidirectional rapidly-exploring random tree (RRT-connect, Kuffner and LaValle
 2000) searches joint space between the two ends (:func:`connect`), its path shortened greedily;
 only if that finds nothing either is the candidate with the largest least clearance kept, and the
-optimiser has to finish the job. (On the head's cheeks a third of the free runs had no clear
-candidate: the next cut on another IK branch or turntable angle, a reconfiguration of several
-radians beside the clay that no lift or rest detour clears.) Each segment then gets as many points (its end corner included; the whole
+optimiser has to finish the job. (On the head's left cheek 8 of its 98 free runs had no clear
+candidate, the next cut mostly on another IK branch or turntable angle: a reconfiguration of
+several radians beside the clay that no lift or rest detour clears; the search clears 6.) Each segment then gets as many points (its end corner included; the whole
 run at least ``free_points_min``) as the largest step of the arm's three positioning joints
 (``free_step_rad``) and the tool's travel relative to the workpiece (0.7
 ``free_tool_step_max_m``, at three wire points, so wrist and turntable turns count by what
