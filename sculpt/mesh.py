@@ -359,9 +359,7 @@ def fill_small_holes(V: np.ndarray, F: np.ndarray, max_fraction: float = 0.25):
     if not len(on_rim):
         return V, F, 0
     # the size a loop is measured against: its own component's (faces connected through edges)
-    P_ = face_pairs(face_edge, count)
-    A = sp.csr_matrix((np.ones(len(P_)), (P_[:, 0], P_[:, 1])), shape=(len(F), len(F)))
-    n_comp, comp = connected_components(A, directed=False)
+    n_comp, comp = connected_components(face_adjacency(F), directed=False)
     lo = np.full((n_comp, 3), np.inf)
     hi = np.full((n_comp, 3), -np.inf)
     np.minimum.at(lo, np.repeat(comp, 3), V[F.ravel()])

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..robot.model import inverse_transform
 from .geometry import primitive_distance
+from .structure import tilt_rotations
 
 
 def tcp_body(cell, tool) -> tuple[np.ndarray, np.ndarray]:
@@ -44,14 +45,6 @@ def tcp_body(cell, tool) -> tuple[np.ndarray, np.ndarray]:
         parts.append(np.hstack([axial @ Pi[:3, :3].T + Pi[:3, 3], (S[keep, 3] - rho[keep])[:, None]]))
     B = np.vstack(parts)
     return B[:, :3], B[:, 3]
-
-
-def tilt_rotations(tilt_deg) -> list[np.ndarray]:
-    """Identity, then rolls about the facing axis and pitches about the aligning axis by each of
-    ``tilt_deg`` (the seed's tilts, :func:`.structure.seed`): (3, 3) rotations applied on the right."""
-    from .structure import _axis_rotation
-
-    return [np.eye(3)] + [_axis_rotation(ax, np.radians(d)) for ax in (0, 1) for d in tilt_deg]
 
 
 def body_clearance(cell, tool, clay, position: np.ndarray, rotation: np.ndarray, tilt_deg) -> np.ndarray:

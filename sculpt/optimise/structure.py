@@ -167,6 +167,13 @@ def _axis_rotation(axis: int, angle: float) -> np.ndarray:
     return R
 
 
+def tilt_rotations(tilt_deg) -> list[np.ndarray]:
+    """Identity, then rolls about the facing axis and pitches about the aligning axis by each of
+    ``tilt_deg`` (the cell's ``seed_tilt_deg``): (3, 3) rotations applied to tool frames on the
+    right, in the order the seed tries them."""
+    return [np.eye(3)] + [_axis_rotation(ax, np.radians(d)) for ax in (0, 1) for d in tilt_deg]
+
+
 def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = None, score=None,
          clearance=None):
     """Initial joint trajectory for a layout: IK per cut, planned hops for free motion.
@@ -231,9 +238,8 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
         best, done = attempt(poses, tries, None, None)
         # collision-aware: when no branch and turntable angle keeps the robot clear, tilt the tool
         # (roll about its facing axis, then pitch about its aligning axis) and try the nearest ones again
-        tilts = [(ax, np.radians(d)) for ax in (0, 1) for d in params["seed_tilt_deg"]] if not done else []
-        for ax, th in tilts:
-            Rk = _axis_rotation(ax, th)
+        tilts = tilt_rotations(params["seed_tilt_deg"])[1:] if not done else []
+        for Rk in tilts:
             best, done = attempt(pose_matrices(layout.ref_position[a:b], R_ref[a:b] @ Rk), tries[:2], best, Rk)
             if done:
                 break
