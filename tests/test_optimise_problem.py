@@ -552,6 +552,35 @@ def test_workpiece_distance_is_continuous_where_carving_stopped():
     assert np.allclose(full.query(P, 1.0)[1], 0.002)
 
 
+def test_clay_query_repeats_its_answer_and_forgets_it_when_carving():
+    """A keyed query of the same points and cutoff gives the last answer again (the solver's
+    value-then-derivatives evaluation of one step), read-only; other points, another cutoff or
+    a carve get a fresh one, equal to what a new Clay says."""
+    V, F = slab(subdivide=3)
+    s = 0.003
+    P = np.random.default_rng(5).uniform([-0.04, -0.04, -0.01], [0.04, 0.04, 0.05], (500, 3))
+    clay = Clay(V, F, s)
+    first = clay.query(P, 0.01, key="k")
+    again = clay.query(P.copy(), 0.01, key="k")
+    assert all(a is b for a, b in zip(first, again))
+    with pytest.raises(ValueError):
+        again[0][0] = 1.0
+    for out in (clay.query(P, 0.02, key="k"), clay.query(P + 1e-6, 0.01, key="k")):
+        assert out[0] is not first[0]
+    ref = Clay(V, F, s).query(P + 1e-6, 0.01)
+    out = clay.query(P + 1e-6, 0.01, key="k")
+    both = out[4] & ref[4]                # exact in both (the key's bounds may skip far points)
+    assert both.sum() > 100
+    for a, b in zip(out[:4], ref[:4]):
+        np.testing.assert_array_equal(a[both], b[both])
+    clay.carve(top_faces(V, F, 0.03))
+    carved = clay.query(P, 0.01, key="k")
+    fresh = Clay(V, F, s)
+    fresh.carve(top_faces(V, F, 0.03))
+    np.testing.assert_array_equal(carved[1], fresh.query(P, 0.01)[1])
+    assert not np.array_equal(carved[1], first[1])
+
+
 def test_quantised_turntable_keeps_the_tool_on_the_workpiece(cell_and_params):
     """Rounding the turntable to its 1.8 deg grid turns the clay under the tool; the arm takes
     the tool back: every TCP pose relative to the workpiece is the one before (to 1e-9 m and

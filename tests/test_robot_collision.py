@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from sculpt.errors import UserError
-from sculpt.robot.collision import Primitive, coverage_report, fit_primitive
+from sculpt.robot.collision import Primitive, coverage_report, fit_primitive, near_sphere_pairs
 from sculpt.surface import SurfaceDistance
 from tests.test_robot_model import make_cell
 
@@ -135,6 +135,24 @@ def test_self_pairs_and_sphere_distances(cell):
     assert len(act) == d.size
     rest = cell.distances(cell.rest_q[None], tool="rect")
     assert rest.self.min() > 0                                       # the rest pose is free of self collision
+
+
+def test_near_sphere_pairs_match_every_pair_measured(cell):
+    """The Gram-matrix cull finds exactly the pairs a direct measure of every pair finds, with the
+    same gaps, and the least gap of each configuration."""
+    pairs = cell.collision.self_pairs("rect")
+    q = np.random.default_rng(4).uniform(-np.pi, np.pi, size=(40, cell.nq))
+    C, r, _ = cell.sphere_centres(q, tool="rect")
+    assert np.array_equal(C, cell.spheres(q, tool="rect")[0])
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = np.linalg.norm(C[:, i] - C[:, j], axis=2) - r[i] - r[j]
+    for below in (-0.02, 0.0, 0.03, 0.2):
+        t, p, gap, least = near_sphere_pairs(C, r, pairs, below, least=True)
+        want_t, want_p = np.nonzero(d < below)
+        assert np.array_equal(t, want_t) and np.array_equal(p, want_p)
+        np.testing.assert_array_equal(gap, d[want_t, want_p])
+        np.testing.assert_allclose(least, d.min(axis=1), atol=1e-12)
+        assert len(t) > 0 or below < 0
 
 
 def test_clay_distances_against_a_sphere_under_turntable(cell):

@@ -46,6 +46,7 @@ class Clay:
         self.uncut = None             # SurfaceDistance of the faces not carved, while some are
         self.lo, self.hi = self.sd.V.min(axis=0), self.sd.V.max(axis=0)
         self._cache: dict = {}
+        self._last: dict = {}         # key -> (P, cutoff, answer) of the last query
 
     def carve(self, faces: np.ndarray) -> None:
         """Mark faces as cut to the target (after a patch is done); clears the caches."""
@@ -53,6 +54,7 @@ class Clay:
         keep = ~self.carved
         self.uncut = SurfaceDistance(self.sd.V, self.sd.F[keep]) if keep.any() and not keep.all() else None
         self._cache.clear()
+        self._last.clear()
 
     def _stock(self, P: np.ndarray, dT: np.ndarray, gT: np.ndarray, face: np.ndarray):
         """Stock thickness s phi (N,) at points P (N, 3), closest faces ``face`` (N,), and its
@@ -84,10 +86,20 @@ class Clay:
         exact answer for the same point slot bounds it too (|d| moves no faster than the point).
         ``cutoff`` is a number or one per point (m).
         Others get a lower bound >= cutoff and a zero gradient (every term using them is inactive
-        there). Returns d_T (N,), d_W (N,), grad d_T (N, 3), grad d_W (N, 3), exact (N,) bool.
+        there). Returns d_T (N,), d_W (N,), grad d_T (N, 3), grad d_W (N, 3), exact (N,) bool,
+        read-only.
+
+        With a ``key``, the same points and cutoff as that key's last query get its answer again:
+        the solver evaluates an accepted step's energy first without derivatives and then, at the
+        same q, with them.
         """
         P = np.asarray(P, dtype=np.float64)
         N = len(P)
+        cut_in = np.asarray(cutoff, dtype=np.float64)
+        last = self._last.get(key) if key is not None else None
+        if last is not None and last[0].shape == P.shape and last[1].shape == cut_in.shape \
+                and np.array_equal(last[1], cut_in) and np.array_equal(last[0], P):
+            return last[2]
         box = np.linalg.norm(P - np.clip(P, self.lo, self.hi), axis=1) - self.stock
         lb = box.copy()
         cache = self._cache.get(key) if key is not None else None
@@ -123,7 +135,12 @@ class Clay:
                 P0, d0 = P.copy(), np.where(near, dT, np.maximum(lb, cutoff) + self.stock)
             P0[near], d0[near] = P[near], dT[near]
             self._cache[key] = (P0, d0)
-        return dT, dW, g, gW, near
+        out = (dT, dW, g, gW, near)
+        for a in out:
+            a.setflags(write=False)
+        if key is not None:
+            self._last[key] = (P.copy(), cut_in.copy(), out)
+        return out
 
 
 def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf):

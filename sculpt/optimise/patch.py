@@ -31,7 +31,7 @@ from .. import log
 from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance, sphere_clearance_arrays
 from .reach import body_clearance, reachable_runs
-from .solver import newton
+from .solver import newton, single_blas_thread
 from .structure import CUT, FREE, INTER, Layout, build_layout, resample_path, seed
 
 KIND = {FREE: "free", INTER: "inter", CUT: "cut"}
@@ -355,7 +355,10 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
         offsets = poses.get("path_offset")
         roughing = offsets is not None and bool(np.any(np.asarray(offsets)[ks] > 0))
         p_patch = {**params, "fade_factors": []} if roughing else params
-        res = optimise_patch(cell, tool, paths, clay, patch_faces[pid], p_patch, label=patch_names[pid])
+        # the energy's arrays are small per point: BLAS threads cost more than they give (and two
+        # patches run side by side under make -j2)
+        with single_blas_thread():
+            res = optimise_patch(cell, tool, paths, clay, patch_faces[pid], p_patch, label=patch_names[pid])
         lay = res.layout
         start = 0 if not rows_q else 1          # consecutive patches share the rest point
         base = sum(len(x) for x in rows_q) - start

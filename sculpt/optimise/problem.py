@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..joint_path import interval_stencils, split_pieces
+from ..robot.collision import near_sphere_pairs
 from . import activations as act
 from . import terms
 from .geometry import Clay, SweptSurface, primitive_distance
@@ -155,9 +156,7 @@ class PatchProblem:
             Jt = JX = JXm = JXi = JC = None
             X, Xm, Xi = (cell.tool_positions(q, tool, P, poses=pose)
                          for P in (self.P_coll, self.P_wire, self.P_in))
-            local, radii, link = cell.collision.sphere_set(tool)
-            M = kin.oMi[:, link]
-            C = np.matmul(M[..., :3, :3], local[None, :, :, None])[..., 0] + M[..., :3, 3]
+            C, radii, _ = cell.sphere_centres(None, tool, kin=kin)
         W = cell.world_to_workpiece(None, kin=kin)
         return kin, pose, Jt, X, JX, Xm, JXm, Xi, JXi, C, radii, JC, W
 
@@ -206,18 +205,15 @@ class PatchProblem:
         JCf = JC.reshape(T * K, 3, nq) if D else None
         i, j = self.pairs[:, 0], self.pairs[:, 1]
         if len(i):
-            diff = C[:, i] - C[:, j]
-            dist = np.linalg.norm(diff, axis=-1) - radii[i] - radii[j]     # (T, P)
-            act_ = np.argwhere(dist < lam + band)
-            if D and len(act_):
-                t_, k_ = act_[:, 0], act_[:, 1]
+            t_, k_, gap, least = near_sphere_pairs(C, radii, self.pairs, lam + band, least=fig is not None)
+            if D and len(t_):
                 res = terms.sphere_pairs(C[t_, i[k_]], C[t_, j[k_]], radii[i[k_]], radii[j[k_]],
                                          JC[t_, i[k_]], JC[t_, j[k_]], t_)
             else:
-                res = Residual(dist[dist < lam + band][:, None], np.argwhere(dist < lam + band)[:, :1], None)
+                res = Residual(gap[:, None], t_[:, None], None)
             asm.add("self", wc, res, one_sided(lam), D)
             if fig is not None:
-                fig.put("self_m", dist.min(axis=1), np.arange(T))
+                fig.put("self_m", least, np.arange(T))
         if self.obstacles:
             Dob, Gob = primitive_distance(self.obstacles, C.reshape(-1, 3), cutoff + radii.max())
             Dob = Dob - radii[np.tile(np.arange(K), T)][:, None]
@@ -484,7 +480,8 @@ def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff
     workpiece W, ``against="workpiece"``) or ``target`` (the target T itself)): the least clearance
     (m) of the robot's spheres (handle included) at each configuration of q (N, nq), (N,).
     Distances beyond ``cutoff`` from the clay are not resolved (reported as at least the cutoff)."""
-    C, radii, link, _ = cell.spheres(q, tool=tool)
+    kin = cell.forward(q, jacobians=False)
+    C, radii, link = cell.sphere_centres(None, tool, kin=kin)
     N, K = C.shape[:2]
     out = {}
     if cell.collision.obstacles:
@@ -496,10 +493,9 @@ def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff
         out["obstacles"] = D.min(axis=1).reshape(N, K).min(axis=1)
     pairs = cell.collision.self_pairs(tool)
     if len(pairs):
-        d = np.linalg.norm(C[:, pairs[:, 0]] - C[:, pairs[:, 1]], axis=-1) - radii[pairs[:, 0]] - radii[pairs[:, 1]]
-        out["self"] = d.min(axis=1)
+        out["self"] = near_sphere_pairs(C, radii, pairs, cutoff, least=True)[3]
     if clay is not None:
-        W = cell.world_to_workpiece(q)
+        W = cell.world_to_workpiece(None, kin=kin)
         Wi = np.linalg.inv(W)
         Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C) + Wi[:, None, :3, 3]
         dT, dW, _, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())

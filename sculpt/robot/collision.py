@@ -179,6 +179,35 @@ def coverage_report(prims: list[Primitive], spheres: np.ndarray, n: int = 4000, 
             "spheres": int(len(spheres))}
 
 
+def near_sphere_pairs(C: np.ndarray, radii: np.ndarray, pairs: np.ndarray, below: float, least: bool = False):
+    """The sphere pairs whose surfaces are closer than ``below`` (m) at each configuration.
+
+    C (T, K, 3) centres, radii (K,), pairs (P, 2) sphere indices. Returns t (M,), p (M,) (row-major
+    order) and their gaps |c_i - c_j| - r_i - r_j (M,); with ``least`` also the least gap of each
+    configuration (T,) (else None), exact where it is below ``below``.
+
+    The cull goes through the Gram matrix, |c_i - c_j|^2 = |c_i|^2 + |c_j|^2 - 2 c_i.c_j: one
+    (K, K) product per configuration instead of a difference vector for each of the ~1200 pairs;
+    the candidates' gaps are then computed directly (the Gram form cancels ~1e-15 m^2 for centres
+    ~1 m from the origin, far below the slack allowed for it).
+    """
+    T, K = C.shape[:2]
+    i, j = pairs[:, 0], pairs[:, 1]
+    sq = np.einsum("tki,tki->tk", C, C)
+    G = np.matmul(C, np.swapaxes(C, 1, 2)).reshape(T, K * K)
+    d2 = sq[:, i] + sq[:, j] - 2.0 * G[:, i * K + j]                         # (T, P)
+    reach = np.maximum(below + radii[i] + radii[j], 0.0)
+    t, p = np.nonzero(d2 < reach * reach + 1e-9)
+    gap = np.linalg.norm(C[t, i[p]] - C[t, j[p]], axis=1) - radii[i[p]] - radii[j[p]]
+    low = None
+    if least:
+        approx = np.sqrt(np.maximum(d2, 0.0)) - radii[i] - radii[j]
+        approx[t, p] = gap
+        low = approx.min(axis=1) if len(pairs) else np.full(T, np.inf)
+    keep = gap < below
+    return t[keep], p[keep], gap[keep], low
+
+
 def urdf_primitives(urdf_path, arm_model) -> dict[int, list[Primitive]]:
     """Collision primitives of each joint's body from the URDF (joint id -> list), joint frames."""
     import coal

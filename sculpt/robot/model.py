@@ -438,6 +438,14 @@ class Cell:
         JX *= self.support[self.flange_joint]
         return X, JX
 
+    def sphere_centres(self, q, tool=None, data: CellData | None = None, kin: Kinematics | None = None):
+        """Collision sphere centres (T, K, 3) in the WORLD frame, radii (K,) and link (K,), without
+        Jacobians (the same numbers :meth:`spheres` gives)."""
+        kin = kin or self.forward(q, data, jacobians=False)
+        local, radii, link = self.collision.sphere_set(tool)
+        M = kin.oMi[:, link]                                            # (T, K, 4, 4)
+        return np.einsum("tkij,kj->tki", M[..., :3, :3], local) + M[..., :3, 3], radii, link
+
     def spheres(self, q, tool=None, data: CellData | None = None, kin: Kinematics | None = None):
         """Collision spheres of the arm (and the handle of ``tool`` when given).
 
@@ -445,9 +453,7 @@ class Cell:
         sphere, J (T, K, 3, nq) world velocity Jacobians of the centres.
         """
         kin = kin if kin is not None and kin.J is not None else self.forward(q, data)
-        local, radii, link = self.collision.sphere_set(tool)
-        M = kin.oMi[:, link]                                            # (T, K, 4, 4)
-        C = np.einsum("tkij,kj->tki", M[..., :3, :3], local) + M[..., :3, 3]
+        C, radii, link = self.sphere_centres(None, tool, kin=kin)
         Ch = np.concatenate([C, np.ones(C.shape[:2] + (1,))], axis=2)              # (T, K, 4)
         JC = (Ch @ point_map(kin.J[:, :3], kin.J[:, 3:])).reshape(C.shape + (self.nq,))
         JC *= self.support[link][None, :, None, :]
