@@ -148,6 +148,29 @@ def test_sphere_jacobians_finite_differences(cell):
         np.testing.assert_allclose(JC[..., n], (Cp - Cm) / (2 * h), atol=1e-7)
 
 
+def test_batched_forward_pass_equals_pinocchio(cell, tmp_path):
+    """The batched forward pass against one Pinocchio call per configuration: placements and
+    world Jacobians, on the cell (turntable included) and on a URDF with unaligned and x/y axes."""
+    q = random_q(cell, 30, seed=8)
+    for jac in (True, False):
+        a, b = cell.forward(q, jacobians=jac), cell.forward_pinocchio(q, jacobians=jac)
+        np.testing.assert_allclose(a.oMi, b.oMi, rtol=0, atol=1e-14)
+        if jac:
+            np.testing.assert_allclose(a.J, b.J, rtol=0, atol=1e-14)
+    text = SHIPPED_ROBOTS["ur5"].read_text()
+    axes = iter(['<axis xyz="0 0.6 0.8"/>', '<axis xyz="1 0 0"/>', '<axis xyz="0 -1 0"/>'])
+    while '<axis xyz="0 0 1"/>' in text and (nxt := next(axes, None)):
+        text = text.replace('<axis xyz="0 0 1"/>', nxt, 1)
+    urdf = tmp_path / "bent.urdf"
+    urdf.write_text(text)
+    bent = make_cell(tmp_path, robot={"urdf": str(urdf)})
+    kinds = {bent.model.joints[j].shortname() for j in range(1, bent.model.njoints)}
+    assert {"JointModelRevoluteUnaligned", "JointModelRX"} <= kinds
+    a, b = bent.forward(q), bent.forward_pinocchio(q)
+    np.testing.assert_allclose(a.oMi, b.oMi, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(a.J, b.J, rtol=0, atol=1e-14)
+
+
 def test_no_turntable_cell(tmp_path):
     cell = make_cell(tmp_path, turntable=None)
     assert cell.nq == 6 and not cell.has_turntable
