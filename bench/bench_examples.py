@@ -114,6 +114,8 @@ def optimise_doc(doc: dict) -> dict:
         per_patch.append({"name": p["name"], "status": p["status"], "trajectory_points": p["trajectory_points"],
                           "cut_points": p.get("cut_points"), "cuts": p.get("cuts"), "seconds": p["seconds"],
                           "uncut_points": sum(u["end"] - u["first"] for u in p.get("uncut_points", [])),
+                          "dropped_cuts": len(p.get("dropped_cuts", [])),
+                          "dropped_cut_points": sum(u["end"] - u["first"] for u in p.get("dropped_cuts", [])),
                           "iterations": sum(ph["iterations"] for ph in p["phases"]),
                           "final_energy": p["phases"][-1]["energy"] if p["phases"] else {},
                           "phases": p["phases"], "figures": p["figures"], "failures": p["failures"],

@@ -275,6 +275,30 @@ def test_gouging_cut_stops_gouging(cell_and_params):
     assert not res.failures
 
 
+def test_a_cut_the_optimiser_cannot_save_is_left_out(cell_and_params):
+    """Two cuts, the second 8 mm deep in the target, and no iterations to lift it: after phase 2
+    it still gouges, so it is left out (named in dropped_cuts with what failed) and the patch is
+    solved again without it; the first cut is kept, and the result is one cut long."""
+    cell, p = cell_and_params
+    V, F = slab()
+    clay = Clay(V, F, 0.003)
+    q_p = {**p, "phase1_iterations": 0, "phase2_iterations": 0, "repair_rounds": 0}
+    P0, R0 = straight_cut(0.0305, y=-0.012, n=9)
+    P1, R1 = straight_cut(0.022, y=0.012, n=9)
+    res = optimise_patch(cell, cell.tools["rect-10"], [(0, P0, R0), (1, P1, R1)], clay, top_faces(V, F, 0.03),
+                         q_p, label="drop")
+    assert [d["path"] for d in res.dropped_cuts] == [1]
+    assert "gouge_m" in res.dropped_cuts[0]["constraints"]
+    assert res.dropped_cuts[0]["first"] == 0 and res.dropped_cuts[0]["end"] >= 9
+    assert [k for k, _, _ in res.layout.cuts] == [0]
+    assert any(ph["phase"] == "rebuilt" for ph in res.phases)
+    assert len(res.q) == res.layout.T and res.problem.layout is res.layout
+    off = {**q_p, "drop_failing_cuts": False}
+    kept = optimise_patch(cell, cell.tools["rect-10"], [(0, P0, R0), (1, P1, R1)], Clay(V, F, 0.003),
+                          top_faces(V, F, 0.03), off, label="keep")
+    assert not kept.dropped_cuts and len(kept.layout.cuts) == 2 and kept.failures
+
+
 def heightfield_solid(X, Y, Z):
     """A closed, outward-oriented mesh of the solid 0 <= z <= Z(x, y) over a grid (m)."""
     n = X.shape[0] - 1
@@ -460,6 +484,48 @@ def test_free_motion_hops_over_a_wall(cell_and_params):
     pts = np.vstack([a, run, b])
     dense = np.concatenate([x + s * (y - x) for x, y in zip(pts[:-1], pts[1:])])
     assert wall(dense) >= -1e-3                                     # points on the clear polyline
+
+
+def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_params):
+    """Figures that fail on the second of three cuts and inside the free run after the third:
+    that cut goes (with the names of what failed), the other cuts keep their configurations, the
+    free run before the first cut is kept as it was, the two runs that changed are planned anew
+    (a clearance that holds everywhere gives straight runs), and the rest poses stay."""
+    from sculpt.optimise.patch import failing_points, rebuild
+    from sculpt.optimise.problem import Figures
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    cuts = [(k, *straight_cut(0.0315, y=y, n=5)) for k, y in ((0, -0.02), (1, 0.0), (2, 0.02))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    fig = Figures(lay.T)
+    (_, a0, b0), (_, a1, b1), (_, a2, b2) = lay.cuts
+    fig.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
+    fig.put("robot_obstacle_m", np.array([-0.004]), np.array([a1 + 3]))        # inside cut 1
+    fig.put("gouge_m", np.array([-0.5 * p["gouge_tolerance_m"]]), np.array([a0 + 2]))   # within tolerance
+    fig.put("free_tool_workpiece_m", np.array([-0.002]), np.array([b2 + 1]))   # the run home
+    bad = failing_points(fig, p)
+    assert np.flatnonzero(bad).tolist() == [a1 + 3, b2 + 1]
+    q2, lay2, gone = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0)
+    assert gone == [(1, ["robot_obstacle_m"])]
+    assert [k for k, _, _ in lay2.cuts] == [0, 2]
+    for (_, a, b), (_, a_, b_) in zip([lay.cuts[0], lay.cuts[2]], lay2.cuts):
+        assert np.array_equal(q2[a_:b_], q[a:b])
+        assert np.array_equal(lay2.segment[a_:b_], lay.segment[a:b])
+        assert np.array_equal(lay2.ref_rotation[a_:b_], lay.ref_rotation[a:b])
+    assert np.array_equal(q2[:a0], q[:a0])                     # rest and the run to cut 0 kept
+    assert np.array_equal(q2[0], q[0]) and np.array_equal(q2[-1], q[-1]) and lay2.fixed[[0, -1]].all()
+    (_, _, c0), (_, c2, d2) = lay2.cuts
+    for x, y, run in ((q2[c0 - 1], q2[c2], q2[c0:c2]), (q2[d2 - 1], q2[-1], q2[d2:-1])):
+        assert len(run) and np.all(lay2.segment[c0:c2] == 0)
+        t = np.linalg.norm(run - x, axis=1) / np.linalg.norm(y - x)
+        np.testing.assert_allclose(run, x + t[:, None] * (y - x), atol=1e-9)   # straight: planned anew
+    # nothing failing: nothing to rebuild; every cut failing: nothing left to keep
+    ok = Figures(lay.T)
+    ok.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
+    assert rebuild(cell, tool, q, lay, ok, p, lambda qs: 1.0) is None
+    ok.put("self_m", np.full(3, -0.01), np.array([a0, a1, a2]))
+    assert rebuild(cell, tool, q, lay, ok, p, lambda qs: 1.0) is None
 
 
 def test_interpolation_error_is_a_constraint_on_engaged_steps(cell_and_params):

@@ -67,7 +67,8 @@ def test_reachable_runs_split_paths_and_name_what_is_left():
     P = np.arange(24.0).reshape(8, 3)
     R = np.repeat(np.eye(3)[None], 8, axis=0)
     ok = np.array([1, 1, 0, 1, 1, 1, 0, 1], bool)        # the last run is one point: dropped too
-    runs, dropped = reachable_runs([(5, P, R), (6, P[:3], R[:3])], [ok, np.zeros(3, bool)])
+    runs, dropped, starts = reachable_runs([(5, P, R), (6, P[:3], R[:3])], [ok, np.zeros(3, bool)])
     assert [(k, len(p)) for k, p, _ in runs] == [(5, 2), (5, 3)]
     assert np.array_equal(runs[1][1], P[3:6])
     assert dropped == [(5, 2, 3), (5, 6, 8), (6, 0, 3)]
+    assert starts == [0, 3]

@@ -32,7 +32,7 @@ from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance, sphere_clearance_arrays
 from .reach import body_clearance, reachable_runs
 from .solver import newton, single_blas_thread
-from .structure import CUT, FREE, INTER, Layout, build_layout, resample_path, seed
+from .structure import CUT, FREE, INTER, Layout, assemble, build_layout, resample_path, seed
 
 KIND = {FREE: "free", INTER: "inter", CUT: "cut"}
 
@@ -101,6 +101,7 @@ class PatchResult:
     seconds: float = 0.0
     status: str = "converged"
     dropped: list = field(default_factory=list)   #: (path index, first, end) cut points no pose reaches clear
+    dropped_cuts: list = field(default_factory=list)   #: cuts left out after failing: report dicts
 
 
 def _phase_doc(name, res):
@@ -124,7 +125,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     # are beyond any configuration (:mod:`.reach`): cut the rest, say which were left
     clear = [body_clearance(cell, tool, clay, P, R, p["seed_tilt_deg"]) for _, P, R in paths]
     first_path = paths[0][0] if paths else -1
-    paths, dropped = reachable_runs(paths, [c >= 0.0 for c in clear])
+    paths, dropped, run_starts = reachable_runs(paths, [c >= 0.0 for c in clear])
     if dropped:
         n_drop = sum(b - a for _, a, b in dropped)
         log.warn(f"{label}: {n_drop} of {n_drop + sum(len(P) for _, P, _ in paths)} cut points left uncut: "
@@ -210,27 +211,106 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         q = qq
     # penalty continuation: while a hard constraint still fails, raise every penalty weight tenfold
     # and solve again (the turntable held on its grid)
-    fixed_now = fixed.copy()
-    if cell.has_turntable:
-        fixed_now[:, -1] = True
-    for _ in range(int(p["repair_rounds"])):
-        failing = sorted({f["term"] for f in failures(figures(q), layout, p)})
-        if not failing:
-            break
-        for term in failing:
-            prob.penalty_scale[term] = 10.0 * prob.penalty_scale.get(term, 1.0)
-        scales = " ".join(f"{k} x{v:g}" for k, v in sorted(prob.penalty_scale.items()))
-        r = solve(q, fixed_now, f"{label} repair ({scales})", p["phase2_iterations"])
-        phases.append(_phase_doc(f"repair {scales}", r))
-        q = r.q
+    def repair(q, fixed_now, tag=""):
+        for _ in range(int(p["repair_rounds"])):
+            failing = sorted({f["term"] for f in failures(figures(q), layout, p)})
+            if not failing:
+                break
+            for term in failing:
+                prob.penalty_scale[term] = 10.0 * prob.penalty_scale.get(term, 1.0)
+            scales = " ".join(f"{k} x{v:g}" for k, v in sorted(prob.penalty_scale.items()))
+            r = solve(q, fixed_now, f"{label} {tag}repair ({scales})", p["phase2_iterations"])
+            phases.append(_phase_doc(f"{tag}repair {scales}", r))
+            q = r.q
+        return q
+
+    def held(layout_):
+        f = np.repeat(layout_.fixed[:, None], cell.nq, axis=1)
+        if cell.has_turntable:
+            f[:, -1] = True
+        return f
+
+    q = repair(q, held(layout))
     fig = figures(q)
     fails = failures(fig, layout, p)
+    dropped_cuts = []
+    if fails and p["drop_failing_cuts"]:
+        # what the penalties could not fix: leave out the cuts that still fail on their own
+        # points, plan the free runs that still fail again, and solve once more
+        plan = rebuild(cell, tool, q, layout, fig, p, free_clearance(cell, tool, clay, p))
+        if plan is not None:
+            q, new_layout, gone = plan
+            dropped_cuts = [{"path": int(layout.cuts[c][0]), "first": run_starts[c],
+                             "end": run_starts[c] + len(paths[c][1]), "constraints": names} for c, names in gone]
+            if gone:
+                log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they still break a hard "
+                         f"constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
+            scale = prob.penalty_scale
+            layout = new_layout
+            if cell.has_turntable:            # planned free runs turn the table between grid angles
+                q = quantise_turntable(cell, q, layout, tool)
+            prob = PatchProblem(cell, tool, layout, clay, targets, weights, p)
+            prob.penalty_scale = scale
+            prob.pose_weight = float(p["fade_factors"][-1]) if p["fade_factors"] else 1.0
+            prob.match_weight = 1.0 if p["fade_factors"] else 0.0
+            r = solve(q, held(layout), f"{label} rebuilt", p["phase2_iterations"])
+            phases.append(_phase_doc("rebuilt", r))
+            q = repair(r.q, held(layout), "rebuilt ")
+            fig = figures(q)
+            fails = failures(fig, layout, p)
     status = "infeasible" if fails else ("converged" if all(ph["status"] == "converged" for ph in phases)
                                          else phases[-1]["status"])
     out = PatchResult(q, layout, phases, {k: {"value": v[0], "point": v[1]} for k, v in sorted(fig.values.items())},
-                      fails, unreachable, time.perf_counter() - t0, status, dropped)
+                      fails, unreachable, time.perf_counter() - t0, status, dropped, dropped_cuts)
     out.problem = prob
     return out
+
+
+def failing_points(fig, params) -> np.ndarray:
+    """(T,) bool: the trajectory points where a hard constraint of :data:`HARD` fails at the
+    figures ``fig`` (a between-point row at its interval's start)."""
+    bad = np.zeros(fig.T, bool)
+    for name, (limit, _, _) in HARD.items():
+        if name in fig.per_point:
+            lim = -params["gouge_tolerance_m"] if limit is None else limit
+            bad |= fig.per_point[name] < lim - 1e-9
+    return bad
+
+
+def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
+    """The trajectory q (T, nq) without the cuts that fail on their own inter or cut points, and
+    with the free runs that fail (or whose neighbours changed) planned again (:func:`.structure.
+    assemble`); the other points keep their configurations.
+
+    Returns (q', layout', [(cut index, names of the failing figures)] of the cuts left out), or
+    None when nothing would change or every cut fails."""
+    bad = failing_points(fig, params)
+    n = len(layout.cuts)
+    gone = []
+    for c, (_, a, b) in enumerate(layout.cuts):
+        if bad[a:b].any():
+            lim = {k: (-params["gouge_tolerance_m"] if v[0] is None else v[0]) for k, v in HARD.items()}
+            gone.append((c, sorted(k for k in HARD if k in fig.per_point
+                                   and (fig.per_point[k][a:b] < lim[k] - 1e-9).any())))
+    if len(gone) == n:
+        return None
+    # free gap g lies before cut g (g = n: after the last), its points strictly between the runs
+    ends = [1] + [b for _, _, b in layout.cuts]
+    starts = [a for _, a, _ in layout.cuts] + [layout.T - 1]
+    out = {c for c, _ in gone}
+    kept = [c for c in range(n) if c not in out]
+    replan = [bool(bad[ends[g]:starts[g]].any()) for g in range(n + 1)]
+    if not out and not any(replan):
+        return None
+    keep_free, prev = [], -1
+    for c in kept + [n]:
+        same_gap = c == prev + 1 and not replan[c]
+        keep_free.append(q[ends[c]:starts[c]] if same_gap else None)
+        prev = c
+    runs = [(k, q[a:b], layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b], layout.ref_rotation[a:b])
+            for c, (k, a, b) in enumerate(layout.cuts) if c not in out]
+    q_new, lay_new = assemble(cell, tool, runs, q[0], params, clearance, keep_free)
+    return q_new, lay_new, gone
 
 
 def free_clearance(cell, tool, clay: Clay, params: dict):
@@ -388,6 +468,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
             "cut_points": int((lay.segment == CUT).sum()), "cuts": len(lay.cuts), "seconds": round(res.seconds, 3),
             "unreachable_seed_poses": [{"path": k, "index": i} for k, i in res.unreachable],
             "uncut_points": [{"path": k, "first": a, "end": b} for k, a, b in res.dropped],
+            "dropped_cuts": res.dropped_cuts,
             "phases": res.phases, "figures": figs, "failures": fails,
         })
         clay.carve(np.flatnonzero(face_label == pid))

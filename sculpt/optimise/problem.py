@@ -55,9 +55,12 @@ CONSTRAINT_TERMS = ("limits", "self", "obstacles", "robot_workpiece", "tool_obst
 
 @dataclass
 class Figures:
-    """Constraint figures at one q: least value of each clearance and where it is."""
+    """Constraint figures at one q: least value of each clearance and where it is, and the least
+    value at each trajectory point (between-point rows count at their interval's start)."""
 
+    T: int
     values: dict = field(default_factory=dict)   # name -> (least value, trajectory point)
+    per_point: dict = field(default_factory=dict)   # name -> (T,) least value at each point
 
     def put(self, name: str, d: np.ndarray, t: np.ndarray):
         if len(d) == 0:
@@ -66,6 +69,7 @@ class Figures:
         old = self.values.get(name)
         if old is None or d[k] < old[0]:
             self.values[name] = (float(d[k]), int(t[k]))
+        np.minimum.at(self.per_point.setdefault(name, np.full(self.T, np.inf)), t, d)
 
 
 def _thin(res: Residual, keep: np.ndarray) -> Residual:
@@ -173,7 +177,7 @@ class PatchProblem:
         def one_sided(lam):
             return Activation("one_sided", lam, band)
 
-        fig = Figures() if figures else None
+        fig = Figures(T) if figures else None
         kin, pose, Jt, X, JX, Xm, JXm, Xi, JXi, C, radii, JC, W = self._kinematics(q, derivatives)
         S = X.shape[1]
         D = derivatives

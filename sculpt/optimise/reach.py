@@ -81,8 +81,9 @@ def body_clearance(cell, tool, clay, position: np.ndarray, rotation: np.ndarray,
 def reachable_runs(paths: list, ok: list, min_points: int = 2) -> tuple[list, list]:
     """Split each path (path index, position (n, 3), rotation (n, 3, 3)) at the points where ``ok``
     (per path, (n,) bool) is False. Returns the runs of at least ``min_points`` reachable points,
-    in order, as paths, and the dropped points as (path index, first, end) index ranges."""
-    out, dropped = [], []
+    in order, as paths, the dropped points as (path index, first, end) index ranges, and where
+    each run starts in its path (list of int)."""
+    out, dropped, run_starts = [], [], []
     for (k, P, R), good in zip(paths, ok):
         good = np.asarray(good, bool)
         edges = np.flatnonzero(np.diff(np.concatenate([[0], good.view(np.int8), [0]])))
@@ -90,9 +91,10 @@ def reachable_runs(paths: list, ok: list, min_points: int = 2) -> tuple[list, li
         keep = [(a, b) for a, b in zip(starts, ends) if b - a >= min_points]
         for a, b in keep:
             out.append((k, P[a:b], R[a:b]))
+            run_starts.append(int(a))
         kept = np.zeros(len(good), bool)
         for a, b in keep:
             kept[a:b] = True
         edges = np.flatnonzero(np.diff(np.concatenate([[0], (~kept).view(np.int8), [0]])))
         dropped += [(int(k), int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
-    return out, dropped
+    return out, dropped, run_starts

@@ -260,39 +260,55 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     if unreachable:
         log.warn(f"IK found no solution for {len(unreachable)} inter/cut poses (first: path {unreachable[0][0]}, "
                  f"point {unreachable[0][1]}); the optimiser starts them from their neighbours")
-    # assemble with free runs (:mod:`.free_motion`: straight, a hop over the clay, or via rest)
+    kept = [(k, q_run, layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b], R_ref[a:b])
+            for (k, a, b), q_run in zip(layout.cuts, runs)]
+    q, out = assemble(cell, tool, kept, rest, params, clearance)
+    return q, out, unreachable
+
+
+def assemble(cell, tool, runs: list, rest: np.ndarray, params: dict, clearance=None, keep_free=None):
+    """q (T, nq) and the Layout of rest -> free -> run 0 -> free -> ... -> run n-1 -> free -> rest.
+
+    runs : per cut (path index, q (n, nq), segment (n,), cut_id (n,), ref_position (n, 3),
+        ref_rotation (n, 3, 3)) of its inter + cut + inter points
+    keep_free : None, or one entry per gap (len(runs) + 1: before the first run, between runs,
+        after the last): the free configurations strictly between the gap's ends (m, nq) to keep,
+        or None to plan the gap anew (:func:`.free_motion.plan` with ``clearance(q (N, nq))``, a
+        straight joint-space line when ``clearance`` is None; points by :func:`.free_motion.points`)
+    """
     seg, cid, P, R, qs, cuts = [], [], [], [], [], []
 
-    def add_free(q_from, q_to, include_from):
-        if clearance is not None:
-            way, _ = free_motion.plan(cell, tool, q_from, q_to, rest, clearance, params)
+    def add_free(gap, q_from, q_to):
+        if keep_free is not None and keep_free[gap] is not None:
+            run = np.asarray(keep_free[gap], dtype=float).reshape(-1, cell.nq)
         else:
-            way = [q_from, q_to]
-        run = free_motion.points(cell, tool, way, params)
-        if include_from:
-            run = np.vstack([q_from[None], run])
+            way = free_motion.plan(cell, tool, q_from, q_to, rest, clearance, params)[0] if clearance is not None \
+                else [q_from, q_to]
+            run = free_motion.points(cell, tool, way, params)
         for x in run:
             qs.append(x)
             seg.append(FREE), cid.append(-1), P.append(np.full(3, np.nan)), R.append(np.full((3, 3), np.nan))
 
+    def add_rest():
+        qs.append(np.array(rest, dtype=float))
+        seg.append(FREE), cid.append(-1), P.append(np.full(3, np.nan)), R.append(np.full((3, 3), np.nan))
+
+    add_rest()
     q_prev = rest
-    first = True
-    for (k, a, b), q_run in zip(layout.cuts, runs):
-        add_free(q_prev, q_run[0], include_from=first)
-        first = False
+    for gap, (k, q_run, s_run, c_run, P_run, R_run) in enumerate(runs):
+        add_free(gap, q_prev, q_run[0])
         start = len(seg)
         qs += list(q_run)
-        seg += list(layout.segment[a:b])
-        cid += list(layout.cut_id[a:b])
-        P += list(layout.ref_position[a:b])
-        R += list(R_ref[a:b])
+        seg += list(s_run)
+        cid += list(c_run)
+        P += list(P_run)
+        R += list(R_run)
         cuts.append((k, start, len(seg)))
         q_prev = q_run[-1]
-    add_free(q_prev, rest, include_from=first)
-    qs.append(rest.copy())
-    seg.append(FREE), cid.append(-1), P.append(np.full(3, np.nan)), R.append(np.full((3, 3), np.nan))
+    add_free(len(runs), q_prev, rest)
+    add_rest()
     T = len(seg)
     fixed = np.zeros(T, bool)
     fixed[[0, T - 1]] = True
     out = Layout(np.array(seg, np.int8), np.array(cid, np.int64), np.array(P), np.array(R), fixed, cuts)
-    return np.array(qs), out, unreachable
+    return np.array(qs), out
