@@ -175,7 +175,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         return newton(ev, q, fixed_, p, label_, iterations, settled=settled)
 
     def figures(q):
-        prob.plan_between(q)      # the configurations between points for q's own steps
+        prob.plan_between(q, verdict=True)      # the configurations between points for q's own steps
         return prob.figures(q)
 
     r = solve(q, fixed, f"{label} phase 1", p["phase1_iterations"])

@@ -46,8 +46,9 @@ from .geometry import Clay, SweptSurface, primitive_distance
 from .residuals import QUADRATIC, Activation, Assembly, Residual
 from .structure import CUT, FREE, INTER, Layout
 
-#: most configurations checked inside one interval between points (plan_between)
-MAX_BETWEEN = 24
+#: most configurations checked inside one interval between points (plan_between), and in the final check
+MAX_BETWEEN = 64
+VERDICT_BETWEEN = 256
 
 CONSTRAINT_TERMS = ("limits", "self", "obstacles", "robot_workpiece", "tool_obstacles", "free_workpiece", "gouge",
                     "interpolation")
@@ -377,13 +378,20 @@ class PatchProblem:
                 self.last_match = dist
         return asm, fig
 
-    def plan_between(self, q: np.ndarray) -> None:
+    def plan_between(self, q: np.ndarray, verdict: bool = False) -> None:
         """Choose the configurations between points that the between rows check, for the steps of
         q (T, nq): ``swept_samples`` inside every interval, or as many more as keep the wire's
         travel between two checked configurations under ``between_spacing_m`` (a step touching
         free motion may carry the wire 5 cm, or turn the table 30 degrees: one midpoint can miss
         the clay it sweeps through), at most MAX_BETWEEN. Fixed until the next call (the caller
-        plans before each Newton run), so that the energy of a run is smooth in q."""
+        plans before each Newton run), so that the energy of a run is smooth in q.
+
+        Only intervals that can reach the clay get more: one whose ends are clear of the
+        workpiece by more than twice the wire's travel (its joint curve may bulge past the chord)
+        plus what the rows look at cannot touch it. ``verdict``: the plan of the final check,
+        four times denser and up to VERDICT_BETWEEN (a gouge between two checked configurations
+        up to half their spacing deep goes unseen, and the exporter's check of the timed motion
+        is that dense)."""
         n_sw = int(self.p["swept_samples"])
         first = np.concatenate([np.full(pc.last - pc.first, pc.first) for pc in self.pieces]) \
             if self.pieces else np.zeros(0, np.int64)
@@ -392,11 +400,22 @@ class PatchProblem:
         start = np.concatenate([np.arange(pc.first, pc.last) for pc in self.pieces]) \
             if self.pieces else np.zeros(0, np.int64)
         n = np.full(len(start), n_sw)
-        spacing = float(self.p["between_spacing_m"])
+        spacing = float(self.p["between_spacing_m"]) / (4.0 if verdict else 1.0)
         if len(start) and spacing > 0:
             X = self.cell.tool_positions(q, self.tool, self.P_coll)
             travel = np.linalg.norm(X[start + 1] - X[start], axis=2).max(axis=1)
-            n = np.clip(np.ceil(travel / spacing).astype(np.int64) - 1, n_sw, MAX_BETWEEN)
+            looks = max(0.5 * self.p["gouge_tolerance_m"], self.p["free_workpiece_margin_m"]) \
+                + max(self.p["penalty_band_m"], 0.0) + 1e-3
+            # exact only as far as an adjacent interval's test needs (beyond: a lower bound, also far)
+            adj = np.zeros(len(X))
+            np.maximum.at(adj, start, travel)
+            np.maximum.at(adj, start + 1, travel)
+            reach = np.repeat(looks + self.wire_radius + 2.0 * adj, X.shape[1])
+            d = self.clay.query(X.reshape(-1, 3), reach)[1].reshape(len(X), -1).min(axis=1) - self.wire_radius
+            near = np.minimum(d[start], d[start + 1]) - 2.0 * travel < looks
+            more = np.clip(np.ceil(travel / spacing).astype(np.int64) - 1, n_sw,
+                           VERDICT_BETWEEN if verdict else MAX_BETWEEN)
+            n = np.where(near, more, n_sw)
         reps = np.repeat(np.arange(len(start)), n)
         k = np.arange(len(reps)) - np.repeat(np.cumsum(n) - n, n)          # 0 .. n - 1 in each interval
         self.plan = (start[reps], first[reps], last[reps], (k + 1.0) / (n[reps] + 1.0))
@@ -444,8 +463,10 @@ class PatchProblem:
         m_, s_ = np.nonzero(r < lam[:, None] + band)
         if fig is not None:
             least = r.min(axis=1)
-            fig.put("gouge_between_m", least[engaged], start[engaged])
-            fig.put("free_tool_workpiece_between_m", least[~engaged], start[~engaged])
+            # the step from a retract onto free motion belongs to the free run (rebuild plans it again)
+            at = np.where((seg[start] != FREE) & (seg[start + 1] == FREE), start + 1, start)
+            fig.put("gouge_between_m", least[engaged], at[engaged])
+            fig.put("free_tool_workpiece_between_m", least[~engaged], at[~engaged])
         P = np.concatenate([self.P_coll, self.P_in])
         for name, sel, lam_k in (("gouge", engaged[m_], lam_g), ("free_workpiece", ~engaged[m_], lam_f)):
             mm, ss = m_[sel], s_[sel]
