@@ -211,6 +211,43 @@ def test_free_motion_is_checked_densely_between_points(cell_and_params):
         assert dense - 1e-4 <= least[spacing] <= dense + spacing, (spacing, least[spacing], dense)
 
 
+def test_between_plan_is_dense_only_near_the_clay_and_where_the_check_failed(cell_and_params):
+    """Intervals whose ends are clear of the workpiece by more than twice the wire's travel get
+    swept_samples configurations only, the others one per between_spacing_m of travel; the final
+    check's plan is denser still, and densify makes the next plan as dense as the check on the
+    intervals it names, and on those only."""
+    from sculpt.optimise.problem import MAX_BETWEEN
+
+    cell, p = cell_and_params
+    prob, q, lay = _tiny_problem(cell, p)
+
+    def counts(verdict=False):
+        prob.plan_between(q, verdict=verdict)
+        s_, n_ = np.unique(prob.plan[0], return_counts=True)
+        return dict(zip(s_.tolist(), n_.tolist()))
+
+    base = counts()
+    starts = np.array(sorted(base))
+    X = cell.tool_positions(q, prob.tool, prob.P_coll)
+    travel = np.linalg.norm(X[starts + 1] - X[starts], axis=2).max(axis=1)
+    d = prob.clay.query(X.reshape(-1, 3), 1.0)[1].reshape(len(X), -1).min(axis=1) - prob.wire_radius
+    gap = np.minimum(d[starts], d[starts + 1]) - 2.0 * travel
+    n = np.array([base[s_] for s_ in starts.tolist()])
+    n_sw = p["swept_samples"]
+    assert np.all(n[gap > 0.01] == n_sw) and (gap > 0.01).any()
+    want = np.clip(np.ceil(travel / p["between_spacing_m"]) - 1, n_sw, MAX_BETWEEN)
+    near = gap < 0.0
+    assert np.array_equal(n[near], want[near]) and (want[near] > n_sw).any()
+    check = counts(verdict=True)
+    assert all(check[s_] >= base[s_] for s_ in base)
+    s_big = max(base, key=lambda s_: check[s_] - base[s_])
+    assert check[s_big] >= 3 * base[s_big] > 3 * n_sw
+    prob.densify([s_big])
+    again = counts()
+    assert again[s_big] == check[s_big]
+    assert {k: v for k, v in again.items() if k != s_big} == {k: v for k, v in base.items() if k != s_big}
+
+
 def test_plane_matching_converges_to_zero_distance(cell_and_params):
     """The input cut floats 2 mm above a flat top: after phase 2 the swept tool surface S_cut
     passes within a fraction of a millimetre of every target sample under the cut (eq. 4)."""

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import log
+from . import free_motion
 from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance, sphere_clearance_arrays
 from .reach import body_clearance, reachable_runs
@@ -176,7 +177,9 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
 
     def figures(q):
         prob.plan_between(q, verdict=True)      # the configurations between points for q's own steps
-        return prob.figures(q)
+        fig = prob.figures(q)
+        prob.densify(fig.between_failing)       # the next runs see what this check found
+        return fig
 
     r = solve(q, fixed, f"{label} phase 1", p["phase1_iterations"])
     phases.append(_phase_doc("1", r))
@@ -304,8 +307,17 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
         return None
     keep_free, prev = [], -1
     for c in kept + [n]:
-        same_gap = c == prev + 1 and not replan[c]
-        keep_free.append(q[ends[c]:starts[c]] if same_gap else None)
+        if c != prev + 1:                 # a cut between is left out: a new gap, planned
+            keep_free.append(None)
+        elif not replan[c]:
+            keep_free.append(q[ends[c]:starts[c]])
+        else:                             # planned again, unless that is no clearer than what it has
+            old = q[ends[c]:starts[c]]
+            q_from, q_to = q[ends[c] - 1], q[starts[c]]
+            way, clear = free_motion.plan(cell, tool, q_from, q_to, q[0], clearance, params)
+            was = float(clearance(np.vstack([q_from[None], old, q_to[None]])))
+            keep_free.append(free_motion.points(cell, tool, way, params) if clear >= min(0.0, was)
+                             else old)
         prev = c
     runs = [(k, q[a:b], layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b], layout.ref_rotation[a:b])
             for c, (k, a, b) in enumerate(layout.cuts) if c not in out]

@@ -62,6 +62,8 @@ class Figures:
     T: int
     values: dict = field(default_factory=dict)   # name -> (least value, trajectory point)
     per_point: dict = field(default_factory=dict)   # name -> (T,) least value at each point
+    #: starts of the intervals between points where a between-point check fails its hard limit
+    between_failing: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def put(self, name: str, d: np.ndarray, t: np.ndarray):
         if len(d) == 0:
@@ -117,6 +119,8 @@ class PatchProblem:
         self.pieces = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros) if pc.last > pc.first] \
             if n_sw else []
         self.plan = None       # the configurations between points checked: plan_between
+        self.verdict_n = {}    # interval start -> configurations the final check puts in it
+        self.between_floor = {}   # interval start -> at least this many (densify)
         self.pose_rows = np.flatnonzero(np.isin(seg, (INTER, CUT)))
         self.pose_w = np.where(seg[self.pose_rows] == CUT, 1.0, float(params["inter_pose_factor"]))
         steps = np.arange(1, self.T)
@@ -416,9 +420,20 @@ class PatchProblem:
             more = np.clip(np.ceil(travel / spacing).astype(np.int64) - 1, n_sw,
                            VERDICT_BETWEEN if verdict else MAX_BETWEEN)
             n = np.where(near, more, n_sw)
+            if verdict:
+                self.verdict_n = dict(zip(start.tolist(), n.tolist()))
+            elif self.between_floor:
+                floor = np.array([self.between_floor.get(s_, 0) for s_ in start.tolist()], np.int64)
+                n = np.maximum(n, np.minimum(floor, VERDICT_BETWEEN))
         reps = np.repeat(np.arange(len(start)), n)
         k = np.arange(len(reps)) - np.repeat(np.cumsum(n) - n, n)          # 0 .. n - 1 in each interval
         self.plan = (start[reps], first[reps], last[reps], (k + 1.0) / (n[reps] + 1.0))
+
+    def densify(self, starts) -> None:
+        """From the next plan on, check the intervals starting at ``starts`` as densely as the final
+        check did (where it found what the energy's sparser configurations did not see)."""
+        for s_ in np.asarray(starts, np.int64).tolist():
+            self.between_floor[s_] = max(self.between_floor.get(s_, 0), self.verdict_n.get(s_, 0))
 
     def stencils(self, q: np.ndarray, derivatives: bool = True):
         """Configurations between the trajectory points q (T, nq), on the joint curve of each piece
@@ -465,6 +480,8 @@ class PatchProblem:
             least = r.min(axis=1)
             # the step from a retract onto free motion belongs to the free run (rebuild plans it again)
             at = np.where((seg[start] != FREE) & (seg[start + 1] == FREE), start + 1, start)
+            hard = np.where(engaged, -self.p["gouge_tolerance_m"], 0.0)
+            fig.between_failing = np.unique(start[least < hard - 1e-9])
             fig.put("gouge_between_m", least[engaged], at[engaged])
             fig.put("free_tool_workpiece_between_m", least[~engaged], at[~engaged])
         P = np.concatenate([self.P_coll, self.P_in])
