@@ -330,7 +330,7 @@ def test_a_cut_the_optimiser_cannot_save_is_left_out(cell_and_params):
     assert [k for k, _, _ in res.layout.cuts] == [0]
     assert any(ph["phase"] == "rebuilt" for ph in res.phases)
     assert len(res.q) == res.layout.T and res.problem.layout is res.layout
-    off = {**q_p, "drop_failing_cuts": False}
+    off = {**q_p, "rebuild_rounds": 0}
     kept = optimise_patch(cell, cell.tools["rect-10"], [(0, P0, R0), (1, P1, R1)], Clay(V, F, 0.003),
                           top_faces(V, F, 0.03), off, label="keep")
     assert not kept.dropped_cuts and len(kept.layout.cuts) == 2 and kept.failures

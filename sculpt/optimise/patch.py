@@ -237,30 +237,36 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     fig = figures(q)
     fails = failures(fig, layout, p)
     dropped_cuts = []
-    if fails and p["drop_failing_cuts"]:
+    cut_paths = [(k, a, a + len(P_)) for (k, P_, _), a in zip(paths, run_starts)]   # (path, first, end) per cut
+    for _ in range(int(p["rebuild_rounds"])):
+        if not fails:
+            break
         # what the penalties could not fix: leave out the cuts that still fail on their own
         # points, plan the free runs that still fail again, and solve once more
         plan = rebuild(cell, tool, q, layout, fig, p, free_clearance(cell, tool, clay, p))
-        if plan is not None:
-            q, new_layout, gone = plan
-            dropped_cuts = [{"path": int(layout.cuts[c][0]), "first": run_starts[c],
-                             "end": run_starts[c] + len(paths[c][1]), "constraints": names} for c, names in gone]
-            if gone:
-                log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they still break a hard "
-                         f"constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
-            scale = prob.penalty_scale
-            layout = new_layout
-            if cell.has_turntable:            # planned free runs turn the table between grid angles
-                q = quantise_turntable(cell, q, layout, tool)
-            prob = PatchProblem(cell, tool, layout, clay, targets, weights, p)
-            prob.penalty_scale = scale
-            prob.pose_weight = float(p["fade_factors"][-1]) if p["fade_factors"] else 1.0
-            prob.match_weight = 1.0 if p["fade_factors"] else 0.0
-            r = solve(q, held(layout), f"{label} rebuilt", p["phase2_iterations"])
-            phases.append(_phase_doc("rebuilt", r))
-            q = repair(r.q, held(layout), "rebuilt ")
-            fig = figures(q)
-            fails = failures(fig, layout, p)
+        if plan is None:
+            break
+        q, new_layout, gone = plan
+        out_c = {c for c, _ in gone}
+        dropped_cuts += [{"path": int(cut_paths[c][0]), "first": int(cut_paths[c][1]), "end": int(cut_paths[c][2]),
+                          "constraints": names} for c, names in gone]
+        cut_paths = [cp for c, cp in enumerate(cut_paths) if c not in out_c]
+        if gone:
+            log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they still break a hard "
+                     f"constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
+        scale = prob.penalty_scale
+        layout = new_layout
+        if cell.has_turntable:            # planned free runs turn the table between grid angles
+            q = quantise_turntable(cell, q, layout, tool)
+        prob = PatchProblem(cell, tool, layout, clay, targets, weights, p)
+        prob.penalty_scale = scale
+        prob.pose_weight = float(p["fade_factors"][-1]) if p["fade_factors"] else 1.0
+        prob.match_weight = 1.0 if p["fade_factors"] else 0.0
+        r = solve(q, held(layout), f"{label} rebuilt", p["phase2_iterations"])
+        phases.append(_phase_doc("rebuilt", r))
+        q = repair(r.q, held(layout), "rebuilt ")
+        fig = figures(q)
+        fails = failures(fig, layout, p)
     status = "infeasible" if fails else ("converged" if all(ph["status"] == "converged" for ph in phases)
                                          else phases[-1]["status"])
     out = PatchResult(q, layout, phases, {k: {"value": v[0], "point": v[1]} for k, v in sorted(fig.values.items())},
