@@ -77,13 +77,19 @@ HARD = {
 }
 
 
+def hard_limit(name: str, params) -> float:
+    """The least value figure ``name`` of :data:`HARD` may take (the gouge's from the settings)."""
+    limit = HARD[name][0]
+    return -params["gouge_tolerance_m"] if limit is None else limit
+
+
 def failures(fig, layout, params) -> list[dict]:
     """Hard constraints that fail at the figures ``fig``: what, least value, where."""
     out = []
-    for name, (limit, what, term) in HARD.items():
+    for name, (_, what, term) in HARD.items():
         if name not in fig.values:
             continue
-        lim = -params["gouge_tolerance_m"] if limit is None else limit
+        lim = hard_limit(name, params)
         value, t = fig.values[name]
         if value < lim - 1e-9:
             out.append({"constraint": name, "what": what, "term": term, "value": value, "limit": lim, "point": t,
@@ -277,12 +283,12 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
 
 def failing_points(fig, params) -> np.ndarray:
     """(T,) bool: the trajectory points where a hard constraint of :data:`HARD` fails at the
-    figures ``fig`` (a between-point row at its interval's start)."""
+    figures ``fig`` (a between-point row counts at its interval's start, or at the free end of a
+    step from a retract onto free motion)."""
     bad = np.zeros(fig.T, bool)
-    for name, (limit, _, _) in HARD.items():
+    for name in HARD:
         if name in fig.per_point:
-            lim = -params["gouge_tolerance_m"] if limit is None else limit
-            bad |= fig.per_point[name] < lim - 1e-9
+            bad |= fig.per_point[name] < hard_limit(name, params) - 1e-9
     return bad
 
 
@@ -298,9 +304,8 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     gone = []
     for c, (_, a, b) in enumerate(layout.cuts):
         if bad[a:b].any():
-            lim = {k: (-params["gouge_tolerance_m"] if v[0] is None else v[0]) for k, v in HARD.items()}
             gone.append((c, sorted(k for k in HARD if k in fig.per_point
-                                   and (fig.per_point[k][a:b] < lim[k] - 1e-9).any())))
+                                   and (fig.per_point[k][a:b] < hard_limit(k, params) - 1e-9).any())))
     if len(gone) == n:
         return None
     # free gap g lies before cut g (g = n: after the last), its points strictly between the runs
