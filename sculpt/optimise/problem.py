@@ -47,7 +47,7 @@ from .residuals import QUADRATIC, Activation, Assembly, Residual
 from .structure import CUT, FREE, INTER, Layout
 
 #: most configurations checked inside one interval between points (plan_between), and in the final check
-MAX_BETWEEN = 64
+MAX_BETWEEN = 24
 VERDICT_BETWEEN = 256
 
 CONSTRAINT_TERMS = ("limits", "self", "obstacles", "robot_workpiece", "tool_obstacles", "free_workpiece", "gouge",
