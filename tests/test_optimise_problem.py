@@ -542,7 +542,9 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
     fig.put("gouge_m", np.array([-0.5 * p["gouge_tolerance_m"]]), np.array([a0 + 2]))   # within tolerance
     fig.put("free_tool_workpiece_m", np.array([-0.002]), np.array([b2 + 1]))   # the run home
     bad = failing_points(fig, p)
-    assert np.flatnonzero(bad).tolist() == [a1 + 3, b2 + 1]
+    assert sorted(bad) == ["free_tool_workpiece_m", "robot_obstacle_m"]        # the gouge is within tolerance
+    assert np.flatnonzero(bad["robot_obstacle_m"]).tolist() == [a1 + 3]
+    assert np.flatnonzero(bad["free_tool_workpiece_m"]).tolist() == [b2 + 1]
     q2, lay2, gone = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0)
     assert gone == [(1, ["robot_obstacle_m"])]
     assert [k for k, _, _ in lay2.cuts] == [0, 2]
@@ -553,8 +555,9 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
     assert np.array_equal(q2[:a0], q[:a0])                     # rest and the run to cut 0 kept
     assert np.array_equal(q2[0], q[0]) and np.array_equal(q2[-1], q[-1]) and lay2.fixed[[0, -1]].all()
     (_, _, c0), (_, c2, d2) = lay2.cuts
-    for x, y, run in ((q2[c0 - 1], q2[c2], q2[c0:c2]), (q2[d2 - 1], q2[-1], q2[d2:-1])):
-        assert len(run) and np.all(lay2.segment[c0:c2] == 0)
+    for x, y, a, b in ((q2[c0 - 1], q2[c2], c0, c2), (q2[d2 - 1], q2[-1], d2, lay2.T - 1)):
+        run = q2[a:b]
+        assert len(run) and np.all(lay2.segment[a:b] == 0)
         t = np.linalg.norm(run - x, axis=1) / np.linalg.norm(y - x)
         np.testing.assert_allclose(run, x + t[:, None] * (y - x), atol=1e-9)   # straight: planned anew
     # nothing failing: nothing to rebuild; every cut failing: nothing left to keep

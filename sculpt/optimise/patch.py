@@ -281,15 +281,12 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     return out
 
 
-def failing_points(fig, params) -> np.ndarray:
-    """(T,) bool: the trajectory points where a hard constraint of :data:`HARD` fails at the
+def failing_points(fig, params) -> dict:
+    """Figure name of :data:`HARD` -> (T,) bool: the trajectory points where it fails at the
     figures ``fig`` (a between-point row counts at its interval's start, or at the free end of a
-    step from a retract onto free motion)."""
-    bad = np.zeros(fig.T, bool)
-    for name in HARD:
-        if name in fig.per_point:
-            bad |= fig.per_point[name] < hard_limit(name, params) - 1e-9
-    return bad
+    step from a retract onto free motion); only the figures that fail somewhere."""
+    masks = {name: fig.per_point[name] < hard_limit(name, params) - 1e-9 for name in HARD if name in fig.per_point}
+    return {name: m for name, m in masks.items() if m.any()}
 
 
 def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
@@ -299,13 +296,14 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
 
     Returns (q', layout', [(cut index, names of the failing figures)] of the cuts left out), or
     None when nothing would change or every cut fails."""
-    bad = failing_points(fig, params)
+    masks = failing_points(fig, params)
+    bad = np.logical_or.reduce(list(masks.values())) if masks else np.zeros(layout.T, bool)
     n = len(layout.cuts)
     gone = []
     for c, (_, a, b) in enumerate(layout.cuts):
-        if bad[a:b].any():
-            gone.append((c, sorted(k for k in HARD if k in fig.per_point
-                                   and (fig.per_point[k][a:b] < hard_limit(k, params) - 1e-9).any())))
+        names = sorted(k for k, m in masks.items() if m[a:b].any())
+        if names:
+            gone.append((c, names))
     if len(gone) == n:
         return None
     # free gap g lies before cut g (g = n: after the last), its points strictly between the runs

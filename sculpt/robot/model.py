@@ -329,9 +329,9 @@ class Cell:
         return q, single
 
     def _revolute_chain(self):
-        """(joint, parent, placement (4, 4), axis (3,), q index, v index) of every joint, in
-        Pinocchio's order, when all are one-angle revolute joints (what the batched forward pass
-        handles); else None."""
+        """(joint, parent, placement (4, 4), axis (3,), [axis]x (3, 3), axis axis^T (3, 3), q index,
+        v index) of every joint, in Pinocchio's order, when all are one-angle revolute joints (what
+        the batched forward pass handles); else None."""
         chain = []
         for j in range(1, self.model.njoints):
             jm = self.model.joints[j]
@@ -343,8 +343,10 @@ class Cell:
                 axis = np.array(jm.extract().axis, dtype=float)
             else:
                 return None
+            # Rodrigues' constant parts: R = c I + s [a]x + (1 - c) a a^T
+            K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
             chain.append((j, int(self.model.parents[j]), np.array(self.model.jointPlacements[j].homogeneous),
-                          axis, int(jm.idx_q), int(jm.idx_v)))
+                          axis, K, np.outer(axis, axis), int(jm.idx_q), int(jm.idx_v)))
         return chain
 
     def forward(self, q, data: CellData | None = None, jacobians: bool = True) -> Kinematics:
@@ -360,11 +362,10 @@ class Cell:
         oMi = np.empty((T, nj, 4, 4))
         oMi[:, 0] = np.eye(4)
         J = np.zeros((T, 6, self.model.nv)) if jacobians else None
-        for j, parent, M, a, iq, iv in self._chain:
+        eye = np.eye(3)
+        for j, parent, M, a, K, aa, iq, iv in self._chain:
             c, s = np.cos(q[:, iq]), np.sin(q[:, iq])
-            # Rodrigues: R = c I + s [a]x + (1 - c) a a^T
-            K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-            R = c[:, None, None] * np.eye(3) + s[:, None, None] * K + (1.0 - c)[:, None, None] * np.outer(a, a)
+            R = c[:, None, None] * eye + s[:, None, None] * K + (1.0 - c)[:, None, None] * aa
             A = oMi[:, parent] @ M
             oMi[:, j, :3, :3] = A[:, :3, :3] @ R
             oMi[:, j, :3, 3] = A[:, :3, 3]
