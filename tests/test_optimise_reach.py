@@ -72,3 +72,101 @@ def test_reachable_runs_split_paths_and_name_what_is_left():
     assert np.array_equal(runs[1][1], P[3:6])
     assert dropped == [(5, 2, 3), (5, 6, 8), (6, 0, 3)]
     assert starts == [0, 3]
+
+
+def _ring(radius, height, n):
+    """TCP poses round a vertical cylinder of the workpiece frame: on its side at ``height``,
+    the handle along the outward normal, facing along the ring."""
+    th = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    P = np.column_stack([radius * np.cos(th), radius * np.sin(th), np.full(n, height)])
+    R = np.stack([_frame([np.cos(t), np.sin(t), 0.0], [-np.sin(t), np.cos(t), 0.0]) for t in th])
+    return P, R
+
+
+@pytest.fixture(scope="module")
+def post():
+    """Clay: a vertical cylinder 8 cm in radius, 12 cm tall, on the turntable."""
+    import trimesh
+
+    from sculpt.optimise.geometry import Clay
+
+    m = trimesh.creation.cylinder(radius=0.08, height=0.12, sections=64)
+    m.apply_translation([0.0, 0.0, 0.06])
+    return Clay(np.asarray(m.vertices), np.asarray(m.faces), 0.003)
+
+
+def _params(cell):
+    cfg = load_cell(ROOT / "examples" / "eye" / "cell.json")
+    return cfg["optimise"]
+
+
+def test_a_ring_round_the_clay_is_cut_in_pieces_each_carried_clear(cell, post):
+    """No one branch, table angle and tilt carries a ring round a post (the arm would reach
+    behind the clay): the pieces cover the ring in order, and each one's hint, followed by the
+    seed's branch_run, is a run whose robot clears obstacles, workpiece and itself (measured
+    independently at every pose, not just the measured ones)."""
+    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.optimise.reach import configuration_pieces
+    from sculpt.optimise.structure import branch_run
+    from sculpt.tool import pose_matrices
+
+    tool = cell.tool("rect-10")
+    p = _params(cell)
+    P, R = _ring(0.0805, 0.06, 48)
+    pieces, left = configuration_pieces(cell, tool, post, P, R, p)
+    assert len(pieces) >= 2
+    spans = sorted([(a, b) for a, b, _ in pieces] + list(left))
+    assert spans[0][0] == 0 and spans[-1][1] == len(P)
+    assert all(b0 == a1 for (_, b0), (a1, _) in zip(spans[:-1], spans[1:]))       # contiguous, no overlap
+    assert sum(b - a for a, b in left) <= 2
+    for a, b, (Rt, angle, br) in pieces:
+        q, ok = branch_run(cell, tool, pose_matrices(P[a:b], R[a:b] @ Rt), angle, br)
+        assert np.all(ok)
+        np.testing.assert_allclose(cell.tool_poses(q, tool), pose_matrices(P[a:b], R[a:b] @ Rt), atol=1e-7)
+        assert np.abs(np.diff(q, axis=0)).max() <= 1.0 + 1e-9
+        clear = np.min(list(sphere_clearance_arrays(cell, tool, post, q).values()), axis=0)
+        assert clear.min() > -0.002          # between measured poses (every second) a little may be lost
+
+
+def test_a_short_arc_in_reach_stays_one_piece(cell, post):
+    """An arc on the robot's side of the post: one piece, hint's run clear by the margin."""
+    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.optimise.reach import configuration_pieces
+    from sculpt.optimise.structure import branch_run
+    from sculpt.tool import pose_matrices
+
+    tool = cell.tool("rect-10")
+    p = _params(cell)
+    P, R = _ring(0.0805, 0.06, 48)
+    # the side facing the robot (its base at the world origin, the table at +x): angles about pi
+    q0 = np.zeros((1, cell.nq))
+    W = cell.world_to_workpiece(q0)[0]
+    towards = -(W[:3, :3].T @ W[:3, 3])[:2]
+    th = np.arctan2(P[:, 1], P[:, 0])
+    near = np.abs((th - np.arctan2(towards[1], towards[0]) + np.pi) % (2 * np.pi) - np.pi) < 0.5
+    sel = np.flatnonzero(near)
+    pieces, left = configuration_pieces(cell, tool, post, P[sel], R[sel], p)
+    assert left == [] and len(pieces) == 1 and pieces[0][:2] == (0, len(sel))
+    Rt, angle, br = pieces[0][2]
+    q, ok = branch_run(cell, tool, pose_matrices(P[sel], R[sel] @ Rt), angle, br)
+    clear = np.min(list(sphere_clearance_arrays(cell, tool, post, q).values()), axis=0)
+    assert ok.all() and clear.min() >= p["clearance_margin_m"] - 1e-9
+
+
+def test_floored_clearances_agree_where_they_are_measured(cell, post):
+    """sphere_clearance_arrays with a floor: the same values where every class before is above
+    it, -inf after the first class below it."""
+    from sculpt.optimise.problem import sphere_clearance_arrays
+
+    tool = cell.tool("rect-10")
+    rng = np.random.default_rng(5)
+    q = cell.rest_q + rng.uniform(-1.2, 1.2, (200, cell.nq))
+    full = sphere_clearance_arrays(cell, tool, post, q, cutoff=0.01)
+    part = sphere_clearance_arrays(cell, tool, post, q, cutoff=0.01, floor=0.0)
+    assert list(full) == list(part)
+    alive = np.ones(len(q), bool)
+    for name in full:
+        np.testing.assert_allclose(part[name][alive], full[name][alive])
+        assert np.all(np.isneginf(part[name][~alive]))
+        alive &= full[name] >= 0.0
+    assert 0 < alive.sum() < len(q)          # some configurations pass, some are cut short

@@ -105,3 +105,33 @@ def test_rotation_error_is_the_rotation_vector():
         K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
         R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
         np.testing.assert_allclose(rotation_error(R, np.eye(3)), angle * axis, atol=1e-6)
+
+
+def test_ik_branches_reproduce_the_poses_and_keep_their_index_along_a_path(cell):
+    """Every valid branch is an exact solution inside the limits, the eight are distinct postures,
+    and a smooth path stays on one branch index (the one its own joints lie on)."""
+    from sculpt.robot.ik import ik_branches
+
+    q_true = smooth_path(cell, seed=4)
+    poses = cell.tool_poses(q_true, "rect")
+    Q, valid = ik_branches(cell, "rect", poses, q_true[0, -1])
+    assert Q.shape == (len(q_true), 8, cell.nq) and valid.shape == (len(q_true), 8)
+    assert valid.sum(axis=1).min() >= 2
+    for b in range(8):
+        ok = valid[:, b]
+        if ok.any():
+            np.testing.assert_allclose(cell.tool_poses(Q[ok, b], "rect"), poses[ok], atol=1e-8)
+            assert np.all((Q[ok, b] >= cell.lower - 1e-9) & (Q[ok, b] <= cell.upper + 1e-9))
+    wrap = lambda d: (d + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    # the true path: on exactly one branch index at every pose, the same one throughout
+    match = np.abs(wrap(Q[:, :, :6] - q_true[:, None, :6])).max(axis=2) < 1e-6      # (N, 8)
+    assert np.all(match.sum(axis=1) == 1)
+    assert len(set(np.argmax(match, axis=1))) == 1
+    # distinct postures at one pose
+    first = Q[0, valid[0], :6]
+    gaps = np.abs(wrap(first[:, None] - first[None])).max(axis=2) + 10 * np.eye(len(first))
+    assert gaps.min() > 1e-3
+    # out of reach: no branch
+    far = poses[:1].copy()
+    far[0, :3, 3] += [3.0, 0.0, 0.0]
+    assert not ik_branches(cell, "rect", far, q_true[0, -1])[1].any()

@@ -143,18 +143,19 @@ class Clay:
         return out
 
 
-def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf):
+def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf, gradient: bool = True):
     """Signed distance (N, O) and gradient (N, O, 3) of world points P (N, 3) to each obstacle.
 
     ``obstacles``: objects with ``kind`` (box: ``size`` full sides; cylinder: [radius, height]
     along local z, centred; sphere: [radius]) and ``pose`` (4, 4) of the centre in the world
     (``sculpt.robot.collision.Obstacle``). Exact: outside, the Euclidean distance; inside, minus
     the distance to the nearest face. Points farther than ``cutoff`` from an obstacle's bounding
-    sphere get that lower bound (and a zero gradient) without the exact computation.
+    sphere get that lower bound (and a zero gradient) without the exact computation. Without
+    ``gradient`` the second array is None.
     """
     N, O = len(P), len(obstacles)
     D = np.empty((N, O))
-    G = np.zeros((N, O, 3))
+    G = np.zeros((N, O, 3)) if gradient else None
     for o, ob in enumerate(obstacles):
         R, c = ob.pose[:3, :3], ob.pose[:3, 3]
         size = np.asarray(ob.size, dtype=float)
@@ -162,7 +163,8 @@ def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf):
         if ob.kind == "sphere":
             n = np.sqrt(np.einsum("ij,ij->i", rel, rel))
             D[:, o] = n - size[0]
-            G[:, o] = rel / np.maximum(n, 1e-12)[:, None]
+            if gradient:
+                G[:, o] = rel / np.maximum(n, 1e-12)[:, None]
             continue
         bound = 0.5 * np.linalg.norm(size) if ob.kind == "box" else float(np.hypot(size[0], 0.5 * size[1]))
         lb = np.sqrt(np.einsum("ij,ij->i", rel, rel)) - bound
@@ -172,11 +174,14 @@ def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf):
             continue
         p = rel[near] @ R
         n_ = len(near)
-        sgn = np.where(p < 0, -1.0, 1.0)
+        sgn = np.where(p < 0, -1.0, 1.0) if gradient else None
         if ob.kind == "box":
             q = np.abs(p) - 0.5 * size
             qp = np.maximum(q, 0.0)
             out = np.sqrt(np.einsum("ij,ij->i", qp, qp))
+            if not gradient:
+                D[near, o] = np.where(out <= 0, q.max(axis=1), out)
+                continue
             k = np.argmax(q, axis=1)
             inside = out <= 0
             d = np.where(inside, q[np.arange(n_), k], out)
@@ -185,6 +190,11 @@ def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf):
             g_in[np.arange(n_), k] = sgn[np.arange(n_), k]
         else:  # cylinder along local z
             rad = np.hypot(p[:, 0], p[:, 1])
+            if not gradient:
+                q = np.stack([rad - size[0], np.abs(p[:, 2]) - 0.5 * size[1]], axis=1)
+                out = np.hypot(np.maximum(q[:, 0], 0.0), np.maximum(q[:, 1], 0.0))
+                D[near, o] = np.where(out <= 0, q.max(axis=1), out)
+                continue
             er = p[:, :2] / np.maximum(rad, 1e-12)[:, None]
             er[rad <= 1e-12] = [1.0, 0.0]
             q = np.stack([rad - size[0], np.abs(p[:, 2]) - 0.5 * size[1]], axis=1)

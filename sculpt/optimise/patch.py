@@ -31,7 +31,7 @@ from .. import log
 from . import free_motion
 from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance, sphere_clearance_arrays
-from .reach import body_clearance, reachable_runs
+from .reach import body_clearance, reachable_runs, split_by_configuration
 from .solver import newton, single_blas_thread
 from .structure import CUT, FREE, INTER, Layout, assemble, build_layout, resample_path, seed
 
@@ -138,6 +138,15 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         log.warn(f"{label}: {n_drop} of {n_drop + sum(len(P) for _, P, _ in paths)} cut points left uncut: "
                  f"the handle and wrist would meet an obstacle or the workpiece at every turntable angle "
                  f"and tilt (first: path {dropped[0][0]}, points {dropped[0][1]}-{dropped[0][2] - 1})")
+    # a cut no one configuration (branch, table angle, tilt) carries clear is cut in pieces that one does
+    n_runs = len(paths)
+    paths, run_starts, hints, left = split_by_configuration(cell, tool, clay, paths, run_starts, p)
+    if len(paths) > n_runs or left:
+        log.progress(f"{label}: {n_runs} cuts become {len(paths)}: no one IK branch, turntable angle and tilt "
+                     f"carries each whole clear of the table, the workpiece and the robot itself"
+                     + (f"; {sum(b - a for _, a, b in left)} cut points no configuration carries clear are left uncut"
+                        if left else ""))
+        dropped = sorted(dropped + left)
     if not paths:
         rest = cell.rest_q if q_start is None else q_start
         lay = Layout(np.array([FREE], np.int8), np.array([-1], np.int64), np.full((1, 3), np.nan),
@@ -159,7 +168,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
 
     score.enough = cap
     q, layout, unreachable = seed(cell, tool, layout0, p, q_start, score=score,
-                                  clearance=free_clearance(cell, tool, clay, p))
+                                  clearance=free_clearance(cell, tool, clay, p), hints=hints)
     V, F = clay.sd.V, clay.sd.F
     targets, weights = target_samples(V, F, patch_faces, int(p["match_samples"]), int(p["seed"]),
                                       offset=0.5 * tool.wire_diameter)

@@ -517,31 +517,49 @@ def _wire_points(tool, n: int) -> np.ndarray:
 
 
 def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = 0.05,
-                            against: str = "workpiece") -> dict:
+                            against: str = "workpiece", floor: float | None = None) -> dict:
     """Per class (``obstacles``, ``self`` and, with a ``clay``, ``workpiece`` (the current
     workpiece W, ``against="workpiece"``) or ``target`` (the target T itself)): the least clearance
     (m) of the robot's spheres (handle included) at each configuration of q (N, nq), (N,).
-    Distances beyond ``cutoff`` from the clay are not resolved (reported as at least the cutoff)."""
+    Distances beyond ``cutoff`` from the clay are not resolved (reported as at least the cutoff).
+    With a ``floor`` (m), a class is measured only at the configurations whose classes before it
+    (in that order) are all at least ``floor``, and is -inf at the others: for tests that only
+    ask whether a configuration is that clear."""
     kin = cell.forward(q, jacobians=False)
     C, radii, link = cell.sphere_centres(None, tool, kin=kin)
     N, K = C.shape[:2]
     out = {}
+    live = np.arange(N)
+
+    def put(name, values):
+        nonlocal live
+        full = np.full(N, -np.inf)
+        full[live] = values
+        out[name] = full
+        if floor is not None:
+            live = live[values >= floor]
+
     if cell.collision.obstacles:
-        D, _ = primitive_distance(cell.collision.obstacles, C.reshape(-1, 3))
-        D = D - np.tile(radii, N)[:, None]
+        D, _ = primitive_distance(cell.collision.obstacles, C[live].reshape(-1, 3), gradient=False)
+        n = len(live)
+        D = D - np.tile(radii, n)[:, None]
         for o, ob in enumerate(cell.collision.obstacles):
             if ob.exclude_links:
-                D[np.isin(np.tile(link, N), ob.exclude_links), o] = np.inf
-        out["obstacles"] = D.min(axis=1).reshape(N, K).min(axis=1)
+                D[np.isin(np.tile(link, n), ob.exclude_links), o] = np.inf
+        put("obstacles", D.min(axis=1).reshape(n, K).min(axis=1))
     pairs = cell.collision.self_pairs(tool)
     if len(pairs):
-        out["self"] = near_sphere_pairs(C, radii, pairs, cutoff, least=True)[3]
+        put("self", near_sphere_pairs(C[live], radii, pairs, cutoff, least=True)[3] if len(live) else np.zeros(0))
     if clay is not None:
-        W = cell.world_to_workpiece(None, kin=kin)
-        Wi = np.linalg.inv(W)
-        Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C) + Wi[:, None, :3, 3]
-        dT, dW, _, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())
-        out[against] = ((dW if against == "workpiece" else dT) - np.tile(radii, N)).reshape(N, K).min(axis=1)
+        W = cell.world_to_workpiece(None, kin=kin)[live]
+        n = len(live)
+        if n:
+            Wi = np.linalg.inv(W)
+            Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C[live]) + Wi[:, None, :3, 3]
+            dT, dW, _, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())
+            put(against, ((dW if against == "workpiece" else dT) - np.tile(radii, n)).reshape(n, K).min(axis=1))
+        else:
+            put(against, np.zeros(0))
     return out
 
 

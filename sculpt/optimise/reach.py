@@ -20,8 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..robot.ik import ik_branches
 from ..robot.model import inverse_transform
+from ..tool import pose_matrices
 from .geometry import primitive_distance
+from .problem import sphere_clearance_arrays
 from .structure import tilt_rotations
 
 
@@ -55,11 +58,7 @@ def body_clearance(cell, tool, clay, position: np.ndarray, rotation: np.ndarray,
     centres, radii = tcp_body(cell, tool)
     K = len(radii)
     obstacles = [ob for ob in cell.collision.obstacles if cell.flange_joint not in ob.exclude_links]
-    if cell.has_turntable:
-        lo, hi = cell.lower[-1], cell.upper[-1]
-        angles = [a for a in np.arange(8) * (np.pi / 4) if lo <= a <= hi] or [float(np.clip(0.0, lo, hi))]
-    else:
-        angles = [0.0]
+    angles = _angles(cell)
     best = np.full(n, -np.inf)
     for Rt in tilt_rotations(tilt_deg):
         X = np.einsum("nij,kj->nki", rotation @ Rt, centres) + position[:, None]       # (n, K, 3)
@@ -76,6 +75,181 @@ def body_clearance(cell, tool, clay, position: np.ndarray, rotation: np.ndarray,
             D = primitive_distance(obstacles, Xw)[0].min(axis=1) - np.tile(radii, n)
             best = np.maximum(best, np.minimum(clear_w, D.reshape(n, K).min(axis=1)))
     return best
+
+
+def _angles(cell) -> list:
+    """Turntable angles the reach tests try: every 45 degrees inside the limits (one, 0, without a table)."""
+    if not cell.has_turntable:
+        return [0.0]
+    lo, hi = cell.lower[-1], cell.upper[-1]
+    return [a for a in np.arange(8) * (np.pi / 4) if lo <= a <= hi] or [float(np.clip(0.0, lo, hi))]
+
+
+def _clearances(cell, tool, clay, jobs: list):
+    """Whole-robot clearance (m) of each IK branch for several sets of TCP poses at once (one
+    distance query for all): ``jobs`` is a list of (position (n, 3), rotation (n, 3, 3), tilt
+    rotation Rt (3, 3), turntable angle). Per job (n, 8) clearances, -inf where the branch does
+    not exist, and the configurations (n, 8, nq); None without an analytic IK. Distances past a
+    centimetre are not resolved, nor the clearance of a configuration already in contact (only
+    the sign against a margin counts here)."""
+    sols = [ik_branches(cell, tool, pose_matrices(P, R @ Rt), a) for P, R, Rt, a in jobs]
+    if any(x is None for x in sols):
+        return None
+    Qs = [Q[valid] for Q, valid in sols]
+    out = [np.full(valid.shape, -np.inf) for _, valid in sols]
+    if sum(len(q) for q in Qs):
+        c = np.min(list(sphere_clearance_arrays(cell, tool, clay, np.concatenate(Qs), cutoff=0.01,
+                                                floor=0.0).values()), axis=0)
+        k = 0
+        for C, (_, valid), q in zip(out, sols, Qs):
+            C[valid] = c[k:k + len(q)]
+            k += len(q)
+    return [(C, Q) for C, (Q, _) in zip(out, sols)]
+
+
+#: rad: the most a joint may turn between two measured poses of a piece on one branch
+MAX_BRANCH_STEP_RAD = 1.0
+
+
+def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.ndarray, params: dict,
+                         stride: int = 2, chunk: int = 16, min_points: int = 2):
+    """Split a cut into pieces that one configuration each carries clear.
+
+    The seed holds one IK branch, turntable angle and tilt through a cut (the table turns
+    between cuts). A long loop round a convex part (the isolines round a chin) may have no such
+    configuration: whatever is chosen, the arm meets the table or folds onto itself somewhere
+    along it, by centimetres the optimiser cannot remove. Here every turntable angle (45 degree
+    steps), seed tilt (``seed_tilt_deg``) and branch (:func:`..robot.ik.ik_branches`) that is
+    clear (the whole robot's spheres against the obstacles, the workpiece W and each other, by
+    ``clearance_margin_m``, or by 0 where nothing has the margin) at a piece's start and at its
+    approach poses (:func:`.structure.lead_poses`) is followed along the cut, ``chunk`` measured
+    poses at a time (every ``stride``-th pose and the last), until it fails (or a joint turns by
+    more than :data:`MAX_BRANCH_STEP_RAD` from one measured pose to the next: near a wrist
+    singularity a branch swings round); the one whose last pose with a clear retract comes
+    latest makes the piece, and the next piece starts after that pose. A cut that one untilted
+    configuration carries whole is measured once per turntable angle tried, no more.
+
+    position (n, 3), rotation (n, 3, 3): TCP poses in the workpiece frame. Returns the pieces
+    [(first, end, hint)], hint = (tilt rotation (3, 3), turntable angle, branch index) for the
+    seed, and the ranges [(first, end)] left out: poses no configuration carries
+    clear and pieces shorter than ``min_points``. One piece with hint None when the arm has no
+    analytic IK.
+    """
+    from .structure import lead_poses
+
+    n = len(position)
+    if n == 0:
+        return [], []
+    margin = float(params["clearance_margin_m"])
+    idx = np.unique(np.concatenate([np.arange(0, n, max(1, int(stride))), [n - 1]]))
+    m = len(idx)
+    combos = [(Rt, a) for Rt in tilt_rotations(params["seed_tilt_deg"]) for a in _angles(cell)]
+    lead = (int(params["inter_points"]), params["inter_lift_m"], params["inter_lead_m"])
+
+    def measure(rows, cs):
+        return _clearances(cell, tool, clay, [(position[idx[rows]], rotation[idx[rows]], *combos[c]) for c in cs])
+
+    def lead_clear(row_combos, into):
+        """(8,) least clearance over the approach (into) or retract poses at each (row, combo)."""
+        jobs = []
+        for row, c in row_combos:
+            P, R = lead_poses(position[idx[row]], rotation[idx[row]], lead[0], lead[1], lead[2], into=into)
+            jobs.append((P, R, *combos[c]))
+        return [C.min(axis=0) for C, _ in _clearances(cell, tool, clay, jobs)]
+
+    # the common case first: one untilted configuration carries the whole cut
+    for c in range(len(_angles(cell))):
+        whole = measure(list(range(m)), [c])
+        if whole is None:
+            return [(0, n, None)], []
+        C = whole[0][0]
+        ok = np.all(C >= margin, axis=0)
+        if ok.any():
+            br = int(np.flatnonzero(ok)[0])
+            return [(0, n, (combos[c][0], combos[c][1], br))], []
+    pieces, gone, i = [], [], 0
+    while i < m:
+        first = measure([i], range(len(combos)))
+        start = np.array([C[0] for C, _ in first])                 # (combos, 8)
+        limit = margin if (start >= margin).any() else 0.0
+        alive = start >= limit
+        cs = np.flatnonzero(alive.any(axis=1))
+        if len(cs):                                                 # the approach must be clear too
+            with_lead = alive.copy()
+            for c, lc in zip(cs, lead_clear([(i, c) for c in cs], True)):
+                with_lead[c] &= lc >= limit
+            alive = with_lead if with_lead.any() else alive         # else the approach is the optimiser's
+        if not alive.any():
+            gone.append((i, i + 1))
+            i += 1
+            continue
+        reach = np.where(alive, m, 0)                               # row where each fails (m: never)
+        last = {c: first[c][1][0] for c in np.flatnonzero(alive.any(axis=1))}   # (8, nq) per combo
+        j = i + 1
+        while j < m and (reach[alive] == m).any():
+            rows = list(range(j, min(m, j + chunk)))
+            cs = np.flatnonzero((alive & (reach == m)).any(axis=1))
+            for c, (C, Q) in zip(cs, measure(rows, cs)):
+                # clear, and no joint turning more than MAX_BRANCH_STEP_RAD between measured poses
+                # (a branch that does is no path the seed can follow)
+                d = np.diff(np.concatenate([last[c][None], Q]), axis=0)
+                step = np.abs((d + np.pi) % (2.0 * np.pi) - np.pi).max(axis=2)
+                ok = (C >= limit) & (step <= MAX_BRANCH_STEP_RAD)   # (len(rows), 8); NaN steps fail
+                last[c] = Q[-1]
+                for br in np.flatnonzero(alive[c] & (reach[c] == m)):
+                    bad = np.flatnonzero(~ok[:, br])
+                    if len(bad):
+                        reach[c, br] = rows[int(bad[0])]
+            j = rows[-1] + 1
+        # the piece ends where a retract is clear: of the furthest few, the one whose last such
+        # pose comes latest (none: the furthest, and the retract is the optimiser's)
+        order = sorted(zip(*np.nonzero(alive)), key=lambda cb: -reach[cb])[:8]
+        jobs = [(r, c) for c, br in order for r in range(i, int(reach[c, br]))]
+        retract = iter(lead_clear(jobs, False))
+        pick = (int(reach[order[0]]), order[0], False)
+        for c, br in order:
+            clear = [r for r in range(i, int(reach[c, br])) if next(retract)[br] >= limit]
+            if clear and (not pick[2] or clear[-1] + 1 > pick[0]):
+                pick = (clear[-1] + 1, (c, br), True)
+        end, (c, br), _ = pick
+        pieces.append((i, end, (combos[c][0], combos[c][1], int(br))))
+        i = end
+    # measured rows to cut points: a piece runs up to the next piece's first measured pose
+    to_point = lambda k: n if k >= m else int(idx[k])  # noqa: E731
+    out, left = [], [(to_point(a), to_point(b)) for a, b in gone]
+    for a, b, hint in pieces:
+        first_, end = to_point(a), to_point(b)
+        if end - first_ >= min_points:
+            out.append((first_, end, hint))
+        else:
+            left.append((first_, end))
+    return out, _merged(left)
+
+
+def _merged(ranges: list) -> list:
+    """Sorted (first, end) ranges with touching ones joined."""
+    out = []
+    for a, b in sorted(ranges):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(b, out[-1][1]))
+        else:
+            out.append((a, b))
+    return out
+
+
+def split_by_configuration(cell, tool, clay, paths: list, run_starts: list, params: dict):
+    """:func:`configuration_pieces` over a patch's runs (path index, position, rotation), each
+    starting at ``run_starts`` in its path. Returns the pieces as runs, their starts in their
+    paths, the seed hint of each, and the cut points left out as (path index, first, end)."""
+    out, starts, hints, left = [], [], [], []
+    for (k, P, R), s0 in zip(paths, run_starts):
+        pieces, gone = configuration_pieces(cell, tool, clay, P, R, params)
+        for a, b, hint in pieces:
+            out.append((k, P[a:b], R[a:b]))
+            starts.append(s0 + a)
+            hints.append(hint)
+        left += [(int(k), int(s0 + a), int(s0 + b)) for a, b in gone]
+    return out, starts, hints, left
 
 
 def reachable_runs(paths: list, ok: list, min_points: int = 2) -> tuple[list, list]:

@@ -174,8 +174,24 @@ def tilt_rotations(tilt_deg) -> list[np.ndarray]:
     return [np.eye(3)] + [_axis_rotation(ax, np.radians(d)) for ax in (0, 1) for d in tilt_deg]
 
 
+def branch_run(cell, tool, poses: np.ndarray, turntable, branch: int):
+    """q (n, nq), ok (n,) of TCP poses (n, 4, 4) on one analytic IK branch
+    (:func:`..robot.ik.ik_branches`), the table at ``turntable``: the branch itself where it
+    exists at every pose and never steps more than a radian (a wrist passing its singularity
+    swaps branches), else the cell's IK from the branch's first solution (least travel on)."""
+    from ..robot.ik import ik_branches
+
+    Q, valid = ik_branches(cell, tool, poses, turntable)
+    run = np.unwrap(Q[:, branch], axis=0)
+    if valid[:, branch].all() and (len(run) < 2 or np.abs(np.diff(run, axis=0)).max() <= 1.0):
+        return run, np.ones(len(run), bool)
+    have = np.flatnonzero(valid[:, branch])
+    kw = {"turntable": turntable} if cell.has_turntable else {}
+    return cell.ik(tool, poses, q_seed=Q[have[0], branch] if len(have) else None, **kw)
+
+
 def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = None, score=None,
-         clearance=None):
+         clearance=None, hints: list | None = None):
     """Initial joint trajectory for a layout: IK per cut, planned hops for free motion.
 
     Each cut's inter + cut + inter poses go through ``cell.ik`` from several posture seeds
@@ -184,7 +200,10 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     enough), then starts nearest the previous run, is kept. When no run is clear enough, the
     cut's frames are tilted by each of ``seed_tilt_deg`` (roll about the facing axis, then pitch
     about the aligning axis) and tried again; a tilt that scores better becomes the cut's
-    reference for pose matching.
+    reference for pose matching. ``hints`` (one per cut, or None): a configuration known to carry
+    the cut clear (tilt rotation (3, 3), turntable angle, IK branch index of
+    :func:`..robot.ik.ik_branches`; from :func:`.reach.configuration_pieces`), tried before the
+    tilts when the first tries fall short.
 
     The placeholders of :func:`build_layout` (one free point between runs) are replaced by free
     runs planned by :func:`.free_motion.plan` with ``clearance(q (N, nq)) -> least clearance
@@ -199,7 +218,7 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     # axis where they face against the previous one spares the wrist a half turn between zigzag cuts
     half_turn = tool.half_turn_symmetric()
     R_ref = layout.ref_rotation.copy()
-    for k, a, b in layout.cuts:
+    for c, (k, a, b) in enumerate(layout.cuts):
         if half_turn:
             u_prev = cell.tool_poses(q_prev[None], tool)[0][:3, 0]
             if float(R_ref[a][:, 0] @ u_prev) < 0.0:
@@ -221,30 +240,38 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
             tries = [(qs, None) for qs in posture_seeds(cell, q_prev)]
         enough = getattr(score, "enough", np.inf) if score is not None else -np.inf
 
-        def attempt(poses, tries, best, tilt):
+        def attempt(frames, tries, best):
+            poses = pose_matrices(layout.ref_position[a:b], frames)
             for qs, table in tries:
                 kw = {"turntable": table} if cell.has_turntable else {}
-                q_run, ok = cell.ik(tool, poses, q_seed=qs, **kw)
+                q_run, ok = branch_run(cell, tool, poses, table, qs) if isinstance(qs, int) else \
+                    cell.ik(tool, poses, q_seed=qs, **kw)
                 q_run, ok = continuous(cell, np.array(q_run, dtype=float), q_prev), np.asarray(ok, bool)
                 travel = float(np.abs(q_run[0] - q_prev).max())
                 sc = score(q_run) if score is not None else 0.0
                 key = (int(ok.sum()), sc, -travel)
                 if best is None or key > best[0]:
-                    best = (key, q_run, ok, tilt)
+                    best = (key, q_run, ok, frames)
                 if ok.all() and sc >= enough:
                     return best, True     # reaches everything with enough clearance: keep it
             return best, False
 
-        best, done = attempt(poses, tries, None, None)
+        best, done = attempt(R_ref[a:b], tries, None)
+        hint = hints[c] if hints is not None else None
+        if not done and hint is not None:
+            # the hint was measured on the cut's own frames (not half-turned): the branch it names is theirs
+            Rh, angle, branch = hint
+            best, done = attempt(layout.ref_rotation[a:b] @ Rh, [(int(branch), angle)], best)
         # collision-aware: when no branch and turntable angle keeps the robot clear, tilt the tool
         # (roll about its facing axis, then pitch about its aligning axis) and try the nearest ones again
         tilts = tilt_rotations(params["seed_tilt_deg"])[1:] if not done else []
         for Rk in tilts:
-            best, done = attempt(pose_matrices(layout.ref_position[a:b], R_ref[a:b] @ Rk), tries[:2], best, Rk)
+            best, done = attempt(R_ref[a:b] @ Rk, tries[:2], best)
             if done:
                 break
-        if best[3] is not None:
-            R_ref[a:b] = R_ref[a:b] @ best[3]       # the tilted frames become the cut's reference
+        log.debug(f"seed: cut {c} (path {k}): reaches {best[0][0]} of {b - a} poses, score {best[0][1]:.4f}, "
+                  f"travel {-best[0][2]:.2f} rad")
+        R_ref[a:b] = best[3]            # tilted or half-turned frames become the cut's reference
         _, q_run, ok, _ = best
         if not ok.all():
             bad = np.flatnonzero(~ok)

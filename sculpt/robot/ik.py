@@ -22,6 +22,9 @@ angles are tried with the real IK until one reaches every pose.
 
 from __future__ import annotations
 
+import os
+import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +32,7 @@ import numpy as np
 from .model import SHIPPED_ROBOTS, inverse_transform
 
 TWO_PI = 2.0 * np.pi
+UR5_D6 = 0.0823      #: m, the UR5's wrist centre to flange along the flange's z (its DH d6)
 
 
 @dataclass
@@ -68,6 +72,21 @@ def rotation_error(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
         ax = B[np.arange(len(i)), :, i]
         out[near_pi] = ax / np.linalg.norm(ax, axis=-1, keepdims=True) * np.pi
     return out
+
+
+@contextmanager
+def _native_stdout_silenced():
+    """ur_analytic_ik prints a warning to the process's stdout (C++ std::cout) for each solution it
+    filters as inexact: held off file descriptor 1, so stages keep stdout for what they print."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _wrap(d):
@@ -110,8 +129,9 @@ class _Solver:
         import ur_analytic_ik
 
         sols = []
-        for T in F:
-            s = ur_analytic_ik.ur5.inverse_kinematics(np.ascontiguousarray(T))
+        with _native_stdout_silenced():
+            raw = [ur_analytic_ik.ur5.inverse_kinematics(np.ascontiguousarray(T)) for T in F]
+        for s in raw:
             s = np.array(s, dtype=float).reshape(-1, 6)
             sols.append(s[np.all(np.isfinite(s), axis=1)])
         return sols
@@ -261,6 +281,53 @@ def solve_cut(cell, tool, poses, q_seed=None, turntable: float | None | str = "a
         if r.ok.all():
             break
     return best
+
+
+def ik_branches(cell, tool, poses, turntable: float | None = None):
+    """Every analytic IK solution of TCP poses (N, 4, 4) of ``tool`` in the workpiece frame, the
+    turntable at ``turntable`` (rad), by branch: the UR's shoulder (the arm reaching over the
+    first joint's axis or not), elbow (sign of q3) and wrist (sign of q5), branch index
+    4 shoulder + 2 elbow + wrist, so that a branch index means the same posture along a path.
+
+    Returns q (N, 8, nq) and valid (N, 8) bool: a branch is valid where it exists and lies inside
+    the joint limits (each joint shifted into them by the first of 0, -2 pi, 2 pi, -4 pi, 4 pi
+    that fits). None when the cell's arm has no analytic IK (another robot than the shipped UR5
+    or another flange).
+    """
+    import ur_analytic_ik
+
+    solver = _Solver(cell, tool)
+    if not solver.analytic:
+        return None
+    poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
+    N, na = len(poses), solver.na
+    angle = None if not cell.has_turntable else float(turntable if turntable is not None else cell.rest_q[-1])
+    F = solver.flange_targets(poses, angle)
+    q = np.full((N, 8, cell.nq), np.nan)
+    with _native_stdout_silenced():
+        raw = [ur_analytic_ik.ur5.inverse_kinematics(np.ascontiguousarray(T)) for T in F]
+    for i, sol in enumerate(raw):
+        sol = np.array(sol, dtype=float).reshape(-1, 6)
+        sol = sol[np.all(np.isfinite(sol), axis=1)]
+        if not len(sol):
+            continue
+        centre = F[i, :3, 3] - UR5_D6 * F[i, :3, 2]
+        # the two shoulder solutions lie phi and pi - phi from the wrist centre's azimuth
+        reach_over = np.abs(_wrap(sol[:, 0] - np.arctan2(centre[1], centre[0]))) > 0.5 * np.pi
+        b = 4 * reach_over + 2 * (sol[:, 2] > 0) + (sol[:, 4] > 0)
+        q[i, b, :na] = sol
+    if cell.has_turntable:
+        q[..., -1] = angle
+    lo, hi = cell.lower[:na], cell.upper[:na]
+    arm = q[..., :na]
+    fit = np.full_like(arm, np.nan)
+    for m in (0, -1, 1, -2, 2):
+        v = arm + m * TWO_PI
+        fits = np.isnan(fit) & (v >= lo - 1e-9) & (v <= hi + 1e-9)
+        fit[fits] = v[fits]
+    q[..., :na] = fit
+    valid = np.all(np.isfinite(q), axis=2)
+    return q, valid
 
 
 def solve_paths(cell, poses: np.ndarray, path_offsets: np.ndarray, path_tool: list, q_seed=None, **kw):
