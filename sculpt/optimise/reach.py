@@ -109,6 +109,10 @@ def _clearances(cell, tool, clay, jobs: list):
 
 #: rad: the most a joint may turn between two measured poses of a piece on one branch
 MAX_BRANCH_STEP_RAD = 1.0
+#: a piece on the previous piece's posture is preferred when it gets this fraction as far as the furthest
+NEARLY = 0.75
+#: measured poses before where a piece fails that are tried for its retract
+RETRACT_ROWS = 8
 
 
 def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.ndarray, params: dict,
@@ -126,7 +130,8 @@ def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.nd
     poses at a time (every ``stride``-th pose and the last), until it fails (or a joint turns by
     more than :data:`MAX_BRANCH_STEP_RAD` from one measured pose to the next: near a wrist
     singularity a branch swings round); the one whose last pose with a clear retract comes
-    latest makes the piece, and the next piece starts after that pose. A cut that one untilted
+    latest makes the piece (or one on the previous piece's shoulder and elbow, then table angle,
+    that gets :data:`NEARLY` as far), and the next piece starts after that pose. A cut that one untilted
     configuration carries whole is measured once per turntable angle tried, no more.
 
     position (n, 3), rotation (n, 3, 3): TCP poses in the workpiece frame. Returns the pieces
@@ -201,18 +206,28 @@ def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.nd
                     if len(bad):
                         reach[c, br] = rows[int(bad[0])]
             j = rows[-1] + 1
-        # the piece ends where a retract is clear: of the furthest few, the one whose last such
-        # pose comes latest (none: the furthest, and the retract is the optimiser's)
-        order = sorted(zip(*np.nonzero(alive)), key=lambda cb: -reach[cb])[:8]
-        jobs = [(r, c) for c, br in order for r in range(i, int(reach[c, br]))]
-        retract = iter(lead_clear(jobs, False))
-        pick = (int(reach[order[0]]), order[0], False)
+        # the piece ends at its last pose with a clear retract (among its last RETRACT_ROWS; none:
+        # where it fails, and the retract is the optimiser's); of the furthest few, those that get
+        # nearly as far as the best prefer the previous piece's shoulder and elbow, then its
+        # turntable angle: a reconfiguration between pieces is a long free motion beside the clay
+        order = sorted(zip(*np.nonzero(alive)), key=lambda cb: -reach[cb])[:16]
+        tail = {cb: range(max(i, int(reach[cb]) - RETRACT_ROWS), int(reach[cb])) for cb in order}
+        retract = iter(lead_clear([(r, c) for c, br in order for r in tail[c, br]], False))
+        cands = []
         for c, br in order:
-            clear = [r for r in range(i, int(reach[c, br])) if next(retract)[br] >= limit]
-            if clear and (not pick[2] or clear[-1] + 1 > pick[0]):
-                pick = (clear[-1] + 1, (c, br), True)
-        end, (c, br), _ = pick
-        pieces.append((i, end, (combos[c][0], combos[c][1], int(br))))
+            clear = [r for r in tail[c, br] if next(retract)[br] >= limit]
+            cands.append((bool(clear), clear[-1] + 1 if clear else int(reach[c, br]), c, int(br)))
+        far = max(end for ok_, end, _, _ in cands if ok_ == max(x[0] for x in cands))
+        prev = pieces[-1][2] if pieces else None
+
+        def preference(x):
+            ok_, end, c, br = x
+            same = prev is not None and br >> 1 == prev[2] >> 1
+            level = prev is not None and combos[c][1] == prev[1]
+            return ok_, end - i >= NEARLY * (far - i), same, level, end
+
+        _, end, c, br = max(cands, key=preference)
+        pieces.append((i, end, (combos[c][0], combos[c][1], br)))
         i = end
     # measured rows to cut points: a piece runs up to the next piece's first measured pose
     to_point = lambda k: n if k >= m else int(idx[k])  # noqa: E731
