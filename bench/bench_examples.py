@@ -116,6 +116,7 @@ def optimise_doc(doc: dict) -> dict:
                           "uncut_points": sum(u["end"] - u["first"] for u in p.get("uncut_points", [])),
                           "dropped_cuts": len(p.get("dropped_cuts", [])),
                           "dropped_cut_points": sum(u["end"] - u["first"] for u in p.get("dropped_cuts", [])),
+                          "split_paths": len(p.get("split_paths", [])),
                           "iterations": sum(ph["iterations"] for ph in p["phases"]),
                           "final_energy": p["phases"][-1]["energy"] if p["phases"] else {},
                           "phases": p["phases"], "figures": p["figures"], "failures": p["failures"],

@@ -170,3 +170,30 @@ def test_floored_clearances_agree_where_they_are_measured(cell, post):
         assert np.all(np.isneginf(part[name][~alive]))
         alive &= full[name] >= 0.0
     assert 0 < alive.sum() < len(q)          # some configurations pass, some are cut short
+
+
+def test_the_seed_puts_every_piece_on_a_clear_configuration(cell, post):
+    """split_by_configuration over a ring: pieces of path 7 with their starts; the seed, given the
+    hints, puts every piece's approach, cut and retract on a configuration clear of the post,
+    the table and the robot."""
+    from sculpt.optimise.problem import sphere_clearance
+    from sculpt.optimise.reach import split_by_configuration
+    from sculpt.optimise.structure import build_layout, seed
+
+    tool = cell.tool("rect-10")
+    p = _params(cell)
+    P, R = _ring(0.0805, 0.06, 48)
+    # the run starts at point 3 of its path (as after reachable_runs): the starts count from there
+    runs, starts, hints, left = split_by_configuration(cell, tool, post, [(7, P, R)], [3], p)
+    assert len(runs) >= 2 and all(k == 7 for k, _, _ in runs) and starts[0] == 3 and not left
+    assert [s - 3 for s in starts[1:]] == list(np.cumsum([len(x) for _, x, _ in runs])[:-1])
+    lay = build_layout(runs, p)
+
+    def score(q_run):
+        return min(p["clearance_margin_m"], sphere_clearance(cell, tool, post, q_run))
+
+    score.enough = p["clearance_margin_m"]
+
+    q, out, unreachable = seed(cell, tool, lay, p, score=score, hints=hints)
+    assert not unreachable and len(out.cuts) == len(runs)
+    assert min(sphere_clearance(cell, tool, post, q[a:b]) for _, a, b in out.cuts) >= 0.0

@@ -109,6 +109,7 @@ class PatchResult:
     status: str = "converged"
     dropped: list = field(default_factory=list)   #: (path index, first, end) cut points no pose reaches clear
     dropped_cuts: list = field(default_factory=list)   #: cuts left out after failing: report dicts
+    split_paths: list = field(default_factory=list)    #: paths cut in pieces one configuration each carries
 
 
 def _phase_doc(name, res):
@@ -141,6 +142,11 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     # a cut no one configuration (branch, table angle, tilt) carries clear is cut in pieces that one does
     n_runs = len(paths)
     paths, run_starts, hints, left = split_by_configuration(cell, tool, clay, paths, run_starts, p)
+    counts = {}
+    for k, _, _ in paths:
+        counts[k] = counts.get(k, 0) + 1
+    split = [{"path": int(k), "pieces": n, "starts": [int(s0) for (kk, _, _), s0 in zip(paths, run_starts) if kk == k]}
+             for k, n in sorted(counts.items()) if n > 1]
     if len(paths) > n_runs or left:
         log.progress(f"{label}: {n_runs} cuts become {len(paths)}: no one IK branch, turntable angle and tilt "
                      f"carries each whole clear of the table, the workpiece and the robot itself"
@@ -152,8 +158,9 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         lay = Layout(np.array([FREE], np.int8), np.array([-1], np.int64), np.full((1, 3), np.nan),
                      np.full((1, 3, 3), np.nan), np.array([True]), [])
         # nothing of the patch can be cut: a failure, not a quiet empty program
-        fail = {"constraint": "reach", "what": "no cut point reachable clear: the handle and wrist meet an "
-                "obstacle or the workpiece at every turntable angle and tilt", "term": None,
+        fail = {"constraint": "reach", "what": "no cut point reachable clear: the handle and wrist (or the whole "
+                "robot, at every IK branch) meet an obstacle, the workpiece or the robot at every turntable angle "
+                "and tilt", "term": None,
                 "value": float(max((c.max() for c in clear if len(c)), default=-np.inf)), "limit": 0.0,
                 "point": 0, "segment": "cut", "cut_id": int(first_path)}
         out = PatchResult(np.asarray(rest, float)[None].copy(), lay, failures=[fail],
@@ -285,7 +292,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     status = "infeasible" if fails else ("converged" if all(ph["status"] == "converged" for ph in phases)
                                          else phases[-1]["status"])
     out = PatchResult(q, layout, phases, {k: {"value": v[0], "point": v[1]} for k, v in sorted(fig.values.items())},
-                      fails, unreachable, time.perf_counter() - t0, status, dropped, dropped_cuts)
+                      fails, unreachable, time.perf_counter() - t0, status, dropped, dropped_cuts, split)
     out.problem = prob
     return out
 
@@ -499,6 +506,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
             "unreachable_seed_poses": [{"path": k, "index": i} for k, i in res.unreachable],
             "uncut_points": [{"path": k, "first": a, "end": b} for k, a, b in res.dropped],
             "dropped_cuts": res.dropped_cuts,
+            "split_paths": res.split_paths,
             "phases": res.phases, "figures": figs, "failures": fails,
         })
         clay.carve(np.flatnonzero(face_label == pid))
