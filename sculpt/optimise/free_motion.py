@@ -15,7 +15,8 @@ non-negative:
    runs round the model, lifted out of the clay by the largest lift first.
 
 If none is clear, a bidirectional rapidly-exploring random tree (RRT-connect, Kuffner and LaValle
-2000) searches joint space between the two ends (:func:`connect`), its path shortened greedily;
+2000) searches joint space between the two ends (:func:`connect`), then between the ends lifted
+out of the clay by the largest clear lift, its path shortened greedily;
 only if that finds nothing either is the candidate with the largest least clearance kept, and the
 optimiser has to finish the job. (On the head's left cheek 8 of its 98 free runs had no clear
 candidate, the next cut mostly on another IK branch or turntable angle: a reconfiguration of

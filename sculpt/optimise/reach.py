@@ -1,4 +1,6 @@
-"""Cut points no configuration of the cell can reach clear, found before any IK.
+"""What the cell can reach clear, found before the seed: cut points no configuration reaches
+(:func:`body_clearance`, :func:`reachable_runs`) and cuts no one configuration carries whole
+(:func:`configuration_pieces`, :func:`split_by_configuration`).
 
 The wire loop cuts with its handle along the outward normal (tilted by at most the seed's
 ``seed_tilt_deg``). On an undercut near the turntable (the underside of the bunny's chest, the
@@ -14,6 +16,10 @@ the axis point nearest it). If those spheres meet an obstacle or the workpiece a
 angle (45 degree steps) and every seed tilt, so will the whole robot: the point is unreachable
 and :func:`reachable_runs` drops it, splitting its path where it lay. The test is a necessary
 condition for a clear pose, never a sufficient one: the optimiser still decides the rest.
+
+The seed then needs one IK branch, turntable angle and tilt per cut. Where none carries a whole
+cut clear, the whole robot is measured along it for every such configuration (the UR's eight
+analytic branches) and the cut is covered by pieces that one carries each.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from ..robot.model import inverse_transform
 from ..tool import pose_matrices
 from .geometry import primitive_distance
 from .problem import sphere_clearance_arrays
-from .structure import tilt_rotations
+from .structure import lead_poses, tilt_rotations
 
 
 def tcp_body(cell, tool) -> tuple[np.ndarray, np.ndarray]:
@@ -131,8 +137,8 @@ def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.nd
     more than :data:`MAX_BRANCH_STEP_RAD` from one measured pose to the next: near a wrist
     singularity a branch swings round); the one whose last pose with a clear retract comes
     latest makes the piece (or one on the previous piece's shoulder and elbow, then table angle,
-    that gets :data:`NEARLY` as far), and the next piece starts after that pose. A cut that one untilted
-    configuration carries whole is measured once per turntable angle tried, no more.
+    that gets :data:`NEARLY` as far), and the next piece starts after that pose. A cut that one
+    untilted configuration carries whole is measured once per turntable angle tried, no more.
 
     position (n, 3), rotation (n, 3, 3): TCP poses in the workpiece frame. Returns the pieces
     [(first, end, hint)], hint = (tilt rotation (3, 3), turntable angle, branch index) for the
@@ -140,8 +146,6 @@ def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.nd
     clear and pieces shorter than ``min_points``. One piece with hint None when the arm has no
     analytic IK.
     """
-    from .structure import lead_poses
-
     n = len(position)
     if n == 0:
         return [], []
