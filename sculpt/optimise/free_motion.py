@@ -15,8 +15,7 @@ non-negative:
    runs round the model, lifted out of the clay by the largest lift first.
 
 If none is clear, a bidirectional rapidly-exploring random tree (RRT-connect, Kuffner and LaValle
-2000) searches joint space between the two ends (:func:`connect`), then between the ends lifted
-out of the clay by the largest clear lift, its path shortened greedily;
+2000) searches joint space between the two ends (:func:`connect`), its path shortened greedily;
 only if that finds nothing either is the candidate with the largest least clearance kept, and the
 optimiser has to finish the job. (On the head's left cheek 8 of its 98 free runs had no clear
 candidate, the next cut mostly on another IK branch or turntable angle: a reconfiguration of
@@ -103,30 +102,16 @@ def plan(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarray, cle
 
         # the box the search samples: the ends' span widened by a radian per arm joint, the
         # turntable between its two ends (turning it farther only moves the clay past the tool)
-        # from the ends themselves, then from the ends lifted out of the clay by the largest lift
-        # whose straight rise is clear: a tool a few millimetres off the clay leaves it only along
-        # its incline, a needle's eye random steps of 0.4 rad seldom thread
-        at_rest = (np.allclose(q_from, rest), np.allclose(q_to, rest))
-        roots = [(q_from, q_to)]
-        for h in sorted(params["free_lift_m"], reverse=True):
-            a = q_from if at_rest[0] else lifted(cell, tool, q_from, h)
-            b = q_to if at_rest[1] else lifted(cell, tool, q_to, h)
-            if a is not None and b is not None and clear_edges(np.stack([q_from, b]), np.stack([a, q_to])).all():
-                roots.append((a, b))
-                break
-        for a, b in roots:
-            lo = np.minimum(a, b) - 1.0
-            hi = np.maximum(a, b) + 1.0
-            if cell.has_turntable:
-                lo[-1], hi[-1] = min(a[-1], b[-1]), max(a[-1], b[-1])
-            lo, hi = np.maximum(lo, cell.lower), np.minimum(hi, cell.upper)
-            # seeded by the ends themselves: the same run gets the same path
-            rng = np.random.default_rng(np.frombuffer(np.concatenate([a, b]).tobytes(), np.uint32))
-            way = connect(a, b, clear_edges, lo, hi, rng, rounds=rounds)
-            if way is not None:
-                way = [w for w, same in ((q_from, a is q_from),) if not same] + way + \
-                    [w for w, same in ((q_to, b is q_to),) if not same]
-                return way, float(clearance(_dense(way)))
+        lo = np.minimum(q_from, q_to) - 1.0
+        hi = np.maximum(q_from, q_to) + 1.0
+        if cell.has_turntable:
+            lo[-1], hi[-1] = min(q_from[-1], q_to[-1]), max(q_from[-1], q_to[-1])
+        lo, hi = np.maximum(lo, cell.lower), np.minimum(hi, cell.upper)
+        # seeded by the ends themselves: the same run gets the same path
+        rng = np.random.default_rng(np.frombuffer(np.concatenate([q_from, q_to]).tobytes(), np.uint32))
+        way = connect(q_from, q_to, clear_edges, lo, hi, rng, rounds=rounds)
+        if way is not None:
+            return way, float(clearance(_dense(way)))
     return best
 
 
