@@ -259,14 +259,18 @@ def _merged(ranges: list) -> list:
 def split_by_configuration(cell, tool, clay, paths: list, run_starts: list, params: dict):
     """:func:`configuration_pieces` over a patch's runs (path index, position, rotation), each
     starting at ``run_starts`` in its path. Returns the pieces as runs, their starts in their
-    paths, the seed hint of each, and the cut points left out as (path index, first, end)."""
+    paths, the seed hint of each (None for a run left whole), and the cut points left out as
+    (path index, first, end)."""
     out, starts, hints, left = [], [], [], []
     for (k, P, R), s0 in zip(paths, run_starts):
         pieces, gone = configuration_pieces(cell, tool, clay, P, R, params)
         for a, b, hint in pieces:
             out.append((k, P[a:b], R[a:b]))
             starts.append(s0 + a)
-            hints.append(hint)
+            # a cut one configuration carries whole keeps the seed's own choice: measured on the
+            # head's back, a hint there traded the previous cut's posture (a short free motion) for
+            # a clearer far one, and 30 of 33 cuts ended left out
+            hints.append(hint if len(pieces) > 1 else None)
         left += [(int(k), int(s0 + a), int(s0 + b)) for a, b in gone]
     return out, starts, hints, left
 

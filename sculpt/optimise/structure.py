@@ -202,8 +202,8 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     about the aligning axis) and tried again; a tilt that scores better becomes the cut's
     reference for pose matching. ``hints`` (one per cut, or None): a configuration known to carry
     the cut clear (tilt rotation (3, 3), turntable angle, IK branch index of
-    :func:`..robot.ik.ik_branches`; from :func:`.reach.configuration_pieces`), tried before the
-    tilts when the first tries fall short.
+    :func:`..robot.ik.ik_branches`; from :func:`.reach.configuration_pieces`, for the pieces of
+    a split cut), tried before the tilts when the first tries fall short.
 
     The placeholders of :func:`build_layout` (one free point between runs) are replaced by free
     runs planned by :func:`.free_motion.plan` with ``clearance(q (N, nq)) -> least clearance
