@@ -138,7 +138,8 @@ def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.nd
     singularity a branch swings round); the one whose last pose with a clear retract comes
     latest makes the piece (or one on the previous piece's shoulder and elbow, then table angle,
     that gets :data:`NEARLY` as far), and the next piece starts after that pose. A cut that one
-    untilted configuration carries whole is measured once per turntable angle tried, no more.
+    untilted configuration carries whole out of contact (clearance >= 0, the margin left to the
+    optimiser) stays whole, measured once per turntable angle tried, no more.
 
     position (n, 3), rotation (n, 3, 3): TCP poses in the workpiece frame. Returns the pieces
     [(first, end, hint)], hint = (tilt rotation (3, 3), turntable angle, branch index) for the
@@ -166,13 +167,14 @@ def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.nd
             jobs.append((P, R, *combos[c]))
         return [C.min(axis=0) for C, _ in _clearances(cell, tool, clay, jobs)]
 
-    # the common case first: one untilted configuration carries the whole cut
+    # the common case first: one untilted configuration carries the whole cut out of contact (the
+    # optimiser makes up a missing margin: the eye's lids split at the margin lost clay for nothing)
     for c in range(len(_angles(cell))):
         whole = measure(list(range(m)), [c])
         if whole is None:
             return [(0, n, None)], []
         C = whole[0][0]
-        ok = np.all(C >= margin, axis=0)
+        ok = np.all(C >= 0.0, axis=0)
         if ok.any():
             br = int(np.flatnonzero(ok)[0])
             return [(0, n, (combos[c][0], combos[c][1], br))], []
