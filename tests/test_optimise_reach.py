@@ -187,6 +187,8 @@ def test_the_seed_puts_every_piece_on_a_clear_configuration(cell, post):
     runs, starts, hints, left = split_by_configuration(cell, tool, post, [(7, P, R)], [3], p)
     assert len(runs) >= 2 and all(k == 7 for k, _, _ in runs) and starts[0] == 3 and not left
     assert [s - 3 for s in starts[1:]] == list(np.cumsum([len(x) for _, x, _ in runs])[:-1])
+    from sculpt.optimise.reach import split_paths
+    assert split_paths(runs + [(9, P, R)], starts + [0]) == [{"path": 7, "pieces": len(runs), "starts": starts}]
     lay = build_layout(runs, p)
 
     def score(q_run):

@@ -31,7 +31,7 @@ from .. import log
 from . import free_motion
 from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance, sphere_clearance_arrays
-from .reach import body_clearance, reachable_runs, split_by_configuration
+from .reach import body_clearance, reachable_runs, split_by_configuration, split_paths
 from .solver import newton, single_blas_thread
 from .structure import CUT, FREE, INTER, Layout, assemble, build_layout, resample_path, seed
 
@@ -142,11 +142,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     # a cut no one configuration (branch, table angle, tilt) carries clear is cut in pieces that one does
     n_runs = len(paths)
     paths, run_starts, hints, left = split_by_configuration(cell, tool, clay, paths, run_starts, p)
-    counts = {}
-    for k, _, _ in paths:
-        counts[k] = counts.get(k, 0) + 1
-    split = [{"path": int(k), "pieces": n, "starts": [int(s0) for (kk, _, _), s0 in zip(paths, run_starts) if kk == k]}
-             for k, n in sorted(counts.items()) if n > 1]
+    split = split_paths(paths, run_starts)
     if len(paths) > n_runs or left:
         log.progress(f"{label}: {n_runs} cuts become {len(paths)}: no one IK branch, turntable angle and tilt "
                      f"carries each whole clear of the table, the workpiece and the robot itself"

@@ -277,6 +277,15 @@ def split_by_configuration(cell, tool, clay, paths: list, run_starts: list, para
     return out, starts, hints, left
 
 
+def split_paths(runs: list, run_starts: list) -> list:
+    """The paths that became more than one run: [{path, pieces, starts}] (the report's
+    ``split_paths``; starts are each run's first point in its path), in path order."""
+    starts: dict = {}
+    for (k, _, _), s0 in zip(runs, run_starts):
+        starts.setdefault(int(k), []).append(int(s0))
+    return [{"path": k, "pieces": len(v), "starts": v} for k, v in sorted(starts.items()) if len(v) > 1]
+
+
 def reachable_runs(paths: list, ok: list, min_points: int = 2) -> tuple[list, list]:
     """Split each path (path index, position (n, 3), rotation (n, 3, 3)) at the points where ``ok``
     (per path, (n,) bool) is False. Returns the runs of at least ``min_points`` reachable points,
