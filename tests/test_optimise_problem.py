@@ -70,6 +70,8 @@ def test_primitive_distances_match_meshes():
            NS(kind="sphere", size=np.array([0.1]), pose=pose_matrix({"xyz_m": [0.0, 0.0, 0.3]}))]
     P = np.random.default_rng(0).uniform(-0.4, 0.4, (500, 3))
     D, G = primitive_distance(obs, P)
+    D_only, none = primitive_distance(obs, P, gradient=False)        # the distances alone: the same
+    assert none is None and np.array_equal(D_only, D)
     for o, ob in enumerate(obs):
         m = (trimesh.creation.box(extents=ob.size) if ob.kind == "box" else
              trimesh.creation.cylinder(radius=ob.size[0], height=ob.size[1], sections=256) if ob.kind == "cylinder"

@@ -177,38 +177,28 @@ def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf, gradien
         sgn = np.where(p < 0, -1.0, 1.0) if gradient else None
         if ob.kind == "box":
             q = np.abs(p) - 0.5 * size
-            qp = np.maximum(q, 0.0)
-            out = np.sqrt(np.einsum("ij,ij->i", qp, qp))
-            if not gradient:
-                D[near, o] = np.where(out <= 0, q.max(axis=1), out)
-                continue
-            k = np.argmax(q, axis=1)
-            inside = out <= 0
-            d = np.where(inside, q[np.arange(n_), k], out)
+        else:  # cylinder along local z
+            rad = np.hypot(p[:, 0], p[:, 1])
+            q = np.stack([rad - size[0], np.abs(p[:, 2]) - 0.5 * size[1]], axis=1)
+        qp = np.maximum(q, 0.0)
+        out = np.sqrt(np.einsum("ij,ij->i", qp, qp)) if ob.kind == "box" else np.hypot(qp[:, 0], qp[:, 1])
+        inside = out <= 0
+        k = np.argmax(q, axis=1)
+        D[near, o] = np.where(inside, q[np.arange(n_), k], out)
+        if not gradient:
+            continue
+        if ob.kind == "box":
             g = qp * sgn / np.maximum(out, 1e-12)[:, None]
             g_in = np.zeros_like(p)
             g_in[np.arange(n_), k] = sgn[np.arange(n_), k]
-        else:  # cylinder along local z
-            rad = np.hypot(p[:, 0], p[:, 1])
-            if not gradient:
-                q = np.stack([rad - size[0], np.abs(p[:, 2]) - 0.5 * size[1]], axis=1)
-                out = np.hypot(np.maximum(q[:, 0], 0.0), np.maximum(q[:, 1], 0.0))
-                D[near, o] = np.where(out <= 0, q.max(axis=1), out)
-                continue
+        else:
             er = p[:, :2] / np.maximum(rad, 1e-12)[:, None]
             er[rad <= 1e-12] = [1.0, 0.0]
-            q = np.stack([rad - size[0], np.abs(p[:, 2]) - 0.5 * size[1]], axis=1)
-            qp = np.maximum(q, 0.0)
-            out = np.hypot(qp[:, 0], qp[:, 1])
-            inside = out <= 0
-            k = np.argmax(q, axis=1)
-            d = np.where(inside, q[np.arange(n_), k], out)
             w = qp / np.maximum(out, 1e-12)[:, None]
             g = np.concatenate([w[:, :1] * er, w[:, 1:] * sgn[:, 2:]], axis=1)
             g_in = np.where((k == 0)[:, None], np.concatenate([er, np.zeros((n_, 1))], axis=1),
                             np.concatenate([np.zeros((n_, 2)), sgn[:, 2:]], axis=1))
         g = np.where(inside[:, None], g_in, g)
-        D[near, o] = d
         G[near, o] = g @ R.T
     return D, G
 

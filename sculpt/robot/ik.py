@@ -294,8 +294,6 @@ def ik_branches(cell, tool, poses, turntable: float | None = None):
     that fits). None when the cell's arm has no analytic IK (another robot than the shipped UR5
     or another flange).
     """
-    import ur_analytic_ik
-
     solver = _Solver(cell, tool)
     if not solver.analytic:
         return None
@@ -304,11 +302,7 @@ def ik_branches(cell, tool, poses, turntable: float | None = None):
     angle = None if not cell.has_turntable else float(turntable if turntable is not None else cell.rest_q[-1])
     F = solver.flange_targets(poses, angle)
     q = np.full((N, 8, cell.nq), np.nan)
-    with _native_stdout_silenced():
-        raw = [ur_analytic_ik.ur5.inverse_kinematics(np.ascontiguousarray(T)) for T in F]
-    for i, sol in enumerate(raw):
-        sol = np.array(sol, dtype=float).reshape(-1, 6)
-        sol = sol[np.all(np.isfinite(sol), axis=1)]
+    for i, sol in enumerate(solver.analytic_solutions(F)):
         if not len(sol):
             continue
         centre = F[i, :3, 3] - UR5_D6 * F[i, :3, 2]
