@@ -54,7 +54,7 @@ build/%/poses.npz: build/%/toolpaths.npz examples/%/design.json examples/%/cell.
 # --reuse: a part whose own inputs (its paths, the mesh, the patches before it, cell.json) did not
 # change when poses.npz did is kept, not optimised again (see patch_inputs_sha256 in trajectory.v1).
 build/%/optimise/parts.mk: build/%/poses.npz $(STAMP)
-	ids=$$($(BIN)/sculpt optimise -q --list-patches --poses $<) && mkdir -p $(@D) && \
+	ids=$$($(SCULPT) optimise -q --list-patches --poses $<) && mkdir -p $(@D) && \
 	  { printf 'OPTIMISE_PARTS_$* :='; for i in $$ids; do printf ' build/$*/optimise/%s.npz' $$i; done; echo; } > $@
 
 # goals that need no per-patch list (reading it would run decompose .. tool-directions to make it)

@@ -4,7 +4,7 @@
 this wrapper: it starts the real command as a child, waits for it with
 ``os.wait4`` and appends ``{"stage", "step", "argv", "seconds", "peak_rss_mib",
 "exit"}`` as one JSON line to the file named by ``$SCULPT_BENCH_LOG``. ``step``
-tells the runs of one stage apart: ``"patch <id>"`` and ``"merge"`` for the
+tells the runs of one stage apart: ``"patch <id>"``, ``"merge"`` and ``"list-patches"`` for the
 per-patch optimisation targets, else the stage name.
 """
 
@@ -24,6 +24,8 @@ def step(argv: list) -> str:
             return f"patch {argv[argv.index(flag) + 1]}"
     if "--merge" in argv:
         return "merge"
+    if "--list-patches" in argv:
+        return "list-patches"
     return argv[0] if argv else ""
 
 
