@@ -27,7 +27,11 @@ error of snapping it to the grid is measured with forward kinematics like the
 thinning deviation and must stay below the same tolerance. Each cut's angle
 is unwrapped against the previous command (the equivalent angle modulo 360
 degrees nearest to it, inside ``turntable.limits_deg``) so that the table
-never turns the long way round.
+never turns the long way round. What runs is therefore not the trajectory's
+own table angle off cut (it interpolates between cuts) but the commanded one:
+held until the pause, turned there with the arm at rest. The motion is
+re-checked on that commanded schedule, and the robot against the target at
+every 2 degrees of each turn (:func:`check_turns`).
 
 Pauses. Table turns, tool changes and program splits happen at a pause: of
 the samples between two cuts where the arm is at rest (speed below what the
@@ -49,7 +53,7 @@ window's upper bound; a violation is an :class:`~sculpt.errors.InfeasibleError`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -306,6 +310,55 @@ def check_robot_clearance(timed: Timed, cell, tools: dict, target=None, file=Non
                 f"at t = {timed.t[k]:.3f} s ({_kind(timed, k)}, cut {int(timed.cut_id[k])}); no program written",
                 file=file)
     return {"checked_samples": int(len(idx)), **{f"least_{n}_clearance_m": v[0] for n, v in sorted(least.items())}}
+
+
+def turn_configurations(plan: "Plan", step_rad: float, max_turn: float = np.radians(2.0)):
+    """The configurations the cell passes through while the table turns at the pauses: per
+    turntable action, the arm held at its pause sample and the table from the previous command to
+    the new one, every ``max_turn`` rad and at both ends. Returns q (M, nq) and the pause sample of
+    each (M,)."""
+    Q, at = [], []
+    for k in sorted(plan.actions):
+        for act in plan.actions[k]:
+            if act.kind != "turntable":
+                continue
+            a0, a1 = (act.step - act.delta) * step_rad, act.step * step_rad
+            n = max(2, int(np.ceil(abs(a1 - a0) / max_turn)) + 1)
+            q = np.repeat(plan.q_cmd[k][None], n, axis=0)
+            q[:, ARM_DOF] = np.linspace(a0, a1, n)
+            Q.append(q)
+            at += [k] * n
+    if not Q:
+        return np.zeros((0, plan.q_cmd.shape[1])), np.zeros(0, np.int64)
+    return np.concatenate(Q), np.array(at, np.int64)
+
+
+def check_turns(commanded: Timed, plan: "Plan", cell, cell_cfg: dict, tools: dict, target, file=None) -> dict:
+    """Re-check the robot's spheres against the target while the table turns at the pauses (the
+    arm at rest, the clay moving past it; the wire is held clear there when the pause is placed).
+    Raises :class:`InfeasibleError` naming the pause; returns {"least_turn_target_clearance_m"}."""
+    from .optimise.problem import sphere_clearance_arrays
+
+    tt = turntable_settings(cell_cfg) if cell.nq > ARM_DOF else None
+    if tt is None:
+        return {}
+    Q, at = turn_configurations(plan, np.radians(tt["step_deg"]))
+    if not len(Q):
+        return {}
+    least = np.full(len(Q), np.inf)
+    for ti in np.unique(plan.tool_at[at]):
+        sel = np.flatnonzero(plan.tool_at[at] == ti)
+        d = sphere_clearance_arrays(cell, tools[commanded.tool_names[ti]], target, Q[sel], against="target")
+        least[sel] = d["target"]
+    j = int(np.argmin(least))
+    if least[j] < -1e-12:
+        k = int(at[j])
+        nxt = k + int(np.argmax(commanded.segment[k:] == SEGMENT_CUT))
+        raise InfeasibleError(
+            f"the robot runs {-least[j] * 1e3:.2f} mm into the target while the table turns at t = "
+            f"{commanded.t[k]:.3f} s (before cut {int(commanded.cut_id[nxt])}; "
+            f"table at {np.degrees(Q[j, ARM_DOF]):.1f} deg); no program written", file=file)
+    return {"least_turn_target_clearance_m": float(least[j])}
 
 
 # --------------------------------------------------------------------------
@@ -1131,12 +1184,16 @@ def export_urscript(timed: Timed, cell, cell_cfg: dict, tools: dict, provenance:
         if name not in tools:
             raise UserError(f"tool {name!r} of the trajectory is not defined in cell.json", file=file, field="tools")
     limits = check_limits(timed, cell, cell_cfg, tools, file=file)
-    samples = motion_samples(timed, cell, tools)
-    limits["robot"] = check_robot_clearance(timed, cell, tools, target, file=file, samples=samples)
+    plan = plan_export(timed, cell, cell_cfg, tools, file=file, clay=clay)
+    # what runs is the commanded motion: off cut the table holds its last command until the next
+    # pause and turns there with the arm at rest, not the angle the optimiser interpolated
+    commanded = replace(timed, q=plan.q_cmd)
+    samples = motion_samples(commanded, cell, tools)
+    limits["robot"] = check_robot_clearance(commanded, cell, tools, target, file=file, samples=samples)
     if target is not None:
-        limits["target"] = check_target_clearance(timed, cell, tools, target,
+        limits["robot"].update(check_turns(commanded, plan, cell, cell_cfg, tools, target, file=file))
+        limits["target"] = check_target_clearance(commanded, cell, tools, target,
                                                   cell_cfg["export"]["target_gouge_mm"] * 1e-3, file=file,
                                                   samples=samples)
-    plan = plan_export(timed, cell, cell_cfg, tools, file=file, clay=clay)
     programs = build_programs(timed, plan, cell, cell_cfg, tools, provenance)
     return Export(programs=programs, plan=plan, limits=limits)

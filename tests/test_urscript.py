@@ -4,6 +4,7 @@ turntable and tool changes, refusing out-of-limit trajectories."""
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 import hashlib
 import json
 import re
@@ -720,3 +721,79 @@ def test_refuses_motion_whose_robot_runs_into_an_obstacle(cell_setup):
     assert sphere_clearances(blocked, tools[timed.tool_names[0]], None, timed.q[k:k + 1])["obstacles"][0] < 0
     with pytest.raises(InfeasibleError, match="into an obstacle"):
         check_robot_clearance(timed, blocked, tools)
+
+
+def test_refuses_a_table_turn_that_sweeps_the_target_into_the_robot(cell_setup):
+    """At a pause the arm rests while the table turns the clay past it: the turn is re-checked
+    every 2 degrees. A small ball of target placed, in the workpiece frame, on the tool's handle
+    as it stands half way through a 108 degree turn is clear of the robot at both ends of the turn
+    (so at every commanded sample) and inside it half way: the export is refused, naming the turn;
+    far from the robot it passes."""
+    import trimesh
+
+    from sculpt.optimise.geometry import Clay
+    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.urscript import check_turns, plan_export, turn_configurations
+
+    cfg, cell, tools = cell_setup
+    timed = make_timed(job(cell, table_steps=(0, 60, 60)))
+    plan = plan_export(timed, cell, cfg, tools)
+    Q, at = turn_configurations(plan, STEP)
+    turns = {k: a for k, acts in plan.actions.items() for a in acts if a.kind == "turntable"}
+    assert sorted(set(at.tolist())) == sorted(turns)
+    for k, act in turns.items():
+        q = Q[at == k]
+        assert np.allclose(q[:, :6], plan.q_cmd[k, :6], atol=0.0)
+        assert q[0, 6] == pytest.approx((act.step - act.delta) * STEP) and q[-1, 6] == pytest.approx(act.step * STEP)
+        assert np.abs(np.diff(q[:, 6])).max() <= np.radians(2.0) + 1e-12
+    k = max(turns, key=lambda j: abs(turns[j].delta))
+    assert turns[k].delta == 60
+    q = Q[at == k]
+    tool = tools[timed.tool_names[plan.tool_at[k]]]
+    C, radii, _ = cell.sphere_centres(q[len(q) // 2][None], tool)
+    W = cell.world_to_workpiece(q[len(q) // 2][None])[0]
+    handle = np.arange(len(radii) - len(tool.handle_spheres()), len(radii))
+    assert np.allclose(radii[handle], tool.handle_spheres()[:, 3])
+
+    def ball_at(c):
+        b = trimesh.creation.icosphere(subdivisions=2, radius=0.005)
+        b.apply_translation(W[:3, :3].T @ (c - W[:3, 3]))
+        return Clay(np.asarray(b.vertices), np.asarray(b.faces), 0.003)
+
+    ends = [(j, sphere_clearance_arrays(cell, tool, ball_at(C[0, j]), q[[0, -1]], against="target")["target"].min())
+            for j in handle]
+    j, end_clear = max(ends, key=lambda x: x[1])
+    assert end_clear > 0.01
+    clay = ball_at(C[0, j])
+    around = plan.q_cmd[k - 1:k + 2]
+    assert sphere_clearance_arrays(cell, tool, clay, around, against="target")["target"].min() > 0.01
+    with pytest.raises(InfeasibleError, match="while the table turns"):
+        check_turns(replace(timed, q=plan.q_cmd), plan, cell, cfg, tools, clay)
+    far = ball_at(C[0, j] + np.array([0.0, 0.0, 1.0]))
+    fig = check_turns(replace(timed, q=plan.q_cmd), plan, cell, cfg, tools, far)
+    assert fig["least_turn_target_clearance_m"] > 0.5
+
+
+def test_the_export_checks_the_motion_the_table_really_makes(cell_setup):
+    """Off cut the table holds its last command and turns at the pause, not along the free move
+    as the trajectory interpolates it (by up to the whole 108 degree turn here): the robot's
+    clearance to a ball of target beside the job is measured on that commanded motion, which
+    passes 9 mm nearer the ball than the planned one."""
+    import trimesh
+
+    from sculpt.optimise.geometry import Clay
+    from sculpt.urscript import check_robot_clearance, plan_export
+
+    cfg, cell, tools = cell_setup
+    timed = make_timed(job(cell, table_steps=(0, 60, 60)))
+    plan = plan_export(timed, cell, cfg, tools)
+    assert np.abs(plan.q_cmd[:, 6] - timed.q[:, 6]).max() == pytest.approx(np.radians(108.0), abs=1e-6)
+    b = trimesh.creation.icosphere(subdivisions=2, radius=0.01)
+    b.apply_translation([0.0, -0.15, 0.2])
+    clay = Clay(np.asarray(b.vertices), np.asarray(b.faces), 0.003)
+    planned = check_robot_clearance(timed, cell, tools, clay)["least_target_clearance_m"]
+    commanded = check_robot_clearance(replace(timed, q=plan.q_cmd), cell, tools, clay)["least_target_clearance_m"]
+    assert planned - commanded > 0.005
+    ex = export_urscript(timed, cell, cfg, tools, PROV, target=clay)
+    assert ex.limits["robot"]["least_target_clearance_m"] == pytest.approx(commanded, abs=1e-12)
+    assert ex.limits["robot"]["least_turn_target_clearance_m"] > 0
