@@ -4,6 +4,7 @@ its answer, its statuses (converged, capped, stalled) and its fixed variables.""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.optimize import least_squares
 
 from sculpt.artefacts import schema_defaults
@@ -76,3 +77,22 @@ def test_capped_and_stalled_statuses():
     stalled = newton(lambda q, d: evaluate(q, d, flip=True), near, fixed, PARAMS, max_iterations=50)
     assert stalled.status == "stalled"
     assert np.abs(stalled.q - near).max() < 1e-9             # nothing (but round-off) accepted
+
+
+def test_trust_step_bounds_the_weak_variable_not_the_others():
+    """Two decoupled variables, one nearly flat (curvature 1e-6, Newton step 1e4 rad), one well
+    conditioned (Newton step -0.1): the trust-region step keeps every joint within max_step and
+    the well-conditioned one near its own Newton step (scaling the whole step would have moved
+    it 3e-6); a step already within the bound is the Newton step itself; fixed variables stay."""
+    from sculpt.optimise.solver import _trust_step
+
+    ab = np.zeros((2, 3))
+    ab[0] = [1e-6, 1.0, 2.0]          # diagonal; the variables are decoupled (sub-diagonal 0)
+    g = np.array([0.01, 0.1, 0.4])
+    free = np.array([True, True, False])
+    dx = _trust_step(ab, g * free, free, 0.3)
+    assert np.abs(dx).max() <= 0.3 + 1e-12 and np.abs(dx[0]) > 0.1
+    assert dx[1] == pytest.approx(-0.1, rel=0.1)
+    assert dx[2] == 0.0 and float(g @ dx) < 0.0
+    ok = _trust_step(ab, np.array([1e-8, 0.1, 0.0]), free, 0.3)
+    assert np.allclose(ok, [-1e-2, -0.1, 0.0], rtol=1e-12)

@@ -93,6 +93,52 @@ def _fmt(energy: dict) -> str:
     return " ".join(f"{k}={v:.3g}" for k, v in energy.items() if v != 0.0)
 
 
+#: banded solves the trust-region search may spend on one step
+TRUST_SOLVES = 6
+
+
+def _trust_step(A: np.ndarray, g: np.ndarray, free: np.ndarray, max_step: float) -> np.ndarray:
+    """The damped Newton step (A + lam I) dx = -g (A lower banded) whose largest joint change is
+    at most ``max_step`` (rad), lam >= 0 as small as a few solves find.
+
+    A trust region on the joints (no joint jumps a turn). Scaling the whole step down to it
+    would let one badly conditioned variable throttle all the others: on the head's right
+    cheek the Newton step asked 40-120 rad of the last wrist joint and the table at a few
+    free points, where the energy is nearly flat in them, and every other point then moved by
+    a hundredth of its own step. An additive (Levenberg) term lam shortens the steps of the
+    variables whose curvature is small against lam and leaves the well-conditioned ones nearly
+    at their Newton step. lam starts at |g|_max / max_step (grown tenfold until the step is
+    bounded), then is bisected in log scale towards the least that bounds it; a step still too
+    long after TRUST_SOLVES solves is scaled down to the bound."""
+    def solve(lam):
+        B = A.copy()
+        B[0, free] += lam
+        with single_blas_thread():
+            dx = solveh_banded(B, -g, lower=True, check_finite=False)
+        return dx * free
+
+    dx = solve(0.0)
+    big = float(np.abs(dx).max()) if dx.size else 0.0
+    if big <= max_step:
+        return dx
+    gmax = float(np.abs(g).max())
+    lo, hi = 0.0, max(gmax / max_step, 1e-12)
+    best = None
+    for _ in range(TRUST_SOLVES):
+        lam = hi if best is None else (np.sqrt(lo * hi) if lo > 0 else 0.01 * hi)
+        d = solve(lam)
+        if float(np.abs(d).max()) <= max_step:
+            hi, best = lam, d
+        elif best is None:                  # not yet bounded: ten times more
+            lo, hi = lam, 10.0 * lam
+        else:
+            lo = lam
+    if best is None:
+        best = d
+    big = float(np.abs(best).max())
+    return best * (max_step / big) if big > max_step else best
+
+
 def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str = "",
            max_iterations: int | None = None, settled=None) -> SolveResult:
     """Minimise the energy from q0 (T, nq).
@@ -143,17 +189,12 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             A = ab.copy()
             A[0, free] += mu * (1.0 + A[0, free])
             try:
-                with single_blas_thread():
-                    dx = solveh_banded(A, -g, lower=True, check_finite=False)
+                dx = _trust_step(A, g, free, float(params["max_step_rad"]))
             except (LinAlgError, ValueError):
                 mu *= 10.0
                 if mu > mu_max:
                     break
                 continue
-            dx *= free
-            big = float(np.abs(dx).max()) if dx.size else 0.0
-            if big > params["max_step_rad"]:     # a trust region on the joints: no joint jumps a turn
-                dx *= params["max_step_rad"] / big
             slope = float(g @ dx)
             alpha, E_new = 1.0, np.inf
             alpha0 = alpha
