@@ -44,13 +44,16 @@ class Piece:
         return self.last - self.first + 1
 
 
-def split_pieces(segment, cut_id, patch_id, tool_index) -> list[Piece]:
+def split_pieces(segment, cut_id, patch_id, tool_index, stops=None) -> list[Piece]:
     """Cut a labelled waypoint list into pieces that share their end waypoints.
 
     Parameters
     ----------
     segment, cut_id, patch_id, tool_index : (T,) int arrays
         Labels of the waypoints (segment kind 0 free / 1 inter / 2 cut).
+    stops : optional (T,) bool
+        Waypoints inside a run where the arm comes to rest as well (the trajectory's ``stop``:
+        where the table turns between cuts); a piece ends there and the next starts there.
 
     Returns
     -------
@@ -77,7 +80,15 @@ def split_pieces(segment, cut_id, patch_id, tool_index) -> list[Piece]:
     for r, a in enumerate(starts):
         s, k, p, t = (int(x) for x in labels[a])
         pieces.append(Piece(bounds[r], bounds[r + 1], s, k, p, t))
-    return pieces
+    if stops is None:
+        return pieces
+    stops = np.flatnonzero(np.asarray(stops, bool))
+    out = []
+    for pc in pieces:
+        cuts = stops[(stops > pc.first) & (stops < pc.last)]
+        for a, b in zip(np.r_[pc.first, cuts], np.r_[cuts, pc.last]):
+            out.append(Piece(int(a), int(b), pc.segment, pc.cut_id, pc.patch_id, pc.tool_index))
+    return out
 
 
 #: Quintic Hermite basis on [0, 1] as polynomial coefficients (rows: the weights of

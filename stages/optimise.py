@@ -181,7 +181,7 @@ def run(args) -> int:
             pos[sel], rot[sel] = P[:, :3, 3], P[:, :3, :3]
     meta = trajectory_meta(patch, job.feasible, [r["name"] for r in job.patches])
     arrays = {"q": job.q, "segment": job.segment, "cut_id": job.cut_id, "patch_id": job.patch_id,
-              "tool_index": tool_index, "tool_position": pos, "tool_rotation": rot}
+              "tool_index": tool_index, "tool_position": pos, "tool_rotation": rot, "stop": job.stop}
     target = out if job.feasible else (out.with_name(out.stem + ".infeasible.npz") if args.allow_infeasible else None)
     report = report_doc(patch, job.feasible, target, job.seconds, len(job.q), job.patches)
     report_path = beside(out, "optimise-report.json") if patch is None else part_report_path(out)

@@ -752,3 +752,43 @@ def test_free_motion_search_goes_round_what_blocks_every_candidate():
     got = free_motion.edge_clearances(clearance, A, B, 0.01)
     want = [clearance(x + s * (y - x)) for x, y in zip(A, B)]
     assert np.allclose(got, want, atol=2e-4)
+
+
+def test_the_table_turns_where_the_free_run_is_clearest(cell_and_params):
+    """turn_stops: one stop in each free run whose ends have different turntable angles, none in
+    the others, at a point whose wire is (within 1 mm) as far from the workpiece W as any point of
+    its run gets; W of a slab is the box grown by the stock, so the distance is the analytic
+    distance to the box less the stock."""
+    from sculpt.optimise.free_motion import turn_stops
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    V, F = slab()
+    s = 0.003
+    clay = Clay(V, F, s)
+    cuts = [(0, *straight_cut(0.031, y=-0.01, n=7)), (1, *straight_cut(0.031, y=0.01, n=7))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    q = q.copy()
+    q[lay.cuts[1][1]:-1, -1] += 0.5            # the second cut and the run after it on another table angle
+    stop = turn_stops(cell, tool, clay, q, lay)
+    lo, hi = np.array([-0.03, -0.03, 0.0]), np.array([0.03, 0.03, 0.03])
+
+    def dist(qs):
+        X = cell.tool_positions(qs, tool, tool.samples())
+        return np.linalg.norm(np.maximum(np.maximum(lo - X, X - hi), 0.0), axis=-1).min(axis=1) - s
+
+    firsts = [1] + [b for _, _, b in lay.cuts]
+    ends = [a for _, a, _ in lay.cuts] + [lay.T - 1]
+    turning = 0
+    for a, b in zip(firsts, ends):
+        here = np.flatnonzero(stop[a:b])
+        if abs(q[b, -1] - q[a - 1, -1]) > 1e-9:
+            turning += 1
+            assert len(here) == 1
+            d = dist(q[a:b])
+            assert d[here[0]] >= d.max() - 1e-3
+        else:
+            assert len(here) == 0
+    assert turning >= 2 and stop.sum() == turning
+    assert not stop[lay.segment != 0].any()
+    assert not turn_stops(cell, tool, clay, np.where(np.arange(cell.nq) == cell.nq - 1, 0.0, q), lay).any()

@@ -312,3 +312,33 @@ def test_movej_baseline_is_the_trapezoid():
     assert b["duration_s"] == pytest.approx(2 * np.sqrt(0.1 / a) + 2 * np.sqrt(0.2 / a) + 0.5 / 0.25)
     assert b["constant_speed_duration_s"] == pytest.approx(0.3 + 2.0)
     assert b["moves"] == 2
+
+
+def test_a_stop_splits_its_run_and_the_arm_rests_there():
+    """A stop inside a free run (where the table turns) ends a piece there: the run becomes two
+    pieces meeting at the stop, and the timed motion passes the stop's waypoint at rest; stops
+    on a run's ends or absent change nothing."""
+    seg = np.array([0, 0, 2, 2, 2, 0, 0, 1, 1, 2, 2])
+    cut = np.array([-1, -1, 0, 0, 0, -1, -1, -1, -1, 1, 1])
+    z = np.zeros_like(seg)
+    stops = np.zeros(len(seg), bool)
+    stops[[5, 2]] = True                 # inside the free run 4..7; 2 is a run end already
+    pieces = split_pieces(seg, cut, z, z, stops)
+    assert [(p.first, p.last, p.segment) for p in pieces] == [
+        (0, 2, FREE), (2, 4, CUT), (4, 5, FREE), (5, 7, FREE), (7, 9, INTER), (9, 10, CUT)]
+    assert split_pieces(seg, cut, z, z, np.zeros(len(seg), bool)) == split_pieces(seg, cut, z, z)
+
+    q, seg, cut, patch, tool = mixed_trajectory()
+    free = np.flatnonzero(seg == FREE)
+    k = int(free[free > 30][10])          # a waypoint inside the second free run
+    stops = np.zeros(len(seg), bool)
+    stops[k] = True
+    lim = make_limits(nq=3, speed=1.0, accel=2.0)
+    plain = retime(q, seg, cut, patch, tool, lim, planar_2r)
+    timed = retime(q, seg, cut, patch, tool, lim, planar_2r, stops=stops)
+    at = np.flatnonzero(np.all(timed["q"] == q[k], axis=1))
+    assert len(at) == 1 and np.all(timed["qd"][at[0]] == 0)
+    assert timed["piece"].max() == plain["piece"].max() + 1
+    near = int(np.argmin(np.abs(plain["q"] - q[k]).max(axis=1)))      # without the stop it passes moving
+    assert np.abs(plain["qd"][near]).max() > 0.05
+    assert violations(timed, lim) == []

@@ -231,3 +231,30 @@ def points(cell, tool, waypoints: list, params: dict) -> np.ndarray:
             s = s[:-1]                       # q_to itself starts the next run
         out += [a + x * (b - a) for x in s]
     return np.array(out).reshape(-1, len(waypoints[0]))
+
+
+def turn_stops(cell, tool, clay, q: np.ndarray, layout, cutoff: float = 0.5) -> np.ndarray:
+    """(T,) bool: the free point of each free run whose ends have different turntable angles
+    where the wire is clearest of the workpiece W (15 points along it; distances up to
+    ``cutoff`` m resolved, the first of equals taken), for the layout's trajectory q (T, nq).
+
+    The table turns only between cuts, with the arm at rest: the exported program stops the arm
+    at such a point and turns the table there, and retime times the run as two pieces meeting at
+    rest on it (the optimiser's between-point checks follow the same pieces). Without a table,
+    no stops."""
+    T = layout.T
+    stop = np.zeros(T, bool)
+    if not cell.has_turntable or not layout.cuts:
+        return stop
+    wire = tool.samples()
+    probe = wire[np.unique(np.round(np.linspace(0, len(wire) - 1, 15)).astype(np.int64))]
+    # free gap g: its points strictly between the runs (the rest poses at both ends excluded)
+    firsts = [1] + [b for _, _, b in layout.cuts]
+    ends = [a for _, a, _ in layout.cuts] + [T - 1]
+    for a, b in zip(firsts, ends):
+        if b <= a or abs(float(q[b, -1] - q[a - 1, -1])) <= 1e-9:
+            continue
+        X = cell.tool_positions(q[a:b], tool, probe).reshape(-1, 3)
+        d = clay.query(X, cutoff)[1].reshape(b - a, -1).min(axis=1)
+        stop[a + int(np.argmax(d))] = True
+    return stop

@@ -172,6 +172,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     score.enough = cap
     q, layout, unreachable = seed(cell, tool, layout0, p, q_start, score=score,
                                   clearance=free_clearance(cell, tool, clay, p), hints=hints)
+    layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)
     V, F = clay.sd.V, clay.sd.F
     targets, weights = target_samples(V, F, patch_faces, int(p["match_samples"]), int(p["seed"]),
                                       offset=0.5 * tool.wire_diameter)
@@ -276,6 +277,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         layout = new_layout
         if cell.has_turntable:            # planned free runs turn the table between grid angles
             q = quantise_turntable(cell, q, layout, tool)
+        layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)
         prob = PatchProblem(cell, tool, layout, clay, targets, weights, p)
         prob.penalty_scale = scale
         prob.pose_weight = float(p["fade_factors"][-1]) if p["fade_factors"] else 1.0
@@ -434,6 +436,7 @@ class JobResult:
     patches: list          # per patch: report dict
     feasible: bool
     seconds: float
+    stop: np.ndarray | None = None   # (T,) bool: where the arm rests while the table turns
 
 
 def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces: list,
@@ -449,7 +452,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
     clay = Clay(V, F, params["stock_thickness_m"])
     off, pp = poses["path_offsets"], poses["path_patch"]
     order = sorted(set(int(x) for x in pp))
-    rows_q, rows_seg, rows_cut, rows_patch, rows_tool, reports = [], [], [], [], [], []
+    rows_q, rows_seg, rows_cut, rows_patch, rows_tool, rows_stop, reports = [], [], [], [], [], [], []
     feasible = True
     for pid in order:
         if only is not None and pid not in only:
@@ -478,6 +481,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
         rows_q.append(res.q[start:])
         rows_seg.append(lay.segment[start:])
         rows_cut.append(lay.cut_id[start:])
+        rows_stop.append(lay.stop[start:])
         rows_patch.append(np.full(lay.T - start, pid, np.int64))
         rows_tool += [tool.name] * (lay.T - start)
         figs = {}
@@ -509,6 +513,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
     if not rows_q:
         nq = cell.nq
         return JobResult(np.zeros((0, nq)), np.zeros(0, np.int8), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                         [], [], True, time.perf_counter() - t0)
+                         [], [], True, time.perf_counter() - t0, np.zeros(0, bool))
     return JobResult(np.concatenate(rows_q), np.concatenate(rows_seg).astype(np.int8), np.concatenate(rows_cut),
-                     np.concatenate(rows_patch), rows_tool, reports, bool(feasible), time.perf_counter() - t0)
+                     np.concatenate(rows_patch), rows_tool, reports, bool(feasible), time.perf_counter() - t0,
+                     np.concatenate(rows_stop))

@@ -116,7 +116,7 @@ class PatchProblem:
         # the motion between points: configurations on the joint curve retime will follow
         n_sw = int(params["swept_samples"])
         zeros = np.zeros(layout.T, np.int64)
-        self.pieces = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros) if pc.last > pc.first] \
+        self.pieces = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros, layout.stop) if pc.last > pc.first] \
             if n_sw else []
         self.plan = None       # the configurations between points checked: plan_between
         self.verdict_n = {}    # interval start -> configurations the final check puts in it

@@ -36,6 +36,11 @@ class Layout:
     ref_rotation: np.ndarray       #: (T, 3, 3) reference TCP rotation (NaN on free points)
     fixed: np.ndarray              #: (T,) bool: the rest poses at both ends
     cuts: list = field(default_factory=list)  #: per cut: (path index, first point, end point) of inter+cut+inter
+    stop: np.ndarray | None = None  #: (T,) bool: free points where the arm rests while the table turns
+
+    def __post_init__(self):
+        if self.stop is None:
+            self.stop = np.zeros(len(self.segment), bool)
 
     @property
     def T(self) -> int:

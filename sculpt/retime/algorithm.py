@@ -243,7 +243,7 @@ def _time_and_sample(piece: Piece, path: JointPath, limits: Limits, kinematics: 
 
 
 def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics: Kinematics,
-           file=None) -> Timed:
+           file=None, stops=None) -> Timed:
     """Time-optimal timing of a labelled joint trajectory, sampled at ``limits.control_period_s``.
 
     Parameters
@@ -252,6 +252,9 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
         Joint waypoints (``trajectory.npz`` ``q``).
     segment, cut_id, patch_id, tool_index : (T,) int
         Waypoint labels.
+    stops : optional (T,) bool
+        Waypoints inside a run where the arm rests too (``trajectory.npz`` ``stop``: the table
+        turns there); pieces end at them (:func:`..joint_path.split_pieces`).
     limits : Limits
     kinematics : callable
         ``(q (M,nq), tool_index) -> (poses (M,4,4), J (M,6,nq))`` of the TCP
@@ -276,7 +279,7 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
     q = np.asarray(q, dtype=np.float64)
     labels = [np.asarray(a) for a in (segment, cut_id, patch_id, tool_index)]
     _check_input(q, labels, limits, file)
-    pieces = split_pieces(*labels)
+    pieces = split_pieces(*labels, stops)
     dt = limits.control_period_s
     timings, chunks = [], []
     joint = joint_constraints(limits)
