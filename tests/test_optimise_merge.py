@@ -267,3 +267,22 @@ def test_reuse_keeps_unchanged_parts_and_the_merge_is_still_the_whole_run(job, t
     # a part of the old poses (not refreshed) is refused by the merge
     rc, _, err = run_cli("optimise", *args, "--merge", d / "parts" / "0.npz", parts / "1.npz", "-o", tmp_path / "x.npz")
     assert rc == 2 and "poses_sha256" in err and not (tmp_path / "x.npz").exists()
+
+
+def test_a_part_from_before_stops_merges_without_stops(job, tmp_path, run_cli):
+    """A part written before trajectories carried ``stop`` (kept by --reuse) merges with new
+    ones: its points get no stops, the other part's stops are kept."""
+    d, common = job
+    old = load_npz(d / "parts" / "0.npz", "sculpt.trajectory")
+    parts = tmp_path / "parts"
+    parts.mkdir()
+    save_npz(parts / "0.npz", old.meta, {k: v for k, v in old.arrays.items() if k != "stop"})
+    (parts / "0-report.json").write_bytes((d / "parts" / "0-report.json").read_bytes())
+    out = tmp_path / "trajectory.npz"
+    rc, _, err = _merge(run_cli, common, [parts / "0.npz", d / "parts" / "1.npz"], out)
+    assert rc == 0, err
+    merged = load_npz(out, "sculpt.trajectory")
+    new = load_npz(d / "parts" / "1.npz", "sculpt.trajectory")
+    n0 = len(old["q"])
+    assert not merged["stop"][:n0].any()
+    assert np.array_equal(merged["stop"][n0:], new["stop"][1:])

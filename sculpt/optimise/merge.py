@@ -42,7 +42,7 @@ class Part:
 
     meta, arrays : the ``sculpt.trajectory`` meta dict and arrays (``q`` (T, nq) rad, ``segment``,
         ``cut_id``, ``patch_id``, ``tool_index`` (T,), ``tool_position`` (T, 3) m, ``tool_rotation``
-        (T, 3, 3))
+        (T, 3, 3), optionally ``stop`` (T,) bool)
     report : its ``sculpt.optimise-report`` document (None: missing, refused by :func:`merge_parts`)
     source, report_source : where they came from, for error messages only
     """
@@ -191,6 +191,12 @@ def merge_parts(parts: list[Part], patch_names: list[str], required: list[int],
         raise UserError(f"no part for patch{'es' if len(missing) > 1 else ''} {', '.join(map(repr, missing))} "
                         f"(every patch with paths needs one)", field="--merge")
     order = sorted(by_patch)
+    # a part written before trajectories had ``stop`` (kept by --reuse) has no stops
+    if any("stop" in by_patch[p].arrays for p in order):
+        for p in order:
+            a = by_patch[p].arrays
+            if "stop" not in a:
+                by_patch[p].arrays = {**a, "stop": np.zeros(len(a["q"]), bool)}
     keys = sorted(by_patch[order[0]].arrays) if order else []
     rows = {k: [] for k in keys}
     patches, seconds, n = [], 0.0, 0
