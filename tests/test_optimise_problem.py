@@ -756,9 +756,9 @@ def test_free_motion_search_goes_round_what_blocks_every_candidate():
 
 def test_the_table_turns_where_the_free_run_is_clearest(cell_and_params):
     """turn_stops: one stop in each free run whose ends have different turntable angles, none in
-    the others, at a point whose wire is (within 1 mm) as far from the workpiece W as any point of
-    its run gets; W of a slab is the box grown by the stock, so the distance is the analytic
-    distance to the box less the stock."""
+    the others, at a point whose wire stays (within 1 mm) as far from the workpiece W over the
+    turn, the arm held there, as at any point of its run; W of a slab is the box grown by the
+    stock, so the distance is the analytic distance to the box less the stock."""
     from sculpt.optimise.free_motion import turn_stops
 
     cell, p = cell_and_params
@@ -773,9 +773,14 @@ def test_the_table_turns_where_the_free_run_is_clearest(cell_and_params):
     stop = turn_stops(cell, tool, clay, q, lay)
     lo, hi = np.array([-0.03, -0.03, 0.0]), np.array([0.03, 0.03, 0.03])
 
-    def dist(qs):
-        X = cell.tool_positions(qs, tool, tool.samples())
-        return np.linalg.norm(np.maximum(np.maximum(lo - X, X - hi), 0.0), axis=-1).min(axis=1) - s
+    def swept(qs, a0, a1):
+        out = []
+        for x in qs:
+            Q = np.repeat(x[None], 91, axis=0)
+            Q[:, -1] = np.linspace(a0, a1, 91)
+            X = cell.tool_positions(Q, tool, tool.samples())
+            out.append((np.linalg.norm(np.maximum(np.maximum(lo - X, X - hi), 0.0), axis=-1) - s).min())
+        return np.array(out)
 
     firsts = [1] + [b for _, _, b in lay.cuts]
     ends = [a for _, a, _ in lay.cuts] + [lay.T - 1]
@@ -785,10 +790,55 @@ def test_the_table_turns_where_the_free_run_is_clearest(cell_and_params):
         if abs(q[b, -1] - q[a - 1, -1]) > 1e-9:
             turning += 1
             assert len(here) == 1
-            d = dist(q[a:b])
+            d = swept(q[a:b], q[a - 1, -1], q[b, -1])
             assert d[here[0]] >= d.max() - 1e-3
         else:
             assert len(here) == 0
     assert turning >= 2 and stop.sum() == turning
     assert not stop[lay.segment != 0].any()
     assert not turn_stops(cell, tool, clay, np.where(np.arange(cell.nq) == cell.nq - 1, 0.0, q), lay).any()
+
+
+def test_the_turn_at_a_stop_is_kept_clear_and_its_gradient_is_exact(cell_and_params):
+    """The wire while the table turns at a stop (arm held, table between the angles before and
+    after the stop's free run, fixed from q_turns): its penalty's gradient against central
+    differences at the stop's arm joints, zero at every other entry; the figure names the turn's
+    least clearance, which is what the configurations of the turn measure."""
+    from sculpt.optimise.free_motion import turn_configurations, turn_stops
+
+    cell, p = cell_and_params
+    p = {**p, "free_workpiece_margin_m": 0.05}          # a wide margin: the turn's rows are active
+    tool = cell.tools["rect-10"]
+    V, F = slab()
+    clay = Clay(V, F, 0.003)
+    cuts = [(0, *straight_cut(0.031, y=-0.01, n=7)), (1, *straight_cut(0.031, y=0.01, n=7))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    q = q.copy()
+    q[lay.cuts[1][1]:-1, -1] += 0.5
+    lay.stop = turn_stops(cell, tool, clay, q, lay)
+    t = int(np.flatnonzero(lay.stop[:lay.cuts[1][1]])[-1])      # the stop between the cuts
+    tg = np.zeros((1, 3))
+    with_turns = PatchProblem(cell, tool, lay, clay, tg, np.ones(1), p, q_turns=q)
+    without = PatchProblem(cell, tool, lay, clay, tg, np.ones(1), p)
+    assert with_turns.turns and not without.turns
+
+    def turn_energy(x, D=False):
+        return with_turns.evaluate(x, D)[0], without.evaluate(x, D)[0]
+
+    a, b = turn_energy(q, True)
+    assert a.energy["free_workpiece"] > b.energy["free_workpiece"]
+    g = a.grad - b.grad
+    others = np.ones_like(g, bool)
+    others[t, :-1] = False
+    assert np.abs(g[others]).max() <= 1e-9 * max(1.0, np.abs(g).max())
+    h = 1e-6
+    for j in range(cell.nq - 1):
+        e = np.zeros_like(q)
+        e[t, j] = h
+        fp, fm = turn_energy(q + e), turn_energy(q - e)
+        fd = ((fp[0].total - fp[1].total) - (fm[0].total - fm[1].total)) / (2 * h)
+        assert abs(fd - g[t, j]) <= 1e-4 * max(1.0, abs(g[t]).max()), (j, fd, g[t, j])
+    fig = with_turns.figures(q)
+    Q, _ = turn_configurations(q, with_turns.turns)
+    X = cell.tool_positions(Q, tool, with_turns.P_coll)
+    assert fig.values["turn_tool_workpiece_m"][0] == pytest.approx(clay.query(X.reshape(-1, 3), 1.0)[1].min(), abs=1e-9)

@@ -233,28 +233,65 @@ def points(cell, tool, waypoints: list, params: dict) -> np.ndarray:
     return np.array(out).reshape(-1, len(waypoints[0]))
 
 
+#: largest table turn (rad) between the configurations checked while the table turns at a stop
+TURN_STEP_RAD = np.radians(2.0)
+
+
+def turn_rows(layout) -> list:
+    """Per stop of the layout: (stop point, the last point before its free run, the first after
+    it), the table angles of the latter two being the ends of the turn made at the stop."""
+    firsts = [1] + [b for _, _, b in layout.cuts]
+    ends = [a for _, a, _ in layout.cuts] + [layout.T - 1]
+    out = []
+    for a, b in zip(firsts, ends):
+        for t in np.flatnonzero(layout.stop[a:b]) + a:
+            out.append((int(t), a - 1, b))
+    return out
+
+
+def turn_configurations(q: np.ndarray, turns: list, step: float = TURN_STEP_RAD):
+    """The configurations (M, nq) the cell passes while the table turns at stops: per turn
+    (stop point t, table angle from, to), the arm at q[t] and the table from the one angle to the
+    other, every ``step`` rad and both ends; and the stop point of each (M,)."""
+    Q, at = [], []
+    for t, a0, a1 in turns:
+        n = max(2, int(np.ceil(abs(a1 - a0) / step)) + 1)
+        x = np.repeat(q[t][None], n, axis=0)
+        x[:, -1] = np.linspace(a0, a1, n)
+        Q.append(x)
+        at += [t] * n
+    if not Q:
+        return np.zeros((0, q.shape[1])), np.zeros(0, np.int64)
+    return np.concatenate(Q), np.array(at, np.int64)
+
+
 def turn_stops(cell, tool, clay, q: np.ndarray, layout, cutoff: float = 0.5) -> np.ndarray:
     """(T,) bool: the free point of each free run whose ends have different turntable angles
-    where the wire is clearest of the workpiece W (15 points along it; distances up to
-    ``cutoff`` m resolved, the first of equals taken), for the layout's trajectory q (T, nq).
+    where the wire stays clearest of the workpiece W while the table turns from the one angle
+    to the other with the arm held there (15 points along it, every 6 degrees of the turn;
+    distances up to ``cutoff`` m resolved, the first of equals taken), for the layout's
+    trajectory q (T, nq).
 
     The table turns only between cuts, with the arm at rest: the exported program stops the arm
-    at such a point and turns the table there, and retime times the run as two pieces meeting at
-    rest on it (the optimiser's between-point checks follow the same pieces). Without a table,
-    no stops."""
+    at such a point and turns the table there, retime times the run as two pieces meeting at
+    rest on it (the optimiser's between-point checks follow the same pieces), and the optimiser
+    keeps the wire clear of W over the turn there (:func:`turn_configurations`). Without a
+    table, no stops."""
     T = layout.T
     stop = np.zeros(T, bool)
     if not cell.has_turntable or not layout.cuts:
         return stop
     wire = tool.samples()
     probe = wire[np.unique(np.round(np.linspace(0, len(wire) - 1, 15)).astype(np.int64))]
-    # free gap g: its points strictly between the runs (the rest poses at both ends excluded)
     firsts = [1] + [b for _, _, b in layout.cuts]
     ends = [a for _, a, _ in layout.cuts] + [T - 1]
     for a, b in zip(firsts, ends):
         if b <= a or abs(float(q[b, -1] - q[a - 1, -1])) <= 1e-9:
             continue
-        X = cell.tool_positions(q[a:b], tool, probe).reshape(-1, 3)
-        d = clay.query(X, cutoff)[1].reshape(b - a, -1).min(axis=1)
+        Q, at = turn_configurations(q, [(t, float(q[a - 1, -1]), float(q[b, -1])) for t in range(a, b)],
+                                    np.radians(6.0))
+        X = cell.tool_positions(Q, tool, probe).reshape(-1, 3)
+        d = np.full(b - a, np.inf)
+        np.minimum.at(d, np.repeat(at - a, len(probe)), clay.query(X, cutoff)[1])
         stop[a + int(np.argmax(d))] = True
     return stop

@@ -73,6 +73,7 @@ HARD = {
     "free_tool_workpiece_m": (0.0, "tool in free motion vs workpiece", "free_workpiece"),
     "gouge_m": (None, "tool penetrating the target", "gouge"),
     "free_tool_workpiece_between_m": (0.0, "tool in free motion vs workpiece, between points", "free_workpiece"),
+    "turn_tool_workpiece_m": (0.0, "tool vs workpiece while the table turns", "free_workpiece"),
     "gouge_between_m": (None, "tool penetrating the target, between points", "gouge"),
 }
 
@@ -176,7 +177,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     V, F = clay.sd.V, clay.sd.F
     targets, weights = target_samples(V, F, patch_faces, int(p["match_samples"]), int(p["seed"]),
                                       offset=0.5 * tool.wire_diameter)
-    prob = PatchProblem(cell, tool, layout, clay, targets, weights, p)
+    prob = PatchProblem(cell, tool, layout, clay, targets, weights, p, q_turns=q)
     fixed = np.repeat(layout.fixed[:, None], cell.nq, axis=1)
     log.progress(f"{label}: {layout.T} trajectory points ({int((layout.segment == CUT).sum())} cut, "
                  f"{len(layout.cuts)} cuts), {len(targets)} target samples")
@@ -278,7 +279,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         if cell.has_turntable:            # planned free runs turn the table between grid angles
             q = quantise_turntable(cell, q, layout, tool)
         layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)
-        prob = PatchProblem(cell, tool, layout, clay, targets, weights, p)
+        prob = PatchProblem(cell, tool, layout, clay, targets, weights, p, q_turns=q)
         prob.penalty_scale = scale
         prob.pose_weight = float(p["fade_factors"][-1]) if p["fade_factors"] else 1.0
         prob.match_weight = 1.0 if p["fade_factors"] else 0.0

@@ -41,6 +41,7 @@ import numpy as np
 from ..joint_path import interval_stencils, split_pieces
 from ..robot.collision import near_sphere_pairs
 from . import activations as act
+from . import free_motion
 from . import terms
 from .geometry import Clay, SweptSurface, primitive_distance
 from .residuals import QUADRATIC, Activation, Assembly, Residual
@@ -91,10 +92,14 @@ class PatchProblem:
     clay : geometry.Clay (target and current workpiece)
     targets, target_weights : (N, 3) samples of T* and their area weights (sum 1)
     params : the cell's ``optimise`` section (defaults filled)
+    q_turns : (T, nq) trajectory whose table angles before and after each stop of the layout are
+        the ends of the turn made there: the energy keeps the wire clear of W over those turns
+        (fixed, so the term depends on the stop's own configuration only); the figures measure
+        the turns between the angles of the q they are taken at. None: no turn term.
     """
 
     def __init__(self, cell, tool, layout: Layout, clay: Clay, targets: np.ndarray, target_weights: np.ndarray,
-                 params: dict):
+                 params: dict, q_turns: np.ndarray | None = None):
         self.cell, self.tool, self.layout, self.clay, self.p = cell, tool, layout, clay, params
         self.targets, self.target_w = np.asarray(targets, float), np.asarray(target_weights, float)
         self.data = cell.make_data()
@@ -145,6 +150,10 @@ class PatchProblem:
         # constraints that still fail
         self.penalty_scale: dict = {}
         # distances are exact only within the cutoff: it must exceed every margin (plus the penalty band)
+        # the table turns at the stops with the arm held there: (stop, last point before its free
+        # run, first point after it) per stop, whose table angles are the turn's ends
+        self.turn_rows = free_motion.turn_rows(layout) if cell.has_turntable and q_turns is not None else []
+        self.turns = [(t, float(q_turns[a, -1]), float(q_turns[b, -1])) for t, a, b in self.turn_rows]
         self.cutoff = max(float(params["distance_cutoff_m"]),
                           1.5 * (max(params["clearance_margin_m"], params["tool_obstacle_margin_m"],
                                      params["free_workpiece_margin_m"]) + params["penalty_band_m"]))
@@ -322,6 +331,26 @@ class PatchProblem:
         if fig is not None:
             fig.put("free_tool_workpiece_m", dW[free], tS[free])
             fig.put("gouge_m", dTw[eng], tS[eng])
+        if self.turns:
+            # the wire while the table turns at a stop, the arm at the stop's configuration: as free
+            # motion against W; the table column is the turn's (the stop's own angle is only planned)
+            Q, tq = free_motion.turn_configurations(q, self.turns)
+            if D:
+                Xt, JXt = self.cell.tool_points(Q, self.tool, self.P_coll, data=self.data)
+                JXt[..., -1] = 0.0
+                JXt = JXt.reshape(-1, 3, nq)
+            else:
+                Xt, JXt = self.cell.tool_positions(Q, self.tool, self.P_coll, data=self.data), None
+            _, dWt, _, gWt, _ = self.clay.query(Xt.reshape(-1, 3), cutoff)
+            tt = np.repeat(tq, Xt.shape[1])
+            asm.add("free_workpiece", wc, rows(dWt, np.arange(len(dWt)), lam_f, gWt, JXt, tt), one_sided(lam_f), D)
+            if fig is not None:
+                # the verdict: the turns between the table angles q has now (the energy: the fixed ones)
+                now = [(t, float(q[a, -1]), float(q[b, -1])) for t, a, b in self.turn_rows]
+                Qn, tn = free_motion.turn_configurations(q, now)
+                Xn = self.cell.tool_positions(Qn, self.tool, self.P_coll, data=self.data)
+                dn = self.clay.query(Xn.reshape(-1, 3), cutoff)[1]
+                fig.put("turn_tool_workpiece_m", dn, np.repeat(tn, Xn.shape[1]))
         if len(self.pieces):
             self._between(q, asm, fig, wc, one_sided, band, lam_g, lam_f, D)
 
