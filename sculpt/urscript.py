@@ -694,10 +694,12 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
                                 np.radians(tt["step_deg"]) if tt else 0.0, data)
             best = int(np.argmax(d))
             clearance.append(float(d[best]))
-            if d[best] < 0:
+            # without a turn the pause only has to be a rest (the cut's own ends touch the target by design)
+            if d[best] < 0 and old != new:
                 raise InfeasibleError(
-                    f"before cut {int(timed.cut_id[a])}: no pose where the arm rests between the cuts keeps the "
-                    f"tool out of the target while the table turns (best {d[best] * 1e3:.1f} mm)", file=file, field="q")
+                    f"before cut {int(timed.cut_id[a])} (t = {timed.t[a]:.3f} s): no pose where the arm rests "
+                    f"between the cuts keeps the tool out of the target while the table turns (best "
+                    f"{d[best] * 1e3:.1f} mm)", file=file, field="q")
             pause.append(int(rest[best]))
         else:
             far = np.linalg.norm(cell.tool_poses(timed.q[rest], tool, data=data)[:, :3, 3], axis=1)

@@ -797,3 +797,20 @@ def test_the_export_checks_the_motion_the_table_really_makes(cell_setup):
     ex = export_urscript(timed, cell, cfg, tools, PROV, target=clay)
     assert ex.limits["robot"]["least_target_clearance_m"] == pytest.approx(commanded, abs=1e-12)
     assert ex.limits["robot"]["least_turn_target_clearance_m"] > 0
+
+
+def test_a_pause_without_a_turn_need_not_clear_the_target(cell_setup):
+    """Where the table does not turn between two cuts the pause is only a rest: a target that
+    swallows the tool at every rest pose refuses a job whose table turns, not one whose table
+    stays (its pause clearances are reported, negative)."""
+    import trimesh
+
+    from sculpt.surface import SurfaceDistance
+
+    cfg, cell, tools = cell_setup
+    big = trimesh.creation.icosphere(subdivisions=2, radius=2.0)
+    clay = SurfaceDistance(np.asarray(big.vertices), np.asarray(big.faces, dtype=np.int64))
+    still = export_urscript(make_timed(job(cell, table_steps=(0, 0, 0))), cell, cfg, tools, PROV, clay=clay)
+    assert max(still.plan.figures["pause_clearance_mm"]) < 0
+    with pytest.raises(InfeasibleError, match="table turns"):
+        export_urscript(make_timed(job(cell, table_steps=(0, 10, 10))), cell, cfg, tools, PROV, clay=clay)
