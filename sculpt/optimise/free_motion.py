@@ -237,13 +237,27 @@ def points(cell, tool, waypoints: list, params: dict) -> np.ndarray:
 TURN_STEP_RAD = np.radians(2.0)
 
 
+def free_gaps(layout) -> list:
+    """The free runs of a layout as [first, end) point ranges, one per gap (before the first cut,
+    between cuts, after the last): the points strictly between its neighbours (a cut's retract
+    end, the next approach start, the rest poses), so a - 1 and b are the gap's two ends."""
+    firsts = [1] + [b for _, _, b in layout.cuts]
+    ends = [a for _, a, _ in layout.cuts] + [layout.T - 1]
+    return list(zip(firsts, ends))
+
+
+def wire_probe(tool, n: int = 15) -> np.ndarray:
+    """n points (n, 3) spread evenly along the tool's wire samples (tool frame): the free-motion
+    tests of the wire against the workpiece."""
+    wire = tool.samples()
+    return wire[np.unique(np.round(np.linspace(0, len(wire) - 1, n)).astype(np.int64))]
+
+
 def turn_rows(layout) -> list:
     """Per stop of the layout: (stop point, the last point before its free run, the first after
     it), the table angles of the latter two being the ends of the turn made at the stop."""
-    firsts = [1] + [b for _, _, b in layout.cuts]
-    ends = [a for _, a, _ in layout.cuts] + [layout.T - 1]
     out = []
-    for a, b in zip(firsts, ends):
+    for a, b in free_gaps(layout):
         for t in np.flatnonzero(layout.stop[a:b]) + a:
             out.append((int(t), a - 1, b))
     return out
@@ -281,11 +295,8 @@ def turn_stops(cell, tool, clay, q: np.ndarray, layout, cutoff: float = 0.5) -> 
     stop = np.zeros(T, bool)
     if not cell.has_turntable or not layout.cuts:
         return stop
-    wire = tool.samples()
-    probe = wire[np.unique(np.round(np.linspace(0, len(wire) - 1, 15)).astype(np.int64))]
-    firsts = [1] + [b for _, _, b in layout.cuts]
-    ends = [a for _, a, _ in layout.cuts] + [T - 1]
-    for a, b in zip(firsts, ends):
+    probe = wire_probe(tool)
+    for a, b in free_gaps(layout):
         if b <= a or abs(float(q[b, -1] - q[a - 1, -1])) <= 1e-9:
             continue
         Q, at = turn_configurations(q, [(t, float(q[a - 1, -1]), float(q[b, -1])) for t in range(a, b)],

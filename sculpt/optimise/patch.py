@@ -322,8 +322,7 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     if len(gone) == n:
         return None
     # free gap g lies before cut g (g = n: after the last), its points strictly between the runs
-    ends = [1] + [b for _, _, b in layout.cuts]
-    starts = [a for _, a, _ in layout.cuts] + [layout.T - 1]
+    ends, starts = (list(x) for x in zip(*free_motion.free_gaps(layout)))
     out = {c for c, _ in gone}
     kept = [c for c in range(n) if c not in out]
     replan = [bool(bad[ends[g]:starts[g]].any()) for g in range(n + 1)]
@@ -354,8 +353,7 @@ def free_clearance(cell, tool, clay: Clay, params: dict):
     the robot's spheres (handle included) against obstacles, workpiece and each other, and 15
     points along the wire against the workpiece W (the free-motion seed's test, :mod:`.free_motion`)."""
     lam, lam_f = params["clearance_margin_m"], params["free_workpiece_margin_m"]
-    wire = tool.samples()
-    probe = wire[np.unique(np.round(np.linspace(0, len(wire) - 1, 15)).astype(np.int64))]
+    probe = free_motion.wire_probe(tool)
     r = 0.5 * tool.wire_diameter
 
     def per_config(q):
