@@ -121,8 +121,8 @@ class PatchProblem:
         # the motion between points: configurations on the joint curve retime will follow
         n_sw = int(params["swept_samples"])
         zeros = np.zeros(layout.T, np.int64)
-        self.pieces = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros, layout.stop) if pc.last > pc.first] \
-            if n_sw else []
+        self.pieces = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros, layout.stop)
+                       if pc.last > pc.first] if n_sw else []
         self.plan = None       # the configurations between points checked: plan_between
         self.verdict_n = {}    # interval start -> configurations the final check puts in it
         self.between_floor = {}   # interval start -> at least this many (densify)
@@ -149,11 +149,11 @@ class PatchProblem:
         # term name -> factor on its weight: raised by the repair rounds of .patch for the
         # constraints that still fail
         self.penalty_scale: dict = {}
-        # distances are exact only within the cutoff: it must exceed every margin (plus the penalty band)
         # the table turns at the stops with the arm held there: (stop, last point before its free
         # run, first point after it) per stop, whose table angles are the turn's ends
         self.turn_rows = free_motion.turn_rows(layout) if cell.has_turntable and q_turns is not None else []
         self.turns = [(t, float(q_turns[a, -1]), float(q_turns[b, -1])) for t, a, b in self.turn_rows]
+        # distances are exact only within the cutoff: it must exceed every margin (plus the penalty band)
         self.cutoff = max(float(params["distance_cutoff_m"]),
                           1.5 * (max(params["clearance_margin_m"], params["tool_obstacle_margin_m"],
                                      params["free_workpiece_margin_m"]) + params["penalty_band_m"]))
