@@ -317,20 +317,11 @@ def turn_configurations(plan: "Plan", step_rad: float, max_turn: float = np.radi
     turntable action, the arm held at its pause sample and the table from the previous command to
     the new one, every ``max_turn`` rad and at both ends. Returns q (M, nq) and the pause sample of
     each (M,)."""
-    Q, at = [], []
-    for k in sorted(plan.actions):
-        for act in plan.actions[k]:
-            if act.kind != "turntable":
-                continue
-            a0, a1 = (act.step - act.delta) * step_rad, act.step * step_rad
-            n = max(2, int(np.ceil(abs(a1 - a0) / max_turn)) + 1)
-            q = np.repeat(plan.q_cmd[k][None], n, axis=0)
-            q[:, ARM_DOF] = np.linspace(a0, a1, n)
-            Q.append(q)
-            at += [k] * n
-    if not Q:
-        return np.zeros((0, plan.q_cmd.shape[1])), np.zeros(0, np.int64)
-    return np.concatenate(Q), np.array(at, np.int64)
+    from .optimise.free_motion import turn_configurations as held_arm_turns
+
+    turns = [(k, (act.step - act.delta) * step_rad, act.step * step_rad)
+             for k in sorted(plan.actions) for act in plan.actions[k] if act.kind == "turntable"]
+    return held_arm_turns(plan.q_cmd, turns, max_turn)
 
 
 def check_turns(commanded: Timed, plan: "Plan", cell, cell_cfg: dict, tools: dict, target, file=None) -> dict:

@@ -435,7 +435,7 @@ class JobResult:
     patches: list          # per patch: report dict
     feasible: bool
     seconds: float
-    stop: np.ndarray | None = None   # (T,) bool: where the arm rests while the table turns
+    stop: np.ndarray       # (T,) bool: where the arm rests while the table turns
 
 
 def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces: list,

@@ -347,10 +347,11 @@ class PatchProblem:
             if fig is not None:
                 # the verdict: the turns between the table angles q has now (the energy: the fixed ones)
                 now = [(t, float(q[a, -1]), float(q[b, -1])) for t, a, b in self.turn_rows]
-                Qn, tn = free_motion.turn_configurations(q, now)
-                Xn = self.cell.tool_positions(Qn, self.tool, self.P_coll, data=self.data)
-                dn = self.clay.query(Xn.reshape(-1, 3), cutoff)[1]
-                fig.put("turn_tool_workpiece_m", dn, np.repeat(tn, Xn.shape[1]))
+                if now != self.turns:
+                    Qn, tn = free_motion.turn_configurations(q, now)
+                    Xn = self.cell.tool_positions(Qn, self.tool, self.P_coll, data=self.data)
+                    dWt, tt = self.clay.query(Xn.reshape(-1, 3), cutoff)[1], np.repeat(tn, Xn.shape[1])
+                fig.put("turn_tool_workpiece_m", dWt, tt)
         if len(self.pieces):
             self._between(q, asm, fig, wc, one_sided, band, lam_g, lam_f, D)
 
