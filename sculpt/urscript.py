@@ -657,8 +657,8 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
         start_step = int(np.rint(timed.q[0, ARM_DOF] / step_rad))
         steps = turntable_steps(cut_angle, tt["step_deg"], tt["limits_deg"], start_step)
 
-    # pauses between cuts, among the off-cut samples of each gap where the arm is at rest: the
-    # one where the tool (the next cut's) clears the target mesh most while the table turns from
+    # pauses between cuts: where the trajectory turns the table (its stop); else, among the
+    # off-cut samples of each gap where the arm is at rest, the one where the tool (the next cut's) clears the target mesh most while the table turns from
     # the previous cut's angle to the next (with ``clay``), else the one where the tool is
     # farthest from the workpiece origin; the slowest sample if none is at rest (refused below);
     # the cut's first sample if the gap is empty
@@ -678,6 +678,13 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
             pause.append(int(g0 + np.argmin(excess[g0:g1])))
             continue
         tool = tools[timed.tool_names[timed.tool_index[a]]]
+        # where the trajectory turns the table itself (its stop: the timed table jumps there with
+        # the arm at rest), the pause is there: the motion before and after was planned so
+        if tt is not None and len(rest):
+            # (a jump of half a grid step in one period: no motion at rest moves it that fast)
+            k = rest[rest > 0]
+            turn = k[np.abs(timed.q[k, ARM_DOF] - timed.q[k - 1, ARM_DOF]) > 0.5 * np.radians(tt["step_deg"])]
+            rest = turn[:1] if len(turn) else rest
         if clay is not None:
             old = start_step if c == 0 else int(steps[c - 1]) if steps is not None else 0
             new = int(steps[c]) if steps is not None else 0

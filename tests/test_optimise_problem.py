@@ -513,13 +513,13 @@ def test_free_motion_hops_over_a_wall(cell_and_params):
     assert wall(np.stack([a, b])) >= 0.0
     s = np.linspace(0.0, 1.0, 33)[:, None]
     assert wall(a + s * (b - a)) < 0.0                              # the straight line hits the wall
-    way, c = free_motion.plan(cell, tool, a, b, cell.rest_q, wall, p)
-    assert c >= 0.0 and len(way) == 4                               # lift, cross, descend
+    way, c, stop = free_motion.plan(cell, tool, a, b, cell.rest_q, wall, p)
+    assert c >= 0.0 and len(way) == 4 and stop is None              # lift, cross, descend; one table angle
     assert not any(np.allclose(w, cell.rest_q) for w in way)
     lift = cell.tool_poses(np.stack(way[1:3]), tool)[:, :3, 3] - cell.tool_poses(np.stack([a, b]), tool)[:, :3, 3]
     assert np.allclose(np.linalg.norm(lift, axis=1), p["free_lift_m"][-1], atol=1e-4)   # 20, 50 mm: not enough
-    run = free_motion.points(cell, tool, way, p)
-    assert p["free_points_min"] <= len(run) < 20
+    run, at = free_motion.points(cell, tool, way, p)
+    assert p["free_points_min"] <= len(run) < 20 and at is None
     pts = np.vstack([a, run, b])
     dense = np.concatenate([x + s * (y - x) for x, y in zip(pts[:-1], pts[1:])])
     assert wall(dense) >= -1e-3                                     # points on the clear polyline
@@ -734,7 +734,7 @@ def test_free_motion_search_goes_round_what_blocks_every_candidate():
         return free_motion.edge_clearances(clearance, A, B, 0.05) >= 0.0
 
     lo, hi = np.array([-1.5, -1.5]), np.array([1.5, 1.5])
-    ways = [free_motion.connect(a, b, clear_edges, lo, hi, np.random.default_rng(7), rounds=60, step=0.3)
+    ways = [free_motion.connect(a, b, clear_edges, lo, hi, np.random.default_rng(7), rounds=60, step=0.3)[0]
             for _ in range(2)]
     way = ways[0]
     assert way is not None and np.array_equal(np.array(way), np.array(ways[1]))
@@ -841,4 +841,115 @@ def test_the_turn_at_a_stop_is_kept_clear_and_its_gradient_is_exact(cell_and_par
     fig = with_turns.figures(q)
     Q, _ = turn_configurations(q, with_turns.turns)
     X = cell.tool_positions(Q, tool, with_turns.P_coll)
-    assert fig.values["turn_tool_workpiece_m"][0] == pytest.approx(clay.query(X.reshape(-1, 3), 1.0)[1].min(), abs=1e-9)
+    assert fig.values["turn_tool_workpiece_m"][0] == pytest.approx(
+        clay.query(X.reshape(-1, 3), 1.0)[1].min() - 0.5 * tool.wire_diameter, abs=1e-9)    # the wire's surface
+
+
+def test_a_free_run_turns_the_table_only_at_its_stop(cell_and_params):
+    """Between two ends on different table angles the planner holds the table: on the first
+    end's angle up to a stop, on the second's after, turning it at the stop with the arm at rest.
+    Against a clearance clear on the first angle only over the first 70 % of the straight line,
+    on the second only over the last 70 %, and while turning only within 6 % of its middle, the
+    straight line is kept with its stop in that middle; its points hold the table that way
+    (the stop on the new angle); and hold_table puts a run's table back so."""
+    from types import SimpleNamespace as NS
+
+    from sculpt.optimise import free_motion
+
+    cell, p = cell_and_params
+    p = {**p, "free_search_rounds": 0}
+    tool = cell.tools["rect-10"]
+    cuts = [(0, *straight_cut(0.0315, y=-0.02, n=5)), (1, *straight_cut(0.0315, y=0.02, n=5))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    a, b = q[lay.cuts[0][2] - 1].copy(), q[lay.cuts[1][1]].copy()
+    b[-1] = a[-1] + 0.5
+    a0, a1 = a[-1], b[-1]
+    d = b[:6] - a[:6]
+
+    def per_config(X):
+        u = (X[:, :6] - a[:6]) @ d / (d @ d)
+        on0, on1 = np.isclose(X[:, -1], a0, atol=1e-12), np.isclose(X[:, -1], a1, atol=1e-12)
+        ok = np.where(on0, u < 0.7, np.where(on1, u > 0.3, np.abs(u - 0.5) < 0.06))
+        return np.where(ok, 1.0, -1.0)
+
+    def clearance(X):
+        return float(per_config(X).min())
+
+    clearance.per_config = per_config
+    way, c, stop = free_motion.plan(cell, tool, a, b, cell.rest_q, clearance, p)
+    assert c == 1.0 and len(way) == 3 and stop == 1
+    assert abs((way[1][:6] - a[:6]) @ d / (d @ d) - 0.5) < 0.06
+    assert way[0][-1] == a0 and way[1][-1] == a1 and way[2][-1] == a1
+    run, at = free_motion.points(cell, tool, way, p, stop)
+    assert np.array_equal(run[at], way[1])
+    assert np.all(run[:at, -1] == a0) and np.all(run[at:, -1] == a1)
+    assert per_config(np.vstack([a, run, b])).min() == 1.0
+    # the whole run interpolated, the table turning along it, would not be clear
+    s = np.linspace(0.0, 1.0, 33)[:, None]
+    assert clearance(a + s * (b - a)) < 0
+    # hold_table: a run's table back on the schedule of its stop
+    T = len(run) + 2
+    layout = NS(cuts=[(0, 0, 1), (1, T - 1, T)], T=T, stop=np.r_[False, np.arange(len(run)) == at, False])
+    qq = np.vstack([a, run, b])
+    qq[1:-1, -1] = 0.123
+    held = free_motion.hold_table(qq, layout)
+    assert np.array_equal(held, np.vstack([a, run, b]))
+
+
+def test_between_points_a_piece_ends_at_its_stop_on_the_old_table_angle(cell_and_params):
+    """A free run with a stop, the table held on each side: the configurations between points
+    of the piece that ends at the stop are those of retime's joint curve through that piece with
+    the stop on the old table angle (retime times it so), and the whole energy's gradient (every
+    entry that is a variable: the arm joints, the table on inter and cut points) agrees with
+    central differences there."""
+    from sculpt.joint_path import split_pieces
+    from sculpt.optimise.free_motion import hold_table, turn_stops
+    from sculpt.retime import JointPath
+
+    cell, p = cell_and_params
+    p = {**p, "free_workpiece_margin_m": 0.05, "swept_samples": 1, "between_spacing_m": 0.0}
+    tool = cell.tools["rect-10"]
+    V, F = slab()
+    clay = Clay(V, F, 0.003)
+    cuts = [(0, *straight_cut(0.031, y=-0.01, n=7)), (1, *straight_cut(0.031, y=0.01, n=7))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    q = q.copy()
+    q[lay.cuts[1][1]:-1, -1] += 0.5
+    lay.stop = turn_stops(cell, tool, clay, q, lay)
+    q = hold_table(q, lay)
+    t = int(np.flatnonzero(lay.stop[:lay.cuts[1][1]])[-1])
+    assert q[t, -1] != q[t - 1, -1]
+    tg = np.random.default_rng(0).uniform([-0.02, -0.006, 0.03], [0.02, 0.006, 0.03], (60, 3))
+    prob = PatchProblem(cell, tool, lay, clay, tg, np.full(60, 1 / 60), p, q_turns=q)
+    prob.pose_weight, prob.match_weight = 0.3, 1.0
+    prob.plan_between(q)
+    start, idx, coef, _, values = prob.stencils(q, derivatives=False)
+    qb = np.einsum("mk,mkj->mj", coef, values)
+    zeros = np.zeros(lay.T, np.int64)
+    pc = [x for x in split_pieces(lay.segment, lay.cut_id, zeros, zeros, lay.stop) if x.last == t][0]
+    q_piece = q[pc.first: pc.last + 1].copy()
+    q_piece[-1, -1] = q_piece[-2, -1]
+    path = JointPath(q_piece)
+    s = 0.5 * (path.s_waypoints[:-1] + path.s_waypoints[1:])
+    rows = np.flatnonzero((start >= pc.first) & (start < pc.last))
+    order = np.argsort(start[rows], kind="stable")
+    assert np.abs(qb[rows[order]] - path(s)).max() < 1e-9
+    assert np.abs(qb[rows, -1] - q[t - 1, -1]).max() < 1e-12               # the table stays till the stop
+    # the gradient, with the rows of that piece active
+    rng = np.random.default_rng(4)
+    x = q + 0.005 * rng.standard_normal(q.shape) * np.r_[np.ones(cell.nq - 1), 0.0]
+    asm = prob.evaluate(x, True)[0]
+    g = asm.grad
+    h = 1e-6
+    variable = np.ones_like(q, bool)
+    variable[lay.segment == 0, -1] = False
+    entries = [(int(r), j) for r in range(max(pc.first, t - 3), min(lay.T, t + 2)) for j in range(cell.nq)
+               if variable[r, j]] + [(int(pc.first) - 1, cell.nq - 1)]
+    for r, j in entries:
+        e = np.zeros_like(q)
+        e[r, j] = h
+        fd = (prob.evaluate(x + e, False)[0].total - prob.evaluate(x - e, False)[0].total) / (2 * h)
+        assert abs(fd - g[r, j]) <= 2e-4 * max(1.0, abs(g).max()), (r, j, fd, g[r, j])
+    v = rng.standard_normal(q.shape) * h * variable
+    fd = (prob.evaluate(x + v, False)[0].total - prob.evaluate(x - v, False)[0].total) / 2
+    assert abs(fd - np.sum(g * v)) <= 1e-4 * abs(g).max() * np.abs(v).sum()

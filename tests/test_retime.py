@@ -342,3 +342,30 @@ def test_a_stop_splits_its_run_and_the_arm_rests_there():
     near = int(np.argmin(np.abs(plain["q"] - q[k]).max(axis=1)))      # without the stop it passes moving
     assert np.abs(plain["qd"][near]).max() > 0.05
     assert violations(timed, lim) == []
+
+
+def test_the_table_jumps_at_its_stop_with_the_arm_at_rest():
+    """A trajectory that holds the table (here the last joint) on one angle up to a stop and on
+    another from it on, as the optimiser plans it: the timed motion holds the old angle to the
+    stop exactly (the piece before it does not bend towards the new one), jumps there once,
+    between two samples where every joint is at rest, and breaks no limit."""
+    q, seg, cut, patch, tool = mixed_trajectory()
+    free = np.flatnonzero(seg == FREE)
+    second = free[free > 30]
+    k = int(second[10])
+    q = q.copy()
+    q[second[0]:k, 2] = 0.1                # held on the previous cut's angle up to the stop ...
+    q[k:, 2] = 0.4                         # ... and on the next cut's from it on
+    stops = np.zeros(len(seg), bool)
+    stops[k] = True
+    lim = make_limits(nq=3, speed=1.0, accel=2.0)
+    timed = retime(q, seg, cut, patch, tool, lim, planar_2r, stops=stops)
+    jump = np.abs(np.diff(timed["q"][:, 2]))
+    j = int(np.argmax(jump))
+    assert jump[j] == pytest.approx(0.3, abs=1e-12)
+    assert np.sort(jump)[-2] <= lim.joint_speed.max() * lim.control_period_s * 1.01     # the only jump
+    assert np.all(timed["q"][j + 1] == q[k]) and np.all(timed["qd"][j + 1] == 0)
+    assert np.abs(timed["qd"][j]).max() <= lim.joint_accel.max() * lim.control_period_s * 1.01
+    before = (timed["piece"] == timed["piece"][j]) & (np.arange(len(timed["t"])) <= j)
+    assert np.abs(timed["q"][before, 2] - 0.1).max() < 1e-12
+    assert violations(timed, lim) == []

@@ -814,3 +814,33 @@ def test_a_pause_without_a_turn_need_not_clear_the_target(cell_setup):
     assert max(still.plan.figures["pause_clearance_mm"]) < 0
     with pytest.raises(InfeasibleError, match="table turns"):
         export_urscript(make_timed(job(cell, table_steps=(0, 10, 10))), cell, cfg, tools, PROV, clay=clay)
+
+
+def test_the_pause_is_where_the_trajectory_turns_the_table(cell_setup):
+    """A timed trajectory that holds the table on the previous cut's angle up to a sample where
+    the arm rests and jumps to the next cut's there (retime's output for a stop): the pause is
+    that sample, whatever the sweep's clearance elsewhere, and the commanded table is then the
+    timed one everywhere."""
+    import trimesh
+
+    from sculpt.surface import SurfaceDistance
+    from sculpt.urscript import plan_export
+
+    cfg, cell, tools = cell_setup
+    arrays = job(cell, table_steps=(0, 60, 60))
+    q, qd, qdd = arrays["q"], arrays["qd"], arrays["qdd"]
+    cut = arrays["cut_id"]
+    end0, start1 = int(np.flatnonzero(cut == 0)[-1]) + 1, int(np.flatnonzero(cut == 1)[0])
+    amax = cell.acceleration_limit
+    rest = np.flatnonzero((np.abs(qd[end0:start1]) <= amax * 0.008).all(axis=1)) + end0
+    k = int(rest[len(rest) // 2])
+    assert k > end0
+    old, new = q[end0 - 1, 6], q[start1, 6]
+    q[end0:k, 6], q[k:start1, 6] = old, new
+    qd[end0:start1, 6] = qdd[end0:start1, 6] = 0.0
+    timed = make_timed(arrays)
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    clay = SurfaceDistance(np.asarray(ball.vertices), np.asarray(ball.faces, dtype=np.int64))
+    plan = plan_export(timed, cell, cfg, tools, clay=clay)
+    assert plan.figures["pauses"][1] == k
+    assert np.abs(plan.q_cmd[:, 6] - timed.q[:, 6]).max() < 1e-9

@@ -179,6 +179,9 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
                                       offset=0.5 * tool.wire_diameter)
     prob = PatchProblem(cell, tool, layout, clay, targets, weights, p, q_turns=q)
     fixed = np.repeat(layout.fixed[:, None], cell.nq, axis=1)
+    if cell.has_turntable:
+        # the cell turns the table only at the stops: on free motion it is the neighbouring cut's
+        fixed[layout.segment == FREE, -1] = True
     log.progress(f"{label}: {layout.T} trajectory points ({int((layout.segment == CUT).sum())} cut, "
                  f"{len(layout.cuts)} cuts), {len(targets)} target samples")
     phases = []
@@ -201,6 +204,14 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         prob.densify(fig.between_failing)       # the next runs see what this check found
         return fig
 
+    def renewed(old, layout_, q_):
+        """The problem of ``layout_`` with the table's turns of q_, the state ``old`` has gathered kept."""
+        new = PatchProblem(cell, tool, layout_, clay, targets, weights, p, q_turns=q_)
+        new.penalty_scale, new.pose_weight, new.match_weight = old.penalty_scale, old.pose_weight, old.match_weight
+        if layout_ is old.layout:
+            new.between_floor = old.between_floor
+        return new
+
     r = solve(q, fixed, f"{label} phase 1", p["phase1_iterations"])
     phases.append(_phase_doc("1", r))
     q = r.q
@@ -222,7 +233,8 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     # turntable quantisation, re-check, re-solve with it fixed where that broke something
     if cell.has_turntable:
         before = failures(figures(q), layout, p)
-        qq = quantise_turntable(cell, q, layout, tool)
+        qq = quantise_turntable(cell, q, layout, tool, clay)
+        prob = renewed(prob, layout, qq)
         after = failures(figures(qq), layout, p)
         if len(after) > len(before) or (after and not before):
             fixed_tt = fixed.copy()
@@ -274,15 +286,10 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         if gone:
             log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they still break a hard "
                      f"constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
-        scale = prob.penalty_scale
         layout = new_layout
         if cell.has_turntable:            # planned free runs turn the table between grid angles
-            q = quantise_turntable(cell, q, layout, tool)
-        layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)
-        prob = PatchProblem(cell, tool, layout, clay, targets, weights, p, q_turns=q)
-        prob.penalty_scale = scale
-        prob.pose_weight = float(p["fade_factors"][-1]) if p["fade_factors"] else 1.0
-        prob.match_weight = 1.0 if p["fade_factors"] else 0.0
+            q = quantise_turntable(cell, q, layout, tool, clay)
+        prob = renewed(prob, layout, q)
         r = solve(q, held(layout), f"{label} rebuilt", p["phase2_iterations"])
         phases.append(_phase_doc("rebuilt", r))
         q = repair(r.q, held(layout), "rebuilt ")
@@ -333,14 +340,17 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
         if c != prev + 1:                 # a cut between is left out: a new gap, planned
             keep_free.append(None)
         elif not replan[c]:
-            keep_free.append(q[ends[c]:starts[c]])
+            keep_free.append((q[ends[c]:starts[c]], layout.stop[ends[c]:starts[c]]))
         else:                             # planned again, unless that is no clearer than what it has
             old = q[ends[c]:starts[c]]
             q_from, q_to = q[ends[c] - 1], q[starts[c]]
-            way, clear = free_motion.plan(cell, tool, q_from, q_to, q[0], clearance, params)
+            way, clear, stop = free_motion.plan(cell, tool, q_from, q_to, q[0], clearance, params)
             was = float(clearance(np.vstack([q_from[None], old, q_to[None]])))
-            keep_free.append(free_motion.points(cell, tool, way, params) if clear >= min(0.0, was)
-                             else old)
+            if clear >= min(0.0, was):
+                run, at = free_motion.points(cell, tool, way, params, stop)
+                keep_free.append((run, np.arange(len(run)) == (-1 if at is None else at)))
+            else:
+                keep_free.append((old, layout.stop[ends[c]:starts[c]]))
         prev = c
     runs = [(k, q[a:b], layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b], layout.ref_rotation[a:b])
             for c, (k, a, b) in enumerate(layout.cuts) if c not in out]
@@ -369,17 +379,22 @@ def free_clearance(cell, tool, clay: Clay, params: dict):
     return clearance
 
 
-def quantise_turntable(cell, q: np.ndarray, layout, tool=None) -> np.ndarray:
+def quantise_turntable(cell, q: np.ndarray, layout, tool=None, clay=None) -> np.ndarray:
     """q with the turntable (last joint) on its stepper grid: one value per cut run (the run's
-    mean, rounded), free points rounded one by one. With the ``tool``, the arm then takes the
-    tool back to where it was on the workpiece (:func:`hold_tool_poses`): a step of 1.8 deg moves
-    the clay 1.6 mm under a tool 10 cm from the axis, five times the gouge tolerance."""
+    mean, rounded), free points held as the cell holds them (:func:`.free_motion.hold_table`:
+    the previous cut's angle up to the run's stop, the next cut's after). With the ``clay``, a
+    free run whose ends the rounding set apart gets a stop (``layout.stop`` is updated,
+    :func:`.free_motion.turn_stops`). With the ``tool``, the arm then takes the tool back to
+    where it was on the workpiece (:func:`hold_tool_poses`): a step of 1.8 deg moves the clay
+    1.6 mm under a tool 10 cm from the axis, five times the gouge tolerance."""
     q0 = q
     q = q.copy()
     q[:, -1] = cell.clamp_turntable(q[:, -1])
     for _, a, b in layout.cuts:
         q[a:b, -1] = cell.clamp_turntable(np.mean(q[a:b, -1]))
-    q = np.clip(q, cell.lower, cell.upper)
+    if tool is not None and clay is not None:
+        layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)
+    q = np.clip(free_motion.hold_table(q, layout), cell.lower, cell.upper)
     if tool is not None:
         held = hold_tool_poses(cell, tool, q0, q)
         move = ~layout.fixed                       # the rest poses stay as they are

@@ -130,14 +130,18 @@ class PatchProblem:
         self.pose_w = np.where(seg[self.pose_rows] == CUT, 1.0, float(params["inter_pose_factor"]))
         steps = np.arange(1, self.T)
         self.steps = steps
-        engaged = (seg[steps] != FREE) & (seg[steps - 1] != FREE)
+        # the steps onto a stop: the table turns there once the arm is at rest, so the tool's
+        # travel relative to the workpiece over such a step is not a motion to smooth or bound
+        self.stops = np.flatnonzero(layout.stop) if cell.has_turntable else np.zeros(0, np.int64)
+        self.travel_steps = steps[~np.isin(steps, self.stops)]
+        engaged = (seg[self.travel_steps] != FREE) & (seg[self.travel_steps - 1] != FREE)
         self.step_delta = np.where(engaged, params["tool_step_max_m"], params["free_tool_step_max_m"])
-        self.engaged_steps = steps[engaged]
+        self.engaged_steps = steps[(seg[steps] != FREE) & (seg[steps - 1] != FREE)]
         self.engaged_points = np.flatnonzero(seg != FREE)
         inner = np.arange(1, self.T - 1)
         same = (layout.cut_id[inner - 1] == layout.cut_id[inner]) & (layout.cut_id[inner + 1] == layout.cut_id[inner])
         self.orth_rows = inner[same & (layout.cut_id[inner] >= 0) & (seg[inner] == CUT)]
-        self.smooth_rows = inner
+        self.smooth_rows = inner[~np.isin(inner, np.concatenate([self.stops - 1, self.stops]))]
         self.hold_rows = layout.steps_within() if cell.has_turntable else np.zeros(0, np.int64)
         self.pairs = cell.collision.self_pairs(tool)
         self.obstacles = cell.collision.obstacles
@@ -311,8 +315,9 @@ class PatchProblem:
 
         free = segS == FREE
         lam_f = p["free_workpiece_margin_m"]
+        dWw = dW - self.wire_radius              # in free motion too, the wire's surface must clear W
         asm.add("free_workpiece", wc,
-                rows(dW, np.flatnonzero(free), lam_f, gW, JXf, tS), one_sided(lam_f), D)
+                rows(dWw, np.flatnonzero(free), lam_f, gW, JXf, tS), one_sided(lam_f), D)
         lam_g = -0.5 * p["gouge_tolerance_m"]   # penalise from half the tolerance: the hard check allows all of it
         eng = np.flatnonzero(~free)
         dTw = dT - self.wire_radius              # the wire's surface, not its centre line, cuts the clay
@@ -329,7 +334,7 @@ class PatchProblem:
             if fig is not None:
                 fig.put("gouge_m", dTi, ti)
         if fig is not None:
-            fig.put("free_tool_workpiece_m", dW[free], tS[free])
+            fig.put("free_tool_workpiece_m", dWw[free], tS[free])
             fig.put("gouge_m", dTw[eng], tS[eng])
         if self.turns:
             # the wire while the table turns at a stop, the arm at the stop's configuration: as free
@@ -342,6 +347,7 @@ class PatchProblem:
             else:
                 Xt, JXt = self.cell.tool_positions(Q, self.tool, self.P_coll, data=self.data), None
             _, dWt, _, gWt, _ = self.clay.query(Xt.reshape(-1, 3), cutoff)
+            dWt = dWt - self.wire_radius
             tt = np.repeat(tq, Xt.shape[1])
             asm.add("free_workpiece", wc, rows(dWt, np.arange(len(dWt)), lam_f, gWt, JXt, tt), one_sided(lam_f), D)
             if fig is not None:
@@ -350,7 +356,8 @@ class PatchProblem:
                 if now != self.turns:
                     Qn, tn = free_motion.turn_configurations(q, now)
                     Xn = self.cell.tool_positions(Qn, self.tool, self.P_coll, data=self.data)
-                    dWt, tt = self.clay.query(Xn.reshape(-1, 3), cutoff)[1], np.repeat(tn, Xn.shape[1])
+                    dWt = self.clay.query(Xn.reshape(-1, 3), cutoff)[1] - self.wire_radius
+                    tt = np.repeat(tn, Xn.shape[1])
                 fig.put("turn_tool_workpiece_m", dWt, tt)
         if len(self.pieces):
             self._between(q, asm, fig, wc, one_sided, band, lam_g, lam_f, D)
@@ -383,17 +390,18 @@ class PatchProblem:
                 fig.put("neg_largest_interpolation_error_m", res.r[:, 0], res.idx[:, 1])
         # eq. 10 with delta on inter/cut steps and a larger one on steps touching free motion;
         # the residual is shifted so that one activation P_0 serves both
-        res = terms.tool_step(Xs, JXz, self.steps)
+        res = terms.tool_step(Xs, JXz, self.travel_steps)
         res.r = res.r + np.repeat(self.step_delta, S)[:, None]
         asm.add("tool_step", p["tool_step_weight_per_m2"] / S, _thin(res, res.r[:, 0] < 0.0),
                 Activation("one_sided", 0.0), D)
         asm.add("regularisation", p["regularisation_weight_per_m2"] / S,
-                terms.tool_regularisation(Xs, JXz, self.steps), QUADRATIC, D)
+                terms.tool_regularisation(Xs, JXz, self.travel_steps), QUADRATIC, D)
         if len(self.hold_rows):
             asm.add("turntable_hold", p["turntable_hold_weight_per_rad2"],
                     terms.joint_hold(q, self.hold_rows, self.nq - 1), QUADRATIC, D)
         if fig is not None:
             steps = np.abs(np.diff(q, axis=0))
+            steps[self.stops - 1, -1] = 0.0            # the table's turn at a stop is no step of the motion
             fig.put("neg_largest_joint_step_rad", -steps.max(axis=1), np.arange(1, T))
 
         # --- phase 2: surface matching (eq. 4)
@@ -468,12 +476,37 @@ class PatchProblem:
     def stencils(self, q: np.ndarray, derivatives: bool = True):
         """Configurations between the trajectory points q (T, nq), on the joint curve of each piece
         (``sculpt.joint_path``), at the plan (:meth:`plan_between`; made from q when there is
-        none): interval start (M,), stencil points (M, 4), weights (M, 4) and, with
-        ``derivatives``, their derivatives by the three steps (M, 4, 3) (else None)."""
+        none): interval start (M,), stencil points (M, 4), weights (M, 4), with ``derivatives``
+        their derivatives by the three steps (M, 4, 3) (else None), and the stencil points'
+        configurations (M, 4, nq).
+
+        A piece that ends at a stop sees the table there at its angle before the stop: the arm
+        comes to rest on it first, and the table turns after (:meth:`held`)."""
         if self.plan is None:
             self.plan_between(q)
-        out = interval_stencils(q, *self.plan, derivatives=derivatives)
-        return (*out[:3], out[3] if derivatives else None)
+        start, first, last, frac = self.plan
+        out = list(interval_stencils(q, start, first, last, frac, derivatives=derivatives))
+        if not derivatives:
+            out.append(None)
+        values = q[out[1]]
+        qh = self.held(q)
+        if qh is not q:
+            h = self.layout.stop[last]
+            if h.any():
+                oh = interval_stencils(qh, start[h], first[h], last[h], frac[h], derivatives=derivatives)
+                for k in range(1, len(oh)):
+                    out[k][h] = oh[k]
+                values[h] = qh[out[1][h]]
+        return (*out, values)
+
+    def held(self, q: np.ndarray) -> np.ndarray:
+        """q with the table at each stop on the angle of the point before it (q itself when the
+        layout has no stop)."""
+        if not len(self.stops):
+            return q
+        qh = q.copy()
+        qh[self.stops, -1] = q[self.stops - 1, -1]
+        return qh
 
     def _between(self, q, asm, fig, wc, one_sided, band, lam_g, lam_f, D):
         """Gouge (vs T) and free-motion workpiece (vs W) rows at configurations between points:
@@ -481,8 +514,8 @@ class PatchProblem:
         function of the four points of its stencil, through the weights too (they depend on the
         step lengths)."""
         cell, tool, nq, seg = self.cell, self.tool, self.nq, self.layout.segment
-        start, idx, coef, dcoef = self.stencils(q, derivatives=D)
-        qb = np.einsum("mk,mkj->mj", coef, q[idx])
+        start, idx, coef, dcoef, values = self.stencils(q, derivatives=D)
+        qb = np.einsum("mk,mkj->mj", coef, values)
         poses = cell.tool_poses(qb, tool, data=self.data)
         # an interval whose either end engages is checked against the target: the step from
         # free motion onto an approach ends in the clay
@@ -492,7 +525,7 @@ class PatchProblem:
         X = cell.tool_positions(qb, tool, self.P_coll, poses=poses)              # (M, nw, 3)
         dT, dW, gT, gW, _ = self.clay.query(X.reshape(-1, 3), cut, key="between")
         M = len(qb)
-        r = np.where(engaged[:, None], dT.reshape(M, nw) - self.wire_radius, dW.reshape(M, nw))
+        r = np.where(engaged[:, None], dT.reshape(M, nw), dW.reshape(M, nw)) - self.wire_radius
         g = np.where(engaged[:, None, None], gT.reshape(M, nw, 3), gW.reshape(M, nw, 3))
         if len(self.P_in):
             # the loop interior sweeps clay only where the tool engages, as at the points
@@ -524,7 +557,7 @@ class PatchProblem:
                 G = np.einsum("mx,mxn->mn", g[mm, ss], JX[inv.ravel(), ss])     # d r / d q_between
                 J = coef[mm][:, :, None, None] * G[:, None, None, :]
                 # through the weights: d q_between / d h_j = sum_k dcoef_kj q_k, h_j = |q_j+1 - q_j|
-                qs = q[idx[mm]]                                                   # (R, 4, nq)
+                qs = values[mm]                                                   # (R, 4, nq)
                 sj = np.einsum("rn,rkj,rkn->rj", G, dcoef[mm], qs)                 # (R, 3)
                 du = qs[:, 1:] - qs[:, :-1]
                 u = du / np.maximum(np.linalg.norm(du, axis=2, keepdims=True), 1e-300)

@@ -304,26 +304,41 @@ def assemble(cell, tool, runs: list, rest: np.ndarray, params: dict, clearance=N
     runs : per cut (path index, q (n, nq), segment (n,), cut_id (n,), ref_position (n, 3),
         ref_rotation (n, 3, 3)) of its inter + cut + inter points
     keep_free : None, or one entry per gap (len(runs) + 1: before the first run, between runs,
-        after the last): the free configurations strictly between the gap's ends (m, nq) to keep,
-        or None to plan the gap anew (:func:`.free_motion.plan` with ``clearance(q (N, nq))``, a
-        straight joint-space line when ``clearance`` is None; points by :func:`.free_motion.points`)
+        after the last): (the free configurations strictly between the gap's ends (m, nq), (m,)
+        bool its stops) to keep, or None to plan the gap anew (:func:`.free_motion.plan` with
+        ``clearance(q (N, nq))``, a straight joint-space line when ``clearance`` is None; points
+        by :func:`.free_motion.points`)
+
+    The Layout's ``stop`` marks, per free run whose ends have different turntable angles, the
+    point where the table turns (the planner's, or the middle of a straight line).
     """
-    seg, cid, P, R, qs, cuts = [], [], [], [], [], []
+    seg, cid, P, R, qs, cuts, stops = [], [], [], [], [], [], []
 
     def add_free(gap, q_from, q_to):
         if keep_free is not None and keep_free[gap] is not None:
-            run = np.asarray(keep_free[gap], dtype=float).reshape(-1, cell.nq)
+            run, st = keep_free[gap]
+            run = np.asarray(run, dtype=float).reshape(-1, cell.nq)
+            st = np.asarray(st, bool).reshape(len(run))
         else:
-            way = free_motion.plan(cell, tool, q_from, q_to, rest, clearance, params)[0] if clearance is not None \
-                else [q_from, q_to]
-            run = free_motion.points(cell, tool, way, params)
+            if clearance is not None:
+                way, _, stop = free_motion.plan(cell, tool, q_from, q_to, rest, clearance, params)
+            else:
+                way, stop = [q_from, q_to], None
+                if cell.has_turntable and abs(float(q_to[-1] - q_from[-1])) > 1e-9:
+                    way, stop = free_motion.held([q_from, 0.5 * (q_from + q_to), q_to], 1), 1
+            run, at = free_motion.points(cell, tool, way, params, stop)
+            st = np.zeros(len(run), bool)
+            if at is not None:
+                st[at] = True
         for x in run:
             qs.append(x)
             seg.append(FREE), cid.append(-1), P.append(np.full(3, np.nan)), R.append(np.full((3, 3), np.nan))
+        stops.extend(st.tolist())
 
     def add_rest():
         qs.append(np.array(rest, dtype=float))
         seg.append(FREE), cid.append(-1), P.append(np.full(3, np.nan)), R.append(np.full((3, 3), np.nan))
+        stops.append(False)
 
     add_rest()
     q_prev = rest
@@ -331,6 +346,7 @@ def assemble(cell, tool, runs: list, rest: np.ndarray, params: dict, clearance=N
         add_free(gap, q_prev, q_run[0])
         start = len(seg)
         qs += list(q_run)
+        stops.extend([False] * len(q_run))
         seg += list(s_run)
         cid += list(c_run)
         P += list(P_run)
@@ -342,5 +358,6 @@ def assemble(cell, tool, runs: list, rest: np.ndarray, params: dict, clearance=N
     T = len(seg)
     fixed = np.zeros(T, bool)
     fixed[[0, T - 1]] = True
-    out = Layout(np.array(seg, np.int8), np.array(cid, np.int64), np.array(P), np.array(R), fixed, cuts)
+    out = Layout(np.array(seg, np.int8), np.array(cid, np.int64), np.array(P), np.array(R), fixed, cuts,
+                 np.array(stops, bool))
     return np.array(qs), out

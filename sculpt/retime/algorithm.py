@@ -253,8 +253,10 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
     segment, cut_id, patch_id, tool_index : (T,) int
         Waypoint labels.
     stops : optional (T,) bool
-        Waypoints inside a run where the arm rests too (``trajectory.npz`` ``stop``: the table
-        turns there); pieces end at them (:func:`..joint_path.split_pieces`).
+        Waypoints inside a run where the arm rests too (``trajectory.npz`` ``stop``: the table,
+        the last joint, turns there); pieces end at them (:func:`..joint_path.split_pieces`),
+        the one before on the table angle of the waypoint before the stop: the timed table
+        jumps at the stop with the arm at rest, as the cell turns it.
     limits : Limits
     kinematics : callable
         ``(q (M,nq), tool_index) -> (poses (M,4,4), J (M,6,nq))`` of the TCP
@@ -283,8 +285,15 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
     dt = limits.control_period_s
     timings, chunks = [], []
     joint = joint_constraints(limits)
+    at_stop = np.zeros(len(q), bool) if stops is None else np.asarray(stops, bool)
     for k, piece in enumerate(pieces):
-        path = JointPath(q[piece.first: piece.last + 1], limits.lower, limits.upper)
+        q_piece = q[piece.first: piece.last + 1]
+        if at_stop[piece.last] and piece.last > piece.first:
+            # the arm comes to rest on the stop with the table (the last joint) where it was; the
+            # table turns after, the next piece starting on its new angle
+            q_piece = q_piece.copy()
+            q_piece[-1, -1] = q_piece[-2, -1]
+        path = JointPath(q_piece, limits.lower, limits.upper)
         pt, s_k, (q_k, qd_k, qdd_k, poses, v) = _time_and_sample(piece, path, limits, kinematics, joint, file)
         keep = slice(None) if k == len(pieces) - 1 else slice(0, -1)
         if pt.n_periods == 0:
