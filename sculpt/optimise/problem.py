@@ -49,6 +49,8 @@ from .structure import CUT, FREE, INTER, Layout
 
 #: most configurations checked inside one interval between points (plan_between), and in the final check
 MAX_BETWEEN = 24
+#: the figure of each robot-sphere class at the points (and, with ``_between_m``, between them)
+SPHERE_FIGURES = {"self": "self_m", "obstacles": "robot_obstacle_m", "robot_workpiece": "robot_workpiece_m"}
 VERDICT_BETWEEN = 256
 
 CONSTRAINT_TERMS = ("limits", "self", "obstacles", "robot_workpiece", "tool_obstacles", "free_workpiece", "gouge",
@@ -220,54 +222,14 @@ class PatchProblem:
             fig.put("joint_limit_margin_rad", res.r[:, 0], res.idx[:, 0])
 
         # --- robot spheres: self, obstacles, workpiece
-        cutoff = self.cutoff
         lam = p["clearance_margin_m"]
-        K = C.shape[1]
-        tK = np.repeat(np.arange(T), K)
-        JCf = JC.reshape(T * K, 3, nq) if D else None
-        i, j = self.pairs[:, 0], self.pairs[:, 1]
-        if len(i):
-            t_, k_, gap, least = near_sphere_pairs(C, radii, self.pairs, lam + band, least=fig is not None)
-            if D and len(t_):
-                res = terms.sphere_pairs(C[t_, i[k_]], C[t_, j[k_]], radii[i[k_]], radii[j[k_]],
-                                         JC[t_, i[k_]], JC[t_, j[k_]], t_)
-            else:
-                res = Residual(gap[:, None], t_[:, None], None)
-            asm.add("self", wc, res, one_sided(lam), D)
+        rows = self._sphere_rows(q, (kin, C, radii, JC, W), D, lam + band, least=fig is not None)
+        for name, (at, r, dq, least) in rows.items():
+            asm.add(name, wc, Residual(r[:, None], at[:, None], dq[:, None, None, :] if D else None),
+                    one_sided(lam), D)
             if fig is not None:
-                fig.put("self_m", least, np.arange(T))
-        if self.obstacles:
-            Dob, Gob = primitive_distance(self.obstacles, C.reshape(-1, 3), cutoff + radii.max())
-            Dob = Dob - radii[np.tile(np.arange(K), T)][:, None]
-            for o, ob in enumerate(self.obstacles):
-                if ob.exclude_links:
-                    Dob[np.isin(np.tile(self.sphere_link, T), ob.exclude_links), o] = np.inf
-            k_all, o_all = np.nonzero(Dob < lam + band)
-            d = Dob[k_all, o_all]
-            dq = np.einsum("mx,mxn->mn", Gob[k_all, o_all], JCf[k_all]) if D else np.zeros((len(d), nq))
-            asm.add("obstacles", wc, Residual(d[:, None], tK[k_all, None],
-                    dq[:, None, None, :]), one_sided(lam), D)
-            if fig is not None:
-                fig.put("robot_obstacle_m", Dob.min(axis=1), tK)
-        # spheres in the workpiece frame, Jacobians relative to the workpiece
-        Wi = np.linalg.inv(W)
-        Cw = np.matmul(C, Wi[:, :3, :3].transpose(0, 2, 1)) + Wi[:, None, :3, 3]
-        dT, dW, _, g, _ = self.clay.query(Cw.reshape(-1, 3), cutoff + np.tile(radii, T), key="spheres")
-        dW = dW - np.tile(radii, T)
-        keep = dW < lam + band
-        if D and keep.any():
-            kk = np.flatnonzero(keep)
-            t_, k_ = np.divmod(kk, K)
-            Jwp = self.cell.point_jacobian_world(kin, np.full(K, self.cell.workpiece_joint), C)
-            # d(Cw) = R_W^T (JC - Jwp) dq, so d d_W = (R_W g) . (JC - Jwp) dq
-            gw = np.einsum("mij,mj->mi", W[t_, :3, :3], g[kk])
-            dq = np.einsum("mx,mxn->mn", gw, JC[t_, k_] - Jwp[t_, k_])
-        else:
-            dq = np.zeros((int(keep.sum()), nq))
-        asm.add("robot_workpiece", wc,
-                Residual(dW[keep, None], tK[keep, None], dq[:, None, None, :]), one_sided(lam), D)
-        if fig is not None:
-            fig.put("robot_workpiece_m", dW, tK)
+                fig.put(SPHERE_FIGURES[name], least, np.arange(T))
+        cutoff = self.cutoff
 
         # --- tool samples: obstacles (all), workpiece (free), target (inter, cut)
         tS = np.repeat(np.arange(T), S)
@@ -420,6 +382,70 @@ class PatchProblem:
                 self.last_match = dist
         return asm, fig
 
+    def _sphere_rows(self, Q: np.ndarray, kinematics, D: bool, below: float, least: bool = False) -> dict:
+        """The robot's spheres at configurations Q (M, nq) against each other, the obstacles and the
+        workpiece W: per class (``self``, ``obstacles``, ``robot_workpiece``) the rows whose
+        clearance is below ``below`` (m): (configuration (R,), clearance (R,), its gradient by the
+        configuration's joints (R, nq) when ``D``, else None) and, with ``least``, the least
+        clearance of each configuration (M,) (exact where below ``below``; else None).
+
+        ``kinematics``: (kin, C, radii, JC, W) of Q when the caller has them, else None."""
+        cell, nq, cutoff = self.cell, self.nq, self.cutoff
+        M = len(Q)
+        if kinematics is None:
+            kin = cell.forward(Q, self.data, jacobians=D)
+            if D:
+                C, radii, _, JC = cell.spheres(Q, tool=self.tool, kin=kin)
+            else:
+                (C, radii, _), JC = cell.sphere_centres(None, self.tool, kin=kin), None
+            W = cell.world_to_workpiece(None, kin=kin)
+        else:
+            kin, C, radii, JC, W = kinematics
+        K = C.shape[1]
+        tK = np.repeat(np.arange(M), K)
+        out = {}
+        i, j = self.pairs[:, 0], self.pairs[:, 1]
+        if len(i):
+            t_, k_, gap, low = near_sphere_pairs(C, radii, self.pairs, below, least=least)
+            dq = None
+            if D:
+                dq = terms.sphere_pairs(C[t_, i[k_]], C[t_, j[k_]], radii[i[k_]], radii[j[k_]],
+                                        JC[t_, i[k_]], JC[t_, j[k_]], t_).J[:, 0, 0, :]
+            out["self"] = (t_, gap, dq, low)
+        if self.obstacles:
+            Dob, Gob = primitive_distance(self.obstacles, C.reshape(-1, 3), cutoff + radii.max())
+            Dob = Dob - radii[np.tile(np.arange(K), M)][:, None]
+            for o, ob in enumerate(self.obstacles):
+                if ob.exclude_links:
+                    Dob[np.isin(np.tile(self.sphere_link, M), ob.exclude_links), o] = np.inf
+            k_all, o_all = np.nonzero(Dob < below)
+            dq = np.einsum("mx,mxn->mn", Gob[k_all, o_all], JC.reshape(M * K, 3, nq)[k_all]) if D else None
+            low = None
+            if least:
+                low = np.full(M, np.inf)
+                np.minimum.at(low, tK, Dob.min(axis=1))
+            out["obstacles"] = (tK[k_all], Dob[k_all, o_all], dq, low)
+        # spheres in the workpiece frame, Jacobians relative to the workpiece
+        Wi = np.linalg.inv(W)
+        Cw = np.matmul(C, Wi[:, :3, :3].transpose(0, 2, 1)) + Wi[:, None, :3, 3]
+        _, dW, _, g, _ = self.clay.query(Cw.reshape(-1, 3), cutoff + np.tile(radii, M),
+                                         key="spheres" if kinematics is not None else "between_spheres")
+        dW = dW - np.tile(radii, M)
+        kk = np.flatnonzero(dW < below)
+        dq = None
+        if D:
+            t_, k_ = np.divmod(kk, K)
+            Jwp = cell.point_jacobian_world(kin, np.full(K, cell.workpiece_joint), C)
+            # d(Cw) = R_W^T (JC - Jwp) dq, so d d_W = (R_W g) . (JC - Jwp) dq
+            gw = np.einsum("mij,mj->mi", W[t_, :3, :3], g[kk])
+            dq = np.einsum("mx,mxn->mn", gw, JC[t_, k_] - Jwp[t_, k_])
+        low = None
+        if least:
+            low = np.full(M, np.inf)
+            np.minimum.at(low, tK, dW)
+        out["robot_workpiece"] = (tK[kk], dW[kk], dq, low)
+        return out
+
     def plan_between(self, q: np.ndarray, verdict: bool = False) -> None:
         """Choose the configurations between points that the between rows check, for the steps of
         q (T, nq): ``swept_samples`` inside every interval, or as many more as keep the wire's
@@ -445,7 +471,11 @@ class PatchProblem:
         spacing = float(self.p["between_spacing_m"]) / (4.0 if verdict else 1.0)
         if len(start) and spacing > 0:
             X = self.cell.tool_positions(q, self.tool, self.P_coll)
-            travel = np.linalg.norm(X[start + 1] - X[start], axis=2).max(axis=1)
+            X_end = X[start + 1]
+            into = np.flatnonzero(np.isin(start + 1, self.stops))
+            if len(into):     # a step onto a stop ends there on the old table angle (:meth:`stencils`)
+                X_end[into] = self.cell.tool_positions(self.held(q)[start[into] + 1], self.tool, self.P_coll)
+            travel = np.linalg.norm(X_end - X[start], axis=2).max(axis=1)
             looks = max(0.5 * self.p["gouge_tolerance_m"], self.p["free_workpiece_margin_m"]) \
                 + max(self.p["penalty_band_m"], 0.0) + 1e-3
             # exact only as far as an adjacent interval's test needs (beyond: a lower bound, also far)
