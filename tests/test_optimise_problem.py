@@ -215,10 +215,11 @@ def test_free_motion_is_checked_densely_between_points(cell_and_params):
 
 def test_between_plan_is_dense_only_near_the_clay_and_where_the_check_failed(cell_and_params):
     """Intervals whose ends are clear of the workpiece by more than twice the wire's travel get
-    swept_samples configurations only, the others one per between_spacing_m of travel; the final
+    swept_samples configurations only (in free motion, at least one per BETWEEN_JOINT_STEP_RAD of
+    the arm's largest joint turn), the others one per between_spacing_m of travel; the final
     check's plan is denser still, and densify makes the next plan as dense as the check on the
     intervals it names, and on those only."""
-    from sculpt.optimise.problem import MAX_BETWEEN
+    from sculpt.optimise.problem import BETWEEN_JOINT_STEP_RAD, MAX_BETWEEN
 
     cell, p = cell_and_params
     prob, q, lay = _tiny_problem(cell, p)
@@ -236,8 +237,12 @@ def test_between_plan_is_dense_only_near_the_clay_and_where_the_check_failed(cel
     gap = np.minimum(d[starts], d[starts + 1]) - 2.0 * travel
     n = np.array([base[s_] for s_ in starts.tolist()])
     n_sw = p["swept_samples"]
-    assert np.all(n[gap > 0.01] == n_sw) and (gap > 0.01).any()
-    want = np.clip(np.ceil(travel / p["between_spacing_m"]) - 1, n_sw, MAX_BETWEEN)
+    # in free motion at least as many as keep each arm joint's turn under BETWEEN_JOINT_STEP_RAD
+    free = (lay.segment[starts] == 0) | (lay.segment[starts + 1] == 0)
+    swing = np.ceil(np.abs(q[starts + 1, :6] - q[starts, :6]).max(axis=1) / BETWEEN_JOINT_STEP_RAD) - 1
+    floor = np.where(free, np.maximum(n_sw, np.minimum(swing, MAX_BETWEEN)), n_sw)
+    assert np.all(n[gap > 0.01] == floor[gap > 0.01]) and (gap > 0.01).any() and (floor > n_sw).any()
+    want = np.maximum(np.clip(np.ceil(travel / p["between_spacing_m"]) - 1, n_sw, MAX_BETWEEN), floor)
     near = gap < 0.0
     assert np.array_equal(n[near], want[near]) and (want[near] > n_sw).any()
     check = counts(verdict=True)
@@ -953,3 +958,56 @@ def test_between_points_a_piece_ends_at_its_stop_on_the_old_table_angle(cell_and
     v = rng.standard_normal(q.shape) * h * variable
     fd = (prob.evaluate(x + v, False)[0].total - prob.evaluate(x - v, False)[0].total) / 2
     assert abs(fd - np.sum(g * v)) <= 1e-4 * abs(g).max() * np.abs(v).sum()
+
+
+def test_the_robot_is_checked_between_free_points(tmp_path):
+    """A small ball put where a robot sphere passes halfway along the largest free step, clear of
+    both its ends: the points' figure stays clear, the figure between points names the ball (the
+    ball's analytic distance to the spheres at the step's between-point configurations), and the
+    rows' gradient agrees with central differences at the step's stencil points."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    cell, p = make_cell(tmp_path / "a")
+    p = {**p, "swept_samples": 1}
+    prob, q, lay = _tiny_problem(cell, p)
+    first = np.flatnonzero(lay.segment == 0)
+    t = int(first[(first > 2) & (first < lay.cuts[0][1] - 2)][0])
+    q = q.copy()
+    q[t, 0] += 0.4                                         # a free point swung round the base
+    prob.plan_between(q)
+    start, idx, coef, _, values = prob.stencils(q, derivatives=False)
+    qb = np.einsum("mk,mkj->mj", coef, values)
+    best = None
+    for m_ in np.flatnonzero(np.isin(start, [t - 1, t])):          # configurations inside the two swung steps
+        C, radii, _ = cell.sphere_centres(np.stack([q[start[m_]], qb[m_], q[start[m_] + 1]]))
+        far = np.minimum(np.linalg.norm(C[1] - C[0], axis=1), np.linalg.norm(C[1] - C[2], axis=1)) - radii
+        if best is None or far.max() > best[0]:
+            best = (far.max(), int(m_), int(np.argmax(far)), C, radii)
+    _, m, k, C, radii = best
+    ball_r = 0.01
+    where = C[1, k]
+    assert min(np.linalg.norm(C[0, k] - where), np.linalg.norm(C[2, k] - where)) > radii[k] + ball_r + 0.02
+    ball = {"name": "ball", "kind": "sphere", "size_m": [ball_r], "pose": {"xyz_m": where.tolist()}}
+    cell_b, p_b = make_cell(tmp_path / "b", obstacles=[ball])
+    p_b = {**p_b, "swept_samples": 1}
+    prob_b, _, _ = _tiny_problem(cell_b, p_b)
+    prob_b.plan_between(q)
+    fig = prob_b.figures(q)
+    at_points = fig.values["robot_obstacle_m"][0]
+    between = fig.values["robot_obstacle_between_m"][0]
+    # the oracle: every sphere at every between-point configuration against the ball
+    Cb, rb, _ = cell_b.sphere_centres(qb[(lay.segment[start] == 0) | (lay.segment[start + 1] == 0)])
+    ball_d = (np.linalg.norm(Cb - where, axis=2) - rb - ball_r).min()
+    assert at_points > 0 > ball_d
+    assert between == pytest.approx(ball_d, abs=1e-9)
+    # the gradient of the rows between points: the energy with the ball against central differences
+    asm = prob_b.evaluate(q, True)[0]
+    g = asm.grad
+    h = 1e-6
+    rows = sorted(set(idx[m].tolist()))
+    for t in rows:
+        for j in range(cell.nq - 1):
+            e = np.zeros_like(q)
+            e[t, j] = h
+            fd = (prob_b.evaluate(q + e, False)[0].total - prob_b.evaluate(q - e, False)[0].total) / (2 * h)
+            assert abs(fd - g[t, j]) <= 2e-4 * max(1.0, abs(g).max()), (t, j, fd, g[t, j])

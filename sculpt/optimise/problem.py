@@ -15,9 +15,9 @@ name               what (equation)                                 points
 pose               phase-1 match of TCP pose to the input (5.1)    cut (inter at a fraction)
 match              H_tau of target-sample distance to S_cut (4)    target samples of T*
 limits             P_lambda on joint angles (5)                    all
-self               P_lambda on sphere-pair distances (5)           all
-obstacles          P_lambda robot spheres vs obstacles O (5)       all
-robot_workpiece    P_lambda robot spheres vs workpiece W (5)       all
+self               P_lambda on sphere-pair distances (5)           all, and between them in free motion
+obstacles          P_lambda robot spheres vs obstacles O (5)       all, and between them in free motion
+robot_workpiece    P_lambda robot spheres vs workpiece W (5)       all, and between them in free motion
 tool_obstacles     P_lambda tool samples vs O (5)                  all
 free_workpiece     P_lambda tool samples vs W (5)                  free, and between them
 gouge              P_lambda tool samples and loop interior vs T (5) inter, cut, and between
@@ -52,6 +52,8 @@ MAX_BETWEEN = 24
 #: the figure of each robot-sphere class at the points (and, with ``_between_m``, between them)
 SPHERE_FIGURES = {"self": "self_m", "obstacles": "robot_obstacle_m", "robot_workpiece": "robot_workpiece_m"}
 VERDICT_BETWEEN = 256
+#: largest turn (rad) of an arm joint between two configurations the energy checks in free motion
+BETWEEN_JOINT_STEP_RAD = 0.1
 
 CONSTRAINT_TERMS = ("limits", "self", "obstacles", "robot_workpiece", "tool_obstacles", "free_workpiece", "gouge",
                     "interpolation")
@@ -81,6 +83,26 @@ class Figures:
 def _thin(res: Residual, keep: np.ndarray) -> Residual:
     """The rows ``keep`` of a residual when few are kept; else all (grouped rows assemble faster)."""
     return res.select(keep) if keep.mean() < 0.4 else res
+
+
+def _stencil_residual(r: np.ndarray, m: np.ndarray, G, stencil, nq: int) -> Residual:
+    """Rows r (R,) at configurations between points m (R,) (rows of the stencil plan ``stencil``
+    = (idx (M, 4), coef (M, 4), dcoef (M, 4, 3), values (M, 4, nq)) of
+    :meth:`PatchProblem.stencils`), with G (R, nq) their gradients by the configuration's joints
+    (None: no derivatives), as a residual of the four stencil points, through the weights too
+    (they depend on the step lengths)."""
+    idx, coef, dcoef, values = stencil
+    if G is None or not len(m):
+        return Residual(r[:, None], idx[m], np.zeros((len(m), 4, 1, nq)))
+    J = coef[m][:, :, None, None] * G[:, None, None, :]
+    # through the weights: d q_between / d h_j = sum_k dcoef_kj q_k, h_j = |q_j+1 - q_j|
+    qs = values[m]                                                        # (R, 4, nq)
+    sj = np.einsum("rn,rkj,rkn->rj", G, dcoef[m], qs)                      # (R, 3)
+    du = qs[:, 1:] - qs[:, :-1]
+    u = du / np.maximum(np.linalg.norm(du, axis=2, keepdims=True), 1e-300)
+    J[:, :3, 0] -= sj[:, :, None] * u
+    J[:, 1:, 0] += sj[:, :, None] * u
+    return Residual(r[:, None], idx[m], J)
 
 
 class PatchProblem:
@@ -382,14 +404,16 @@ class PatchProblem:
                 self.last_match = dist
         return asm, fig
 
-    def _sphere_rows(self, Q: np.ndarray, kinematics, D: bool, below: float, least: bool = False) -> dict:
+    def _sphere_rows(self, Q: np.ndarray, kinematics, D: bool, below: float, least: bool = False,
+                     key: str = "spheres") -> dict:
         """The robot's spheres at configurations Q (M, nq) against each other, the obstacles and the
         workpiece W: per class (``self``, ``obstacles``, ``robot_workpiece``) the rows whose
         clearance is below ``below`` (m): (configuration (R,), clearance (R,), its gradient by the
         configuration's joints (R, nq) when ``D``, else None) and, with ``least``, the least
         clearance of each configuration (M,) (exact where below ``below``; else None).
 
-        ``kinematics``: (kin, C, radii, JC, W) of Q when the caller has them, else None."""
+        ``kinematics``: (kin, C, radii, JC, W) of Q when the caller has them, else None; ``key``
+        names the workpiece query's cache (:meth:`.geometry.Clay.query`)."""
         cell, nq, cutoff = self.cell, self.nq, self.cutoff
         M = len(Q)
         if kinematics is None:
@@ -428,8 +452,7 @@ class PatchProblem:
         # spheres in the workpiece frame, Jacobians relative to the workpiece
         Wi = np.linalg.inv(W)
         Cw = np.matmul(C, Wi[:, :3, :3].transpose(0, 2, 1)) + Wi[:, None, :3, 3]
-        _, dW, _, g, _ = self.clay.query(Cw.reshape(-1, 3), cutoff + np.tile(radii, M),
-                                         key="spheres" if kinematics is not None else "between_spheres")
+        _, dW, _, g, _ = self.clay.query(Cw.reshape(-1, 3), cutoff + np.tile(radii, M), key=key)
         dW = dW - np.tile(radii, M)
         kk = np.flatnonzero(dW < below)
         dq = None
@@ -456,7 +479,9 @@ class PatchProblem:
 
         Only intervals that can reach the clay get more: one whose ends are clear of the
         workpiece by more than twice the wire's travel (its joint curve may bulge past the chord)
-        plus what the rows look at cannot touch it. ``verdict``: the plan of the final check,
+        plus what the rows look at cannot touch it; in free motion (where the robot's spheres are
+        checked between points too) as many more as keep every arm joint's turn between two
+        checked configurations under BETWEEN_JOINT_STEP_RAD. ``verdict``: the plan of the final check,
         four times denser and up to VERDICT_BETWEEN (a gouge between two checked configurations
         up to half their spacing deep goes unseen, and the exporter's check of the timed motion
         is that dense)."""
@@ -485,9 +510,17 @@ class PatchProblem:
             reach = np.repeat(looks + self.wire_radius + 2.0 * adj, X.shape[1])
             d = self.clay.query(X.reshape(-1, 3), reach)[1].reshape(len(X), -1).min(axis=1) - self.wire_radius
             near = np.minimum(d[start], d[start + 1]) - 2.0 * travel < looks
-            more = np.clip(np.ceil(travel / spacing).astype(np.int64) - 1, n_sw,
-                           VERDICT_BETWEEN if verdict else MAX_BETWEEN)
+            cap = VERDICT_BETWEEN if verdict else MAX_BETWEEN
+            more = np.clip(np.ceil(travel / spacing).astype(np.int64) - 1, n_sw, cap)
             n = np.where(near, more, n_sw)
+            # where the arm moves freely its links swing past each other and the table: enough
+            # configurations that no joint of the arm turns more than BETWEEN_JOINT_STEP_RAD (a
+            # quarter of it for the verdict) between two checked ones
+            seg = self.layout.segment
+            free = (seg[start] == FREE) | (seg[start + 1] == FREE)
+            arm = np.abs(self.held(q)[start + 1, :6] - q[start, :6]).max(axis=1)
+            swing = np.ceil(arm / (BETWEEN_JOINT_STEP_RAD / (4.0 if verdict else 1.0))).astype(np.int64) - 1
+            n = np.where(free, np.maximum(n, np.minimum(swing, cap)), n)
             if verdict:
                 self.verdict_n = dict(zip(start.tolist(), n.tolist()))
             elif self.between_floor:
@@ -578,24 +611,35 @@ class PatchProblem:
             fig.put("gouge_between_m", least[engaged], at[engaged])
             fig.put("free_tool_workpiece_between_m", least[~engaged], at[~engaged])
         P = np.concatenate([self.P_coll, self.P_in])
+        stencil = (idx, coef, dcoef, values)
         for name, sel, lam_k in (("gouge", engaged[m_], lam_g), ("free_workpiece", ~engaged[m_], lam_f)):
             mm, ss = m_[sel], s_[sel]
+            G = None
             if D and len(mm):
                 rows, inv = np.unique(mm, return_inverse=True)
                 pose_a, Jt = cell.tool_jacobians(qb[rows], tool, data=self.data)
                 _, JX = cell.tool_points(qb[rows], tool, P, tcp=(pose_a, Jt))  # (R, S, 3, nq)
                 G = np.einsum("mx,mxn->mn", g[mm, ss], JX[inv.ravel(), ss])     # d r / d q_between
-                J = coef[mm][:, :, None, None] * G[:, None, None, :]
-                # through the weights: d q_between / d h_j = sum_k dcoef_kj q_k, h_j = |q_j+1 - q_j|
-                qs = values[mm]                                                   # (R, 4, nq)
-                sj = np.einsum("rn,rkj,rkn->rj", G, dcoef[mm], qs)                 # (R, 3)
-                du = qs[:, 1:] - qs[:, :-1]
-                u = du / np.maximum(np.linalg.norm(du, axis=2, keepdims=True), 1e-300)
-                J[:, :3, 0] -= sj[:, :, None] * u
-                J[:, 1:, 0] += sj[:, :, None] * u
-            else:
-                J = np.zeros((len(mm), 4, 1, nq))
-            asm.add(name, wc, Residual(r[mm, ss][:, None], idx[mm], J), one_sided(lam_k), D)
+            asm.add(name, wc, _stencil_residual(r[mm, ss], mm, G, stencil, nq), one_sided(lam_k), D)
+        # the robot's spheres where the arm moves freely: a step that swings a link through another
+        # (or the table) between two clear points is seen only here
+        fm = np.flatnonzero((seg[start] == FREE) | (seg[start + 1] == FREE))
+        if len(fm):
+            lam_c = self.p["clearance_margin_m"]
+            rows = self._sphere_rows(qb[fm], None, False, lam_c + band, least=fig is not None, key="between_spheres")
+            # derivatives only at the configurations with a row (few: most are far from everything)
+            live = np.unique(np.concatenate([v[0] for v in rows.values()]))
+            grads = self._sphere_rows(qb[fm[live]], None, True, lam_c + band, key="between_spheres_live") \
+                if D and len(live) else None
+            for name, (c_, r_, _, low) in rows.items():
+                G = None
+                if grads is not None:
+                    c_, r_, G, _ = grads[name]
+                    c_ = live[c_]
+                asm.add(name, wc, _stencil_residual(r_, fm[c_], G, stencil, nq), one_sided(lam_c), D)
+                if fig is not None:
+                    fig.put(SPHERE_FIGURES[name][:-2] + "_between_m", low, at[fm])
+                    fig.between_failing = np.union1d(fig.between_failing, start[fm[low < -1e-9]])
 
     def figures(self, q):
         """The constraint figures at q (least clearances and where)."""
