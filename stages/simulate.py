@@ -25,11 +25,12 @@ from sculpt.artefacts import (atomic_write_bytes, load_npz, make_meta, save_json
                               validate)
 from sculpt.config import load_cell, public
 from sculpt.errors import UserError
-from sculpt.simulate.simulation import carve
+from sculpt.simulate.simulation import carve, table_turns
 from sculpt.simulate.mesh_out import encode_ply
 from sculpt.simulate.preview import render_preview
 from sculpt.tool import pose_matrices
 from sculpt.tool import check_tools, tools_from_cell
+from sculpt.urscript import turntable_settings
 
 from ._common import add_input, add_output, beside
 
@@ -96,7 +97,13 @@ def _motion(kind: str, art, path, cell: dict, tools: dict):
             sel = ti == k
             poses[sel] = rc.tool_poses(q[sel], tool_list[k].name)
         source = "forward-kinematics"
-    breaks = np.zeros(len(poses), bool)
+    # the table's turns at the stops: no sweep across them
+    tt = turntable_settings(cell)
+    if tt is not None and a["q"].shape[1] > 6:
+        breaks = table_turns(a["q"][:, -1], a["stop"] if "stop" in a else None,
+                             np.radians(tt["step_deg"]) if kind == "timed" else None)
+    else:
+        breaks = np.zeros(len(poses), bool)
     return poses, breaks, ti, tool_list, source
 
 

@@ -316,3 +316,28 @@ def test_blocked_marching_cubes_equals_one_dense_pass_on_noise():
     assert len(mesh.faces) == len(ref.faces)
     assert abs(mesh.volume - ref.volume) < 1e-6 * abs(ref.volume)       # float32 vertex rounding differs
     assert abs(mesh.area - ref.area) < 1e-6 * ref.area
+
+
+def test_a_table_turn_is_a_break_not_a_chord():
+    """The poses a table turn with the arm at rest reaches: the trajectory's stops, and in timed
+    samples a jump of the table by more than half a grid step (a move at rest turns it far less
+    in one period); the sweep then carves nothing between the poses of that turn, where the
+    chord between them would run through the clay."""
+    from sculpt.simulate.simulation import carve, table_turns
+
+    step = np.radians(1.8)
+    table = np.array([0.0, 0.0, 1e-4, 0.5, 0.5, 0.5 + 0.4 * step])
+    assert table_turns(table, step_rad=step).tolist() == [False, False, False, True, False, False]
+    stop = np.array([False, True, False, False, False, False])
+    assert table_turns(table, stop).tolist() == stop.tolist()
+    assert table_turns(table, stop, step).tolist() == [False, True, False, True, False, False]
+    # two poses in the air on either side of the stock: the chord between them runs through it
+    box = trimesh.creation.box(extents=[0.03, 0.03, 0.02])
+    tool = Tool.from_config({"name": "t"})
+    T = np.repeat(np.eye(4)[None], 2, axis=0)
+    T[:, :3, 3] = [[-0.05, 0.0, 0.005], [0.05, 0.0, 0.005]]
+    V, F = np.asarray(box.vertices), np.asarray(box.faces, np.int64)
+    label = np.zeros(len(F), np.int64)
+    swept = carve(V, F, label, ["all"], T, np.array([True, False]), np.zeros(2, np.int64), [tool])
+    turned = carve(V, F, label, ["all"], T, np.array([True, True]), np.zeros(2, np.int64), [tool])
+    assert swept.result.removed.sum() > 0 and turned.result.removed.sum() == 0

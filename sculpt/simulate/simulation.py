@@ -147,6 +147,22 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
                       figures=figures, poses_used=len(poses), stock_at=stock_at)
 
 
+def table_turns(table: np.ndarray, stop: np.ndarray | None = None, step_rad: float | None = None) -> np.ndarray:
+    """(N,) bool: the poses of a motion that the table's turn with the arm at rest reaches (the
+    trajectory's ``stop``; in timed samples, where the table angle ``table`` (N,) rad jumps by
+    more than half a grid step ``step_rad`` between two samples, which no motion at rest does).
+
+    The tool's way there relative to the workpiece is an arc round the table's axis, which the
+    optimiser and the exporter keep clear of the workpiece, not the chord between the two poses
+    that a sweep would carve: :func:`carve` takes them as breaks."""
+    out = np.zeros(len(table), bool)
+    if stop is not None:
+        out |= np.asarray(stop, bool)
+    if step_rad:
+        out[1:] |= np.abs(np.diff(table)) > 0.5 * step_rad
+    return out
+
+
 def _stock_function(target: SurfaceDistance, stock: float, stock_surface, cut_depth: float):
     """points (N, 3) -> exact stock value (negative in clay, m), as :func:`build_stock` defines it;
     ``on_target``: the points lie on the target (its distance there is 0, no query needed)."""
