@@ -35,22 +35,15 @@ AABB (libigl 2.6, 3.9 us of it in its ``squared_distance``), which this
 module used before. The cost grows with the distance from a round surface:
 more boxes are then about as near as the best face. The first call in a
 process compiles the kernels (~15 s) or loads them from numba's on-disk cache
-(~0.2 s). Numba's threading layer is set to a fork-safe one (workqueue)
-unless ``NUMBA_THREADING_LAYER`` says otherwise; it must not be called from
-several Python threads at once.
+(~0.2 s). Numba's threading layer is a fork-safe one (:mod:`sculpt.jit`);
+it must not be called from several Python threads at once.
 """
 
 from __future__ import annotations
 
-import os
-
-import numba
 import numpy as np
-from numba import njit, prange
 
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    # GNU OpenMP, numba's usual choice, aborts a forked child (the benchmarks fork after querying)
-    numba.config.THREADING_LAYER = "forksafe"
+from .jit import njit, prange
 
 LEAF_FACES = 4          # at most this many faces in a leaf of the tree
 SPLIT_BINS = 12         # candidate splits per axis and node of the tree (surface area heuristic)

@@ -42,6 +42,7 @@ import numpy as np
 
 from ..config import pose_matrix
 from ..errors import UserError
+from ..jit import njit, prange
 
 
 # ------------------------------------------------------------------ sphere fitting
@@ -184,28 +185,65 @@ def near_sphere_pairs(C: np.ndarray, radii: np.ndarray, pairs: np.ndarray, below
 
     C (T, K, 3) centres, radii (K,), pairs (P, 2) sphere indices. Returns t (M,), p (M,) (row-major
     order) and their gaps |c_i - c_j| - r_i - r_j (M,); with ``least`` also the least gap of each
-    configuration (T,) (else None), exact where it is below ``below``.
+    configuration (T,) (else None).
 
-    The cull goes through the Gram matrix, |c_i - c_j|^2 = |c_i|^2 + |c_j|^2 - 2 c_i.c_j: one
-    (K, K) product per configuration instead of a difference vector for each of the ~1200 pairs;
-    the candidates' gaps are then computed directly (the Gram form cancels ~1e-15 m^2 for centres
-    ~1 m from the origin, far below the slack allowed for it).
+    A compiled kernel (:func:`_pair_gaps`) measures every pair of every configuration once and
+    keeps the near ones: the head's free motion checks ~10^4 configurations of ~1200 pairs per
+    evaluation, which the Gram-matrix cull in numpy this replaced spent a third of the
+    optimiser's time on.
     """
-    T, K = C.shape[:2]
-    i, j = pairs[:, 0], pairs[:, 1]
-    sq = np.einsum("tki,tki->tk", C, C)
-    G = np.matmul(C, np.swapaxes(C, 1, 2)).reshape(T, K * K)
-    d2 = sq[:, i] + sq[:, j] - 2.0 * G[:, i * K + j]                         # (T, P)
-    reach = np.maximum(below + radii[i] + radii[j], 0.0)
-    t, p = np.nonzero(d2 < reach * reach + 1e-9)
-    gap = np.linalg.norm(C[t, i[p]] - C[t, j[p]], axis=1) - radii[i[p]] - radii[j[p]]
-    low = None
-    if least:
-        approx = np.sqrt(np.maximum(d2, 0.0)) - radii[i] - radii[j]
-        approx[t, p] = gap
-        low = approx.min(axis=1) if len(pairs) else np.full(T, np.inf)
-    keep = gap < below
-    return t[keep], p[keep], gap[keep], low
+    T = C.shape[0]
+    if not len(pairs):
+        e = np.zeros(0, np.int64)
+        return e, e, np.zeros(0), (np.full(T, np.inf) if least else None)
+    t, p, gap, low = _pair_gaps(np.ascontiguousarray(C, dtype=np.float64), np.asarray(radii, dtype=np.float64),
+                                np.ascontiguousarray(pairs[:, 0], dtype=np.int64),
+                                np.ascontiguousarray(pairs[:, 1], dtype=np.int64), float(below))
+    return t, p, gap, (low if least else None)
+
+
+@njit(cache=True, parallel=True)
+def _pair_gaps(C, radii, pi, pj, below):
+    """(t, p, gap) of the pairs closer than ``below`` in row-major order, and the least gap of
+    each configuration: two passes over the configurations (count, then fill)."""
+    T, P = C.shape[0], len(pi)
+    count = np.zeros(T, np.int64)
+    low = np.empty(T)
+    for t in prange(T):
+        n = 0
+        lo = np.inf
+        for p in range(P):
+            a, b = pi[p], pj[p]
+            dx = C[t, a, 0] - C[t, b, 0]
+            dy = C[t, a, 1] - C[t, b, 1]
+            dz = C[t, a, 2] - C[t, b, 2]
+            g = np.sqrt(dx * dx + dy * dy + dz * dz) - radii[a] - radii[b]
+            if g < lo:
+                lo = g
+            if g < below:
+                n += 1
+        count[t] = n
+        low[t] = lo
+    start = np.zeros(T + 1, np.int64)
+    for t in range(T):
+        start[t + 1] = start[t] + count[t]
+    ot = np.empty(start[T], np.int64)
+    op = np.empty(start[T], np.int64)
+    og = np.empty(start[T])
+    for t in prange(T):
+        k = start[t]
+        for p in range(P):
+            a, b = pi[p], pj[p]
+            dx = C[t, a, 0] - C[t, b, 0]
+            dy = C[t, a, 1] - C[t, b, 1]
+            dz = C[t, a, 2] - C[t, b, 2]
+            g = np.sqrt(dx * dx + dy * dy + dz * dz) - radii[a] - radii[b]
+            if g < below:
+                ot[k] = t
+                op[k] = p
+                og[k] = g
+                k += 1
+    return ot, op, og, low
 
 
 def urdf_primitives(urdf_path, arm_model) -> dict[int, list[Primitive]]:
