@@ -1011,3 +1011,33 @@ def test_the_robot_is_checked_between_free_points(tmp_path):
             e[t, j] = h
             fd = (prob_b.evaluate(q + e, False)[0].total - prob_b.evaluate(q - e, False)[0].total) / (2 * h)
             assert abs(fd - g[t, j]) <= 2e-4 * max(1.0, abs(g).max()), (t, j, fd, g[t, j])
+
+
+def test_each_joint_takes_the_turn_of_least_travel_over_the_job(cell_and_params):
+    """A wrist joint whose first run turns it from -3 to -6 rad and whose second starts near
+    where that one ends: taking each run's turn nearest the run before (from the rest pose at 0)
+    leaves the wrist near -2 pi, 5.6 rad from the rest pose it must return to; the least travel
+    over the job takes both runs a turn higher (3.28 + 0.2 + 0.68 rad against 3 + 0.2 + 5.6).
+    A run already on its best turn, and every other joint, stay as they are."""
+    from sculpt.optimise.structure import least_travel_turns
+
+    cell, _ = cell_and_params
+    rest = np.zeros(cell.nq)
+    a = np.zeros((5, cell.nq))
+    b = np.zeros((4, cell.nq))
+    a[:, 4] = np.linspace(-3.0, -6.0, 5)
+    b[:, 4] = np.linspace(-5.8, -5.6, 4)
+    a[:, 0], b[:, 0] = 0.3, 0.4
+    out = least_travel_turns(cell, [a, b], rest)
+    assert np.allclose(out[0][:, 4], a[:, 4] + 2 * np.pi) and np.allclose(out[1][:, 4], b[:, 4] + 2 * np.pi)
+    for r, o in zip((a, b), out):
+        assert np.array_equal(np.delete(o, 4, axis=1), np.delete(r, 4, axis=1))
+
+    def travel(runs):
+        pts = [rest] + [x for r in runs for x in (r[0], r[-1])] + [rest]
+        return sum(abs(p[4] - q_[4]) for p, q_ in zip(pts[1::2], pts[0::2]))
+
+    assert travel(out) == pytest.approx(3.28319 + 0.2 + 0.68319, abs=1e-4)
+    assert travel([a, b]) == pytest.approx(3.0 + 0.2 + 5.6)
+    again = least_travel_turns(cell, out, rest)
+    assert all(np.array_equal(x, y) for x, y in zip(again, out))

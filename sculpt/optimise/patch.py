@@ -251,9 +251,14 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     # and solve again (the turntable held on its grid)
     def repair(q, fixed_now, tag=""):
         for _ in range(int(p["repair_rounds"])):
-            failing = sorted({f["term"] for f in failures(figures(q), layout, p)})
+            fails = failures(figures(q), layout, p)
+            failing = sorted({f["term"] for f in fails})
             if not failing:
                 break
+            log.info(f"{label}: still failing: " + "; ".join(
+                f"{f['constraint']} {f['value'] * (1 if f['constraint'].endswith('rad') else 1e3):.3g} "
+                f"{'rad' if f['constraint'].endswith('rad') else 'mm'} at point {f['point']} ({f['segment']})"
+                for f in fails))
             for term in failing:
                 prob.penalty_scale[term] = 10.0 * prob.penalty_scale.get(term, 1.0)
             scales = " ".join(f"{k} x{v:g}" for k, v in sorted(prob.penalty_scale.items()))

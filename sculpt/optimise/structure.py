@@ -147,6 +147,44 @@ def continuous(cell, q_run: np.ndarray, q_near: np.ndarray) -> np.ndarray:
     return q
 
 
+def least_travel_turns(cell, runs: list, rest: np.ndarray) -> list:
+    """The runs (list of (n_c, nq) joint runs, in job order between two rest poses ``rest``) with
+    each revolute arm joint of each run shifted by the multiple of 2 pi (inside the joint's
+    limits) that makes the job's travel in that joint least, rest to rest: a shortest path over
+    the runs, one joint at a time (the shifts of one joint do not change another's travel).
+
+    :func:`continuous` picks each run's turn nearest the run before it, which drifts: on the head
+    a wrist went run by run towards its limit of -2 pi until the next run could only be reached
+    by turning it 4.6 rad back, through the forearm. The elbow keeps its turn within +-pi."""
+    if not runs:
+        return runs
+    out = [np.array(r, dtype=float) for r in runs]
+    for j in range(cell.arm_nq):
+        if j == 2:
+            continue
+        options = []            # per run: the shifts m that keep it inside the limits
+        for r in out:
+            ms = [m for m in range(-3, 4) if np.all((r[:, j] + 2 * np.pi * m >= cell.lower[j] - 1e-9)
+                                                   & (r[:, j] + 2 * np.pi * m <= cell.upper[j] + 1e-9))]
+            options.append(ms or [0])
+        # cost[c][k]: least travel from the rest pose to the end of run c taken with options[c][k]
+        cost = [np.array([abs(out[0][0, j] + 2 * np.pi * m - rest[j]) for m in options[0]])]
+        back = []
+        for c in range(1, len(out)):
+            end = np.array([out[c - 1][-1, j] + 2 * np.pi * m for m in options[c - 1]])
+            start = np.array([out[c][0, j] + 2 * np.pi * m for m in options[c]])
+            total = cost[-1][None, :] + np.abs(start[:, None] - end[None, :])       # (new, old)
+            back.append(np.argmin(total, axis=1))
+            cost.append(total.min(axis=1))
+        last = np.array([out[-1][-1, j] + 2 * np.pi * m for m in options[-1]])
+        k = int(np.argmin(cost[-1] + np.abs(last - rest[j])))
+        for c in range(len(out) - 1, -1, -1):
+            out[c][:, j] += 2 * np.pi * options[c][k]
+            if c > 0:
+                k = int(back[c - 1][k])
+    return out
+
+
 def posture_seeds(cell, q_from: np.ndarray) -> list[np.ndarray]:
     """Joint vectors that steer the IK's least-travel branch choice to each of the arm's
     shoulder / elbow / wrist branches: q_from first, then the eight sign combinations."""
@@ -292,6 +330,7 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     if unreachable:
         log.warn(f"IK found no solution for {len(unreachable)} inter/cut poses (first: path {unreachable[0][0]}, "
                  f"point {unreachable[0][1]}); the optimiser starts them from their neighbours")
+    runs = least_travel_turns(cell, runs, rest)
     kept = [(k, q_run, layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b], R_ref[a:b])
             for (k, a, b), q_run in zip(layout.cuts, runs)]
     q, out = assemble(cell, tool, kept, rest, params, clearance)
