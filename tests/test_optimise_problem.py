@@ -534,7 +534,8 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
     """Figures that fail on the second of three cuts and inside the free run after the third:
     that cut goes (with the names of what failed), the other cuts keep their configurations, the
     free run before the first cut is kept as it was, the two runs that changed are planned anew
-    (a clearance that holds everywhere gives straight runs), and the rest poses stay."""
+    (a clearance that holds everywhere gives straight runs), and the rest poses stay. A failing
+    free run that no plan clears takes the cut it leads to out."""
     from sculpt.optimise.patch import failing_points, rebuild
     from sculpt.optimise.problem import Figures
 
@@ -567,6 +568,23 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
         assert len(run) and np.all(lay2.segment[a:b] == 0)
         t = np.linalg.norm(run - x, axis=1) / np.linalg.norm(y - x)
         np.testing.assert_allclose(run, x + t[:, None] * (y - x), atol=1e-9)   # straight: planned anew
+    # a free run that fails where the planner finds no clear way either (clear only at its two
+    # ends here): the cut it leads to goes, named by what failed in the run
+    fig3 = Figures(lay.T)
+    fig3.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
+    fig3.put("self_between_m", np.array([-0.002]), np.array([b0 + 1]))          # the run from cut 0 to cut 1
+    ends = np.stack([q[b0 - 1], q[a1]])
+
+    def per_config(qs):
+        return np.where(np.abs(qs[:, None] - ends[None]).max(axis=2).min(axis=1) < 1e-12, 1.0, -1.0)
+
+    def blocked(qs):
+        return float(per_config(qs).min())
+
+    blocked.per_config = per_config
+    q3, lay3, gone3 = rebuild(cell, tool, q, lay, fig3, {**p, "free_search_rounds": 4}, blocked)
+    assert gone3 == [(1, ["self_between_m"])]
+    assert [k for k, _, _ in lay3.cuts] == [0, 2]
     # nothing failing: nothing to rebuild; every cut failing: nothing left to keep
     ok = Figures(lay.T)
     ok.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))

@@ -292,7 +292,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
                           "constraints": names} for c, names in gone]
         cut_paths = [cp for c, cp in enumerate(cut_paths) if c not in out_c]
         if gone:
-            log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they still break a hard "
+            log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they (or the free motion to them) still break a hard "
                      f"constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
         layout = new_layout
         if cell.has_turntable:            # planned free runs turn the table between grid angles
@@ -322,7 +322,8 @@ def failing_points(fig, params) -> dict:
 def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     """The trajectory q (T, nq) without the cuts that fail on their own inter or cut points, and
     with the free runs that fail (or whose neighbours changed) planned again (:func:`.structure.
-    assemble`); the other points keep their configurations.
+    assemble`); the other points keep their configurations. A failing free run for which the
+    planner finds no clear way either takes the cut it leads to out too.
 
     Returns (q', layout', [(cut index, names of the failing figures)] of the cuts left out), or
     None when nothing would change or every cut fails."""
@@ -339,8 +340,25 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     # free gap g lies before cut g (g = n: after the last), its points strictly between the runs
     ends, starts = (list(x) for x in zip(*free_motion.free_gaps(layout)))
     out = {c for c, _ in gone}
-    kept = [c for c in range(n) if c not in out]
     replan = [bool(bad[ends[g]:starts[g]].any()) for g in range(n + 1)]
+    # the failing free runs between two kept cuts, planned again; where the planner finds no
+    # clear way either, the cut the run leads to (the last cut, for the run to the rest pose)
+    # is left out, and the run from the cut before to the one after is planned instead
+    plans = {}
+    for g in range(n + 1):
+        if not replan[g] or (g - 1) in out or g in out:
+            continue
+        q_from, q_to = q[ends[g] - 1], q[starts[g]]
+        base = min(0.0, float(clearance(np.stack([q_from, q_to]))))
+        plans[g] = free_motion.plan(cell, tool, q_from, q_to, q[0], clearance, params)
+        if plans[g][1] < base - 1e-9:
+            c = g if g < n else n - 1
+            gone.append((c, sorted(k for k, m in masks.items() if m[ends[g]:starts[g]].any())))
+            out.add(c)
+    gone.sort()
+    if len(out) == n:
+        return None
+    kept = [c for c in range(n) if c not in out]
     if not out and not any(replan):
         return None
     keep_free, prev = [], -1
@@ -352,7 +370,7 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
         else:                             # planned again, unless that is no clearer than what it has
             old = q[ends[c]:starts[c]]
             q_from, q_to = q[ends[c] - 1], q[starts[c]]
-            way, clear, stop = free_motion.plan(cell, tool, q_from, q_to, q[0], clearance, params)
+            way, clear, stop = plans[c]
             was = float(clearance(np.vstack([q_from[None], old, q_to[None]])))
             if clear >= min(0.0, was):
                 run, at = free_motion.points(cell, tool, way, params, stop)
