@@ -658,10 +658,10 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
         steps = turntable_steps(cut_angle, tt["step_deg"], tt["limits_deg"], start_step)
 
     # pauses between cuts: where the trajectory turns the table (its stop); else, among the
-    # off-cut samples of each gap where the arm is at rest, the one where the tool (the next cut's) clears the target mesh most while the table turns from
-    # the previous cut's angle to the next (with ``clay``), else the one where the tool is
-    # farthest from the workpiece origin; the slowest sample if none is at rest (refused below);
-    # the cut's first sample if the gap is empty
+    # off-cut samples of each gap where the arm is at rest, the one where the tool (the next
+    # cut's) clears the target mesh most while the table turns from the previous cut's angle to
+    # the next (with ``clay``), else the one where the tool is farthest from the workpiece origin;
+    # the slowest sample if none is at rest (refused below); the cut's first sample if the gap is empty
     excess = (np.abs(timed.qd) - amax * timed.control_period).max(axis=1)
     gaps = []
     prev_end = 0

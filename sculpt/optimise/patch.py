@@ -292,8 +292,8 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
                           "constraints": names} for c, names in gone]
         cut_paths = [cp for c, cp in enumerate(cut_paths) if c not in out_c]
         if gone:
-            log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they (or the free motion to them) still break a hard "
-                     f"constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
+            log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they (or the free motion to "
+                     f"them) still break a hard constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
         layout = new_layout
         if cell.has_turntable:            # planned free runs turn the table between grid angles
             q = quantise_turntable(cell, q, layout, tool, clay)
