@@ -777,6 +777,20 @@ def test_free_motion_search_goes_round_what_blocks_every_candidate():
     assert np.allclose(got, want, atol=2e-4)
 
 
+def _two_cuts_on_two_table_angles(cell, p, stock=0.003):
+    """Two straight cuts over a slab (workpiece W: the slab grown by ``stock``), seeded on straight
+    free runs, then the second cut and the run after it turned 0.5 rad on the table: (tool, clay,
+    q, layout), the layout without stops."""
+    tool = cell.tools["rect-10"]
+    V, F = slab()
+    clay = Clay(V, F, stock)
+    cuts = [(0, *straight_cut(0.031, y=-0.01, n=7)), (1, *straight_cut(0.031, y=0.01, n=7))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    q = q.copy()
+    q[lay.cuts[1][1]:-1, -1] += 0.5
+    return tool, clay, q, lay
+
+
 def test_the_table_turns_where_the_free_run_is_clearest(cell_and_params):
     """turn_stops: one stop in each free run whose ends have different turntable angles, none in
     the others, at a point whose wire stays (within 1 mm) as far from the workpiece W over the
@@ -785,14 +799,8 @@ def test_the_table_turns_where_the_free_run_is_clearest(cell_and_params):
     from sculpt.optimise.free_motion import turn_stops
 
     cell, p = cell_and_params
-    tool = cell.tools["rect-10"]
-    V, F = slab()
     s = 0.003
-    clay = Clay(V, F, s)
-    cuts = [(0, *straight_cut(0.031, y=-0.01, n=7)), (1, *straight_cut(0.031, y=0.01, n=7))]
-    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
-    q = q.copy()
-    q[lay.cuts[1][1]:-1, -1] += 0.5            # the second cut and the run after it on another table angle
+    tool, clay, q, lay = _two_cuts_on_two_table_angles(cell, p, s)
     stop = turn_stops(cell, tool, clay, q, lay)
     lo, hi = np.array([-0.03, -0.03, 0.0]), np.array([0.03, 0.03, 0.03])
 
@@ -831,13 +839,7 @@ def test_the_turn_at_a_stop_is_kept_clear_and_its_gradient_is_exact(cell_and_par
 
     cell, p = cell_and_params
     p = {**p, "free_workpiece_margin_m": 0.05}          # a wide margin: the turn's rows are active
-    tool = cell.tools["rect-10"]
-    V, F = slab()
-    clay = Clay(V, F, 0.003)
-    cuts = [(0, *straight_cut(0.031, y=-0.01, n=7)), (1, *straight_cut(0.031, y=0.01, n=7))]
-    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
-    q = q.copy()
-    q[lay.cuts[1][1]:-1, -1] += 0.5
+    tool, clay, q, lay = _two_cuts_on_two_table_angles(cell, p)
     lay.stop = turn_stops(cell, tool, clay, q, lay)
     t = int(np.flatnonzero(lay.stop[:lay.cuts[1][1]])[-1])      # the stop between the cuts
     tg = np.zeros((1, 3))
@@ -931,13 +933,7 @@ def test_between_points_a_piece_ends_at_its_stop_on_the_old_table_angle(cell_and
 
     cell, p = cell_and_params
     p = {**p, "free_workpiece_margin_m": 0.05, "swept_samples": 1, "between_spacing_m": 0.0}
-    tool = cell.tools["rect-10"]
-    V, F = slab()
-    clay = Clay(V, F, 0.003)
-    cuts = [(0, *straight_cut(0.031, y=-0.01, n=7)), (1, *straight_cut(0.031, y=0.01, n=7))]
-    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
-    q = q.copy()
-    q[lay.cuts[1][1]:-1, -1] += 0.5
+    tool, clay, q, lay = _two_cuts_on_two_table_angles(cell, p)
     lay.stop = turn_stops(cell, tool, clay, q, lay)
     q = hold_table(q, lay)
     t = int(np.flatnonzero(lay.stop[:lay.cuts[1][1]])[-1])

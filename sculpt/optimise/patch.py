@@ -256,8 +256,8 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
             if not failing:
                 break
             log.info(f"{label}: still failing: " + "; ".join(
-                f"{f['constraint']} {f['value'] * (1 if f['constraint'].endswith('rad') else 1e3):.3g} "
-                f"{'rad' if f['constraint'].endswith('rad') else 'mm'} at point {f['point']} ({f['segment']})"
+                f"{f['constraint']} " + (f"{f['value']:.3g} rad" if f['constraint'].endswith("_rad")
+                                         else f"{f['value'] * 1e3:.3g} mm") + f" at point {f['point']} ({f['segment']})"
                 for f in fails))
             for term in failing:
                 prob.penalty_scale[term] = 10.0 * prob.penalty_scale.get(term, 1.0)

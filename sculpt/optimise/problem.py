@@ -49,8 +49,10 @@ from .structure import CUT, FREE, INTER, Layout
 
 #: most configurations checked inside one interval between points (plan_between), and in the final check
 MAX_BETWEEN = 24
-#: the figure of each robot-sphere class at the points (and, with ``_between_m``, between them)
-SPHERE_FIGURES = {"self": "self_m", "obstacles": "robot_obstacle_m", "robot_workpiece": "robot_workpiece_m"}
+#: the figures of each robot-sphere class: at the points, and between them in free motion
+SPHERE_FIGURES = {"self": ("self_m", "self_between_m"),
+                  "obstacles": ("robot_obstacle_m", "robot_obstacle_between_m"),
+                  "robot_workpiece": ("robot_workpiece_m", "robot_workpiece_between_m")}
 VERDICT_BETWEEN = 256
 #: largest turn (rad) of an arm joint between two configurations the energy checks in free motion
 BETWEEN_JOINT_STEP_RAD = 0.1
@@ -250,7 +252,7 @@ class PatchProblem:
             asm.add(name, wc, Residual(r[:, None], at[:, None], dq[:, None, None, :] if D else None),
                     one_sided(lam), D)
             if fig is not None:
-                fig.put(SPHERE_FIGURES[name], least, np.arange(T))
+                fig.put(SPHERE_FIGURES[name][0], least, np.arange(T))
         cutoff = self.cutoff
 
         # --- tool samples: obstacles (all), workpiece (free), target (inter, cut)
@@ -496,10 +498,11 @@ class PatchProblem:
         spacing = float(self.p["between_spacing_m"]) / (4.0 if verdict else 1.0)
         if len(start) and spacing > 0:
             X = self.cell.tool_positions(q, self.tool, self.P_coll)
+            qh = self.held(q)      # a step onto a stop ends there on the old table angle (:meth:`stencils`)
             X_end = X[start + 1]
             into = np.flatnonzero(np.isin(start + 1, self.stops))
-            if len(into):     # a step onto a stop ends there on the old table angle (:meth:`stencils`)
-                X_end[into] = self.cell.tool_positions(self.held(q)[start[into] + 1], self.tool, self.P_coll)
+            if len(into):
+                X_end[into] = self.cell.tool_positions(qh[start[into] + 1], self.tool, self.P_coll)
             travel = np.linalg.norm(X_end - X[start], axis=2).max(axis=1)
             looks = max(0.5 * self.p["gouge_tolerance_m"], self.p["free_workpiece_margin_m"]) \
                 + max(self.p["penalty_band_m"], 0.0) + 1e-3
@@ -518,7 +521,7 @@ class PatchProblem:
             # quarter of it for the verdict) between two checked ones
             seg = self.layout.segment
             free = (seg[start] == FREE) | (seg[start + 1] == FREE)
-            arm = np.abs(self.held(q)[start + 1, :6] - q[start, :6]).max(axis=1)
+            arm = np.abs(qh[start + 1, :6] - q[start, :6]).max(axis=1)
             swing = np.ceil(arm / (BETWEEN_JOINT_STEP_RAD / (4.0 if verdict else 1.0))).astype(np.int64) - 1
             n = np.where(free, np.maximum(n, np.minimum(swing, cap)), n)
             if verdict:
@@ -638,7 +641,7 @@ class PatchProblem:
                     c_ = live[c_]
                 asm.add(name, wc, _stencil_residual(r_, fm[c_], G, stencil, nq), one_sided(lam_c), D)
                 if fig is not None:
-                    fig.put(SPHERE_FIGURES[name][:-2] + "_between_m", low, at[fm])
+                    fig.put(SPHERE_FIGURES[name][1], low, at[fm])
                     fig.between_failing = np.union1d(fig.between_failing, start[fm[low < -1e-9]])
 
     def figures(self, q):

@@ -202,6 +202,15 @@ def near_sphere_pairs(C: np.ndarray, radii: np.ndarray, pairs: np.ndarray, below
     return t, p, gap, (low if least else None)
 
 
+@njit(cache=True, inline="always")
+def _gap(C, radii, t, a, b):
+    """|c_a - c_b| - r_a - r_b at configuration t."""
+    dx = C[t, a, 0] - C[t, b, 0]
+    dy = C[t, a, 1] - C[t, b, 1]
+    dz = C[t, a, 2] - C[t, b, 2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz) - radii[a] - radii[b]
+
+
 @njit(cache=True, parallel=True)
 def _pair_gaps(C, radii, pi, pj, below):
     """(t, p, gap) of the pairs closer than ``below`` in row-major order, and the least gap of
@@ -213,11 +222,7 @@ def _pair_gaps(C, radii, pi, pj, below):
         n = 0
         lo = np.inf
         for p in range(P):
-            a, b = pi[p], pj[p]
-            dx = C[t, a, 0] - C[t, b, 0]
-            dy = C[t, a, 1] - C[t, b, 1]
-            dz = C[t, a, 2] - C[t, b, 2]
-            g = np.sqrt(dx * dx + dy * dy + dz * dz) - radii[a] - radii[b]
+            g = _gap(C, radii, t, pi[p], pj[p])
             if g < lo:
                 lo = g
             if g < below:
@@ -233,11 +238,7 @@ def _pair_gaps(C, radii, pi, pj, below):
     for t in prange(T):
         k = start[t]
         for p in range(P):
-            a, b = pi[p], pj[p]
-            dx = C[t, a, 0] - C[t, b, 0]
-            dy = C[t, a, 1] - C[t, b, 1]
-            dz = C[t, a, 2] - C[t, b, 2]
-            g = np.sqrt(dx * dx + dy * dy + dz * dz) - radii[a] - radii[b]
+            g = _gap(C, radii, t, pi[p], pj[p])
             if g < below:
                 ot[k] = t
                 op[k] = p
