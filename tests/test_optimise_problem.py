@@ -777,6 +777,31 @@ def test_free_motion_search_goes_round_what_blocks_every_candidate():
     assert np.allclose(got, want, atol=2e-4)
 
 
+def test_a_candidate_is_checked_at_most_an_edge_step_apart():
+    """held_clearance on a long straight segment (3 rad in one joint) finds a dip of clearance
+    narrower than the 0.19 rad that 17 samples would leave between two: the least clearance it
+    reports lies between the analytic least (-0.03) and 0."""
+    from types import SimpleNamespace
+
+    from sculpt.optimise import free_motion
+
+    centre, width = 1.40625, 0.04      # clear except within 0.03 rad of joint 0 = 1.40625, mid-way between two of 17
+
+    def per_config(X):
+        return np.minimum(0.05, np.abs(X[:, 0] - centre) - 0.5 * width - 0.01)
+
+    def clearance(X):
+        return float(per_config(X).min())
+
+    clearance.per_config = per_config
+    cell = SimpleNamespace(has_turntable=False)
+    way = [np.zeros(2), np.array([3.0, 0.0])]
+    assert per_config(np.linspace(0.0, 3.0, free_motion.CHECK_SAMPLES)[:, None] * [1.0, 0.0]).min() > 0
+    c, stop = free_motion.held_clearance(cell, clearance, way)
+    assert stop is None
+    assert -0.03 - 1e-12 <= c < 0.0
+
+
 def _two_cuts_on_two_table_angles(cell, p, stock=0.003):
     """Two straight cuts over a slab (workpiece W: the slab grown by ``stock``), seeded on straight
     free runs, then the second cut and the run after it turned 0.5 rad on the table: (tool, clay,

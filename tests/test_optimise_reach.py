@@ -85,12 +85,12 @@ def _ring(radius, height, n):
 
 @pytest.fixture(scope="module")
 def post():
-    """Clay: a vertical cylinder 8 cm in radius, 12 cm tall, on the turntable."""
+    """Clay: a vertical cylinder 10 cm in radius, 12 cm tall, on the turntable."""
     import trimesh
 
     from sculpt.optimise.geometry import Clay
 
-    m = trimesh.creation.cylinder(radius=0.08, height=0.12, sections=64)
+    m = trimesh.creation.cylinder(radius=0.10, height=0.12, sections=64)
     m.apply_translation([0.0, 0.0, 0.06])
     return Clay(np.asarray(m.vertices), np.asarray(m.faces), 0.003)
 
@@ -112,7 +112,7 @@ def test_a_ring_round_the_clay_is_cut_in_pieces_each_carried_clear(cell, post):
 
     tool = cell.tool("rect-10")
     p = _params(cell)
-    P, R = _ring(0.0805, 0.06, 48)
+    P, R = _ring(0.1005, 0.06, 48)
     pieces, left = configuration_pieces(cell, tool, post, P, R, p)
     assert len(pieces) >= 2
     spans = sorted([(a, b) for a, b, _ in pieces] + list(left))
@@ -137,7 +137,7 @@ def test_a_short_arc_in_reach_stays_one_piece(cell, post):
 
     tool = cell.tool("rect-10")
     p = _params(cell)
-    P, R = _ring(0.0805, 0.06, 48)
+    P, R = _ring(0.1005, 0.06, 48)
     # the side facing the robot (its base at the world origin, the table at +x): angles about pi
     q0 = np.zeros((1, cell.nq))
     W = cell.world_to_workpiece(q0)[0]
@@ -182,7 +182,7 @@ def test_the_seed_puts_every_piece_on_a_clear_configuration(cell, post):
 
     tool = cell.tool("rect-10")
     p = _params(cell)
-    P, R = _ring(0.0805, 0.06, 48)
+    P, R = _ring(0.1005, 0.06, 48)
     # the run starts at point 3 of its path (as after reachable_runs): the starts count from there
     runs, starts, hints, left = split_by_configuration(cell, tool, post, [(7, P, R)], [3], p)
     assert len(runs) >= 2 and all(k == 7 for k, _, _ in runs) and starts[0] == 3 and not left

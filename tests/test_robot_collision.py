@@ -227,3 +227,77 @@ def test_tool_samples_vs_obstacles(cell):
         dp = cell.distances(q + dq, tool="rect", cutoff=10.0).tool_obstacle
         dm = cell.distances(q - dq, tool="rect", cutoff=10.0).tool_obstacle
         np.testing.assert_allclose(res.tool_obstacle_dq[:50, n], (dp - dm)[t, s, o] / (2 * h), atol=1e-5)
+
+
+def _cylinder_surface(prim, M, n=36):
+    """Points (n * n * 2 + caps, 3) on the surface of cylinder primitive ``prim`` placed by M (4, 4) (world)."""
+    r, h = prim.dims
+    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, n, endpoint=False), np.linspace(-h / 2, h / 2, n))
+    side = np.stack([r * np.cos(a), r * np.sin(a), z], -1).reshape(-1, 3)
+    rr, aa = np.meshgrid(np.linspace(0, r, n // 3), np.linspace(0, 2 * np.pi, n, endpoint=False))
+    disc = np.stack([rr * np.cos(aa), rr * np.sin(aa)], -1).reshape(-1, 2)
+    caps = np.concatenate([np.c_[disc, np.full(len(disc), s * h / 2)] for s in (-1, 1)])
+    P = np.concatenate([side, caps])
+    A = M @ prim.placement
+    return P @ A[:3, :3].T + A[:3, 3]
+
+
+def test_self_clearances_measure_the_links_primitives(cell):
+    """Where two spheres of arm links are near, self_clearances measures the links' cylinders
+    (coal): each distance matches the least distance between dense samples of the two cylinders'
+    surfaces (to the sampling's resolution), never below the spheres' gap (they cover the
+    cylinders), and the witness points give it, d = n . (pb - pa). Its joint gradient, the
+    link_pairs residual's Jacobian n . (J_b(pb) - J_a(pa)), matches central differences of the
+    coal distance. At wrist 1 = pi/2 the spheres of wrist 2 and the forearm overlap at every
+    wrist 2 angle, the cylinders do not."""
+    from sculpt.optimise import terms
+    from sculpt.robot.collision import self_clearances
+    from sculpt.robot.model import Kinematics
+
+    col = cell.collision
+    pairs, prim = col.self_pairs("rect"), col.narrow_pairs("rect")
+    assert (prim >= 0).sum() > 0 and (prim < 0).sum() > 0            # arm spheres measured, the handle's not
+    q = np.random.default_rng(5).uniform(-np.pi, np.pi, size=(60, cell.nq))
+    kin = cell.forward(q)
+    C, r, link = cell.sphere_centres(None, "rect", kin=kin)
+    (ts, ps, gs), (tl, la, lb, d, pa, pb, n), low = self_clearances(col, kin.oMi, C, r, link, pairs, prim, 0.03,
+                                                                    least=True)
+    assert len(tl) > 5
+    np.testing.assert_allclose(np.einsum("mx,mx->m", n, pb - pa), d, atol=1e-6)
+    sphere_gap = np.linalg.norm(C[:, pairs[:, 0]] - C[:, pairs[:, 1]], axis=2) - r[pairs[:, 0]] - r[pairs[:, 1]]
+    for m in range(0, len(tl), max(1, len(tl) // 5)):
+        A = np.concatenate([_cylinder_surface(p, kin.oMi[tl[m], la[m]]) for p in col.primitives[la[m]]])
+        B = np.concatenate([_cylinder_surface(p, kin.oMi[tl[m], lb[m]]) for p in col.primitives[lb[m]]])
+        sampled = np.sqrt(((A[:, None] - B[None]) ** 2).sum(-1)).min()
+        on = (link[pairs[:, 0]] == la[m]) & (link[pairs[:, 1]] == lb[m])
+        assert d[m] >= sphere_gap[tl[m], on].min() - 1e-9
+        nearest = d[(tl == tl[m]) & (la == la[m]) & (lb == lb[m])].min()     # over the links' primitive pairs
+        if nearest > 0:                               # apart: the samples' least distance, to 5 mm
+            assert nearest - 1e-6 <= sampled <= nearest + 5e-3
+    assert np.all(low <= 0.03) and np.all(low[ts] <= gs + 1e-12)
+    # the gradient: central differences of the coal distance of each measured pair
+    kl = Kinematics(None, kin.J[tl])
+    J = terms.link_pairs(d, n, cell.point_jacobian_world(kl, la[:, None], pa[:, None])[:, 0],
+                         cell.point_jacobian_world(kl, lb[:, None], pb[:, None])[:, 0], tl).J[:, 0, 0, :]
+    h = 1e-6
+    for m in range(0, len(tl), max(1, len(tl) // 6)):
+        # the primitive pair the row measures: the one with its distance at q
+        one = lambda x: np.array([x])                                       # noqa: E731
+        ia, ib = next((i, j) for i in range(len(col.link_shapes[la[m]])) for j in range(len(col.link_shapes[lb[m]]))
+                      if abs(col.link_distances(kin.oMi, tl[m:m + 1], la[m:m + 1], one(i), lb[m:m + 1],
+                                                one(j))[0][0] - d[m]) < 1e-9)
+        for j in range(6):
+            Q = np.repeat(q[tl[m]][None], 2, axis=0)
+            Q[:, j] += [h, -h]
+            dd = col.link_distances(cell.forward(Q, jacobians=False).oMi, np.arange(2), np.repeat(la[m], 2),
+                                    np.repeat(ia, 2), np.repeat(lb[m], 2), np.repeat(ib, 2))[0]
+            assert abs((dd[0] - dd[1]) / (2 * h) - J[m, j]) < 2e-3 * max(1.0, abs(J[m, j]))
+    # the wall of the spheres at wrist 1 = pi/2, which the cylinders do not make
+    w2 = np.linspace(-np.pi, np.pi, 37)
+    Q = np.tile(cell.rest_q, (len(w2), 1))
+    Q[:, 3], Q[:, 4] = np.pi / 2, w2
+    kin = cell.forward(Q, jacobians=False)
+    C, r, link = cell.sphere_centres(None, "rect", kin=kin)
+    spheres = near_sphere_pairs(C, r, pairs, 0.05, least=True)[3]
+    measured = self_clearances(col, kin.oMi, C, r, link, pairs, prim, 0.05, least=True)[2]
+    assert spheres.max() < 0 < measured.max()

@@ -107,16 +107,20 @@ def held_clearance(cell, clearance, way: list, stop: int | None = None):
     turned there to the last's a1 with the arm at rest (every TURN_STEP_RAD), held at a1 after.
 
     ``stop``: the waypoint index where the table turns; None: the clearest place among the
-    checked samples (CHECK_SAMPLES per segment) strictly between the ends. Returns (clearance,
-    stop), stop as (segment k, fraction s in [0, 1)) of the polyline, or None when a0 == a1."""
+    checked samples (CHECK_SAMPLES per segment at least, at most EDGE_STEP_RAD apart) strictly
+    between the ends. Returns (clearance, stop), stop as (segment k, fraction s in [0, 1)) of the
+    polyline, or None when a0 == a1."""
     per = lambda X: np.asarray(clearance_per_config(clearance, X))      # noqa: E731
     W = np.array(way, dtype=float)
     a0, a1 = W[0, -1], W[-1, -1]
-    s = np.linspace(0.0, 1.0, CHECK_SAMPLES)[:-1]
     K = len(W) - 1
-    D = np.concatenate([W[k] + s[:, None] * (W[k + 1] - W[k]) for k in range(K)] + [W[-1:]])
-    seg = np.concatenate([np.full(len(s), k) for k in range(K)] + [[K - 1]])
-    frac = np.concatenate([s] * K + [[1.0]])
+    # CHECK_SAMPLES per segment at least, and no joint turning more than EDGE_STEP_RAD between two
+    # (a wrist swing of 3 rad on 17 samples passed the forearm through the wrist unseen)
+    n = np.maximum(CHECK_SAMPLES, np.ceil(np.abs(np.diff(W, axis=0)).max(axis=1) / EDGE_STEP_RAD) + 1)
+    s = [np.linspace(0.0, 1.0, int(m))[:-1] for m in n]
+    D = np.concatenate([W[k] + s[k][:, None] * (W[k + 1] - W[k]) for k in range(K)] + [W[-1:]])
+    seg = np.concatenate([np.full(len(s[k]), k) for k in range(K)] + [[K - 1]])
+    frac = np.concatenate(s + [[1.0]])
     if not _turns(cell, a0, a1):
         if cell.has_turntable:
             D[:, -1] = a0

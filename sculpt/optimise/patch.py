@@ -247,18 +247,31 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
             phases.append(doc)
             qq = r.q
         q = qq
-    # penalty continuation: while a hard constraint still fails, raise every penalty weight tenfold
-    # and solve again (the turntable held on its grid)
+    # penalty continuation: while a hard constraint still fails, raise the weights of the failing
+    # penalties tenfold and solve again (the turntable held on its grid)
     def repair(q, fixed_now, tag=""):
+        last = {}            # term -> its violation when its weight was last raised
         for _ in range(int(p["repair_rounds"])):
             fails = failures(figures(q), layout, p)
-            failing = sorted({f["term"] for f in fails})
+            deficit = {}
+            for f in fails:
+                deficit[f["term"]] = max(deficit.get(f["term"], 0.0), f["limit"] - f["value"])
+            if fails:
+                log.info(f"{label}: still failing: " + "; ".join(
+                    f"{f['constraint']} " + (f"{f['value']:.3g} rad" if f['constraint'].endswith("_rad")
+                                             else f"{f['value'] * 1e3:.3g} mm")
+                    + f" at point {f['point']} ({f['segment']})" for f in fails))
+            # a weight raised once that did not shrink its violation by a quarter is not raised
+            # again: moving points does not clear it (the right cheek's self-contact between two
+            # points stayed at 1.8 mm from x10 to x1e12 while it pushed a joint 0.4 rad past its
+            # limit); the path has to change, which the rebuild does
+            failing = sorted(t for t, d in deficit.items() if t not in last or d < 0.75 * last[t])
+            if deficit and not failing:
+                log.info(f"{label}: the repair stops: raising the weights of {', '.join(sorted(deficit))} "
+                         f"did not shrink their violation")
             if not failing:
                 break
-            log.info(f"{label}: still failing: " + "; ".join(
-                f"{f['constraint']} " + (f"{f['value']:.3g} rad" if f['constraint'].endswith("_rad")
-                                         else f"{f['value'] * 1e3:.3g} mm") + f" at point {f['point']} ({f['segment']})"
-                for f in fails))
+            last.update((t, deficit[t]) for t in failing)
             for term in failing:
                 prob.penalty_scale[term] = 10.0 * prob.penalty_scale.get(term, 1.0)
             scales = " ".join(f"{k} x{v:g}" for k, v in sorted(prob.penalty_scale.items()))
@@ -384,16 +397,24 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     return q_new, lay_new, gone
 
 
+#: the robot's clearances in free motion are resolved up to this (m), beyond it reported as at
+#: least it: the plans ask whether a run keeps its margin, and a near pair of links costs coal
+#: calls on their primitives (:func:`.problem.sphere_clearance_arrays`)
+FREE_RESOLVED_M = 0.02
+
+
 def free_clearance(cell, tool, clay: Clay, params: dict):
     """clearance(q (N, nq)) -> least clearance minus margin (m) of configurations on a free run:
-    the robot's spheres (handle included) against obstacles, workpiece and each other, and 15
-    points along the wire against the workpiece W (the free-motion seed's test, :mod:`.free_motion`)."""
+    the robot (its links' primitives, the handle's spheres) against obstacles, workpiece and
+    itself, resolved up to FREE_RESOLVED_M, and 15 points along the wire against the workpiece W
+    (the free-motion seed's test, :mod:`.free_motion`)."""
     lam, lam_f = params["clearance_margin_m"], params["free_workpiece_margin_m"]
     probe = free_motion.wire_probe(tool)
     r = 0.5 * tool.wire_diameter
 
     def per_config(q):
-        spheres = np.min(list(sphere_clearance_arrays(cell, tool, clay, q).values()), axis=0) - lam
+        spheres = np.min(list(sphere_clearance_arrays(cell, tool, clay, q, cutoff=FREE_RESOLVED_M).values()),
+                         axis=0) - lam
         X = cell.tool_positions(q, tool, probe).reshape(-1, 3)
         dW = (clay.query(X, lam_f + r + 0.01)[1] - r).reshape(len(q), -1).min(axis=1)
         return np.minimum(spheres, dW - lam_f)

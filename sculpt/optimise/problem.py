@@ -39,7 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..joint_path import interval_stencils, split_pieces
-from ..robot.collision import near_sphere_pairs
+from ..robot.collision import self_clearances
+from ..robot.model import Kinematics
 from . import activations as act
 from . import free_motion
 from . import terms
@@ -170,6 +171,7 @@ class PatchProblem:
         self.smooth_rows = inner[~np.isin(inner, np.concatenate([self.stops - 1, self.stops]))]
         self.hold_rows = layout.steps_within() if cell.has_turntable else np.zeros(0, np.int64)
         self.pairs = cell.collision.self_pairs(tool)
+        self.narrow = cell.collision.narrow_pairs(tool)
         self.obstacles = cell.collision.obstacles
         _, _, self.sphere_link = cell.collision.sphere_set(tool)
         # r~_k of eq. 8: six arm joints, then the turntable (used when the cell has one)
@@ -432,12 +434,17 @@ class PatchProblem:
         out = {}
         i, j = self.pairs[:, 0], self.pairs[:, 1]
         if len(i):
-            t_, k_, gap, low = near_sphere_pairs(C, radii, self.pairs, below, least=least)
+            (t_, k_, gap), (tl, la, lb, dl, pa, pb, nl), low = self_clearances(
+                cell.collision, kin.oMi, C, radii, self.sphere_link, self.pairs, self.narrow, below, least=least)
             dq = None
             if D:
-                dq = terms.sphere_pairs(C[t_, i[k_]], C[t_, j[k_]], radii[i[k_]], radii[j[k_]],
-                                        JC[t_, i[k_]], JC[t_, j[k_]], t_).J[:, 0, 0, :]
-            out["self"] = (t_, gap, dq, low)
+                kl = Kinematics(None, kin.J[tl])
+                dq = np.concatenate([
+                    terms.sphere_pairs(C[t_, i[k_]], C[t_, j[k_]], radii[i[k_]], radii[j[k_]],
+                                       JC[t_, i[k_]], JC[t_, j[k_]], t_).J[:, 0, 0, :],
+                    terms.link_pairs(dl, nl, cell.point_jacobian_world(kl, la[:, None], pa[:, None])[:, 0],
+                                     cell.point_jacobian_world(kl, lb[:, None], pb[:, None])[:, 0], tl).J[:, 0, 0, :]])
+            out["self"] = (np.concatenate([t_, tl]), np.concatenate([gap, dl]), dq, low)
         if self.obstacles:
             Dob, Gob = primitive_distance(self.obstacles, C.reshape(-1, 3), cutoff + radii.max())
             Dob = Dob - radii[np.tile(np.arange(K), M)][:, None]
@@ -660,8 +667,10 @@ def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff
                             against: str = "workpiece", floor: float | None = None) -> dict:
     """Per class (``obstacles``, ``self`` and, with a ``clay``, ``workpiece`` (the current
     workpiece W, ``against="workpiece"``) or ``target`` (the target T itself)): the least clearance
-    (m) of the robot's spheres (handle included) at each configuration of q (N, nq), (N,).
-    Distances beyond ``cutoff`` from the clay are not resolved (reported as at least the cutoff).
+    (m) of the robot's spheres (handle included) at each configuration of q (N, nq), (N,); self
+    collision on the links' primitives where their spheres are near (:func:`..robot.collision.
+    self_clearances`). Distances beyond ``cutoff`` from the clay or between links are not
+    resolved (reported as at least the cutoff).
     With a ``floor`` (m), a class is measured only at the configurations whose classes before it
     (in that order) are all at least ``floor``, and is -inf at the others: for tests that only
     ask whether a configuration is that clear."""
@@ -689,13 +698,15 @@ def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff
         put("obstacles", D.min(axis=1).reshape(n, K).min(axis=1))
     pairs = cell.collision.self_pairs(tool)
     if len(pairs):
-        put("self", near_sphere_pairs(C[live], radii, pairs, cutoff, least=True)[3] if len(live) else np.zeros(0))
+        put("self", self_clearances(cell.collision, kin.oMi[live], C[live], radii, link, pairs,
+                                    cell.collision.narrow_pairs(tool), cutoff, least=True)[2]
+            if len(live) else np.zeros(0))
     if clay is not None:
         W = cell.world_to_workpiece(None, kin=kin)[live]
         n = len(live)
         if n:
             Wi = np.linalg.inv(W)
-            Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C[live]) + Wi[:, None, :3, 3]
+            Cw = np.matmul(C[live], Wi[:, :3, :3].transpose(0, 2, 1)) + Wi[:, None, :3, 3]
             dT, dW, _, _, _ = clay.query(Cw.reshape(-1, 3), cutoff + radii.max())
             put(against, ((dW if against == "workpiece" else dT) - np.tile(radii, n)).reshape(n, K).min(axis=1))
         else:

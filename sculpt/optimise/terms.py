@@ -122,6 +122,16 @@ def sphere_pairs(ca: np.ndarray, cb: np.ndarray, ra: np.ndarray, rb: np.ndarray,
     return Residual((n - ra - rb)[:, None], np.asarray(points, dtype=np.int64)[:, None], J[:, None, None, :])
 
 
+def link_pairs(d: np.ndarray, n: np.ndarray, Ja: np.ndarray, Jb: np.ndarray, points: np.ndarray) -> Residual:
+    """Self-collision residual of link pairs measured on their primitives: the signed distance d
+    (M,) between witness points pa on link a and pb on link b, d = n . (pb - pa) with n (M, 3)
+    the unit normal from a to b, at one trajectory point each; Ja, Jb (M, 3, nq) the velocity
+    Jacobians of pa and pb held on their links (the witness points move along the surfaces
+    only to second order). For P_lambda (eq. 5)."""
+    J = np.einsum("mx,mxn->mn", n, Jb - Ja)
+    return Residual(np.asarray(d, float)[:, None], np.asarray(points, dtype=np.int64)[:, None], J[:, None, None, :])
+
+
 def joint_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Residual:
     """Joint-limit residuals q - lower and upper - q for every point and joint (for P_lambda, eq. 5).
 

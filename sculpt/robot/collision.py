@@ -26,7 +26,11 @@ Distances (all signed, NEGATIVE = penetration, metres)
     - sphere vs sphere (self collision): analytic ``|ci - cj| - ri - rj``,
       vectorised, over link pairs that are not adjacent in the chain and do
       not already overlap in the rest pose (parts that touch by design);
-      Jacobians only for the entries nearer than ``cutoff`` (sparse);
+      Jacobians only for the entries nearer than ``cutoff`` (sparse). The
+      spheres find the candidates; where both are on arm links with fitted
+      spheres, ``coal.distance`` between the two links' primitives measures
+      them (:func:`self_clearances`): a chain of spheres along a short
+      cylinder overhangs its end caps by up to 0.85 of its radius;
     - spheres and tool samples vs clay meshes: :class:`sculpt.surface.SurfaceDistance`
       (libigl AABB, pseudonormal sign), only for points inside the mesh's
       bounding box grown by ``cutoff``.
@@ -141,11 +145,17 @@ def fit_primitive(prim: Primitive, n: int, seed: int = 0) -> np.ndarray:
 
 def fit_spheres(prims: list[Primitive], n: int) -> np.ndarray:
     """About n spheres (m, 4) covering a link's primitives, shared out by their lengths (>= 1 each)."""
+    return _fit_spheres(prims, n)[0]
+
+
+def _fit_spheres(prims: list[Primitive], n: int):
+    """:func:`fit_spheres` and the index (m,) of the primitive each sphere covers."""
     if not prims:
-        return np.zeros((0, 4))
+        return np.zeros((0, 4)), np.zeros(0, np.int64)
     L = np.array([p.length for p in prims])
     share = np.maximum(1, np.round(n * L / L.sum()).astype(int))
-    return np.concatenate([fit_primitive(p, int(k)) for p, k in zip(prims, share)])
+    S = np.concatenate([fit_primitive(p, int(k)) for p, k in zip(prims, share)])
+    return S, np.repeat(np.arange(len(prims)), share)
 
 
 def coverage_report(prims: list[Primitive], spheres: np.ndarray, n: int = 4000, seed: int = 0) -> dict:
@@ -282,6 +292,66 @@ def urdf_primitives(urdf_path, arm_model) -> dict[int, list[Primitive]]:
 
 # ------------------------------------------------------------------ obstacles
 
+def _primitive_shape(p: Primitive):
+    """The coal shape of a robot primitive (not a mesh), centred in its own frame."""
+    import coal
+
+    if p.kind == "cylinder":
+        return coal.Cylinder(float(p.dims[0]), float(p.dims[1]))
+    if p.kind == "box":
+        return coal.Box(*(float(x) for x in p.dims))
+    return coal.Sphere(float(p.dims[0]))
+
+
+def self_clearances(model, oMi: np.ndarray, C: np.ndarray, radii: np.ndarray, link: np.ndarray,
+                    pairs: np.ndarray, prim: np.ndarray, below: float, least: bool = False):
+    """Self-collision clearances (m) closer than ``below`` at each configuration.
+
+    C (T, K, 3) sphere centres (world), radii (K,), link (K,) joint of each, pairs (P, 2) the
+    sphere pairs checked, prim (K,) the link primitive each sphere covers where coal measures
+    it, else -1 (:meth:`CollisionModel.narrow_pairs`), oMi (T, njoints, 4, 4) the joint
+    placements.
+
+    The spheres cover the primitives, so a pair of spheres is never closer than theirs: the
+    spheres closer than ``below`` (:func:`near_sphere_pairs`) give the candidates, and each
+    configuration's candidates are measured once per primitive pair (:meth:`CollisionModel.
+    link_distances`). A chain of spheres along a short cylinder overhangs its end caps by up to
+    0.85 of its radius: at wrist 1 = pi/2 the UR5's fitted spheres of wrist 2 and the forearm
+    overlapped by 1.8 mm at every wrist 2 angle where the cylinders are 8 mm apart, a wall no
+    path of wrist 1 crossed.
+
+    Returns spheres (t, p, gap) of the pairs nearer than ``below`` kept as spheres (handle and
+    given spheres), links (t, la, lb, d, pa, pb, n) of the primitive pairs nearer than ``below``
+    (:meth:`CollisionModel.link_distances`), and with ``least`` the least clearance of each
+    configuration (T,) (a configuration with a candidate gets at most ``below``: its other
+    pairs are at least that far), else None.
+    """
+    t_, p_, gap, low = near_sphere_pairs(C, radii, pairs, below, least=least)
+    a, b = pairs[p_, 0], pairs[p_, 1]
+    cand = (prim[a] >= 0) & (prim[b] >= 0)
+    keep = ~cand
+    # one measurement per configuration and primitive pair (many sphere pairs share one), in
+    # (t, a, b) order: a key of five small integers packed in one int64
+    nl, npr = int(link.max()) + 1, int(prim.max()) + 1
+    cols = [t_[cand], link[a][cand], prim[a][cand], link[b][cand], prim[b][cand]]
+    key = np.unique(((((cols[0] * nl + cols[1]) * npr + cols[2]) * nl + cols[3]) * npr + cols[4]))
+    key, ib = np.divmod(key, npr)
+    key, lb = np.divmod(key, nl)
+    key, ia = np.divmod(key, npr)
+    tl, la = np.divmod(key, nl)
+    d, pa, pb, n = model.link_distances(oMi, tl, la, ia, lb, ib)
+    near = d < below
+    spheres = (t_[keep], p_[keep], gap[keep])
+    links = (tl[near], la[near], lb[near], d[near], pa[near], pb[near], n[near])
+    if least:
+        low = low.copy()
+        has = np.unique(t_)
+        low[has] = below
+        np.minimum.at(low, t_[keep], gap[keep])
+        np.minimum.at(low, tl, d)
+    return spheres, links, (low if least else None)
+
+
 def _coal_shape(kind: str, size, name: str, file=None):
     import coal
 
@@ -382,6 +452,7 @@ class CollisionModel:
         given = cfg.get("collision_spheres")
         link_of = {name: j for j, name in enumerate(cell.link_names) if j > 0}
         self.link_spheres: dict[int, np.ndarray] = {}
+        self.sphere_primitive: dict[int, np.ndarray] = {}    #: fitted spheres: the primitive each covers
         self.fitted = given is None
         if given is not None:
             for name in sorted(given):
@@ -397,15 +468,22 @@ class CollisionModel:
                 self.link_spheres[link_of[name]] = S
         else:
             for j in range(1, arm.njoints):
-                S = fit_spheres(self.primitives.get(j, []), n)
+                S, of = _fit_spheres(self.primitives.get(j, []), n)
                 if len(S):
-                    self.link_spheres[j] = S
+                    self.link_spheres[j], self.sphere_primitive[j] = S, of
         if not self.link_spheres:
             raise UserError("no collision spheres: the URDF has no collision geometry and "
                             "robot.collision_spheres is not given", file=file, field="robot.collision_spheres")
         self.obstacles = self._obstacles(cell)
+        # the links whose self-collision coal measures on their primitives (the spheres fitted to
+        # them find the candidates); spheres given in cell.json are the geometry themselves
+        self.link_shapes = {j: [(_primitive_shape(p), p.placement) for p in prims]
+                            for j, prims in self.primitives.items()
+                            if j in self.link_spheres and prims and all(p.kind != "mesh" for p in prims)} \
+            if self.fitted else {}
         self._sets: dict = {}
         self._pairs: dict = {}
+        self._narrow: dict = {}
         self._check_tools_fit()
 
     # -------------------------------------------------------------- spheres
@@ -453,6 +531,52 @@ class CollisionModel:
         self.rest_touching = sorted(touching)
         self._pairs[key] = np.stack([i[keep], j[keep]], 1) if len(i) else np.zeros((0, 2), np.int64)
         return self._pairs[key]
+
+    def narrow_pairs(self, tool=None) -> np.ndarray:
+        """(K,) int per sphere of :meth:`sphere_set`: the index of the link primitive it covers
+        where coal measures that link's primitives (``link_shapes``), else -1 (the handle, given
+        spheres, meshes). :func:`self_clearances` takes the primitives' distance for a pair of
+        spheres that both cover one."""
+        key = None if tool is None else (tool if isinstance(tool, str) else tool.name)
+        if key not in self._narrow:
+            _, _, link = self.sphere_set(tool)
+            prim = np.full(len(link), -1, np.int64)
+            at = 0
+            for j in sorted(self.link_spheres):
+                k = len(self.link_spheres[j])
+                if j in self.link_shapes:
+                    prim[at:at + k] = self.sphere_primitive[j]
+                at += k
+            self._narrow[key] = prim
+        return self._narrow[key]
+
+    def link_distances(self, oMi: np.ndarray, t: np.ndarray, la: np.ndarray, ia: np.ndarray, lb: np.ndarray,
+                       ib: np.ndarray):
+        """Signed distance (M,) (m, negative: penetration) between primitive ia[m] of link la[m]
+        and primitive ib[m] of link lb[m] (``link_shapes``) at configuration t[m] of the joint
+        placements oMi (T, njoints, 4, 4) (``coal.distance``), its witness points pa, pb (M, 3)
+        (world, on a and on b) and the unit normal n (M, 3) from a to b: the distance is
+        n . (pb - pa), and its change with the joints n . (J_b(pb) - J_a(pa)) (the witness points
+        held on their links)."""
+        import coal
+
+        M = len(t)
+        d = np.zeros(M)
+        pa, pb, n = np.zeros((M, 3)), np.zeros((M, 3)), np.zeros((M, 3))
+        if not M:
+            return d, pa, pb, n
+        req = coal.DistanceRequest()
+        res = coal.DistanceResult()
+        place = {(j, i): P for j, shapes in self.link_shapes.items() for i, (_, P) in enumerate(shapes)}
+        A = oMi[t, la] @ np.array([place[k] for k in zip(la.tolist(), ia.tolist())])
+        B = oMi[t, lb] @ np.array([place[k] for k in zip(lb.tolist(), ib.tolist())])
+        Tr = coal.Transform3s
+        for m, (a, i, b, j) in enumerate(zip(la.tolist(), ia.tolist(), lb.tolist(), ib.tolist())):
+            res.clear()
+            d[m] = coal.distance(self.link_shapes[a][i][0], Tr(A[m, :3, :3], A[m, :3, 3]),
+                                 self.link_shapes[b][j][0], Tr(B[m, :3, :3], B[m, :3, 3]), req, res)
+            pa[m], pb[m], n[m] = res.getNearestPoint1(), res.getNearestPoint2(), res.normal
+        return d, pa, pb, n
 
     def _check_tools_fit(self) -> None:
         """Refuse a tool whose handle runs into the flange's link or the link before it (pairs the

@@ -494,7 +494,10 @@ class Cell:
         kin = kin or self.forward(q, data, jacobians=False)
         local, radii, link = self.collision.sphere_set(tool)
         M = kin.oMi[:, link]                                            # (T, K, 4, 4)
-        return np.einsum("tkij,kj->tki", M[..., :3, :3], local) + M[..., :3, 3], radii, link
+        # R @ local column by column: twice einsum's speed on the head's ~10^5 configurations
+        C = M[..., :3, 3] + M[..., :3, 0] * local[:, 0, None] + M[..., :3, 1] * local[:, 1, None] \
+            + M[..., :3, 2] * local[:, 2, None]
+        return C, radii, link
 
     def spheres(self, q, tool=None, data: CellData | None = None, kin: Kinematics | None = None):
         """Collision spheres of the arm (and the handle of ``tool`` when given).
