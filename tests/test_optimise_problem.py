@@ -319,6 +319,18 @@ def test_gouging_cut_stops_gouging(cell_and_params):
     assert not res.failures
 
 
+def test_the_repair_raises_only_the_penalties_that_work():
+    """penalties_to_raise: a failing term not raised yet is raised; one raised before is raised
+    again only if its violation shrank by more than a quarter since."""
+    from sculpt.optimise.patch import penalties_to_raise
+
+    assert penalties_to_raise({"self": 1.8e-3, "gouge": 2e-4}, {}) == ["gouge", "self"]
+    assert penalties_to_raise({"self": 1.83e-3}, {"self": 1.84e-3}) == []            # stuck: left to the rebuild
+    assert penalties_to_raise({"self": 1.2e-3}, {"self": 1.84e-3}) == ["self"]       # it works: once more
+    assert penalties_to_raise({"self": 1.83e-3, "limits": 0.01}, {"self": 1.84e-3}) == ["limits"]
+    assert penalties_to_raise({}, {"self": 1e-3}) == []
+
+
 def test_a_cut_the_optimiser_cannot_save_is_left_out(cell_and_params):
     """Two cuts, the second 8 mm deep in the target, and no iterations to lift it: after phase 2
     it still gouges, so it is left out (named in dropped_cuts with what failed) and the patch is

@@ -261,11 +261,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
                     f"{f['constraint']} " + (f"{f['value']:.3g} rad" if f['constraint'].endswith("_rad")
                                              else f"{f['value'] * 1e3:.3g} mm")
                     + f" at point {f['point']} ({f['segment']})" for f in fails))
-            # a weight raised once that did not shrink its violation by a quarter is not raised
-            # again: moving points does not clear it (the right cheek's self-contact between two
-            # points stayed at 1.8 mm from x10 to x1e12 while it pushed a joint 0.4 rad past its
-            # limit); the path has to change, which the rebuild does
-            failing = sorted(t for t, d in deficit.items() if t not in last or d < 0.75 * last[t])
+            failing = penalties_to_raise(deficit, last)
             if deficit and not failing:
                 log.info(f"{label}: the repair stops: raising the weights of {', '.join(sorted(deficit))} "
                          f"did not shrink their violation")
@@ -322,6 +318,17 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
                       fails, unreachable, time.perf_counter() - t0, status, dropped, dropped_cuts, split)
     out.problem = prob
     return out
+
+
+def penalties_to_raise(deficit: dict, last: dict) -> list:
+    """The terms of ``deficit`` (term -> its worst violation beyond its hard limit, > 0) whose
+    penalty weight the repair raises: those it has not raised yet (``last``: term -> the violation
+    when it last did) and those whose violation shrank by a quarter since. A weight raised once
+    that did not shrink its violation is not raised again: moving points does not clear it (a
+    self-contact between two free points on the head's right cheek stayed at 1.8 mm from x10 to
+    x1e12 while it pushed a joint 0.4 rad past its limit); the path has to change, which the
+    rebuild does."""
+    return sorted(t for t, d in deficit.items() if t not in last or d < 0.75 * last[t])
 
 
 def failing_points(fig, params) -> dict:
