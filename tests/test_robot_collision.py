@@ -255,7 +255,7 @@ def test_self_clearances_measure_the_links_primitives(cell):
     from sculpt.robot.model import Kinematics
 
     col = cell.collision
-    pairs, prim = col.self_pairs("rect"), col.narrow_pairs("rect")
+    pairs, prim = col.self_pairs("rect"), col.sphere_primitives("rect")
     assert (prim >= 0).sum() > 0 and (prim < 0).sum() > 0            # arm spheres measured, the handle's not
     q = np.random.default_rng(5).uniform(-np.pi, np.pi, size=(60, cell.nq))
     kin = cell.forward(q)

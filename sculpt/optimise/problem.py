@@ -171,7 +171,7 @@ class PatchProblem:
         self.smooth_rows = inner[~np.isin(inner, np.concatenate([self.stops - 1, self.stops]))]
         self.hold_rows = layout.steps_within() if cell.has_turntable else np.zeros(0, np.int64)
         self.pairs = cell.collision.self_pairs(tool)
-        self.narrow = cell.collision.narrow_pairs(tool)
+        self.sphere_prim = cell.collision.sphere_primitives(tool)
         self.obstacles = cell.collision.obstacles
         _, _, self.sphere_link = cell.collision.sphere_set(tool)
         # r~_k of eq. 8: six arm joints, then the turntable (used when the cell has one)
@@ -435,7 +435,7 @@ class PatchProblem:
         i, j = self.pairs[:, 0], self.pairs[:, 1]
         if len(i):
             (t_, k_, gap), (tl, la, lb, dl, pa, pb, nl), low = self_clearances(
-                cell.collision, kin.oMi, C, radii, self.sphere_link, self.pairs, self.narrow, below, least=least)
+                cell.collision, kin.oMi, C, radii, self.sphere_link, self.pairs, self.sphere_prim, below, least=least)
             dq = None
             if D:
                 kl = Kinematics(None, kin.J[tl])
@@ -699,7 +699,7 @@ def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff
     pairs = cell.collision.self_pairs(tool)
     if len(pairs):
         put("self", self_clearances(cell.collision, kin.oMi[live], C[live], radii, link, pairs,
-                                    cell.collision.narrow_pairs(tool), cutoff, least=True)[2]
+                                    cell.collision.sphere_primitives(tool), cutoff, least=True)[2]
             if len(live) else np.zeros(0))
     if clay is not None:
         W = cell.world_to_workpiece(None, kin=kin)[live]

@@ -309,7 +309,7 @@ def self_clearances(model, oMi: np.ndarray, C: np.ndarray, radii: np.ndarray, li
 
     C (T, K, 3) sphere centres (world), radii (K,), link (K,) joint of each, pairs (P, 2) the
     sphere pairs checked, prim (K,) the link primitive each sphere covers where coal measures
-    it, else -1 (:meth:`CollisionModel.narrow_pairs`), oMi (T, njoints, 4, 4) the joint
+    it, else -1 (:meth:`CollisionModel.sphere_primitives`), oMi (T, njoints, 4, 4) the joint
     placements.
 
     The spheres cover the primitives, so a pair of spheres is never closer than theirs: the
@@ -332,7 +332,7 @@ def self_clearances(model, oMi: np.ndarray, C: np.ndarray, radii: np.ndarray, li
     keep = ~cand
     # one measurement per configuration and primitive pair (many sphere pairs share one), in
     # (t, a, b) order: a key of five small integers packed in one int64
-    nl, npr = int(link.max()) + 1, int(prim.max()) + 1
+    nl, npr = int(link.max()) + 1, max(int(prim.max()) + 1, 1)
     cols = [t_[cand], link[a][cand], prim[a][cand], link[b][cand], prim[b][cand]]
     key = np.unique(((((cols[0] * nl + cols[1]) * npr + cols[2]) * nl + cols[3]) * npr + cols[4]))
     key, ib = np.divmod(key, npr)
@@ -483,7 +483,7 @@ class CollisionModel:
             if self.fitted else {}
         self._sets: dict = {}
         self._pairs: dict = {}
-        self._narrow: dict = {}
+        self._sphere_prims: dict = {}
         self._check_tools_fit()
 
     # -------------------------------------------------------------- spheres
@@ -532,13 +532,13 @@ class CollisionModel:
         self._pairs[key] = np.stack([i[keep], j[keep]], 1) if len(i) else np.zeros((0, 2), np.int64)
         return self._pairs[key]
 
-    def narrow_pairs(self, tool=None) -> np.ndarray:
+    def sphere_primitives(self, tool=None) -> np.ndarray:
         """(K,) int per sphere of :meth:`sphere_set`: the index of the link primitive it covers
         where coal measures that link's primitives (``link_shapes``), else -1 (the handle, given
         spheres, meshes). :func:`self_clearances` takes the primitives' distance for a pair of
         spheres that both cover one."""
         key = None if tool is None else (tool if isinstance(tool, str) else tool.name)
-        if key not in self._narrow:
+        if key not in self._sphere_prims:
             _, _, link = self.sphere_set(tool)
             prim = np.full(len(link), -1, np.int64)
             at = 0
@@ -547,8 +547,8 @@ class CollisionModel:
                 if j in self.link_shapes:
                     prim[at:at + k] = self.sphere_primitive[j]
                 at += k
-            self._narrow[key] = prim
-        return self._narrow[key]
+            self._sphere_prims[key] = prim
+        return self._sphere_prims[key]
 
     def link_distances(self, oMi: np.ndarray, t: np.ndarray, la: np.ndarray, ia: np.ndarray, lb: np.ndarray,
                        ib: np.ndarray):
