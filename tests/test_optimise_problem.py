@@ -1011,7 +1011,7 @@ def test_between_points_a_piece_ends_at_its_stop_on_the_old_table_angle(cell_and
     assert abs(fd - np.sum(g * v)) <= 1e-4 * abs(g).max() * np.abs(v).sum()
 
 
-def test_the_robot_is_checked_between_free_points(tmp_path):
+def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path):
     """A small ball put where a robot sphere passes halfway along the largest free step, clear of
     both its ends: the points' figure stays clear, the figure between points names the ball (the
     ball's analytic distance to the spheres at the step's between-point configurations), and the
@@ -1046,8 +1046,11 @@ def test_the_robot_is_checked_between_free_points(tmp_path):
     fig = prob_b.figures(q)
     at_points = fig.values["robot_obstacle_m"][0]
     between = fig.values["robot_obstacle_between_m"][0]
-    # the oracle: every sphere at every between-point configuration against the ball
-    Cb, rb, _ = cell_b.sphere_centres(qb[(lay.segment[start] == 0) | (lay.segment[start + 1] == 0)])
+    # the oracle: every sphere at every between-point configuration off the cuts (free motion,
+    # approach, retract) against the ball
+    off = (lay.segment[start] != 2) | (lay.segment[start + 1] != 2)
+    assert (off & (lay.segment[start] == 1)).any()                  # approaches and retracts are in
+    Cb, rb, _ = cell_b.sphere_centres(qb[off])
     ball_d = (np.linalg.norm(Cb - where, axis=2) - rb - ball_r).min()
     assert at_points > 0 > ball_d
     assert between == pytest.approx(ball_d, abs=1e-9)

@@ -631,9 +631,11 @@ class PatchProblem:
                 _, JX = cell.tool_points(qb[rows], tool, P, tcp=(pose_a, Jt))  # (R, S, 3, nq)
                 G = np.einsum("mx,mxn->mn", g[mm, ss], JX[inv.ravel(), ss])     # d r / d q_between
             asm.add(name, wc, _stencil_residual(r[mm, ss], mm, G, stencil, nq), one_sided(lam_k), D)
-        # the robot's spheres where the arm moves freely: a step that swings a link through another
-        # (or the table) between two clear points is seen only here
-        fm = np.flatnonzero((seg[start] == FREE) | (seg[start + 1] == FREE))
+        # the robot's spheres off the cuts (free motion, approach and retract): a step that swings a
+        # link through another (or the table) between two clear points is seen only here (the
+        # export refused the head's chin for a retract 1.15 mm into the table between its points);
+        # a cut's steps (a millimetre or so of tool travel) move the arm too little to matter
+        fm = np.flatnonzero((seg[start] != CUT) | (seg[start + 1] != CUT))
         if len(fm):
             lam_c = self.p["clearance_margin_m"]
             rows = self._sphere_rows(qb[fm], None, False, lam_c + band, least=fig is not None, key="between_spheres")
