@@ -16,8 +16,10 @@ V      ?=
 .PHONY: all pipeline test bench clean distclean venv golden examples docs
 .SECONDEXPANSION:
 .DELETE_ON_ERROR:
-# every artefact of a run is kept (users version them), none is an intermediate to delete
-.SECONDARY:
+# every artefact of a run is kept (users version them), none is an intermediate to delete (the
+# stages write atomically: a failed one leaves the artefact it would replace whole, or none)
+.PRECIOUS: build/%/patches.npz build/%/toolpaths.npz build/%/poses.npz build/%/trajectory.npz build/%/timed.npz \
+	build/%/program.script build/%/initial/carved.ply build/%/final/carved.ply build/%/optimise/parts.mk
 
 all: pipeline
 
@@ -70,6 +72,11 @@ build/$(1)/optimise/%.npz: build/$(1)/poses.npz build/$(1)/patches.npz examples/
 	$$(SCULPT) optimise $$(V) --reuse --patch-id $$* --patches build/$(1)/patches.npz --poses $$< --cell examples/$(1)/cell.json -o $$@
 endef
 $(foreach e,$(PART_EXAMPLES),$(eval $(call OPTIMISE_PART,$(e))))
+
+# named here, so not intermediates: one that is missing is made again (a part deleted to have it
+# optimised again is), even when what it leads to is up to date
+$(foreach e,$(PART_EXAMPLES),$(OPTIMISE_PARTS_$(e)) $(addprefix build/$(e)/,patches.npz toolpaths.npz poses.npz \
+	trajectory.npz timed.npz)):
 
 build/%/trajectory.npz: $$(OPTIMISE_PARTS_$$*) build/%/poses.npz build/%/patches.npz examples/%/cell.json $(STAMP)
 	$(SCULPT) optimise $(V) --merge $(OPTIMISE_PARTS_$*) --patches build/$*/patches.npz --poses build/$*/poses.npz --cell examples/$*/cell.json -o $@

@@ -67,3 +67,49 @@ def test_user_error_is_exit_2_without_traceback(run_cli, tmp_path):
     assert rc == 2
     assert err.startswith("sculpt decompose: error: ") and "missing.json" in err
     assert "Traceback" not in err and not (tmp_path / "p.npz").exists()
+
+
+def test_make_remakes_a_deleted_part_and_keeps_every_artefact(tmp_path):
+    """The Makefile on a run whose artefacts are all up to date (stand-in files, oldest first): a
+    per-patch part deleted (to have it optimised again) is made again, with the merge and what
+    follows it; nothing is made when nothing is missing; and the artefacts a chain of stages makes
+    on the way to a goal are kept (they are not intermediates make deletes)."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    shutil.copy(root / "Makefile", tmp_path / "Makefile")
+    files = [".venv/.installed", "pyproject.toml", "examples/x/design.json", "examples/x/cell.json",
+             "examples/x/m.obj", "build/x/patches.npz", "build/x/toolpaths.npz", "build/x/poses.npz",
+             "build/x/optimise/parts.mk", "build/x/optimise/0.npz", "build/x/optimise/1.npz",
+             "build/x/trajectory.npz", "build/x/timed.npz", "build/x/program.script",
+             "build/x/initial/carved.ply", "build/x/final/carved.ply"]
+    for k, f in enumerate(files):
+        p = tmp_path / f
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text("OPTIMISE_PARTS_x := build/x/optimise/0.npz build/x/optimise/1.npz\n" if f.endswith(".mk") else "")
+        os.utime(p, (1e9 + k, 1e9 + k))
+    (tmp_path / "pyproject.toml").touch()
+    os.utime(tmp_path / "pyproject.toml", (1e9, 1e9))
+
+    def planned():
+        out = subprocess.run(["make", "-n", "pipeline", "EXAMPLE=x"], cwd=tmp_path, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        return [line for line in out.stdout.splitlines() if "sculpt" in line]
+
+    assert planned() == []
+    (tmp_path / "build/x/optimise/1.npz").unlink()
+    cmds = planned()
+    assert any("--patch-id 1" in c for c in cmds) and not any("--patch-id 0" in c for c in cmds)
+    assert any("--merge" in c for c in cmds) and any("retime" in c for c in cmds)
+    # a goal a chain leads to: the stages on the way keep what they write
+    fake = tmp_path / "fake-sculpt"
+    fake.write_text('#!/bin/sh\nwhile [ $# -gt 0 ]; do [ "$1" = "-o" ] && touch "$2"; shift; done\n')
+    fake.chmod(0o755)
+    for f in ("build/x/patches.npz", "build/x/toolpaths.npz", "build/x/poses.npz"):
+        (tmp_path / f).unlink()
+    out = subprocess.run(["make", "build/x/poses.npz", "EXAMPLE=x", f"SCULPT={fake}"], cwd=tmp_path,
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert all((tmp_path / f).exists() for f in ("build/x/patches.npz", "build/x/toolpaths.npz", "build/x/poses.npz"))
