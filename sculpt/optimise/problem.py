@@ -633,7 +633,7 @@ class PatchProblem:
             asm.add(name, wc, _stencil_residual(r[mm, ss], mm, G, stencil, nq), one_sided(lam_k), D)
         # the robot's spheres off the cuts (free motion, approach and retract): a step that swings a
         # link through another (or the table) between two clear points is seen only here (the
-        # export refused the head's chin for a retract 1.15 mm into the table between its points);
+        # export refused the head's chin for a retract 1.15 mm into an obstacle between its points);
         # a cut's steps (a millimetre or so of tool travel) move the arm too little to matter
         fm = np.flatnonzero((seg[start] != CUT) | (seg[start + 1] != CUT))
         if len(fm):
