@@ -1011,18 +1011,24 @@ def test_between_points_a_piece_ends_at_its_stop_on_the_old_table_angle(cell_and
     assert abs(fd - np.sum(g * v)) <= 1e-4 * abs(g).max() * np.abs(v).sum()
 
 
-def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path):
-    """A small ball put where a robot sphere passes halfway along the largest free step, clear of
-    both its ends: the points' figure stays clear, the figure between points names the ball (the
-    ball's analytic distance to the spheres at the step's between-point configurations), and the
-    rows' gradient agrees with central differences at the step's stencil points."""
+@pytest.mark.parametrize("kind", ["free", "approach"])
+def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path, kind):
+    """A small ball put where a robot sphere passes halfway along a step swung round the base (of
+    free motion, or of the approach), clear of both its ends: the points' figure stays clear,
+    the figure between points names the ball (the ball's analytic distance to the spheres at the
+    between-point configurations off the cuts), and the rows' gradient agrees with central
+    differences at the step's stencil points."""
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     cell, p = make_cell(tmp_path / "a")
     p = {**p, "swept_samples": 1}
     prob, q, lay = _tiny_problem(cell, p)
-    first = np.flatnonzero(lay.segment == 0)
-    t = int(first[(first > 2) & (first < lay.cuts[0][1] - 2)][0])
+    if kind == "free":
+        first = np.flatnonzero(lay.segment == 0)
+        t = int(first[(first > 2) & (first < lay.cuts[0][1] - 2)][0])
+    else:                                                  # the approach's last point, before the cut
+        t = int(lay.cuts[0][1]) + int(p["inter_points"]) - 1
+        assert lay.segment[t - 1] == lay.segment[t] == 1 and lay.segment[t + 1] == 2
     q = q.copy()
     q[t, 0] += 0.4                                         # a free point swung round the base
     prob.plan_between(q)
@@ -1049,7 +1055,6 @@ def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path):
     # the oracle: every sphere at every between-point configuration off the cuts (free motion,
     # approach, retract) against the ball
     off = (lay.segment[start] != 2) | (lay.segment[start + 1] != 2)
-    assert (off & (lay.segment[start] == 1)).any()                  # approaches and retracts are in
     Cb, rb, _ = cell_b.sphere_centres(qb[off])
     ball_d = (np.linalg.norm(Cb - where, axis=2) - rb - ball_r).min()
     assert at_points > 0 > ball_d
