@@ -308,3 +308,30 @@ def test_assembly_refuses_wide_coupling():
     res = Residual(np.zeros((1, 1)), np.array([[0, 3]]), np.zeros((1, 2, 1, 2)))
     with pytest.raises(ValueError):
         Assembly(5, 2, bands=2).add("x", 1.0, res, Activation("quadratic"))
+
+
+@pytest.mark.parametrize("m, kind", [(1, "one_sided"), (1, "quadratic"), (3, "quadratic"), (3, "smooth_step_norm")])
+def test_assembly_sums_every_block_of_rows_with_repeated_points(m, kind):
+    """The compiled accumulation against the dense sum of w J^T A J and w J^T g: rows whose
+    points repeat (a row on one point twice) and come in any order, weights per row, 4 points."""
+    rng = np.random.default_rng(7)
+    T, nq, M, K = 9, 3, 40, 4
+    start = rng.integers(0, T - 3, M)
+    idx = start[:, None] + rng.integers(0, 4, size=(M, K))     # within 3 of the row's first point
+    idx[:, 0] = start
+    idx[::5, 1] = idx[::5, 0]                                   # repeats
+    r = rng.normal(scale=0.5, size=(M, m))
+    J = rng.normal(size=(M, K, m, nq))
+    w = rng.uniform(0.1, 2.0, size=M)
+    activation = Activation(kind, 0.2)
+    asm = Assembly(T, nq, bands=3)
+    asm.add("x", 1.7, Residual(r, idx, J, w), activation)
+    _, g, A = activation(r)
+    Jd = np.zeros((M, m, T * nq))
+    for row in range(M):
+        for k in range(K):
+            Jd[row, :, idx[row, k] * nq:(idx[row, k] + 1) * nq] += J[row, k]
+    grad = 1.7 * np.einsum("r,ri,rin->n", w, g, Jd)
+    H = 1.7 * np.einsum("r,ria,rij,rjb->ab", w, Jd, A, Jd)
+    np.testing.assert_allclose(asm.grad.ravel(), grad, rtol=0, atol=1e-12 * np.abs(grad).max())
+    np.testing.assert_allclose(asm.dense_hessian(), H, rtol=0, atol=1e-12 * np.abs(H).max())

@@ -83,11 +83,6 @@ class Figures:
         np.minimum.at(self.per_point.setdefault(name, np.full(self.T, np.inf)), t, d)
 
 
-def _thin(res: Residual, keep: np.ndarray) -> Residual:
-    """The rows ``keep`` of a residual when few are kept; else all (grouped rows assemble faster)."""
-    return res.select(keep) if keep.mean() < 0.4 else res
-
-
 def _stencil_residual(r: np.ndarray, m: np.ndarray, G, stencil, nq: int) -> Residual:
     """Rows r (R,) at configurations between points m (R,) (rows of the stencil plan ``stencil``
     = (idx (M, 4), coef (M, 4), dcoef (M, 4, 3), values (M, 4, nq)) of
@@ -360,11 +355,11 @@ class PatchProblem:
             rel = act.inverted_step(dWs[self.orth_rows], a_orth, tau_orth)[0]
             Jw = Jt[:, 3:] if D else np.zeros((T, 3, 0))
             res = terms.orthogonal(Xs, JXz, pose[:, :3, :3], Jw, self.orth_rows, rel)
-            asm.add("orthogonal", p["orthogonal_weight_per_m"] / S, _thin(res, res.w > 0), QUADRATIC, D)
+            asm.add("orthogonal", p["orthogonal_weight_per_m"] / S, res.select(res.w > 0), QUADRATIC, D)
         if len(self.smooth_rows) and p["smooth_weight_per_m"] > 0:
             rel = act.inverted_step(dTs[self.smooth_rows], a_sm, tau_sm)[0]
             res = terms.smoothness(Xs, JXz, self.smooth_rows, rel)
-            asm.add("smooth", p["smooth_weight_per_m"] / S, _thin(res, res.w > 0), QUADRATIC, D)
+            asm.add("smooth", p["smooth_weight_per_m"] / S, res.select(res.w > 0), QUADRATIC, D)
         asm.add("joint_step", p["joint_step_weight_per_m2"], terms.joint_step(q, self.steps, self.radius),
                 QUADRATIC, D)
         # eq. 8 as a constraint where the tool engages: between trajectory points the robot
@@ -380,7 +375,7 @@ class PatchProblem:
         # the residual is shifted so that one activation P_0 serves both
         res = terms.tool_step(Xs, JXz, self.travel_steps)
         res.r = res.r + np.repeat(self.step_delta, S)[:, None]
-        asm.add("tool_step", p["tool_step_weight_per_m2"] / S, _thin(res, res.r[:, 0] < 0.0),
+        asm.add("tool_step", p["tool_step_weight_per_m2"] / S, res.select(res.r[:, 0] < 0.0),
                 Activation("one_sided", 0.0), D)
         asm.add("regularisation", p["regularisation_weight_per_m2"] / S,
                 terms.tool_regularisation(Xs, JXz, self.travel_steps), QUADRATIC, D)

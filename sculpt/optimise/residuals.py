@@ -23,8 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
+from ..jit import njit
 from . import activations as act
 
 
@@ -34,7 +34,6 @@ class Residual:
     idx: np.ndarray               #: (M, K) int
     J: np.ndarray | None = None   #: (M, K, m, nq)
     w: np.ndarray | None = None   #: (M,)
-    group: int = 0                #: rows come in consecutive groups of this size sharing idx (0: none)
 
     @property
     def rows(self) -> int:
@@ -43,7 +42,7 @@ class Residual:
     def select(self, keep: np.ndarray) -> "Residual":
         """The residual restricted to the rows ``keep`` (bool mask or index array)."""
         return Residual(self.r[keep], self.idx[keep], None if self.J is None else self.J[keep],
-                        None if self.w is None else self.w[keep])  # groups are lost
+                        None if self.w is None else self.w[keep])
 
     @staticmethod
     def empty(m: int, K: int, nq: int) -> "Residual":
@@ -87,14 +86,69 @@ class Activation:
 QUADRATIC = Activation("quadratic")
 
 
-def _scatter(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
-    """Sum rows of ``values`` (M, c) into (n, c) by ``index`` (M,)."""
-    M = len(index)
-    if M == 0:
-        return np.zeros((n,) + values.shape[1:])
-    S = sp.csr_matrix((np.ones(M), (index, np.arange(M))), shape=(n, M))
-    flat = values.reshape(M, -1)
-    return np.asarray(S @ flat).reshape((n,) + values.shape[1:])
+@njit(cache=True)
+def _accumulate(idx, J, wg, WA, grad, HB):
+    """grad[idx_k] += J_k^T wg and HB[idx_l - idx_k, idx_k] += J_l^T WA J_k for every row and
+    every ordered pair (k, l) of its points with idx_l >= idx_k (an upper block is the transpose
+    of a lower one, so it is not kept).
+
+    idx (M, K), J (M, K, m, nq), wg (M, m) the weighted activation gradients, WA (M, m, m) the
+    weighted activation Hessians; grad (T, nq) and HB (B + 1, T, nq, nq) are added to in place.
+    One pass over the rows: no (M, nq, nq) temporaries, repeated points summed as they come."""
+    M, K, m, nq = J.shape
+    if m == 1:
+        _accumulate_scalar(idx, J, wg, WA, grad, HB)
+        return
+    AJ = np.empty((m, nq))
+    for r in range(M):
+        for k in range(K):
+            tk = idx[r, k]
+            for a in range(nq):
+                s = 0.0
+                for i in range(m):
+                    s += wg[r, i] * J[r, k, i, a]
+                grad[tk, a] += s
+            for i in range(m):
+                for a in range(nq):
+                    s = 0.0
+                    for j in range(m):
+                        s += WA[r, i, j] * J[r, k, j, a]
+                    AJ[i, a] = s
+            for l in range(K):
+                o = idx[r, l] - tk
+                if o < 0:
+                    continue
+                for a in range(nq):
+                    for b in range(nq):
+                        s = 0.0
+                        for i in range(m):
+                            s += J[r, l, i, a] * AJ[i, b]
+                        HB[o, tk, a, b] += s
+
+
+@njit(cache=True)
+def _accumulate_scalar(idx, J, wg, WA, grad, HB):
+    """:func:`_accumulate` for scalar residuals (m = 1): each block is an outer product."""
+    M, K, _, nq = J.shape
+    AJ = np.empty((K, nq))
+    for r in range(M):
+        w, A = wg[r, 0], WA[r, 0, 0]
+        for k in range(K):
+            tk = idx[r, k]
+            for a in range(nq):
+                x = J[r, k, 0, a]
+                grad[tk, a] += w * x
+                AJ[k, a] = A * x
+        for k in range(K):
+            tk = idx[r, k]
+            for l in range(K):
+                o = idx[r, l] - tk
+                if o < 0:
+                    continue
+                for a in range(nq):
+                    x = J[r, l, 0, a]
+                    for b in range(nq):
+                        HB[o, tk, a, b] += x * AJ[k, b]
 
 
 class Assembly:
@@ -127,50 +181,25 @@ class Assembly:
         self.energy[name] = self.energy.get(name, 0.0) + e
         if not derivatives:
             return e
-        M, K = res.idx.shape
-        m = res.r.shape[1]
         ww = weight * w
-        wg = ww[:, None] * g                                # (M, m)
         if np.any(np.abs(res.idx - res.idx[:, :1]) > self.bands):
             raise ValueError(f"term {name!r} couples points further apart than {self.bands}")
-        G = res.group if res.group and M % res.group == 0 else 1
-        n = M // G
-        gidx = res.idx[::G]                                 # (n, K) the rows of a group share points
-        for k in range(K):
-            Jk = res.J[:, k]                                # (M, m, nq)
-            gk = np.matmul(wg[:, None, :], Jk)[:, 0]        # (M, nq)
-            if G > 1:
-                gk = gk.reshape(n, G, -1).sum(axis=1)
-            np.add.at(self.grad, gidx[:, k], gk) if G > 1 else self._add_rows(self.grad, res.idx[:, k], gk)
-            if activation.kind == "quadratic":
-                AJk = (2.0 * ww)[:, None, None] * Jk
-            elif m == 1:
-                AJk = (ww * A[:, 0, 0])[:, None, None] * Jk
-            else:
-                AJk = np.matmul(ww[:, None, None] * A, Jk)
-            for l in range(K):
-                Jl = res.J[:, l]
-                off = gidx[:, l] - gidx[:, k]              # block (row idx_l, col idx_k) = J_l^T A J_k
-                lower = off >= 0
-                if not lower.any():
-                    continue      # an upper block is the transpose of a lower one added at (l, k)
-                if G > 1:
-                    blocks = np.matmul(Jl.reshape(n, G * m, -1).transpose(0, 2, 1), AJk.reshape(n, G * m, -1))
-                else:
-                    blocks = np.matmul(Jl.transpose(0, 2, 1), AJk)
-                for o in range(self.bands + 1):
-                    sel = lower & (off == o)
-                    if np.any(sel):
-                        self._add_rows(self.HB[o], gidx[sel, k], blocks[sel])
-        return e
-
-    @staticmethod
-    def _add_rows(target: np.ndarray, index: np.ndarray, values: np.ndarray) -> None:
-        """target[index] += values with repeated indices summed."""
-        if len(index) > 4 * target.shape[0]:
-            target += _scatter(index, values, target.shape[0])
+        M, K = res.idx.shape
+        m = res.r.shape[1]
+        idx, J, wg = res.idx, res.J, ww[:, None] * g
+        if activation.kind == "quadratic":
+            # A = 2 w I: a row of m components is m scalar rows (the outer-product kernel)
+            WA = np.repeat(2.0 * ww, m)[:, None, None]
+            if m > 1:
+                idx = np.repeat(idx, m, axis=0)
+                J = J.transpose(0, 2, 1, 3).reshape(M * m, K, 1, -1)
+                wg = wg.reshape(M * m, 1)
         else:
-            np.add.at(target, index, values)
+            WA = ww[:, None, None] * A
+        _accumulate(np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(J, dtype=float),
+                    np.ascontiguousarray(wg, dtype=float), np.ascontiguousarray(WA, dtype=float),
+                    self.grad, self.HB)
+        return e
 
     @property
     def total(self) -> float:

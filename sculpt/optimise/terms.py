@@ -217,7 +217,7 @@ def orthogonal(X: np.ndarray, JX: np.ndarray, R: np.ndarray, Jw: np.ndarray, row
     du = _rot_column_jacobian(R[rows][:, :, 0], Jw[rows])             # (T', 3, nq)
     extra = np.einsum("tsx,txn->tsn", b * vh, du)
     J, idx = _three_point(dr_dm, dr_dc, dr_dp, JX, rows, extra)
-    return Residual(r.reshape(-1, 1), idx, J, relevance.reshape(-1), group=r.shape[1])
+    return Residual(r.reshape(-1, 1), idx, J, relevance.reshape(-1))
 
 
 def smoothness(X: np.ndarray, JX: np.ndarray, rows: np.ndarray, relevance: np.ndarray) -> Residual:
@@ -240,13 +240,13 @@ def smoothness(X: np.ndarray, JX: np.ndarray, rows: np.ndarray, relevance: np.nd
     Dm = de * (-0.5 * hm)[..., None, :] + sl[..., None, None] * Pm
     Dp = de * (0.5 * hp)[..., None, :] + sl[..., None, None] * Pp
     Dc = de * (0.5 * (hm - hp))[..., None, :] - sl[..., None, None] * (Pm + Pp)
-    Jm = np.einsum("tsxy,tsyn->tsxn", Dm, JX[rows - 1])
-    Jc = np.einsum("tsxy,tsyn->tsxn", Dc, JX[rows])
-    Jp = np.einsum("tsxy,tsyn->tsxn", Dp, JX[rows + 1])
+    Jm = np.matmul(Dm, JX[rows - 1])      # batched 3x3 products: matmul is ~5x einsum here
+    Jc = np.matmul(Dc, JX[rows])
+    Jp = np.matmul(Dp, JX[rows + 1])
     Tn, S = l.shape
     J = np.stack([Jm, Jc, Jp], axis=2).reshape(Tn * S, 3, 3, -1)
     idx = np.repeat(np.stack([rows - 1, rows, rows + 1], axis=1), S, axis=0)
-    return Residual(r.reshape(-1, 3), idx, J, relevance.reshape(-1), group=S)
+    return Residual(r.reshape(-1, 3), idx, J, relevance.reshape(-1))
 
 
 # ----------------------------------------------------------------------------- eqs. 8-11
@@ -295,7 +295,7 @@ def tool_regularisation(X: np.ndarray, JX: np.ndarray, rows: np.ndarray) -> Resi
     rows = np.asarray(rows, dtype=np.int64)
     d, idx, M, S = _two_point(X, JX, rows)
     J = np.stack([-JX[rows - 1], JX[rows]], axis=2).reshape(M * S, 2, 3, -1)
-    return Residual(d.reshape(-1, 3), idx, J, group=S)
+    return Residual(d.reshape(-1, 3), idx, J)
 
 
 def joint_hold(q: np.ndarray, rows: np.ndarray, joint: int) -> Residual:

@@ -690,7 +690,7 @@ class CollisionModel:
         """Signed distances (T, K, O) of spheres (centres C (T, K, 3) world) to the obstacles,
         and their q-Jacobians (T, K, O, nq) from the centre Jacobians JC (T, K, 3, nq)."""
         D, G = self.obstacle_fields(C, radii, link, cutoff)
-        return D, np.einsum("tkoi,tkin->tkon", G, JC)
+        return D, np.matmul(G, JC)
 
     def obstacle_fields(self, C: np.ndarray, radii: np.ndarray, link: np.ndarray, cutoff: float = 0.05):
         """Signed distances D (T, K, O) of spheres (centres C (T, K, 3) world, radii (K,), carried by
@@ -817,7 +817,7 @@ class CollisionModel:
             Cw = np.einsum("tij,tkj->tki", Wi[:, :3, :3], C) + Wi[:, None, :3, 3]
             # centre Jacobians relative to the workpiece: subtract what the workpiece joint does
             Jwp = cell.point_jacobian_world(kin, np.full(len(radii), cell.workpiece_joint), C)
-            JCw = np.einsum("tij,tkjn->tkin", Wi[:, :3, :3], JC - Jwp)
+            JCw = np.matmul(Wi[:, None, :3, :3], JC - Jwp)
             if tool is not None:
                 X, JX = cell.tool_points(q, tool, kin=kin)
             for name in sorted(clay):

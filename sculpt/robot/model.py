@@ -401,9 +401,20 @@ class Cell:
         """World velocity Jacobian (T, ..., 3, nv) of world points P (T, ..., 3) carried by ``joint``
         (an int, or an int array matching P's middle axes)."""
         J = kin.J
+        joint = np.asarray(joint)
+        if joint.size and (joint == joint.flat[0]).all():
+            joint = joint.flat[0]
         mask = self.support[joint]                                  # (nv,) or (..., nv)
         extra = P.ndim - 2
         Jb = J.reshape((J.shape[0],) + (1,) * extra + J.shape[1:])
+        if mask.ndim == 1:
+            # one joint for all points: only the joints that carry it have columns (for the
+            # workpiece, the turntable's alone), so the others are not computed only to be zeroed
+            cols = np.flatnonzero(mask)
+            out = np.zeros(P.shape + (J.shape[-1],))
+            Jc = Jb[..., cols]
+            out[..., cols] = Jc[..., :3, :] + _cross_cols(Jc[..., 3:, :], P)
+            return out
         out = Jb[..., :3, :] + _cross_cols(Jb[..., 3:, :], P)
         return out * mask[..., None, :]
 
