@@ -196,6 +196,27 @@ def _build_tree(tri_lo, tri_hi, centroid, leaf_faces, n_bins):
     return box[:used].copy(), first[:used].copy(), count[:used].copy(), order
 
 
+@njit(cache=True)
+def _refit_boxes(T, box, first, count):
+    """Boxes of the tree of :func:`_build_tree` around the faces T (F, 9) (corners in leaf order),
+    in place: children come after their parent, so one pass from the last node up suffices."""
+    for node in range(len(box) - 1, -1, -1):
+        if count[node] > 0:
+            for k in range(3):
+                lo, hi = np.inf, -np.inf
+                for j in range(first[node], first[node] + count[node]):
+                    for c in range(3):
+                        x = T[j, 3 * c + k]
+                        lo = min(lo, x)
+                        hi = max(hi, x)
+                box[node, k], box[node, 3 + k] = lo, hi
+        else:
+            a = first[node]
+            for k in range(3):
+                box[node, k] = min(box[a, k], box[a + 1, k])
+                box[node, 3 + k] = max(box[a, 3 + k], box[a + 1, 3 + k])
+
+
 @njit(cache=True, inline="always")
 def _box_sq(box, node, p0, p1, p2):
     """Squared distance of point (p0, p1, p2) to the box of ``node`` (0 inside)."""
@@ -391,18 +412,38 @@ class SurfaceDistance:
             tri.min(axis=1), tri.max(axis=1), tri.mean(axis=1), LEAF_FACES, SPLIT_BINS)
         self._tri = np.ascontiguousarray(tri[self._order].reshape(-1, 9))   # corners in leaf order
         self.bounds = (self.V.min(axis=0), self.V.max(axis=0))   # (3,), (3,) axis-aligned box (m)
+        from .mesh import edges_of
+
+        E, self._face_edge, _ = edges_of(self.F)
+        self._n_edges = len(E)
+        self._normals()
+
+    def _normals(self) -> None:
+        """Face, vertex and edge pseudonormals of the current vertices (the signed query's)."""
         self.fn, self.area = face_normals(self.V, self.F)
         self.vn = vertex_normals(self.V, self.F)
         # edge pseudonormal: sum of the (up to two) adjacent face normals
-        from .mesh import edges_of
-
-        E, face_edge, _ = edges_of(self.F)
-        en = np.zeros((len(E), 3))
-        np.add.at(en, face_edge.ravel(), np.repeat(self.fn, 3, axis=0))
+        en = np.zeros((self._n_edges, 3))
+        np.add.at(en, self._face_edge.ravel(), np.repeat(self.fn, 3, axis=0))
         n = np.linalg.norm(en, axis=1)
         en /= np.where(n > 0, n, 1.0)[:, None]
         # slot k holds the edge opposite corner k, i.e. half-edge (k+1 -> k+2)
-        self._edge_normal = en[face_edge[:, [1, 2, 0]]]  # (F, 3 edges, 3)
+        self._edge_normal = en[self._face_edge[:, [1, 2, 0]]]  # (F, 3 edges, 3)
+        self._stale_normals = False
+
+    def refit(self, V: np.ndarray) -> None:
+        """Move the vertices to V (n, 3) (same triangles): the tree keeps its structure and its
+        boxes are refitted bottom-up, O(F) against a build's O(F log F). Answers stay exact (the
+        boxes bound their faces); only the search slows if the mesh deforms far from the shape
+        the tree was built on. The pseudonormals are recomputed when a signed query needs them."""
+        V = np.ascontiguousarray(V, dtype=np.float64)
+        if V.shape != self.V.shape:
+            raise ValueError(f"refit needs vertices of shape {self.V.shape}, got {V.shape}")
+        self.V = V
+        self._tri = np.ascontiguousarray(V[self.F[self._order]].reshape(-1, 9))
+        _refit_boxes(self._tri, self._box, self._first, self._count)
+        self.bounds = (V.min(axis=0), V.max(axis=0))
+        self._stale_normals = True
 
     def _run(self, kernel, P: np.ndarray, *extra):
         """``kernel`` over points P (N, 3) visited in spatial order; its outputs in P's order."""
@@ -466,6 +507,8 @@ class SurfaceDistance:
                 if near.any():
                     d[near], face[near], C[near], grad[near] = self.signed(P[near])
                 return d, face, C, grad
+        if self._stale_normals:
+            self._normals()
         return self._run(_signed_in_tree, P, self.V, self.F, self.fn, self.vn, self._edge_normal, 1e-9)
 
     def snap(self, P: np.ndarray):

@@ -207,3 +207,23 @@ def test_bad_meshes_and_points_are_refused():
         SurfaceDistance(V, F[:0])
     with pytest.raises(ValueError):
         SurfaceDistance(V, F).closest(np.array([[0.5, 0.5, np.nan]]))
+
+
+def test_a_refitted_tree_answers_as_a_tree_built_on_the_moved_mesh():
+    """refit keeps the tree's structure for new vertices: every query (closest and signed, with
+    the pseudonormals of the moved mesh) is the same, bit for bit, as from a fresh build."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    rng = np.random.default_rng(11)
+    sd = SurfaceDistance(m.vertices, m.faces)
+    V = m.vertices * rng.uniform(0.7, 1.3, size=(len(m.vertices), 1)) + [0.01, -0.02, 0.03]   # moved far
+    sd.refit(V)
+    fresh = SurfaceDistance(V, m.faces)
+    P = rng.uniform(-0.09, 0.09, size=(3000, 3))
+    for a, b in zip(sd.closest(P), fresh.closest(P)):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(sd.signed(P), fresh.signed(P)):
+        np.testing.assert_array_equal(a, b)
+    assert sd.bounds[0].tolist() == fresh.bounds[0].tolist() and sd.bounds[1].tolist() == fresh.bounds[1].tolist()
+    np.testing.assert_allclose(sd.closest(P)[0], brute_force_closest(P, V, m.faces).min(axis=1), rtol=0, atol=1e-15)
+    with pytest.raises(ValueError):
+        sd.refit(V[:-1])

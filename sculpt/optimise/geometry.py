@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..jit import njit
 from ..surface import SurfaceDistance, barycentric
 from .activations import smooth_step
 
@@ -153,53 +154,106 @@ def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf, gradien
     sphere get that lower bound (and a zero gradient) without the exact computation. Without
     ``gradient`` the second array is None.
     """
+    P = np.ascontiguousarray(P, dtype=float).reshape(-1, 3)
     N, O = len(P), len(obstacles)
     D = np.empty((N, O))
     G = np.zeros((N, O, 3)) if gradient else None
     for o, ob in enumerate(obstacles):
-        R, c = ob.pose[:3, :3], ob.pose[:3, 3]
-        size = np.asarray(ob.size, dtype=float)
-        rel = P - c
-        if ob.kind == "sphere":
-            n = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-            D[:, o] = n - size[0]
+        size = np.zeros(3)
+        size[:len(ob.size)] = ob.size
+        R = np.ascontiguousarray(ob.pose[:3, :3], dtype=float)
+        c = np.ascontiguousarray(ob.pose[:3, 3], dtype=float)
+        d, g = _primitive_field(P, _KINDS[ob.kind], R, c, size, float(cutoff), gradient)
+        D[:, o] = d
+        if gradient:
+            G[:, o] = g
+    return D, G
+
+
+_KINDS = {"box": 0, "cylinder": 1, "sphere": 2}
+
+
+@njit(cache=True)
+def _primitive_field(P, kind, R, c, size, cutoff, gradient):
+    """Signed distance (N,) and its gradient (N, 3) (zeros without ``gradient``) of points P (N, 3)
+    to one primitive (``kind`` 0 box of full sides ``size``, 1 cylinder [radius, height] along
+    local z, 2 sphere [radius]) centred at c with rotation R: the rules of
+    :func:`primitive_distance`, one pass per point."""
+    N = len(P)
+    D = np.empty(N)
+    G = np.zeros((N, 3))
+    if kind == 0:
+        bound = 0.5 * np.sqrt(size[0] ** 2 + size[1] ** 2 + size[2] ** 2)
+    else:
+        bound = np.hypot(size[0], 0.5 * size[1])
+    rel = np.empty(3)
+    p = np.empty(3)
+    q = np.empty(3)
+    qp = np.empty(3)
+    sgn = np.empty(3)
+    g = np.empty(3)
+    for n in range(N):
+        for k in range(3):
+            rel[k] = P[n, k] - c[k]
+        nr = np.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2])
+        if kind == 2:
+            D[n] = nr - size[0]
             if gradient:
-                G[:, o] = rel / np.maximum(n, 1e-12)[:, None]
+                m = max(nr, 1e-12)
+                for k in range(3):
+                    G[n, k] = rel[k] / m
             continue
-        bound = 0.5 * np.linalg.norm(size) if ob.kind == "box" else float(np.hypot(size[0], 0.5 * size[1]))
-        lb = np.sqrt(np.einsum("ij,ij->i", rel, rel)) - bound
-        near = np.flatnonzero(lb < cutoff)
-        D[:, o] = lb
-        if not len(near):
+        lb = nr - bound
+        if not lb < cutoff:
+            D[n] = lb            # a lower bound, far from the primitive: no gradient
             continue
-        p = rel[near] @ R
-        n_ = len(near)
-        sgn = np.where(p < 0, -1.0, 1.0) if gradient else None
-        if ob.kind == "box":
-            q = np.abs(p) - 0.5 * size
-        else:  # cylinder along local z
-            rad = np.hypot(p[:, 0], p[:, 1])
-            q = np.stack([rad - size[0], np.abs(p[:, 2]) - 0.5 * size[1]], axis=1)
-        qp = np.maximum(q, 0.0)
-        out = np.sqrt(np.einsum("ij,ij->i", qp, qp)) if ob.kind == "box" else np.hypot(qp[:, 0], qp[:, 1])
+        for k in range(3):       # p = R^T rel: the point in the primitive's frame
+            p[k] = R[0, k] * rel[0] + R[1, k] * rel[1] + R[2, k] * rel[2]
+            sgn[k] = -1.0 if p[k] < 0 else 1.0
+        if kind == 0:
+            nk = 3
+            for k in range(3):
+                q[k] = abs(p[k]) - 0.5 * size[k]
+                qp[k] = max(q[k], 0.0)
+            out = np.sqrt(qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2])
+        else:
+            nk = 2
+            rad = np.hypot(p[0], p[1])
+            q[0], q[1] = rad - size[0], abs(p[2]) - 0.5 * size[1]
+            qp[0], qp[1] = max(q[0], 0.0), max(q[1], 0.0)
+            out = np.hypot(qp[0], qp[1])
+        kmax = 0
+        for k in range(1, nk):
+            if q[k] > q[kmax]:
+                kmax = k
         inside = out <= 0
-        k = np.argmax(q, axis=1)
-        D[near, o] = np.where(inside, q[np.arange(n_), k], out)
+        D[n] = q[kmax] if inside else out
         if not gradient:
             continue
-        if ob.kind == "box":
-            g = qp * sgn / np.maximum(out, 1e-12)[:, None]
-            g_in = np.zeros_like(p)
-            g_in[np.arange(n_), k] = sgn[np.arange(n_), k]
+        if kind == 0:
+            for k in range(3):
+                g[k] = 0.0
+            if inside:
+                g[kmax] = sgn[kmax]
+            else:
+                m = max(out, 1e-12)
+                for k in range(3):
+                    g[k] = qp[k] * sgn[k] / m
         else:
-            er = p[:, :2] / np.maximum(rad, 1e-12)[:, None]
-            er[rad <= 1e-12] = [1.0, 0.0]
-            w = qp / np.maximum(out, 1e-12)[:, None]
-            g = np.concatenate([w[:, :1] * er, w[:, 1:] * sgn[:, 2:]], axis=1)
-            g_in = np.where((k == 0)[:, None], np.concatenate([er, np.zeros((n_, 1))], axis=1),
-                            np.concatenate([np.zeros((n_, 2)), sgn[:, 2:]], axis=1))
-        g = np.where(inside[:, None], g_in, g)
-        G[near, o] = g @ R.T
+            if rad <= 1e-12:
+                e0, e1 = 1.0, 0.0
+            else:
+                e0, e1 = p[0] / rad, p[1] / rad
+            if inside:
+                if kmax == 0:
+                    g[0], g[1], g[2] = e0, e1, 0.0
+                else:
+                    g[0], g[1], g[2] = 0.0, 0.0, sgn[2]
+            else:
+                m = max(out, 1e-12)
+                g[0], g[1], g[2] = qp[0] / m * e0, qp[0] / m * e1, qp[1] / m * sgn[2]
+        for k in range(3):      # back to the world: R g
+            G[n, k] = R[k, 0] * g[0] + R[k, 1] * g[1] + R[k, 2] * g[2]
     return D, G
 
 
@@ -230,20 +284,25 @@ class SweptSurface:
             offset += n
         self.points = np.concatenate(pts) if pts else np.zeros(0, np.int64)   # vertex row -> trajectory point
         self.F = np.concatenate(tri) if tri else np.zeros((0, 3), np.int64)
+        self._tree = None      # SurfaceDistance over the strip, refitted at each call
 
     def closest(self, Xw: np.ndarray, targets: np.ndarray):
         """Closest point on S_cut of each target: distance (N,), triangle corners' trajectory points
         (N, 3), corners' wire indices (N, 3), barycentric coordinates (N, 3).
 
-        ``Xw`` (T, n_wire, 3): wire points of every trajectory point. One AABB tree over the strip
-        triangles per call (libigl), exact point-triangle distances.
+        ``Xw`` (T, n_wire, 3): wire points of every trajectory point. Exact point-triangle
+        distances in a box tree over the strip's triangles, built at the first call and refitted
+        to the new wire points at the next ones (the strip's triangles never change).
         """
-        import igl
-
-        V = np.ascontiguousarray(Xw[self.points].reshape(-1, 3))
-        sq, face, C = igl.point_mesh_squared_distance(np.ascontiguousarray(targets), V, self.F)
-        tri = self.F[np.asarray(face, dtype=np.int64)]
+        V = Xw[self.points].reshape(-1, 3)
+        if self._tree is None:
+            self._tree = SurfaceDistance(V, self.F)
+        else:
+            self._tree.refit(V)
+        dist, face, C = self._tree.closest(targets)
+        V = self._tree.V
+        tri = self.F[face]
         bc = barycentric(C, V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]])
         bc = np.clip(bc, 0.0, 1.0)
         bc /= bc.sum(axis=1, keepdims=True)
-        return np.sqrt(np.maximum(sq, 0.0)), self.points[tri // self.n_wire], tri % self.n_wire, bc
+        return dist, self.points[tri // self.n_wire], tri % self.n_wire, bc
