@@ -51,7 +51,7 @@ from scipy.spatial import cKDTree
 from . import log
 from .errors import UserError
 from .geodesic import distance_fields
-from .mesh import apply_transform, clean_mesh, edges_of, face_pairs, workpiece_transform
+from .mesh import _walk_loops, apply_transform, boundary_loops, clean_mesh, edges_of, face_pairs, workpiece_transform
 from .surface import SurfaceDistance
 
 #: name of the single patch when the design has no strokes
@@ -480,49 +480,6 @@ def largest_disk_overlap(graph: MeshGraph, core: np.ndarray, rings: int, protect
 
 # --------------------------------------------------------------------------
 # topology
-
-
-def _walk_loops(bhe: np.ndarray) -> list[np.ndarray]:
-    """Chain directed boundary half-edges (k, 2) into vertex loops (see :func:`boundary_loops`)."""
-    if len(bhe) == 0:
-        return []
-    bhe = bhe[np.lexsort((bhe[:, 1], bhe[:, 0]))]
-    starts, ends = bhe[:, 0].tolist(), bhe[:, 1].tolist()
-    used = [False] * len(bhe)
-    first_of: dict[int, list[int]] = {}
-    for i, v in enumerate(starts):
-        first_of.setdefault(v, []).append(i)
-    loops = []
-    for i0 in range(len(bhe)):
-        if used[i0]:
-            continue
-        loop, i = [], i0
-        while True:
-            used[i] = True
-            loop.append(starts[i])
-            nxt = [j for j in first_of.get(ends[i], ()) if not used[j]]
-            if not nxt:
-                break
-            i = nxt[0]
-        loops.append(np.asarray(loop, dtype=np.int64))
-    loops.sort(key=lambda l: int(l.min()))
-    return [np.roll(l, -int(np.argmin(l))) for l in loops]
-
-
-def boundary_loops(F_sub: np.ndarray) -> list[np.ndarray]:
-    """Ordered vertex loops of the boundary of a face set (F_sub (k, 3), global vertex ids).
-
-    A boundary edge is used by exactly one face of the set. Loops follow the
-    faces' orientation (the set lies to the left for counter-clockwise faces
-    seen from outside); each starts at its smallest vertex id; loops are
-    sorted by that vertex. Where orientation is inconsistent a walk may stop
-    before it closes; the partial chain is returned as a loop of its own.
-    """
-    if len(F_sub) == 0:
-        return []
-    he = np.stack([F_sub, np.roll(F_sub, -1, axis=1)], axis=2).reshape(-1, 2)
-    _, face_edge, count = edges_of(F_sub)
-    return _walk_loops(he[count[face_edge.ravel()] == 1])
 
 
 def patch_topology(F: np.ndarray, faces: np.ndarray) -> tuple[list[np.ndarray], int, bool]:

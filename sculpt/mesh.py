@@ -456,3 +456,99 @@ def height_field_mesh(X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> tuple[np.n
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
     F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int64)
     return V, F
+
+
+# --------------------------------------------------------------------------
+# boundary loops
+
+
+def _walk_loops(bhe: np.ndarray) -> list[np.ndarray]:
+    """Chain directed boundary half-edges (k, 2) into vertex loops (see :func:`boundary_loops`)."""
+    if len(bhe) == 0:
+        return []
+    bhe = bhe[np.lexsort((bhe[:, 1], bhe[:, 0]))]
+    starts, ends = bhe[:, 0].tolist(), bhe[:, 1].tolist()
+    used = [False] * len(bhe)
+    first_of: dict[int, list[int]] = {}
+    for i, v in enumerate(starts):
+        first_of.setdefault(v, []).append(i)
+    loops = []
+    for i0 in range(len(bhe)):
+        if used[i0]:
+            continue
+        loop, i = [], i0
+        while True:
+            used[i] = True
+            loop.append(starts[i])
+            nxt = [j for j in first_of.get(ends[i], ()) if not used[j]]
+            if not nxt:
+                break
+            i = nxt[0]
+        loops.append(np.asarray(loop, dtype=np.int64))
+    loops.sort(key=lambda l: int(l.min()))
+    return [np.roll(l, -int(np.argmin(l))) for l in loops]
+
+
+def boundary_loops(F_sub: np.ndarray) -> list[np.ndarray]:
+    """Ordered vertex loops of the boundary of a face set (F_sub (k, 3), global vertex ids).
+
+    A boundary edge is used by exactly one face of the set. Loops follow the
+    faces' orientation (the set lies to the left for counter-clockwise faces
+    seen from outside); each starts at its smallest vertex id; loops are
+    sorted by that vertex. Where orientation is inconsistent a walk may stop
+    before it closes; the partial chain is returned as a loop of its own.
+    """
+    if len(F_sub) == 0:
+        return []
+    he = np.stack([F_sub, np.roll(F_sub, -1, axis=1)], axis=2).reshape(-1, 2)
+    _, face_edge, count = edges_of(F_sub)
+    return _walk_loops(he[count[face_edge.ravel()] == 1])
+
+def close_base(V: np.ndarray, F: np.ndarray, floor_z: float = 0.0, rim_fraction: float = 0.05):
+    """The mesh closed by the clay block it stands on.
+
+    Every boundary loop whose vertices all lie within ``rim_fraction`` of the mesh's height
+    above its lowest point (a bust's cut-off base, a relief's rim) is walled straight down to
+    ``floor_z`` (m; the turntable top in the workpiece frame) and capped there by a fan from the
+    centroid of its footprint; where the lowest point is not above ``floor_z`` the loop is capped
+    in place. Walls and caps are wound like the faces they join, so a closed, consistently
+    oriented mesh stays one: past an open rim the pseudonormal sign of a distance comes from a
+    face seen edge-on and flips as a point crosses that face's plane (a clearance penalty then
+    jumps by twice the distance). Other loops stay open.
+
+    Returns (V', F', number of loops closed): V' and F' append the new vertices and faces after
+    the given ones, whose indices are unchanged.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if not len(F):
+        return V, F, 0
+    lo, hi = float(V[:, 2].min()), float(V[:, 2].max())
+    band = rim_fraction * max(hi - lo, 0.0)
+    walled = lo > floor_z
+    newV, newF, n = [V], [F], 0
+    base = len(V)
+    for loop in boundary_loops(F):
+        if len(loop) < 3 or len(np.unique(loop)) != len(loop) or V[loop, 2].max() > lo + band:
+            continue
+        nxt = np.roll(loop, -1)
+        k = len(loop)
+        if walled:
+            foot = V[loop].copy()
+            foot[:, 2] = floor_z
+            down = base + np.arange(k)                 # loop vertex i -> its foot
+            down_nxt = np.roll(down, -1)
+            centre = base + k
+            newV += [foot, foot.mean(axis=0)[None]]
+            # the rim's half-edge i -> i+1 belongs to a mesh face: the wall runs it i+1 -> i
+            newF += [np.stack([nxt, loop, down], 1), np.stack([nxt, down, down_nxt], 1),
+                     np.stack([np.full(k, centre), down_nxt, down], 1)]
+            base += k + 1
+        else:
+            newV.append(V[loop].mean(axis=0)[None])
+            newF.append(np.stack([np.full(k, base), nxt, loop], 1))
+            base += 1
+        n += 1
+    if not n:
+        return V, F, 0
+    return np.concatenate(newV), np.concatenate(newF), n

@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from sculpt.errors import UserError
-from sculpt.mesh import (apply_transform, clean_mesh, load_mesh, mean_edge_length, up_rotation,
+from sculpt.mesh import (apply_transform, clean_mesh, close_base, load_mesh, mean_edge_length, up_rotation,
                          workpiece_transform)
 from tests.conftest import ROOT, grid_square
 
@@ -219,3 +219,48 @@ def test_small_holes_are_closed_and_large_ones_left_open():
     X, Y = np.meshgrid(x, x, indexing="ij")
     Vr, Fr = height_field_mesh(X, Y, 0.01 * np.sin(40 * X) * np.cos(30 * Y))
     assert clean_mesh(Vr, Fr).hygiene["holes_filled"] == 0
+
+
+def _open_cylinder(r=0.02, z0=0.03, z1=0.07, n=48, bottom_dip=0.0):
+    """A cylinder's side and top, open at the bottom (its rim dips by up to ``bottom_dip``)."""
+    m = trimesh.creation.cylinder(radius=r, height=z1 - z0, sections=n)
+    m.apply_translation([0, 0, 0.5 * (z0 + z1)])
+    keep = ~(m.face_normals[:, 2] < -0.99)                 # drop the bottom cap
+    V, F = m.vertices.copy(), m.faces[keep]
+    low = V[:, 2] < z0 + 1e-9
+    V[low, 2] -= bottom_dip * (0.5 + 0.5 * np.cos(np.arctan2(V[low, 1], V[low, 0])))
+    used = np.unique(F)
+    remap = np.full(len(V), -1)
+    remap[used] = np.arange(len(used))
+    return V[used], remap[F]
+
+
+@pytest.mark.parametrize("dip", [0.0, 0.002])
+def test_an_open_base_is_closed_by_the_block_down_to_the_floor(dip):
+    """A cylinder open at its bottom rim (flat, or dipping 2 mm) standing 3 cm above the floor:
+    closed down to z = 0, watertight, wound outward, the given faces first; its volume is that
+    of the prism of the rim's polygon from the floor to the top (the dip moves where the wall
+    ends and the block begins, not the solid)."""
+    V, F = _open_cylinder(bottom_dip=dip)
+    V2, F2, n = close_base(V, F, floor_z=0.0)
+    assert n == 1 and np.array_equal(V2[:len(V)], V) and np.array_equal(F2[:len(F)], F)
+    m = trimesh.Trimesh(V2, F2, process=False)
+    assert m.is_watertight and m.is_winding_consistent
+    ring = V[V[:, 2] < 0.03 + 1e-9]
+    k = len(ring)
+    area = 0.5 * k * 0.02 ** 2 * np.sin(2 * np.pi / k)     # the rim's regular polygon
+    volume = area * 0.07
+    assert abs(m.volume - volume) < 1e-9 * volume + 1e-15
+    assert V2[:, 2].min() == 0.0
+
+
+def test_a_base_standing_on_the_floor_is_capped_in_place_and_high_loops_stay_open():
+    V, F = _open_cylinder(z0=0.0)
+    V2, F2, n = close_base(V, F, floor_z=0.0)
+    m = trimesh.Trimesh(V2, F2, process=False)
+    assert n == 1 and m.is_watertight and m.volume > 0 and len(V2) == len(V) + 1
+    Vt, Ft = V.copy(), F.copy()
+    Vt[:, 2] = 0.1 - Vt[:, 2]                              # upside down: the open rim at the top
+    Ft = Ft[:, ::-1]
+    V3, F3, n3 = close_base(Vt, Ft, floor_z=0.0)
+    assert n3 == 0 and len(F3) == len(Ft)

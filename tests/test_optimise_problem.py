@@ -1100,3 +1100,27 @@ def test_each_joint_takes_the_turn_of_least_travel_over_the_job(cell_and_params)
     assert travel([a, b]) == pytest.approx(3.0 + 0.2 + 5.6)
     again = least_travel_turns(cell, out, rest)
     assert all(np.array_equal(x, y) for x, y in zip(again, out))
+
+
+def test_the_target_distance_is_continuous_under_an_open_base():
+    """A ball cut off below its equator (the rim's faces slope inwards, as under a chin) standing
+    on a block: along a line 4 mm under the rim, from outside the block into it, the signed
+    distance passes through zero at the block's wall and never jumps. Left open, the sign came
+    from a rim face seen edge-on and flipped 4 mm from the surface, where the point crossed
+    that face's plane."""
+    m = trimesh.creation.uv_sphere(radius=0.03, count=[32, 32])
+    keep = m.triangles_center[:, 2] > -0.015
+    V, F = m.vertices, m.faces[keep]
+    used = np.unique(F)
+    remap = np.full(len(V), -1)
+    remap[used] = np.arange(len(used))
+    V, F = V[used] + [0.0, 0.0, 0.06], remap[F]
+    rim = V[np.isin(np.arange(len(V)), F[np.any(V[F][:, :, 2] < 0.06 - 0.0149, axis=1)].ravel())]
+    z_rim, r_rim = rim[:, 2].min(), np.hypot(rim[:, 0], rim[:, 1]).min()
+    clay = Clay(V, F, 0.003)
+    x = np.linspace(r_rim + 0.01, r_rim - 0.01, 2001)
+    P = np.stack([x, np.zeros_like(x), np.full_like(x, z_rim - 0.004)], axis=1)
+    dT = clay.query(P, 1.0)[0]
+    assert np.all(np.abs(np.diff(dT)) <= 1.001 * abs(x[1] - x[0]))
+    wall = np.abs(x - r_rim) > 3e-4                           # off the polygon's wall by more than its sag
+    assert np.all(np.sign(dT[wall]) == np.sign(x[wall] - r_rim))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import njit
+from ..mesh import close_base
 from ..surface import SurfaceDistance, barycentric
 from .activations import smooth_step
 
@@ -28,9 +29,11 @@ class Clay:
     V, F : the target mesh in the workpiece frame (m)
     stock_m : stock thickness s left on faces not yet carved
 
-    Signs come from the pseudonormals (``sculpt.surface``), except that points beside or above
-    the mesh's bounding box count as outside (so open meshes, reliefs without a bottom, work
-    too); below it (under a relief: its block) they keep theirs. The workpiece frame's z is up.
+    The target is closed first by the clay block it stands on (:func:`sculpt.mesh.close_base`:
+    a bust's cut-off base or a relief's rim walled down to the turntable top z = 0 and capped),
+    so that the signs are those of a solid there too. Signs come from the pseudonormals
+    (``sculpt.surface``), except that points beside or above the bounding box count as outside
+    (a hole left open elsewhere); below it they keep theirs. The workpiece frame's z is up.
 
     The workpiece: d_W(x) = d_T(x) - s * phi(x), phi = 1 - H_1((d_U(x) - |d_T(x)|) / s), with d_U
     the unsigned distance to the faces not yet carved and H_1 the smooth step of eq. 4. Where
@@ -41,9 +44,12 @@ class Clay:
     """
 
     def __init__(self, V: np.ndarray, F: np.ndarray, stock_m: float):
-        self.sd = SurfaceDistance(V, F)
+        # the block the target stands on closes its base: an open rim's signs flip (close_base)
+        Vc, Fc, _ = close_base(V, F, floor_z=0.0)
+        self.sd = SurfaceDistance(Vc, Fc)
+        self.n_target_faces = len(F)     # faces past these are the block's (never carved)
         self.stock = float(stock_m)
-        self.carved = np.zeros(len(F), bool)
+        self.carved = np.zeros(len(Fc), bool)
         self.uncut = None             # SurfaceDistance of the faces not carved, while some are
         self.lo, self.hi = self.sd.V.min(axis=0), self.sd.V.max(axis=0)
         self._cache: dict = {}
