@@ -170,8 +170,13 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     layout0 = build_layout(paths, p)
     cap = p["clearance_margin_m"]   # enough clearance: then smoothness and least travel decide the branch
 
+    scored = {}     # the seed's tries often land on the same joints (posture seeds of one branch)
+
     def score(q_run):
-        return min(cap, sphere_clearance(cell, tool, clay, q_run))
+        key = q_run.tobytes()
+        if key not in scored:
+            scored[key] = min(cap, sphere_clearance(cell, tool, clay, q_run))
+        return scored[key]
 
     score.enough = cap
     q, layout, unreachable = seed(cell, tool, layout0, p, q_start, score=score,

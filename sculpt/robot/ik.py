@@ -113,16 +113,18 @@ class _Solver:
         return self.base_inv @ W @ poses_wp @ self.to_flange
 
     def margins(self, poses_wp: np.ndarray, angles: np.ndarray) -> np.ndarray:
-        """(A,) least reach margin (m) of the cut over turntable angles."""
-        out = np.empty(len(angles))
-        for a, ang in enumerate(angles):
-            F = self.cell.base_pose @ self.flange_targets(poses_wp, ang)
-            v = F[:, :3, 3] - self.shoulder
-            r = np.linalg.norm(v, axis=1)
-            axis = self.cell.base_pose[:3, 2]
-            rho = np.linalg.norm(v - np.outer(v @ axis, axis), axis=1)   # off the first joint's axis
-            out[a] = min(np.min(self.reach - r), np.min(rho - 0.1 * self.reach))
-        return out
+        """(A,) least reach margin (m) of the cut over turntable angles (None: the cell's rest angle),
+        all angles in one batch."""
+        q = np.tile(self.cell.rest_q, (len(angles), 1))
+        if self.cell.has_turntable:
+            q[:, -1] = [self.cell.rest_q[-1] if a is None else a for a in angles]
+        W = self.cell.world_to_workpiece(q)                                   # (A, 4, 4)
+        P = (poses_wp @ self.to_flange)[:, :3, 3]                             # flange origins, workpiece frame
+        v = np.matmul(P, W[:, :3, :3].transpose(0, 2, 1)) + W[:, None, :3, 3] - self.shoulder   # (A, N, 3)
+        r = np.linalg.norm(v, axis=2)
+        axis = self.cell.base_pose[:3, 2]
+        rho = np.linalg.norm(v - (v @ axis)[..., None] * axis, axis=2)       # off the first joint's axis
+        return np.minimum(np.min(self.reach - r, axis=1), np.min(rho - 0.1 * self.reach, axis=1))
 
     # ------------------------------------------------------------ analytic
     def analytic_solutions(self, F: np.ndarray) -> list[np.ndarray]:
