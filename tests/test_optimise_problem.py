@@ -1124,3 +1124,47 @@ def test_the_target_distance_is_continuous_under_an_open_base():
     assert np.all(np.abs(np.diff(dT)) <= 1.001 * abs(x[1] - x[0]))
     wall = np.abs(x - r_rim) > 3e-4                           # off the polygon's wall by more than its sag
     assert np.all(np.sign(dT[wall]) == np.sign(x[wall] - r_rim))
+
+
+def test_joint_limits_hold_on_the_joint_curve_between_points(cell_and_params):
+    """Points inside a joint's limits whose curve overshoots it between them (a fast approach to a
+    point 1 mrad inside the limit, the next one nearly level): the between-point figure is the
+    curve's own margin (oracle: retime's JointPath without limits, 2000 samples an interval, is
+    never above the final check's figure and within a tenth of it), a hard failure, and its rows' gradient
+    matches central differences. Retime would interpolate such a joint monotonically instead,
+    off the curve every other check saw."""
+    from sculpt.joint_path import split_pieces
+    from sculpt.optimise.patch import failures
+    from sculpt.retime import JointPath
+
+    cell, p = cell_and_params
+    prob, q, lay = _tiny_problem(cell, {**p, "between_spacing_m": 0.001})
+    free = np.flatnonzero(lay.segment == 0)
+    t = int(next(i for i in free if i + 3 < lay.T and np.all(lay.segment[i:i + 4] == 0)))
+    j = 3
+    up = cell.upper[j]
+    q = q.copy()
+    q[t:t + 4, j] = [up - 0.6, up - 0.3, up - 0.001, up - 0.0005]
+    assert np.all(q <= cell.upper) and np.all(q >= cell.lower)
+    prob.plan_between(q, verdict=True)        # the final check's plan (the energy's is sparser)
+    asm, fig = prob.evaluate(q, True, figures=True)
+    value, at = fig.values["joint_limit_margin_between_rad"]
+    zeros = np.zeros(lay.T, np.int64)
+    least = np.inf
+    for pc in split_pieces(lay.segment, lay.cut_id, zeros, zeros, lay.stop):
+        path = JointPath(q[pc.first:pc.last + 1])
+        s = np.linspace(0.0, path.length, 2000 * (pc.last - pc.first) + 1)
+        Q = path(s)
+        fin = np.isfinite(cell.lower)
+        least = min(least, float(np.min(np.minimum(Q[:, fin] - cell.lower[fin], cell.upper[fin] - Q[:, fin]))))
+    assert least < -0.005
+    assert least - 1e-12 <= value <= 0.9 * least
+    assert at in (t, t + 1, t + 2)
+    assert any(f["constraint"] == "joint_limit_margin_between_rad" for f in failures(fig, lay, p))
+    g = asm.grad
+    h = 1e-6
+    for tt in range(t, t + 4):
+        e = np.zeros_like(q)
+        e[tt, j] = h
+        fd = (prob.evaluate(q + e, False)[0].total - prob.evaluate(q - e, False)[0].total) / (2 * h)
+        assert abs(fd - g[tt, j]) <= 1e-4 * max(1.0, abs(g).max()), (tt, fd, g[tt, j])

@@ -66,6 +66,8 @@ def target_samples(V: np.ndarray, F: np.ndarray, faces: np.ndarray, n: int, seed
 #: limit is a hard-constraint failure.
 HARD = {
     "joint_limit_margin_rad": (0.0, "joint limit", "limits"),
+    "joint_limit_margin_between_rad": (0.0, "joint limit between points (on the joint curve retime follows)",
+                                       "limits"),
     "self_m": (0.0, "robot self-collision", "self"),
     "robot_obstacle_m": (0.0, "robot vs obstacle", "obstacles"),
     "robot_workpiece_m": (0.0, "robot vs workpiece", "robot_workpiece"),

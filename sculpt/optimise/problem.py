@@ -14,7 +14,7 @@ name               what (equation)                                 points
 =================  ==============================================  =============================
 pose               phase-1 match of TCP pose to the input (5.1)    cut (inter at a fraction)
 match              H_tau of target-sample distance to S_cut (4)    target samples of T*
-limits             P_lambda on joint angles (5)                    all
+limits             P_lambda on joint angles (5)                    all, and between them
 self               P_lambda on sphere-pair distances (5)           all, and between them in free motion
 obstacles          P_lambda robot spheres vs obstacles O (5)       all, and between them in free motion
 robot_workpiece    P_lambda robot spheres vs workpiece W (5)       all, and between them in free motion
@@ -617,6 +617,19 @@ class PatchProblem:
             fig.put("free_tool_workpiece_between_m", least[~engaged], at[~engaged])
         P = np.concatenate([self.P_coll, self.P_in])
         stencil = (idx, coef, dcoef, values)
+        # the joints between points: retime follows this curve, except that a joint whose curve
+        # leaves its limits is interpolated monotonically instead (a motion no check here saw:
+        # Mobius's ring-3b swung its wrist 8.8 rad between two points, the quintic overshot 2 pi
+        # by 0.23 rad, and the arm then ran 9.9 mm into itself); so the curve must stay inside
+        res = terms.joint_limits(qb, self.cell.lower, self.cell.upper)
+        lam_q = self.p["joint_limit_margin_rad"]
+        k = np.flatnonzero(res.r[:, 0] < lam_q)
+        mq = res.idx[k, 0]
+        asm.add("limits", self.p["joint_limit_weight_per_rad2"],
+                _stencil_residual(res.r[k, 0], mq, res.J[k, 0, 0, :] if D else None, stencil, nq),
+                Activation("one_sided", lam_q), D)
+        if fig is not None:
+            fig.put("joint_limit_margin_between_rad", res.r[:, 0], at[res.idx[:, 0]])
         for name, sel, lam_k in (("gouge", engaged[m_], lam_g), ("free_workpiece", ~engaged[m_], lam_f)):
             mm, ss = m_[sel], s_[sel]
             G = None
