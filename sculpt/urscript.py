@@ -669,6 +669,10 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
         gaps.append((prev_end, a))
         prev_end = b
     pause, clearance = [], []
+    # gap -> the samples where the trajectory turns the table before its last turn there, and the
+    # steps it turns to: a free run between patches turns it twice (to the rest angle, then to the
+    # next cut's), and the motion between the two turns was planned at the angle between them
+    vias: dict = {}
     for c, ((g0, g1), (a, b)) in enumerate(zip(gaps, cuts)):
         if g1 <= g0:
             pause.append(int(a))
@@ -684,9 +688,18 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
             # (a jump of half a grid step in one period: no motion at rest moves it that fast)
             k = rest[rest > 0]
             turn = k[np.abs(timed.q[k, ARM_DOF] - timed.q[k - 1, ARM_DOF]) > 0.5 * np.radians(tt["step_deg"])]
-            rest = turn[:1] if len(turn) else rest
+            if len(turn) > 1 and steps is not None:
+                prev = start_step if c == 0 else int(steps[c - 1])
+                via_steps = []
+                for v in turn[:-1]:
+                    prev = int(turntable_steps(timed.q[v:v + 1, ARM_DOF], tt["step_deg"], tt["limits_deg"], prev)[0])
+                    via_steps.append(prev)
+                vias[c] = (turn[:-1].tolist(), via_steps)
+            rest = turn[-1:] if len(turn) else rest
         if clay is not None:
             old = start_step if c == 0 else int(steps[c - 1]) if steps is not None else 0
+            if c in vias:
+                old = vias[c][1][-1]
             new = int(steps[c]) if steps is not None else 0
             d = sweep_clearance(cell, timed.q[rest], tool, clay, old, new,
                                 np.radians(tt["step_deg"]) if tt else 0.0, data)
@@ -733,14 +746,21 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
                     f"tolerance {tol * 1e3:g} mm); the trajectory must hold the table on the grid while cutting",
                     file=file, field="q")
             snap_dev = max(snap_dev, float(err))
+            for v, n in zip(*vias.get(c, ((), ()))):
+                actions.setdefault(v, []).append(Action("turntable", v, step=int(n), delta=int(n - prev)))
+                prev = int(n)
             if c == 0 or steps[c] != prev:
                 actions.setdefault(pause[c], []).append(
                     Action("turntable", pause[c], step=int(steps[c]), delta=int(steps[c] - prev)))
             prev = int(steps[c])
+        for c, (vs, ns) in vias.items():        # the table's commands between the turns of one gap
+            for i, (v, n) in enumerate(zip(vs, ns)):
+                q_cmd[v:(vs[i + 1] if i + 1 < len(vs) else pause[c]), ARM_DOF] = n * step_rad
         figures["turntable_snap_deviation_mm"] = snap_dev * 1e3
         figures["turntable_steps"] = [int(s) for s in steps]
         figures["turntable_start_step"] = start_step
-        figures["turntable_total_steps"] = int(np.abs(np.diff(np.concatenate([[start_step], steps]))).sum())
+        figures["turntable_total_steps"] = int(sum(abs(act.delta) for acts in actions.values() for act in acts
+                                                   if act.kind == "turntable"))
 
     # tool changes at the pause before the first cut with another tool
     for c in range(1, len(cuts)):

@@ -844,3 +844,36 @@ def test_the_pause_is_where_the_trajectory_turns_the_table(cell_setup):
     plan = plan_export(timed, cell, cfg, tools, clay=clay)
     assert plan.figures["pauses"][1] == k
     assert np.abs(plan.q_cmd[:, 6] - timed.q[:, 6]).max() < 1e-9
+
+
+def test_every_turn_of_the_table_between_two_cuts_is_commanded(cell_setup):
+    """A gap in which the trajectory turns the table twice (as between two patches: to an angle
+    between, then to the next cut's), each time with the arm at rest: both turns are commanded
+    where the trajectory makes them, the commanded table is the timed one everywhere (the motion
+    between the turns was planned at the angle between them, not at the next cut's), the pause
+    is the last turn, and the turns the export checks are both."""
+    from sculpt.urscript import plan_export, turn_configurations
+
+    cfg, cell, tools = cell_setup
+    arrays = job(cell, table_steps=(0, 60, 60))
+    q, qd, qdd = arrays["q"], arrays["qd"], arrays["qdd"]
+    cut = arrays["cut_id"]
+    end0, start1 = int(np.flatnonzero(cut == 0)[-1]) + 1, int(np.flatnonzero(cut == 1)[0])
+    amax = cell.acceleration_limit
+    rest = np.flatnonzero((np.abs(qd[end0:start1]) <= amax * 0.008).all(axis=1)) + end0
+    k1, k2 = int(rest[len(rest) // 3]), int(rest[2 * len(rest) // 3])
+    assert end0 < k1 < k2 < start1
+    step = np.radians(cfg["turntable"]["step_deg"])
+    old, new = q[end0 - 1, 6], q[start1, 6]
+    q[end0:k1, 6], q[k1:k2, 6], q[k2:start1, 6] = old, -20 * step, new
+    qd[end0:start1, 6] = qdd[end0:start1, 6] = 0.0
+    timed = make_timed(arrays)
+    plan = plan_export(timed, cell, cfg, tools)
+    assert plan.figures["pauses"][1] == k2
+    assert np.abs(plan.q_cmd[:, 6] - timed.q[:, 6]).max() < 1e-9
+    turns = {k: [a.step for a in acts if a.kind == "turntable"] for k, acts in plan.actions.items()}
+    assert turns[k1] == [-20] and turns[k2] == [60]
+    assert plan.figures["turntable_total_steps"] == 20 + 80
+    Q, at = turn_configurations(plan, step)
+    assert set(at.tolist()) >= {k1, k2}
+    assert np.degrees(Q[at == k1, 6]).min() == pytest.approx(-36.0) and np.degrees(Q[at == k2, 6]).max() == pytest.approx(108.0)
