@@ -435,7 +435,8 @@ class SurfaceDistance:
         """Move the vertices to V (n, 3) (same triangles): the tree keeps its structure and its
         boxes are refitted bottom-up, O(F) against a build's O(F log F). Answers stay exact (the
         boxes bound their faces); only the search slows if the mesh deforms far from the shape
-        the tree was built on. The pseudonormals are recomputed when a signed query needs them."""
+        the tree was built on. The pseudonormals (``fn``, ``area``, ``vn``) are recomputed when a
+        signed query needs them; until then they are the old mesh's."""
         V = np.ascontiguousarray(V, dtype=np.float64)
         if V.shape != self.V.shape:
             raise ValueError(f"refit needs vertices of shape {self.V.shape}, got {V.shape}")
