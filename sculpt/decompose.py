@@ -51,7 +51,7 @@ from scipy.spatial import cKDTree
 from . import log
 from .errors import UserError
 from .geodesic import distance_fields
-from .mesh import _walk_loops, apply_transform, boundary_loops, clean_mesh, edges_of, face_pairs, workpiece_transform
+from .mesh import apply_transform, boundary_loops, clean_mesh, edges_of, face_pairs, walk_loops, workpiece_transform
 from .surface import SurfaceDistance
 
 #: name of the single patch when the design has no strokes
@@ -420,7 +420,7 @@ class MeshGraph:
         count = np.bincount(fe.ravel(), minlength=self.n_edges)
         n_v = int(np.count_nonzero(np.bincount(self.F[inside].ravel(), minlength=self.n_vertices)))
         chi = int(n_v - np.count_nonzero(count) + int(inside.sum()))
-        loops = _walk_loops(self.half_edges[inside][count[fe] == 1])
+        loops = walk_loops(self.half_edges[inside][count[fe] == 1])
         simple = all(len(np.unique(l)) == len(l) for l in loops)     # no pinch vertex on the boundary
         is_disk = len(loops) == 1 and simple and chi == 1 and not np.any(count > 2)
         return loops, chi, bool(is_disk)

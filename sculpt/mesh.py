@@ -462,7 +462,7 @@ def height_field_mesh(X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> tuple[np.n
 # boundary loops
 
 
-def _walk_loops(bhe: np.ndarray) -> list[np.ndarray]:
+def walk_loops(bhe: np.ndarray) -> list[np.ndarray]:
     """Chain directed boundary half-edges (k, 2) into vertex loops (see :func:`boundary_loops`)."""
     if len(bhe) == 0:
         return []
@@ -502,7 +502,8 @@ def boundary_loops(F_sub: np.ndarray) -> list[np.ndarray]:
         return []
     he = np.stack([F_sub, np.roll(F_sub, -1, axis=1)], axis=2).reshape(-1, 2)
     _, face_edge, count = edges_of(F_sub)
-    return _walk_loops(he[count[face_edge.ravel()] == 1])
+    return walk_loops(he[count[face_edge.ravel()] == 1])
+
 
 def close_base(V: np.ndarray, F: np.ndarray, floor_z: float = 0.0, rim_fraction: float = 0.05):
     """The mesh closed by the clay block it stands on.

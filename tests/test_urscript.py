@@ -816,6 +816,27 @@ def test_a_pause_without_a_turn_need_not_clear_the_target(cell_setup):
         export_urscript(make_timed(job(cell, table_steps=(0, 10, 10))), cell, cfg, tools, PROV, clay=clay)
 
 
+def _turns_between_cuts(cell, fractions, angles):
+    """A job whose table, between its first two cuts, holds the first cut's angle and turns with
+    the arm at rest at the rest samples at ``fractions`` of the gap's rest samples, to each of
+    ``angles`` (rad) and at the last one to the next cut's (retime's output for stops).
+    Returns (arrays, the turn samples)."""
+    arrays = job(cell, table_steps=(0, 60, 60))
+    q, qd, qdd = arrays["q"], arrays["qd"], arrays["qdd"]
+    cut = arrays["cut_id"]
+    end0, start1 = int(np.flatnonzero(cut == 0)[-1]) + 1, int(np.flatnonzero(cut == 1)[0])
+    amax = cell.acceleration_limit
+    rest = np.flatnonzero((np.abs(qd[end0:start1]) <= amax * 0.008).all(axis=1)) + end0
+    ks = [int(rest[int(f * len(rest))]) for f in fractions]
+    assert end0 < ks[0] and ks == sorted(set(ks)) and ks[-1] < start1
+    bounds = [end0] + ks + [start1]
+    values = [q[end0 - 1, 6]] + list(angles) + [q[start1, 6]]
+    for a, b, v in zip(bounds[:-1], bounds[1:], values):
+        q[a:b, 6] = v
+    qd[end0:start1, 6] = qdd[end0:start1, 6] = 0.0
+    return arrays, ks
+
+
 def test_the_pause_is_where_the_trajectory_turns_the_table(cell_setup):
     """A timed trajectory that holds the table on the previous cut's angle up to a sample where
     the arm rests and jumps to the next cut's there (retime's output for a stop): the pause is
@@ -827,17 +848,7 @@ def test_the_pause_is_where_the_trajectory_turns_the_table(cell_setup):
     from sculpt.urscript import plan_export
 
     cfg, cell, tools = cell_setup
-    arrays = job(cell, table_steps=(0, 60, 60))
-    q, qd, qdd = arrays["q"], arrays["qd"], arrays["qdd"]
-    cut = arrays["cut_id"]
-    end0, start1 = int(np.flatnonzero(cut == 0)[-1]) + 1, int(np.flatnonzero(cut == 1)[0])
-    amax = cell.acceleration_limit
-    rest = np.flatnonzero((np.abs(qd[end0:start1]) <= amax * 0.008).all(axis=1)) + end0
-    k = int(rest[len(rest) // 2])
-    assert k > end0
-    old, new = q[end0 - 1, 6], q[start1, 6]
-    q[end0:k, 6], q[k:start1, 6] = old, new
-    qd[end0:start1, 6] = qdd[end0:start1, 6] = 0.0
+    arrays, (k,) = _turns_between_cuts(cell, [0.5], [])
     timed = make_timed(arrays)
     ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
     clay = SurfaceDistance(np.asarray(ball.vertices), np.asarray(ball.faces, dtype=np.int64))
@@ -855,18 +866,8 @@ def test_every_turn_of_the_table_between_two_cuts_is_commanded(cell_setup):
     from sculpt.urscript import plan_export, turn_configurations
 
     cfg, cell, tools = cell_setup
-    arrays = job(cell, table_steps=(0, 60, 60))
-    q, qd, qdd = arrays["q"], arrays["qd"], arrays["qdd"]
-    cut = arrays["cut_id"]
-    end0, start1 = int(np.flatnonzero(cut == 0)[-1]) + 1, int(np.flatnonzero(cut == 1)[0])
-    amax = cell.acceleration_limit
-    rest = np.flatnonzero((np.abs(qd[end0:start1]) <= amax * 0.008).all(axis=1)) + end0
-    k1, k2 = int(rest[len(rest) // 3]), int(rest[2 * len(rest) // 3])
-    assert end0 < k1 < k2 < start1
     step = np.radians(cfg["turntable"]["step_deg"])
-    old, new = q[end0 - 1, 6], q[start1, 6]
-    q[end0:k1, 6], q[k1:k2, 6], q[k2:start1, 6] = old, -20 * step, new
-    qd[end0:start1, 6] = qdd[end0:start1, 6] = 0.0
+    arrays, (k1, k2) = _turns_between_cuts(cell, [1 / 3, 2 / 3], [-20 * step])
     timed = make_timed(arrays)
     plan = plan_export(timed, cell, cfg, tools)
     assert plan.figures["pauses"][1] == k2

@@ -47,9 +47,8 @@ class Clay:
         # the block the target stands on closes its base: an open rim's signs flip (close_base)
         Vc, Fc, _ = close_base(V, F, floor_z=0.0)
         self.sd = SurfaceDistance(Vc, Fc)
-        self.n_target_faces = len(F)     # faces past these are the block's (never carved)
         self.stock = float(stock_m)
-        self.carved = np.zeros(len(Fc), bool)
+        self.carved = np.zeros(len(Fc), bool)   # the block's faces (after F's) are never carved
         self.uncut = None             # SurfaceDistance of the faces not carved, while some are
         self.lo, self.hi = self.sd.V.min(axis=0), self.sd.V.max(axis=0)
         self._cache: dict = {}
