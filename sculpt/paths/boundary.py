@@ -32,41 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UserError
-
-
-def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
-    """Ordered boundary loops of a triangle mesh, each an (k,) int array of vertex ids.
-
-    A loop follows the faces' orientation (counter-clockwise seen from the
-    side the normals point to). Loops start at their smallest vertex id and
-    are sorted by it. A vertex where several loops meet (non-manifold) makes
-    the walk ambiguous; such a loop is still returned, as walked.
-    """
-    F = np.asarray(F, dtype=np.int64)
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    n = int(F.max()) + 1 if len(F) else 0
-    key = he[:, 0] * n + he[:, 1]
-    rev = he[:, 1] * n + he[:, 0]
-    bnd = he[~np.isin(key, rev)]
-    if len(bnd) == 0:
-        return []
-    order = np.argsort(bnd[:, 0], kind="stable")
-    bnd = bnd[order]
-    nxt = dict(zip(bnd[:, 0].tolist(), bnd[:, 1].tolist()))
-    seen: set[int] = set()
-    loops = []
-    for start in bnd[:, 0].tolist():
-        if start in seen:
-            continue
-        loop = [start]
-        seen.add(start)
-        v = nxt[start]
-        while v != start and v not in seen and v in nxt:
-            loop.append(v)
-            seen.add(v)
-            v = nxt[v]
-        loops.append(np.array(loop, dtype=np.int64))
-    return loops
+from ..mesh import boundary_loops  # noqa: F401 - the loops a patch's corners lie on, walked in one place
 
 
 def loop_arclength(V: np.ndarray, loop: np.ndarray) -> np.ndarray:
