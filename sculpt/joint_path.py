@@ -104,6 +104,10 @@ HERMITE5 = np.array([
 
 #: Steps shorter than this (rad) are divided by it instead (a repeated waypoint).
 MIN_STEP = 1e-12
+#: Points per waypoint interval (ends included, evenly spread in chord length) at which a curve
+#: is checked against the joint position limits: by retime, before it follows the curve, and by
+#: optimise, whose points must give a curve that passes
+LIMIT_CHECK_POINTS = 17
 
 
 def chord_steps(q: np.ndarray) -> np.ndarray:

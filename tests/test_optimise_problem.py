@@ -1143,7 +1143,7 @@ def test_joint_limits_hold_on_the_joint_curve_between_points(cell_and_params):
     t = int(next(i for i in free if i + 3 < lay.T and np.all(lay.segment[i:i + 4] == 0)))
     j = 3
     up = cell.upper[j]
-    q = q.copy()
+    q0, q = q, q.copy()
     q[t:t + 4, j] = [up - 0.6, up - 0.3, up - 0.001, up - 0.0005]
     assert np.all(q <= cell.upper) and np.all(q >= cell.lower)
     prob.plan_between(q, verdict=True)        # the final check's plan (the energy's is sparser)
@@ -1161,6 +1161,16 @@ def test_joint_limits_hold_on_the_joint_curve_between_points(cell_and_params):
     assert least - 1e-12 <= value <= 0.9 * least
     assert at in (t, t + 1, t + 2)
     assert any(f["constraint"] == "joint_limit_margin_between_rad" for f in failures(fig, lay, p))
+    # checked where retime checks it, whatever the between plan: the sparse plan of a Newton run
+    # finds the same figure, and retime (with the limits) falls back for joint j exactly there
+    prob.plan_between(q)
+    assert prob.evaluate(q, False, figures=True)[1].values["joint_limit_margin_between_rad"] == (value, at)
+    piece = next(pc for pc in split_pieces(lay.segment, lay.cut_id, zeros, zeros, lay.stop)
+                 if pc.first <= t < pc.last)
+    assert j in JointPath(q[piece.first:piece.last + 1], cell.lower, cell.upper).monotone_joints
+    q_in = q0      # the problem's own trajectory: no overshoot
+    assert j not in JointPath(q_in[piece.first:piece.last + 1], cell.lower, cell.upper).monotone_joints
+    assert prob.evaluate(q_in, False, figures=True)[1].values["joint_limit_margin_between_rad"][0] > 0.0
     g = asm.grad
     h = 1e-6
     for tt in range(t, t + 4):

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..joint_path import interval_stencils, split_pieces
+from ..joint_path import LIMIT_CHECK_POINTS, interval_stencils, split_pieces
 from ..robot.collision import self_clearances
 from ..robot.model import Kinematics
 from . import activations as act
@@ -143,8 +143,16 @@ class PatchProblem:
         # the motion between points: configurations on the joint curve retime will follow
         n_sw = int(params["swept_samples"])
         zeros = np.zeros(layout.T, np.int64)
-        self.pieces = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros, layout.stop)
-                       if pc.last > pc.first] if n_sw else []
+        curve = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros, layout.stop) if pc.last > pc.first]
+        self.pieces = curve if n_sw else []
+        # where retime checks the curve against the joint limits (a joint leaving them there is
+        # interpolated monotonically instead: a motion no other check sees), the limits hold here
+        inner = np.linspace(0.0, 1.0, LIMIT_CHECK_POINTS)[1:-1]
+        s_ = np.concatenate([np.arange(pc.first, pc.last) for pc in curve]) if curve else np.zeros(0, np.int64)
+        f_ = np.concatenate([np.full(pc.last - pc.first, pc.first) for pc in curve]) if curve else s_
+        l_ = np.concatenate([np.full(pc.last - pc.first, pc.last) for pc in curve]) if curve else s_
+        self.limit_plan = (np.repeat(s_, len(inner)), np.repeat(f_, len(inner)), np.repeat(l_, len(inner)),
+                           np.tile(inner, len(s_)))
         self.plan = None       # the configurations between points checked: plan_between
         self.verdict_n = {}    # interval start -> configurations the final check puts in it
         self.between_floor = {}   # interval start -> at least this many (densify)
@@ -344,6 +352,7 @@ class PatchProblem:
                 fig.put("turn_tool_workpiece_m", dWt, tt)
         if len(self.pieces):
             self._between(q, asm, fig, wc, one_sided, band, lam_g, lam_f, D)
+        self._limits_between(q, asm, fig, D)
 
         # --- secondary terms, on an evenly spread subset of the tool samples
         sub = self.secondary
@@ -541,18 +550,20 @@ class PatchProblem:
         for s_ in np.asarray(starts, np.int64).tolist():
             self.between_floor[s_] = max(self.between_floor.get(s_, 0), self.verdict_n.get(s_, 0))
 
-    def stencils(self, q: np.ndarray, derivatives: bool = True):
+    def stencils(self, q: np.ndarray, derivatives: bool = True, plan=None):
         """Configurations between the trajectory points q (T, nq), on the joint curve of each piece
-        (``sculpt.joint_path``), at the plan (:meth:`plan_between`; made from q when there is
-        none): interval start (M,), stencil points (M, 4), weights (M, 4), with ``derivatives``
-        their derivatives by the three steps (M, 4, 3) (else None), and the stencil points'
-        configurations (M, 4, nq).
+        (``sculpt.joint_path``), at ``plan`` = (start, first, last, fraction) (M,) each, or at the
+        plan of :meth:`plan_between` (made from q when there is none): interval start (M,),
+        stencil points (M, 4), weights (M, 4), with ``derivatives`` their derivatives by the three
+        steps (M, 4, 3) (else None), and the stencil points' configurations (M, 4, nq).
 
         A piece that ends at a stop sees the table there at its angle before the stop: the arm
         comes to rest on it first, and the table turns after (:meth:`held`)."""
-        if self.plan is None:
-            self.plan_between(q)
-        start, first, last, frac = self.plan
+        if plan is None:
+            if self.plan is None:
+                self.plan_between(q)
+            plan = self.plan
+        start, first, last, frac = plan
         out = list(interval_stencils(q, start, first, last, frac, derivatives=derivatives))
         if not derivatives:
             out.append(None)
@@ -575,6 +586,40 @@ class PatchProblem:
         qh = q.copy()
         qh[self.stops, -1] = q[self.stops - 1, -1]
         return qh
+
+    def _limits_between(self, q, asm, fig, D):
+        """Joint limits on the joint curve between points, where retime checks it
+        (``LIMIT_CHECK_POINTS`` per interval): retime follows this curve, except that a joint whose
+        curve leaves its limits is interpolated monotonically instead, a motion no check here sees
+        (Mobius's ring-3b swung its wrist 8.8 rad between two points, the quintic overshot 2 pi by
+        0.23 rad, and the arm ran 9.9 mm into itself). Rows through the stencil weights, as
+        :meth:`_between`'s; only the configurations near a limit get derivatives."""
+        start = self.limit_plan[0]
+        if not len(start):
+            return
+        nq, seg = self.nq, self.layout.segment
+        _, idx, coef, _, values = self.stencils(q, derivatives=False, plan=self.limit_plan)
+        qb = np.einsum("mk,mkj->mj", coef, values)
+        lower, upper = self.cell.lower, self.cell.upper
+        fin = np.isfinite(lower) & np.isfinite(upper)
+        margin = np.minimum(qb[:, fin] - lower[fin], upper[fin] - qb[:, fin]).min(axis=1) \
+            if fin.any() else np.full(len(qb), np.inf)
+        lam_q = self.p["joint_limit_margin_rad"]
+        near = np.flatnonzero(margin < lam_q)          # rows for these configurations only
+        res = terms.joint_limits(qb[near], lower, upper)
+        k = np.flatnonzero(res.r[:, 0] < lam_q)
+        m = res.idx[k, 0]
+        if D and len(k):
+            sub = tuple(a[near] for a in self.limit_plan)
+            stencil = self.stencils(q, derivatives=True, plan=sub)[1:]
+            rows = _stencil_residual(res.r[k, 0], m, res.J[k, 0, 0, :], stencil, nq)
+        else:
+            rows = _stencil_residual(res.r[k, 0], near[m], None, (idx, coef, None, values), nq)
+        asm.add("limits", self.p["joint_limit_weight_per_rad2"], rows, Activation("one_sided", lam_q), D)
+        if fig is not None:
+            # the step from a retract onto free motion belongs to the free run, as in _between
+            at = np.where((seg[start] != FREE) & (seg[start + 1] == FREE), start + 1, start)
+            fig.put("joint_limit_margin_between_rad", margin, at)
 
     def _between(self, q, asm, fig, wc, one_sided, band, lam_g, lam_f, D):
         """Gouge (vs T) and free-motion workpiece (vs W) rows at configurations between points:
@@ -617,19 +662,6 @@ class PatchProblem:
             fig.put("free_tool_workpiece_between_m", least[~engaged], at[~engaged])
         P = np.concatenate([self.P_coll, self.P_in])
         stencil = (idx, coef, dcoef, values)
-        # the joints between points: retime follows this curve, except that a joint whose curve
-        # leaves its limits is interpolated monotonically instead (a motion no check here saw:
-        # Mobius's ring-3b swung its wrist 8.8 rad between two points, the quintic overshot 2 pi
-        # by 0.23 rad, and the arm then ran 9.9 mm into itself); so the curve must stay inside
-        res = terms.joint_limits(qb, self.cell.lower, self.cell.upper)
-        lam_q = self.p["joint_limit_margin_rad"]
-        k = np.flatnonzero(res.r[:, 0] < lam_q)
-        mq = res.idx[k, 0]
-        asm.add("limits", self.p["joint_limit_weight_per_rad2"],
-                _stencil_residual(res.r[k, 0], mq, res.J[k, 0, 0, :] if D else None, stencil, nq),
-                Activation("one_sided", lam_q), D)
-        if fig is not None:
-            fig.put("joint_limit_margin_between_rad", res.r[:, 0], at[res.idx[:, 0]])
         for name, sel, lam_k in (("gouge", engaged[m_], lam_g), ("free_workpiece", ~engaged[m_], lam_f)):
             mm, ss = m_[sel], s_[sel]
             G = None

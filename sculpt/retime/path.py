@@ -37,7 +37,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator, PPoly
 from toppra.interpolator import AbstractGeometricPath
 
-from ..joint_path import Piece, polynomial_coefficients, split_pieces
+from ..joint_path import LIMIT_CHECK_POINTS, Piece, polynomial_coefficients, split_pieces
 
 #: Segment kinds, as stored in ``segment`` arrays.
 FREE, INTER, CUT = 0, 1, 2
@@ -45,8 +45,6 @@ KIND_NAMES = {FREE: "free", INTER: "inter", CUT: "cut"}
 
 #: Consecutive waypoints closer than this in joint space (rad) are one point.
 DUPLICATE_TOL = 1e-12
-#: Points per waypoint interval at which a curve is checked against the joint position limits.
-LIMIT_CHECK_POINTS = 17
 #: Slack of that check (rad).
 LIMIT_TOL = 1e-9
 
