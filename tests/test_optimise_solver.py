@@ -96,3 +96,33 @@ def test_trust_step_bounds_the_weak_variable_not_the_others():
     assert dx[2] == 0.0 and float(g @ dx) < 0.0
     ok = _trust_step(ab, np.array([1e-8, 0.1, 0.0]), free, 0.3)
     assert np.allclose(ok, [-1e-2, -0.1, 0.0], rtol=1e-12)
+
+
+def test_the_trust_radius_follows_the_steps_the_line_search_takes():
+    """A wall the Gauss-Newton model cannot see before it is hit: E = sum (q - 1)^2 + w P_0(0.5 - q)
+    (the one-sided penalty enters the model only once q > 0.5). From q = 0 the first full step
+    lands past the wall and is shortened; the next step's radius is the length accepted, full
+    steps then double it; the run ends at the analytic minimiser (1 + w / 2) / (1 + w)."""
+    from sculpt.optimise.residuals import Activation
+    from sculpt.optimise.solver import MIN_RADIUS_FRACTION, next_radius
+
+    n, w = 3, 1e4
+
+    def wall(q, derivatives=True):
+        asm = Assembly(n, 1, bands=1)
+        J = np.ones((n, 1, 1, 1))
+        asm.add("pull", 1.0, Residual(q - 1.0, np.arange(n)[:, None], J), QUADRATIC, derivatives)
+        asm.add("wall", w, Residual(0.5 - q, np.arange(n)[:, None], -J), Activation("one_sided", 0.0), derivatives)
+        return asm
+
+    params = {**PARAMS, "max_step_rad": 2.0}
+    r = newton(wall, np.zeros((n, 1)), np.zeros((n, 1), bool), params, max_iterations=60)
+    np.testing.assert_allclose(r.q, (1.0 + w / 2) / (1.0 + w), atol=1e-9)
+    h = r.history
+    assert h[0]["radius"] == 2.0 and h[0]["alpha"] < 1.0          # the first full step hits the wall
+    for a, b in zip(h, h[1:]):
+        assert b["radius"] == pytest.approx(next_radius(a["radius"], a["step"], a["alpha"] >= 1.0, 2.0))
+    assert h[1]["radius"] == pytest.approx(h[0]["step"])
+    assert next_radius(0.1, 0.08, True, 0.3) == pytest.approx(0.16)      # a full step: up to twice it
+    assert next_radius(0.2, 0.3, True, 0.3) == 0.3                       # never past max_step
+    assert next_radius(0.2, 0.0, False, 0.3) == MIN_RADIUS_FRACTION * 0.3
