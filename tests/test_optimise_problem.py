@@ -249,7 +249,7 @@ def test_between_plan_is_dense_only_near_the_clay_and_where_the_check_failed(cel
     assert all(check[s_] >= base[s_] for s_ in base)
     s_big = max(base, key=lambda s_: check[s_] - base[s_])
     assert check[s_big] >= 3 * base[s_big] > 3 * n_sw
-    prob.densify([s_big])
+    assert prob.densify([s_big]) == 1 and prob.densify([s_big]) == 0      # news once, then known
     again = counts()
     assert again[s_big] == check[s_big]
     assert {k: v for k, v in again.items() if k != s_big} == {k: v for k, v in base.items() if k != s_big}

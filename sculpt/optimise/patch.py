@@ -211,7 +211,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     def figures(q):
         prob.plan_between(q, verdict=True)      # the configurations between points for q's own steps
         fig = prob.figures(q)
-        prob.densify(fig.between_failing)       # the next runs see what this check found
+        fig.densified = prob.densify(fig.between_failing)       # the next runs see what this check found
         return fig
 
     def renewed(old, layout_, q_):
@@ -259,7 +259,8 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     def repair(q, fixed_now, tag=""):
         last = {}            # term -> its violation when its weight was last raised
         for _ in range(int(p["repair_rounds"])):
-            fails = failures(figures(q), layout, p)
+            fig_now = figures(q)
+            fails = failures(fig_now, layout, p)
             deficit = {}
             for f in fails:
                 deficit[f["term"]] = max(deficit.get(f["term"], 0.0), f["limit"] - f["value"])
@@ -269,15 +270,22 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
                                              else f"{f['value'] * 1e3:.3g} mm")
                     + f" at point {f['point']} ({f['segment']})" for f in fails))
             failing = penalties_to_raise(deficit, last)
-            if deficit and not failing:
+            # a failure between points where the energy checked fewer configurations than this
+            # check is news to it, not a penalty too weak: solve again with those intervals dense
+            # (the head's nose found a gouge between points at a new interval in each of three
+            # rounds, and the third, compared with the second's, stopped the repair)
+            fresh = fig_now.densified if fails else 0
+            if deficit and not failing and not fresh:
                 log.info(f"{label}: the repair stops: raising the weights of {', '.join(sorted(deficit))} "
                          f"did not shrink their violation")
-            if not failing:
+            if not failing and not fresh:
                 break
             last.update((t, deficit[t]) for t in failing)
             for term in failing:
                 prob.penalty_scale[term] = 10.0 * prob.penalty_scale.get(term, 1.0)
             scales = " ".join(f"{k} x{v:g}" for k, v in sorted(prob.penalty_scale.items()))
+            if not failing:
+                scales += f", {fresh} intervals dense"
             r = solve(q, fixed_now, f"{label} {tag}repair ({scales})", p["phase2_iterations"])
             phases.append(_phase_doc(f"{tag}repair {scales}", r))
             q = r.q

@@ -544,11 +544,16 @@ class PatchProblem:
         k = np.arange(len(reps)) - np.repeat(np.cumsum(n) - n, n)          # 0 .. n - 1 in each interval
         self.plan = (start[reps], first[reps], last[reps], (k + 1.0) / (n[reps] + 1.0))
 
-    def densify(self, starts) -> None:
+    def densify(self, starts) -> int:
         """From the next plan on, check the intervals starting at ``starts`` as densely as the final
-        check did (where it found what the energy's sparser configurations did not see)."""
+        check did (where it found what the energy's sparser configurations did not see). Returns
+        how many of them the energy now checks more densely than before."""
+        raised = 0
         for s_ in np.asarray(starts, np.int64).tolist():
-            self.between_floor[s_] = max(self.between_floor.get(s_, 0), self.verdict_n.get(s_, 0))
+            floor = max(self.between_floor.get(s_, 0), self.verdict_n.get(s_, 0))
+            raised += floor > self.between_floor.get(s_, 0)
+            self.between_floor[s_] = floor
+        return raised
 
     def stencils(self, q: np.ndarray, derivatives: bool = True, plan=None):
         """Configurations between the trajectory points q (T, nq), on the joint curve of each piece
