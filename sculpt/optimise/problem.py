@@ -14,7 +14,8 @@ name               what (equation)                                 points
 =================  ==============================================  =============================
 pose               phase-1 match of TCP pose to the input (5.1)    cut (inter at a fraction)
 match              H_tau of target-sample distance to S_cut (4)    target samples of T*
-limits             P_lambda on joint angles (5)                    all, and between them
+limits             P_lambda on joint angles (5)                    all, and between them (where
+                                                                   retime checks the curve)
 self               P_lambda on sphere-pair distances (5)           all, and between them in free motion
 obstacles          P_lambda robot spheres vs obstacles O (5)       all, and between them in free motion
 robot_workpiece    P_lambda robot spheres vs workpiece W (5)       all, and between them in free motion
