@@ -274,7 +274,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
             # check is news to it, not a penalty too weak: solve again with those intervals dense
             # (the head's nose found a gouge between points at a new interval in each of three
             # rounds, and the third, compared with the second's, stopped the repair)
-            fresh = fig_now.densified if fails else 0
+            fresh = fig_now.densified
             if deficit and not failing and not fresh:
                 log.info(f"{label}: the repair stops: raising the weights of {', '.join(sorted(deficit))} "
                          f"did not shrink their violation")

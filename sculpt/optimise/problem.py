@@ -73,6 +73,8 @@ class Figures:
     per_point: dict = field(default_factory=dict)   # name -> (T,) least value at each point
     #: starts of the intervals between points where a between-point check fails its hard limit
     between_failing: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: how many of those intervals the energy checked more sparsely (set by the caller's densify)
+    densified: int = 0
 
     def put(self, name: str, d: np.ndarray, t: np.ndarray):
         if len(d) == 0:
@@ -82,6 +84,16 @@ class Figures:
         if old is None or d[k] < old[0]:
             self.values[name] = (float(d[k]), int(t[k]))
         np.minimum.at(self.per_point.setdefault(name, np.full(self.T, np.inf)), t, d)
+
+
+def _intervals(pieces) -> tuple:
+    """(start, first, last) (M,) int of every interval [start, start + 1] of the pieces, with the
+    end waypoints of its piece."""
+    if not pieces:
+        return tuple(np.zeros(0, np.int64) for _ in range(3))
+    return (np.concatenate([np.arange(pc.first, pc.last) for pc in pieces]),
+            np.concatenate([np.full(pc.last - pc.first, pc.first) for pc in pieces]),
+            np.concatenate([np.full(pc.last - pc.first, pc.last) for pc in pieces]))
 
 
 def _stencil_residual(r: np.ndarray, m: np.ndarray, G, stencil, nq: int) -> Residual:
@@ -149,11 +161,8 @@ class PatchProblem:
         # where retime checks the curve against the joint limits (a joint leaving them there is
         # interpolated monotonically instead: a motion no other check sees), the limits hold here
         inner = np.linspace(0.0, 1.0, LIMIT_CHECK_POINTS)[1:-1]
-        s_ = np.concatenate([np.arange(pc.first, pc.last) for pc in curve]) if curve else np.zeros(0, np.int64)
-        f_ = np.concatenate([np.full(pc.last - pc.first, pc.first) for pc in curve]) if curve else s_
-        l_ = np.concatenate([np.full(pc.last - pc.first, pc.last) for pc in curve]) if curve else s_
-        self.limit_plan = (np.repeat(s_, len(inner)), np.repeat(f_, len(inner)), np.repeat(l_, len(inner)),
-                           np.tile(inner, len(s_)))
+        self.limit_plan = tuple(np.repeat(a, len(inner)) for a in _intervals(curve)) \
+            + (np.tile(inner, sum(pc.last - pc.first for pc in curve)),)
         self.plan = None       # the configurations between points checked: plan_between
         self.verdict_n = {}    # interval start -> configurations the final check puts in it
         self.between_floor = {}   # interval start -> at least this many (densify)
@@ -500,12 +509,7 @@ class PatchProblem:
         up to half their spacing deep goes unseen, and the exporter's check of the timed motion
         is that dense)."""
         n_sw = int(self.p["swept_samples"])
-        first = np.concatenate([np.full(pc.last - pc.first, pc.first) for pc in self.pieces]) \
-            if self.pieces else np.zeros(0, np.int64)
-        last = np.concatenate([np.full(pc.last - pc.first, pc.last) for pc in self.pieces]) \
-            if self.pieces else np.zeros(0, np.int64)
-        start = np.concatenate([np.arange(pc.first, pc.last) for pc in self.pieces]) \
-            if self.pieces else np.zeros(0, np.int64)
+        start, first, last = _intervals(self.pieces)
         n = np.full(len(start), n_sw)
         spacing = float(self.p["between_spacing_m"]) / (4.0 if verdict else 1.0)
         if len(start) and spacing > 0:
