@@ -12,12 +12,15 @@ import hashlib
 
 import numpy as np
 import pytest
+from toppra.algorithm import TOPPRA
 from toppra.constraint import JointVelocityConstraint
 
 from sculpt.errors import InfeasibleError, UserError
 from sculpt.retime import (CUT, FREE, INTER, JointPath, Limits, ToolSpeedConstraint, baseline_duration,
                            limit_usage, movej_time, retime, slow_cut_runs, split_pieces, summarise,
                            tool_speed_gain, violations)
+from sculpt.retime.algorithm import toppra_profile
+from sculpt.retime.constraints import piece_constraints
 
 
 def cartesian(q, tool_index):
@@ -369,3 +372,42 @@ def test_the_table_jumps_at_its_stop_with_the_arm_at_rest():
     before = (timed["piece"] == timed["piece"][j]) & (np.arange(len(timed["t"])) <= j)
     assert np.abs(timed["q"][before, 2] - 0.1).max() < 1e-12
     assert violations(timed, lim) == []
+
+
+def test_toppra_profile_is_toppras_own():
+    # retime drives toppra's two passes itself (on toppra's LP solver): TOPPRA's profile, bit for bit
+    q, seg, cut, patch, tool = mixed_trajectory()
+    lim = make_limits(nq=3, speed=[1.0, 1.2, 0.8], accel=[2.0, 3.0, 4.0], margin=0.01)
+    c = np.linspace(0, 1, 15)
+    wavy = np.stack([0.6 + 0.3 * c, 0.3 + 0.4 * np.sin(12 * c), 0 * c], 1)
+    paths = [(JointPath(q[p.first:p.last + 1], lim.lower, lim.upper), p.segment)
+             for p in split_pieces(seg, cut, patch, tool)] + [(JointPath(wavy), CUT)]
+    for path, segment in paths:
+        constraints = piece_constraints(segment, lim, tool_speed_gain(path, planar_2r, 0))
+        for grid in (path.gridpoints(1), path.gridpoints(3)):
+            algo = TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
+            _, sd, _ = algo.compute_parameterization(0.0, 0.0)
+            mine, code = toppra_profile(constraints, path, grid)
+            assert code is None and np.array_equal(mine, sd)
+
+
+def test_pieces_are_timed_as_if_alone_in_few_kinematics_calls():
+    q, seg, cut, patch, tool = mixed_trajectory()
+    lim = make_limits(nq=3, speed=1.0, accel=2.0, margin=0.01)
+    calls = []
+
+    def counted(qq, tool_index):
+        calls.append(len(qq))
+        return planar_2r(qq, tool_index)
+
+    timed = retime(q, seg, cut, patch, tool, lim, counted)
+    pieces = split_pieces(seg, cut, patch, tool)
+    rounds = 1 + max(p.refinements for p in timed.pieces) + max(p.fix_scalings for p in timed.pieces)
+    assert len(calls) <= 2 * rounds < 2 * len(pieces)   # gridpoints and samples of all pieces per round
+    for k, p in enumerate(pieces):
+        alone = retime(q[p.first:p.last + 1], *labels(p.n_waypoints, p.segment, p.cut_id, p.patch_id,
+                                                      p.tool_index), lim, planar_2r)
+        mine = timed["piece"] == k
+        keep = slice(None) if k == len(pieces) - 1 else slice(0, -1)   # the join is the next piece's
+        for name in ("q", "qd", "qdd", "tool_position", "tool_velocity"):
+            np.testing.assert_array_equal(timed[name][mine], alone[name][keep])

@@ -25,17 +25,24 @@ brings it back inside. Joint position limits cannot be mended by timing: a
 joint whose curve would leave them between waypoints is interpolated
 monotonically instead (``JointPath``), and a sample outside them is an
 :class:`~sculpt.errors.InfeasibleError`.
+
+Speed: TOPPRA's two passes are run here (:func:`toppra_profile`, on toppra's own
+LP solver, the same profile bit for bit), and the pieces take each of these
+steps together, so that their gridpoints and samples reach the kinematics in a
+few large calls (:func:`_time_pieces`); each piece is still timed and checked
+as if alone. On the 5000-waypoint synthetic of bench/bench_retime.py, TOPPRA's
+per-stage Python and one kinematics call per piece and round were most of the
+time.
 """
 
 from __future__ import annotations
 
-import logging
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
-from toppra.algorithm import TOPPRA
 from toppra.algorithm.algorithm import ParameterizationReturnCode
+from toppra.constants import MAX_TRIES, SMALL, TINY
+from toppra.solverwrapper import seidelWrapper
 
 from .. import log
 from ..errors import InfeasibleError, UserError
@@ -53,6 +60,8 @@ MAX_SCALINGS = 8
 #: Grid refinements where samples exceed a limit by more than REFINE_ABOVE (relative), before scaling.
 MAX_REFINES = 3
 REFINE_ABOVE = 0.002
+#: Most configurations handed to the kinematics in one call (the pieces' blocks are batched up to it).
+KINEMATICS_BATCH = 20000
 
 
 @dataclass
@@ -98,30 +107,34 @@ class PieceTiming:
 
 
 def time_piece(piece: Piece, path: JointPath, limits: Limits, kinematics: Kinematics,
-               joint: list | None = None, grid: np.ndarray | None = None) -> PieceTiming:
+               joint: list | None = None, grid: np.ndarray | None = None,
+               gain_values: np.ndarray | None = None) -> PieceTiming:
     """toppra's time-optimal rest-to-rest profile of one piece.
 
     ``joint``: prebuilt joint constraints; ``grid``: gridpoints (default: the
-    path's waypoints, subdivided as ``limits.grid_subdivisions`` says).
+    path's waypoints, subdivided as ``limits.grid_subdivisions`` says);
+    ``gain_values``: the tool-speed gain (:func:`.constraints.tool_speed_gain`) at
+    those gridpoints when already known (:func:`retime` computes them for many pieces
+    in one kinematics call).
     """
     if path.length == 0.0:
         z = np.zeros(2)
         return PieceTiming(piece, path, np.zeros(2), z, np.zeros(1), z.copy(), 0.0)
+    first = path.gridpoints(limits.grid_subdivisions) if grid is None else grid
     gain = tool_speed_gain(path, kinematics, piece.tool_index)
+    if gain_values is not None:
+        gain = _known_gain(gain, first, gain_values)
     constraints = piece_constraints(piece.segment, limits, gain, joint)
-    grids = [path.gridpoints(limits.grid_subdivisions) if grid is None else grid,
-             path.gridpoints(4 * limits.grid_subdivisions)]
-    for grid in grids:  # a finer grid once if toppra's forward pass fails numerically
-        with _quiet_toppra():
-            algo = TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
-            sdd, sd, _ = algo.compute_parameterization(0.0, 0.0)
-        ok = algo.problem_data.return_code == ParameterizationReturnCode.Ok and sd is not None
-        if ok and np.all(np.isfinite(sd)):
+    for grid in (first, None):  # a finer grid once if toppra's forward pass fails numerically
+        if grid is None:
+            grid = path.gridpoints(4 * limits.grid_subdivisions)
+        sd, code = toppra_profile(constraints, path, grid)
+        if sd is not None:
             break
     else:
         raise InfeasibleError(
             f"toppra found no timing for waypoints {piece.first}..{piece.last} "
-            f"({KIND_NAMES[piece.segment]}, cut {piece.cut_id}): {algo.problem_data.return_code}",
+            f"({KIND_NAMES[piece.segment]}, cut {piece.cut_id}): {code}",
             field="q")
     sd = np.maximum(np.asarray(sd, dtype=np.float64), 0.0)
     ds = np.diff(grid)
@@ -132,16 +145,72 @@ def time_piece(piece: Piece, path: JointPath, limits: Limits, kinematics: Kinema
     return PieceTiming(piece, path, grid, sd, u, t, float(t[-1]))
 
 
-@contextmanager
-def _quiet_toppra():
-    """toppra logs recoverable numerical retries as warnings; failures are raised here instead."""
-    logger = logging.getLogger("toppra")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
-    try:
-        yield
-    finally:
-        logger.setLevel(level)
+def _known_gain(gain, s_known: np.ndarray, values: np.ndarray):
+    """``gain``, answered from ``values`` when asked at exactly the path positions ``s_known``."""
+    def known(s):
+        s = np.asarray(s)
+        return values if s.shape == s_known.shape and np.array_equal(s, s_known) else gain(s)
+    return known
+
+
+def toppra_profile(constraints: list, path, grid: np.ndarray):
+    """toppra's TOPPRA, rest to rest, on ``grid``: ``(sd (N+1,), None)``, or ``(None, return code)``.
+
+    The two passes of ``toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid,
+    solver_wrapper="seidel").compute_parameterization(0, 0)``, driven here on the same LP
+    solver (``toppra.solverwrapper.seidelWrapper``, built as TOPPRA builds it) with the same
+    calls in the same order (the solver warm-starts from its previous call) and toppra's own
+    safeguards (its constants): the controllable sets backwards, x = 0 at the start, then the
+    greedy forward pass, which nudges x down by ``TINY`` (at most ``MAX_TRIES`` times) where a
+    stage's LP fails and keeps each next x just inside the controllable set. The profile is
+    TOPPRA's, bit for bit (tests/test_retime.py compares them), in a third of the time: TOPPRA's
+    own loops around the compiled solver spend most of theirs in per-stage Python (temporary
+    arrays, NaN checks, logging guards; and a solver look-up on the import path per instance).
+    """
+    grid = np.asarray(grid, dtype=np.float64)
+    if grid[0] != path.path_interval[0] or grid[-1] != path.path_interval[1] or np.any(np.diff(grid) <= 0):
+        raise ValueError("bad gridpoints: not increasing from the path's start to its end")
+    solver = seidelWrapper(constraints, path, grid, solve_lp1d=True)
+    solve = solver.solve_stagewise_optim
+    N = solver.get_no_stages()
+    deltas = solver.get_deltas()
+    nan = float("nan")
+    # controllable sets K[i] = [x_lo, x_hi], from rest at the end
+    K = np.zeros((N + 1, 2))
+    g_max, g_min = np.array([1e-9, -1.0]), np.array([-1e-9, 1.0])
+    lo = hi = 0.0
+    for i in range(N - 1, -1, -1):
+        x_hi = solve(i, None, g_max, nan, nan, lo, hi)[1]
+        x_lo = solve(i, None, g_min, nan, nan, lo, hi)[1]
+        if x_lo < 0:
+            x_lo = 0.0
+        if x_lo != x_lo or x_hi != x_hi:
+            return None, ParameterizationReturnCode.FailUncontrollable
+        K[i, 0], K[i, 1] = lo, hi = x_lo, x_hi
+    if SMALL < K[0, 0] or K[0, 1] + SMALL < 0.0:   # rest at the start is not controllable
+        return None, ParameterizationReturnCode.FailUncontrollable
+    # forward: the largest path acceleration that stays controllable
+    xs = np.zeros(N + 1)
+    g = np.array([0.0, -1.0])
+    x, tries, i = 0.0, 0, 0
+    while i < N:
+        g[0] = -2 * deltas[i]
+        k_lo, k_hi = K[i + 1, 0], K[i + 1, 1]
+        u = solve(i, None, g, x, x, k_lo, k_hi)[0]
+        if u != u:
+            if tries >= MAX_TRIES:
+                return None, ParameterizationReturnCode.ErrUnknown
+            x = max(x - TINY, 0.999 * x)
+            xs[i] = x
+            tries += 1
+            continue
+        tries = 0
+        x_next = x + 2 * deltas[i] * u
+        x_next = max(x_next - TINY, 0.9999 * x_next)
+        x = min(k_hi, max(k_lo, x_next))
+        xs[i + 1] = x
+        i += 1
+    return np.sqrt(xs), None
 
 
 @dataclass
@@ -168,8 +237,8 @@ class Timed:
         return float(self.arrays["t"][-1]) if len(self.arrays["t"]) else 0.0
 
 
-def _sample_piece(pt: PieceTiming, limits: Limits, kinematics: Kinematics):
-    """Samples of one piece at k * period, k = 0..n_periods, and the tool's pose and velocity."""
+def _path_samples(pt: PieceTiming, limits: Limits):
+    """Samples of one piece at k * period, k = 0..n_periods: path position s and q, qd, qdd."""
     dt = limits.control_period_s
     local = np.arange(pt.n_periods + 1) * dt
     s, sd, sdd = pt.sample(local)
@@ -179,9 +248,75 @@ def _sample_piece(pt: PieceTiming, limits: Limits, kinematics: Kinematics):
     qdd = pt.path(s, 2) * (sd ** 2)[:, None] + d1 * sdd[:, None]
     q[0], q[-1] = pt.path.q_waypoints[0], pt.path.q_waypoints[-1]
     qd[0] = qd[-1] = 0.0
-    poses, J = kinematics(q, pt.piece.tool_index)
-    v = np.einsum("kij,kj->ki", J[:, :3, :], qd)
-    return s, q, qd, qdd, poses, v
+    return s, q, qd, qdd
+
+
+def _sample_pieces(pts: list, limits: Limits, kinematics: Kinematics) -> list:
+    """:func:`_path_samples` of pieces with the tool's pose and velocity at every sample:
+    ``[(s, q, qd, qdd, poses, v)]``, the kinematics of all pieces in a few calls."""
+    path = [_path_samples(pt, limits) for pt in pts]
+    kin = _batched_kinematics(kinematics, [(pt.piece.tool_index, p[1]) for pt, p in zip(pts, path)])
+    return [(s, q, qd, qdd, poses, np.einsum("kij,kj->ki", J[:, :3, :], qd))
+            for (s, q, qd, qdd), (poses, J) in zip(path, kin)]
+
+
+def _grid_gains(jobs: list, kinematics: Kinematics) -> list:
+    """:func:`.constraints.tool_speed_gain` of paths at their gridpoints, ``jobs`` [(path,
+    tool_index, s)], the kinematics of all of them in a few calls."""
+    kin = _batched_kinematics(kinematics, [(ti, path(s)) for path, ti, s in jobs])
+    return [np.linalg.norm(np.einsum("nij,nj->ni", J[:, :3, :], path(s, 1)), axis=1)
+            for (path, _, s), (_, J) in zip(jobs, kin)]
+
+
+def _refined_gains(moving: list, grid_of: dict, known: dict, paths: list, pieces: list,
+                   kinematics: Kinematics) -> dict:
+    """The tool-speed gains of pieces ``moving`` at their gridpoints ``grid_of``: {piece: (M,)}.
+
+    A refined grid keeps every gridpoint of the one before (:func:`_refined`), whose gains
+    ``known`` has: only the added gridpoints go to the kinematics."""
+    jobs, keep = [], {}
+    for k in moving:
+        grid, s = grid_of[k], grid_of[k]
+        if k in known:
+            old_s, old_gain = known[k]
+            pos = np.minimum(np.searchsorted(grid, old_s), len(grid) - 1)
+            if np.array_equal(grid[pos], old_s):
+                new = np.ones(len(grid), bool)
+                new[pos] = False
+                keep[k] = (pos, old_gain, new)
+                s = grid[new]
+        jobs.append((paths[k], pieces[k].tool_index, s))
+    out = {}
+    for k, gain in zip(moving, _grid_gains(jobs, kinematics)):
+        if k in keep:
+            pos, old_gain, new = keep[k]
+            full = np.empty(len(grid_of[k]))
+            full[pos], full[new] = old_gain, gain
+            gain = full
+        out[k] = gain
+    return out
+
+
+def _batched_kinematics(kinematics: Kinematics, jobs: list) -> list:
+    """``kinematics`` of blocks of configurations, ``jobs`` [(tool_index, q (M, nq))] -> [(poses,
+    J)]: the blocks of one tool concatenated, up to ``KINEMATICS_BATCH`` configurations a call.
+    The kinematics is per configuration, so every block gets the numbers a call of its own gives;
+    one call per piece and round spent most of its time in per-call overhead."""
+    out = [None] * len(jobs)
+    for tool in sorted({ti for ti, _ in jobs}):
+        mine = [r for r, (ti, _) in enumerate(jobs) if ti == tool]
+        while mine:
+            batch, rows = [], 0
+            while mine and (not batch or rows + len(jobs[mine[0]][1]) <= KINEMATICS_BATCH):
+                rows += len(jobs[mine[0]][1])
+                batch.append(mine.pop(0))
+            poses, J = kinematics(np.concatenate([jobs[r][1] for r in batch]), tool)
+            a = 0
+            for r in batch:
+                b = a + len(jobs[r][1])
+                out[r] = (poses[a:b], J[a:b])
+                a = b
+    return out
 
 
 def _needed_scale(qd, qdd, v, limits: Limits, cap) -> np.ndarray:
@@ -200,46 +335,84 @@ def _refined(grid: np.ndarray, s_bad: np.ndarray) -> np.ndarray:
     return np.unique(np.r_[grid, new.ravel()])
 
 
-def _time_and_sample(piece: Piece, path: JointPath, limits: Limits, kinematics: Kinematics, joint, file):
-    """Time one piece, sample it at the control period, and make every sample respect the limits.
+def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: Kinematics, joint, file) -> list:
+    """Time every piece, sample it at the control period, and make every sample respect the limits.
 
-    Where samples between gridpoints exceed a speed or acceleration limit,
-    gridpoints are added around them and toppra runs again (up to
-    ``MAX_REFINES`` times); what still exceeds is mended by slowing the piece
-    uniformly (time scaling, at most ``MAX_SCALINGS`` times).
+    Returns ``[(PieceTiming, s_k, (q, qd, qdd, poses, v))]``, one per piece. Where samples
+    between gridpoints exceed a speed or acceleration limit (by more than ``REFINE_ABOVE``),
+    gridpoints are added around them and toppra runs again (up to ``MAX_REFINES`` times); what
+    still exceeds is mended by slowing the piece uniformly (time scaling, at most
+    ``MAX_SCALINGS`` times). Every piece goes its own way through these steps, as if alone; the
+    pieces take each step together, so that their gridpoints and samples reach the kinematics
+    in a few large calls. Of pieces that cannot be timed, the first one's error is raised.
     """
     dt = limits.control_period_s
-    cap = limits.tool_speed_cap(piece.segment)
-    grid = None
+    done, errors, grids = [None] * len(pieces), {}, [None] * len(pieces)
+    mend = {}            # piece -> (timing, s_k, samples, need): left to time scaling
+    known_gains = {}     # piece -> (gridpoints, tool-speed gains there) of its last timing
+    active = list(range(len(pieces)))
     for refine in range(MAX_REFINES + 1):
-        try:
-            pt = time_piece(piece, path, limits, kinematics, joint, grid)
-        except InfeasibleError as e:
-            raise e.located(file=file)
-        pt.refinements = refine
-        pt.n_periods = int(np.ceil(pt.duration_toppra / dt - 1e-9))
-        pt.scale = pt.n_periods * dt / pt.duration_toppra if pt.duration_toppra > 0 else 1.0
-        s_k, *samples = _sample_piece(pt, limits, kinematics)
-        if pt.n_periods == 0:
-                return pt, s_k, samples
-        need = _needed_scale(samples[1], samples[2], samples[4], limits, cap)
-        bad = need > 1.0 + REFINE_ABOVE
-        if not bad.any() or refine == MAX_REFINES:
+        if not active:
             break
-        grid = _refined(pt.s, s_k[bad])
-    while True:
-        worst = float(need.max())
-        if worst <= 1.0 + CHECK_RTOL:
-            return pt, s_k, samples
-        if pt.fix_scalings >= MAX_SCALINGS:
-            raise InfeasibleError(
-                f"waypoints {piece.first}..{piece.last}: samples still exceed a speed or acceleration "
-                f"limit by {100 * (worst - 1):.3g} % after {MAX_SCALINGS} slow-downs", file=file, field="q")
-        pt.fix_scalings += 1
-        pt.n_periods = int(np.ceil(pt.n_periods * worst * (1.0 + 1e-6)))
-        pt.scale = pt.n_periods * dt / pt.duration_toppra
-        s_k, *samples = _sample_piece(pt, limits, kinematics)
-        need = _needed_scale(samples[1], samples[2], samples[4], limits, cap)
+        moving = [k for k in active if paths[k].length > 0.0]
+        grid_of = {k: paths[k].gridpoints(limits.grid_subdivisions) if grids[k] is None else grids[k]
+                   for k in moving}
+        gain_of = _refined_gains(moving, grid_of, known_gains, paths, pieces, kinematics)
+        timed = {}
+        for k in active:
+            try:
+                pt = time_piece(pieces[k], paths[k], limits, kinematics, joint, grid_of.get(k), gain_of.get(k))
+            except InfeasibleError as e:
+                errors[k] = e.located(file=file)
+                continue
+            pt.refinements = refine
+            pt.n_periods = int(np.ceil(pt.duration_toppra / dt - 1e-9))
+            pt.scale = pt.n_periods * dt / pt.duration_toppra if pt.duration_toppra > 0 else 1.0
+            timed[k] = pt
+            if k in grid_of and pt.s is grid_of[k]:   # not toppra's finer retry grid
+                known_gains[k] = (pt.s, gain_of[k])
+            if refine == 0 and ((k + 1) % 50 == 0 or k + 1 == len(pieces)):
+                log.progress(f"retime: {k + 1}/{len(pieces)} pieces timed")
+        active = []
+        for k, (pt, s_k, samples, need) in _sampled(timed, limits, kinematics).items():
+            if pt.n_periods == 0:
+                done[k] = (pt, s_k, samples)
+                continue
+            bad = need > 1.0 + REFINE_ABOVE
+            if not bad.any() or refine == MAX_REFINES:
+                mend[k] = (pt, s_k, samples, need)
+            else:
+                grids[k] = _refined(pt.s, s_k[bad])
+                active.append(k)
+    while mend:
+        again = {}
+        for k, (pt, s_k, samples, need) in mend.items():
+            worst = float(need.max())
+            if worst <= 1.0 + CHECK_RTOL:
+                done[k] = (pt, s_k, samples)
+            elif pt.fix_scalings >= MAX_SCALINGS:
+                errors[k] = InfeasibleError(
+                    f"waypoints {pt.piece.first}..{pt.piece.last}: samples still exceed a speed or acceleration "
+                    f"limit by {100 * (worst - 1):.3g} % after {MAX_SCALINGS} slow-downs", file=file, field="q")
+            else:
+                pt.fix_scalings += 1
+                pt.n_periods = int(np.ceil(pt.n_periods * worst * (1.0 + 1e-6)))
+                pt.scale = pt.n_periods * dt / pt.duration_toppra
+                again[k] = pt
+        mend = _sampled(again, limits, kinematics)
+    if errors:
+        raise errors[min(errors)]
+    return done
+
+
+def _sampled(timings: dict, limits: Limits, kinematics: Kinematics) -> dict:
+    """{piece: (timing, s_k, (q, qd, qdd, poses, v), need)}: the samples of the pieces' timings
+    {piece: PieceTiming} and the time scaling each sample needs (:func:`_needed_scale`)."""
+    out = {}
+    for (k, pt), (s_k, *samples) in zip(timings.items(), _sample_pieces(list(timings.values()), limits, kinematics)):
+        cap = limits.tool_speed_cap(pt.piece.segment)
+        out[k] = (pt, s_k, samples, _needed_scale(samples[1], samples[2], samples[4], limits, cap))
+    return out
 
 
 def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics: Kinematics,
@@ -286,22 +459,22 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
     timings, chunks = [], []
     joint = joint_constraints(limits)
     at_stop = np.zeros(len(q), bool) if stops is None else np.asarray(stops, bool)
-    for k, piece in enumerate(pieces):
+    paths = []
+    for piece in pieces:
         q_piece = q[piece.first: piece.last + 1]
         if at_stop[piece.last] and piece.last > piece.first:
             # the arm comes to rest on the stop with the table (the last joint) where it was; the
             # table turns after, the next piece starting on its new angle
             q_piece = q_piece.copy()
             q_piece[-1, -1] = q_piece[-2, -1]
-        path = JointPath(q_piece, limits.lower, limits.upper)
-        pt, s_k, (q_k, qd_k, qdd_k, poses, v) = _time_and_sample(piece, path, limits, kinematics, joint, file)
+        paths.append(JointPath(q_piece, limits.lower, limits.upper))
+    for k, (pt, s_k, (q_k, qd_k, qdd_k, poses, v)) in enumerate(_time_pieces(pieces, paths, limits, kinematics,
+                                                                             joint, file)):
         keep = slice(None) if k == len(pieces) - 1 else slice(0, -1)
         if pt.n_periods == 0:
             keep = slice(0, 1) if k == len(pieces) - 1 else slice(0, 0)
         chunks.append((k, q_k[keep], qd_k[keep], qdd_k[keep], poses[keep], v[keep], s_k[keep]))
         timings.append(pt)
-        if (k + 1) % 50 == 0 or k + 1 == len(pieces):
-            log.progress(f"retime: {k + 1}/{len(pieces)} pieces timed")
     n = [len(c[1]) for c in chunks]
     piece_of = np.repeat(np.arange(len(chunks), dtype=np.int64), n)
     K = int(sum(n))
