@@ -907,6 +907,31 @@ def test_the_turn_at_a_stop_is_kept_clear_and_its_gradient_is_exact(cell_and_par
         clay.query(X.reshape(-1, 3), 1.0)[1].min() - 0.5 * tool.wire_diameter, abs=1e-9)    # the wire's surface
 
 
+def test_the_tables_turn_at_a_stop_is_no_joint_step(cell_and_params):
+    """Two cuts on two table angles, the table turning at the stop between them: turning it 0.3
+    rad further (every point from the stop on) leaves the joint-step energy (eq. 9) as it is, while
+    the same change on an arm joint raises it; before, each stop's turn added a constant the
+    solver could not lower (1.5e3 on the head's chin)."""
+    from sculpt.optimise.free_motion import hold_table, turn_stops
+
+    cell, p = cell_and_params
+    tool, clay, q, lay = _two_cuts_on_two_table_angles(cell, p)
+    lay.stop = turn_stops(cell, tool, clay, q, lay)
+    q = hold_table(q, lay)
+    t = int(np.flatnonzero(lay.stop[:lay.cuts[1][1]])[-1])
+    prob = PatchProblem(cell, tool, lay, clay, np.zeros((1, 3)), np.ones(1), p, q_turns=q)
+    assert abs(q[t, -1] - q[t - 1, -1]) > 0.1                    # the table turns there
+
+    def joint_step(x):
+        return prob.evaluate(x, False)[0].energy["joint_step"]
+
+    table, arm = q.copy(), q.copy()
+    table[t:, -1] += 0.3
+    arm[t:, 0] += 0.3
+    assert joint_step(table) == pytest.approx(joint_step(q), rel=1e-12, abs=1e-12)
+    assert joint_step(arm) > joint_step(q) + 1e-6
+
+
 def test_a_free_run_turns_the_table_only_at_its_stop(cell_and_params):
     """Between two ends on different table angles the planner holds the table: on the first
     end's angle up to a stop, on the second's after, turning it at the stop with the arm at rest.
@@ -1100,6 +1125,27 @@ def test_each_joint_takes_the_turn_of_least_travel_over_the_job(cell_and_params)
     assert travel([a, b]) == pytest.approx(3.0 + 0.2 + 5.6)
     again = least_travel_turns(cell, out, rest)
     assert all(np.array_equal(x, y) for x, y in zip(again, out))
+
+
+def test_the_turntable_takes_the_turn_that_keeps_its_limits_margin(cell_and_params):
+    """Two cuts with the table at -360 deg (its lower limit) and -315 deg, the rest pose's table at
+    -180 deg: the least travel alone keeps -360 (180 + 45 + 135 deg, against 180 + 45 + 225 deg a
+    turn higher), where the limits' margin cannot be had; with the margin the first cut takes the
+    table at 0 deg and the second at 45 deg, the least travel of the turns that keep it."""
+    from sculpt.optimise.structure import least_travel_turns
+
+    cell, p = cell_and_params
+    assert cell.has_turntable and np.isclose(cell.lower[-1], -2 * np.pi)
+    rest = np.zeros(cell.nq)
+    rest[-1] = -np.pi
+    a, b = np.zeros((3, cell.nq)), np.zeros((2, cell.nq))
+    a[:, -1], b[:, -1] = -2 * np.pi, -7 * np.pi / 4
+    plain = least_travel_turns(cell, [a, b], rest)
+    assert np.allclose(plain[0][:, -1], -2 * np.pi) and np.allclose(plain[1][:, -1], -7 * np.pi / 4)
+    out = least_travel_turns(cell, [a, b], rest, p["joint_limit_margin_rad"])
+    assert np.allclose(out[0][:, -1], 0.0) and np.allclose(out[1][:, -1], np.pi / 4)
+    for r, o in zip((a, b), out):
+        assert np.array_equal(o[:, :-1], r[:, :-1])
 
 
 def test_the_target_distance_is_continuous_under_an_open_base():

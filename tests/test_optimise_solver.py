@@ -126,3 +126,43 @@ def test_the_trust_radius_follows_the_steps_the_line_search_takes():
     assert next_radius(0.1, 0.08, True, 0.3) == pytest.approx(0.16)      # a full step: up to twice it
     assert next_radius(0.2, 0.3, True, 0.3) == 0.3                       # never past max_step
     assert next_radius(0.2, 0.0, False, 0.3) == MIN_RADIUS_FRACTION * 0.3
+
+
+def test_box_bounds_hold_where_a_heavy_penalty_pulls_past_them():
+    """The chain with its last point pulled to q = 2 by a weight 10 (a penalty heavier than the
+    chain's), the box [-0.4, 0.5] on every variable (the joint limits): the run stays in the
+    box, starts a seed outside it clipped into it, and ends at the bound-constrained least-squares
+    minimiser (scipy's trust-region reflective, an independent solver); without the bounds the
+    pull wins and the point leaves the box."""
+    w = 10.0
+
+    def pulled(q, derivatives=True):
+        asm = evaluate(q, derivatives)
+        J = np.ones((1, 1, NQ, NQ)) * np.eye(NQ)
+        asm.add("heavy", w, Residual(q[-1:] - 2.0, np.array([[T - 1]]), J), QUADRATIC, derivatives)
+        return asm
+
+    def flat(x):
+        return np.concatenate([energy(x), np.sqrt(w) * (x.reshape(T, NQ)[-1] - 2.0)])
+
+    lo, hi = -0.4, 0.5
+    q0 = np.zeros((T, NQ))
+    q0[3] = [0.9, -0.7]                         # outside the box: clipped before the first step
+    fixed = np.zeros((T, NQ), bool)
+    r = newton(pulled, q0, fixed, PARAMS, max_iterations=60, bounds=(lo, hi))
+    assert lo <= r.q.min() and r.q.max() <= hi
+    assert all(h["energy"] <= a["energy"] for a, h in zip(r.history, r.history[1:]))
+    ref = least_squares(flat, np.clip(q0, lo, hi).ravel(), bounds=(lo, hi), xtol=1e-15, ftol=1e-15,
+                        gtol=1e-15).x.reshape(T, NQ)
+    np.testing.assert_allclose(r.q, ref, atol=1e-6)
+    assert np.allclose(r.q[-1], hi)             # the pulled point rests on its bound
+    free_run = newton(pulled, q0, fixed, PARAMS, max_iterations=60)
+    assert free_run.q[-1].min() > 1.0
+
+
+def test_active_bounds_hold_only_what_the_descent_pushes_out():
+    from sculpt.optimise.solver import active_bounds
+
+    x = np.array([0.0, 0.0, 1.0, 1.0, 0.5])
+    g = np.array([1.0, -1.0, -1.0, 1.0, 1.0])
+    assert active_bounds(x, g, 0.0, 1.0).tolist() == [True, False, True, False, False]

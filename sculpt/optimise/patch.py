@@ -206,7 +206,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
 
     def solve(q, fixed_, label_, iterations):
         prob.plan_between(q)
-        return newton(ev, q, fixed_, p, label_, iterations, settled=settled)
+        return newton(ev, q, fixed_, p, label_, iterations, settled=settled, bounds=(cell.lower, cell.upper))
 
     def figures(q):
         prob.plan_between(q, verdict=True)      # the configurations between points for q's own steps

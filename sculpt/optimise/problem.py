@@ -189,6 +189,10 @@ class PatchProblem:
         _, _, self.sphere_link = cell.collision.sphere_set(tool)
         # r~_k of eq. 8: six arm joints, then the turntable (used when the cell has one)
         self.radius = np.asarray(params["joint_step_radius_m"], float)[: self.nq]
+        # the table's turn at a stop (both its ends held) is no step of the motion: bounding it
+        # only added a constant (1.5e3 on the head's chin) to every energy
+        self.step_radius = np.repeat(self.radius[None], len(steps), axis=0)
+        self.step_radius[np.isin(steps, self.stops), -1] = 0.0
         self.pose_weight = 1.0
         self.match_weight = 0.0
         # term name -> factor on its weight: raised by the repair rounds of .patch for the
@@ -379,7 +383,7 @@ class PatchProblem:
             rel = act.inverted_step(dTs[self.smooth_rows], a_sm, tau_sm)[0]
             res = terms.smoothness(Xs, JXz, self.smooth_rows, rel)
             asm.add("smooth", p["smooth_weight_per_m"] / S, res.select(res.w > 0), QUADRATIC, D)
-        asm.add("joint_step", p["joint_step_weight_per_m2"], terms.joint_step(q, self.steps, self.radius),
+        asm.add("joint_step", p["joint_step_weight_per_m2"], terms.joint_step(q, self.steps, self.step_radius),
                 QUADRATIC, D)
         # eq. 8 as a constraint where the tool engages: between trajectory points the robot
         # interpolates its joints, and a large step swings the tool off the checked poses

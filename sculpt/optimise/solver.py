@@ -17,6 +17,10 @@ Stops as
 
 Fixed variables (the rest poses, a quantised turntable) are kept by zeroing
 their rows and columns and putting 1 on the diagonal.
+
+Box bounds (the joint limits) are kept by projection (:func:`active_bounds`): a variable on
+its bound whose gradient pushes it out is held for the step, and every trial point is clipped
+into the box, so a limit holds whatever the weights of the penalties it competes with.
 """
 
 from __future__ import annotations
@@ -160,8 +164,18 @@ def next_radius(radius: float, taken: float, full: bool, max_step: float) -> flo
     return max(taken, MIN_RADIUS_FRACTION * max_step)
 
 
+#: a variable this close to its bound (in its own unit) counts as on it
+BOUND_TOL = 1e-10
+
+
+def active_bounds(x: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """(n,) bool: the variables x (n,) on a bound of [lower, upper] that the descent direction
+    -g would push out of the box (projected Newton: they are held for the step)."""
+    return ((x <= lower + BOUND_TOL) & (g > 0.0)) | ((x >= upper - BOUND_TOL) & (g < 0.0))
+
+
 def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str = "",
-           max_iterations: int | None = None, settled=None) -> SolveResult:
+           max_iterations: int | None = None, settled=None, bounds=None) -> SolveResult:
     """Minimise the energy from q0 (T, nq).
 
     evaluate(q, derivatives) -> Assembly; ``fixed`` (T, nq) bool mask of variables held.
@@ -170,6 +184,10 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     violated goes on to its cap, where the caller's repair can take over).
     params: the optimise section (``rel_tol``, ``grad_tol``, ``lm_damping_initial``,
     ``lm_damping_max``, ``line_search_steps``, ``max_iterations``).
+    ``bounds``: (lower, upper), each broadcastable to (T, nq), kept by projection; the free
+    variables of q0 outside them start clipped into them (the joint limits: a penalty on them
+    competes with the others, and the repair's raised weights once traded a joint 0.7 rad
+    past its limit against a self-contact).
     """
     t0 = time.perf_counter()
     calls = [0]
@@ -182,6 +200,14 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     q = np.array(q0, dtype=float)
     T, nq = q.shape
     free = ~fixed.reshape(-1)
+    if bounds is not None:
+        lower = np.broadcast_to(np.asarray(bounds[0], float), q.shape).reshape(-1)
+        upper = np.broadcast_to(np.asarray(bounds[1], float), q.shape).reshape(-1)
+        x = q.reshape(-1)
+        x[free] = np.clip(x[free], lower[free], upper[free])
+
+    def project(x):
+        return x if bounds is None else np.clip(x, lower, upper)
     mu = float(params["lm_damping_initial"])
     mu_max = float(params["lm_damping_max"])
     cap = int(max_iterations if max_iterations is not None else params["max_iterations"])
@@ -195,24 +221,27 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     max_step = float(params["max_step_rad"])
     radius = max_step
     while it < cap:
+        x = q.reshape(-1)
         g = asm.grad.reshape(-1) * free
+        moving = free if bounds is None else free & ~active_bounds(x, g, lower, upper)
+        g = g * moving
         gmax = float(np.abs(g).max()) if g.size else 0.0
         if gmax < grad_tol:
             status = "converged"
             break
         ab = lower_banded(asm.HB)
-        ab[:, ~free] = 0.0
-        # zero the fixed rows too: entry ab[d, j] is H[j + d, j]
+        ab[:, ~moving] = 0.0
+        # zero the held rows too: entry ab[d, j] is H[j + d, j]
         for d in range(1, ab.shape[0]):
             rows = np.arange(ab.shape[1] - d) + d
-            ab[d, :ab.shape[1] - d] *= free[rows]
-        ab[0, ~free] = 1.0
+            ab[d, :ab.shape[1] - d] *= moving[rows]
+        ab[0, ~moving] = 1.0
         accepted = False
         while not accepted:
             A = ab.copy()
-            A[0, free] += mu * (1.0 + A[0, free])
+            A[0, moving] += mu * (1.0 + A[0, moving])
             try:
-                dx = _trust_step(A, g, free, radius)
+                dx = _trust_step(A, g, moving, radius)
             except (LinAlgError, ValueError):
                 mu *= 10.0
                 if mu > mu_max:
@@ -222,9 +251,10 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             alpha, E_new = 1.0, np.inf
             alpha0 = alpha
             for _ in range(int(params["line_search_steps"])):
-                trial = q + alpha * dx.reshape(T, nq)
-                E_new = evaluate(trial, False).total
-                if np.isfinite(E_new) and E_new <= E + 1e-4 * alpha * slope:
+                trial = project(x + alpha * dx)
+                E_new = evaluate(trial.reshape(T, nq), False).total
+                # Armijo along the projected step: its first-order decrease g . (trial - x)
+                if np.isfinite(E_new) and E_new <= E + 1e-4 * float(g @ (trial - x)):
                     accepted = True
                     break
                 # backtrack to the minimiser of the quadratic through E, the slope and E(alpha),
@@ -247,10 +277,11 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             history.append({"iteration": it, "energy": E, "step": 0.0, "damping": mu})
             log.progress(f"{label} it {it:3d} stalled: no decrease (damping {mu:.2g})")
             break
-        q = q + alpha * dx.reshape(T, nq)
+        step_x = project(x + alpha * dx) - x
+        q = (x + step_x).reshape(T, nq)
         asm = evaluate(q, True)
         E_old, E = E, asm.total
-        step = float(np.abs(alpha * dx).max())
+        step = float(np.abs(step_x).max())
         history.append({"iteration": it, "energy": E, "step": step, "damping": mu, "alpha": alpha,
                         "radius": radius})
         log.progress(f"{label} it {it:3d} E={E:.6g} [{_fmt(asm.energy)}] step={step:.3g} rad alpha={alpha:.3g} "

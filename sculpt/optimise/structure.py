@@ -147,26 +147,32 @@ def continuous(cell, q_run: np.ndarray, q_near: np.ndarray) -> np.ndarray:
     return q
 
 
-def least_travel_turns(cell, runs: list, rest: np.ndarray) -> list:
+def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0) -> list:
     """The runs (list of (n_c, nq) joint runs, in job order between two rest poses ``rest``) with
-    each revolute arm joint of each run shifted by the multiple of 2 pi (inside the joint's
-    limits) that makes the job's travel in that joint least, rest to rest: a shortest path over
-    the runs, one joint at a time (the shifts of one joint do not change another's travel).
+    each revolute joint of each run (the turntable too) shifted by the multiple of 2 pi that makes
+    the job's travel in that joint least, rest to rest: a shortest path over the runs, one joint
+    at a time (the shifts of one joint do not change another's travel). A shift keeps the run
+    ``margin`` (rad) inside the joint's limits where one does, else inside the limits.
 
     :func:`continuous` picks each run's turn nearest the run before it, which drifts: on the head
     a wrist went run by run towards its limit of -2 pi until the next run could only be reached
-    by turning it 4.6 rad back, through the forearm. The elbow keeps its turn within +-pi."""
+    by turning it 4.6 rad back, through the forearm. The seed's table angles, each nearest the
+    cut before, drifted the same way: on the head's chin 17 of 45 cuts sat on the table's limit
+    of -360 deg, where the limits' margin could not be restored (the table is held on free
+    motion). The elbow keeps its turn within +-pi."""
     if not runs:
         return runs
     out = [np.array(r, dtype=float) for r in runs]
-    for j in range(cell.arm_nq):
+    for j in range(cell.nq):
         if j == 2:
             continue
         options = []            # per run: the shifts m that keep it inside the limits
         for r in out:
-            ms = [m for m in range(-3, 4) if np.all((r[:, j] + 2 * np.pi * m >= cell.lower[j] - 1e-9)
-                                                   & (r[:, j] + 2 * np.pi * m <= cell.upper[j] + 1e-9))]
-            options.append(ms or [0])
+            def inside(m, by):
+                return bool(np.all((r[:, j] + 2 * np.pi * m >= cell.lower[j] + by - 1e-9)
+                                   & (r[:, j] + 2 * np.pi * m <= cell.upper[j] - by + 1e-9)))
+            options.append([m for m in range(-3, 4) if inside(m, margin)]
+                           or [m for m in range(-3, 4) if inside(m, 0.0)] or [0])
         # cost[c][k]: least travel from the rest pose to the end of run c taken with options[c][k]
         cost = [np.array([abs(out[0][0, j] + 2 * np.pi * m - rest[j]) for m in options[0]])]
         back = []
@@ -330,7 +336,7 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     if unreachable:
         log.warn(f"IK found no solution for {len(unreachable)} inter/cut poses (first: path {unreachable[0][0]}, "
                  f"point {unreachable[0][1]}); the optimiser starts them from their neighbours")
-    runs = least_travel_turns(cell, runs, rest)
+    runs = least_travel_turns(cell, runs, rest, params["joint_limit_margin_rad"])
     kept = [(k, q_run, layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b], R_ref[a:b])
             for (k, a, b), q_run in zip(layout.cuts, runs)]
     q, out = assemble(cell, tool, kept, rest, params, clearance)

@@ -255,7 +255,8 @@ def smoothness(X: np.ndarray, JX: np.ndarray, rows: np.ndarray, relevance: np.nd
 def joint_step(q: np.ndarray, rows: np.ndarray, radius_m: np.ndarray) -> Residual:
     """Eq. 9: residual r_k (1 - cos(beta / 2)), beta = q_i,k - q_i-1,k, for points ``rows`` (M,).
 
-    radius_m (nq,) the fixed estimate r~_k of eq. 8 (m). One row per (point, joint). Quadratic.
+    radius_m (nq,) or (M, nq): the fixed estimate r~_k of eq. 8 (m), per joint or per (point,
+    joint). One row per (point, joint). Quadratic.
     """
     rows = np.asarray(rows, dtype=np.int64)
     T, nq = q.shape
