@@ -148,15 +148,37 @@ def test_sphere_jacobians_finite_differences(cell):
         np.testing.assert_allclose(JC[..., n], (Cp - Cm) / (2 * h), atol=1e-7)
 
 
+def numpy_forward(cell, q):
+    """The batched forward pass as the numpy code that preceded the compiled kernel (one (T, 4, 4)
+    matrix product per joint): the kernel repeats its operations in the same order."""
+    T, nj = len(q), cell.model.njoints
+    oMi = np.empty((T, nj, 4, 4))
+    oMi[:, 0] = np.eye(4)
+    J = np.zeros((T, 6, cell.model.nv))
+    for j in range(1, nj):
+        jm = cell.model.joints[j]
+        a = {"JointModelRX": np.array([1.0, 0.0, 0.0]), "JointModelRY": np.array([0.0, 1.0, 0.0]),
+             "JointModelRZ": np.array([0.0, 0.0, 1.0])}.get(jm.shortname())
+        a = np.array(jm.extract().axis, dtype=float) if a is None else a
+        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        c, s = np.cos(q[:, jm.idx_q]), np.sin(q[:, jm.idx_q])
+        R = c[:, None, None] * np.eye(3) + s[:, None, None] * K + (1.0 - c)[:, None, None] * np.outer(a, a)
+        A = oMi[:, cell.model.parents[j]] @ np.array(cell.model.jointPlacements[j].homogeneous)
+        oMi[:, j, :3, :3] = A[:, :3, :3] @ R
+        oMi[:, j, :3, 3] = A[:, :3, 3]
+        oMi[:, j, 3] = (0.0, 0.0, 0.0, 1.0)
+        w = oMi[:, j, :3, :3] @ a
+        J[:, 3:, jm.idx_v] = w
+        J[:, :3, jm.idx_v] = np.cross(oMi[:, j, :3, 3], w)
+    return oMi, J
+
+
 def test_batched_forward_pass_equals_pinocchio(cell, tmp_path):
     """The batched forward pass against one Pinocchio call per configuration: placements and
-    world Jacobians, on the cell (turntable included) and on a URDF with unaligned and x/y axes."""
-    q = random_q(cell, 30, seed=8)
-    for jac in (True, False):
-        a, b = cell.forward(q, jacobians=jac), cell.forward_pinocchio(q, jacobians=jac)
-        np.testing.assert_allclose(a.oMi, b.oMi, rtol=0, atol=1e-14)
-        if jac:
-            np.testing.assert_allclose(a.J, b.J, rtol=0, atol=1e-14)
+    world Jacobians, on the cell (turntable included), without the turntable and on a URDF with
+    unaligned and x/y axes; and against the numpy code it replaced (the same operations in the
+    same order: bit for bit where OpenBLAS's small products use fused multiply-adds, as on
+    AVX2/AVX-512 machines, so 2e-15 leaves room for other BLAS builds)."""
     text = SHIPPED_ROBOTS["ur5"].read_text()
     axes = iter(['<axis xyz="0 0.6 0.8"/>', '<axis xyz="1 0 0"/>', '<axis xyz="0 -1 0"/>'])
     while '<axis xyz="0 0 1"/>' in text and (nxt := next(axes, None)):
@@ -166,9 +188,44 @@ def test_batched_forward_pass_equals_pinocchio(cell, tmp_path):
     bent = make_cell(tmp_path, robot={"urdf": str(urdf)})
     kinds = {bent.model.joints[j].shortname() for j in range(1, bent.model.njoints)}
     assert {"JointModelRevoluteUnaligned", "JointModelRX"} <= kinds
-    a, b = bent.forward(q), bent.forward_pinocchio(q)
-    np.testing.assert_allclose(a.oMi, b.oMi, rtol=0, atol=1e-14)
-    np.testing.assert_allclose(a.J, b.J, rtol=0, atol=1e-14)
+    for c in (cell, make_cell(tmp_path, turntable=None), bent):
+        assert c._chain is not None                        # the compiled pass, not the fallback
+        q = 2 * random_q(c, 200, seed=8)
+        a = c.forward(q)
+        assert a.oMi.shape == (200, c.model.njoints, 4, 4) and a.J.shape == (200, 6, c.nq)
+        b = c.forward_pinocchio(q)
+        np.testing.assert_allclose(a.oMi, b.oMi, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(a.J, b.J, rtol=0, atol=1e-14)
+        oMi, J = numpy_forward(c, q)
+        np.testing.assert_allclose(a.oMi, oMi, rtol=0, atol=2e-15)
+        np.testing.assert_allclose(a.J, J, rtol=0, atol=2e-15)
+        no_jac = c.forward(q, jacobians=False)
+        assert no_jac.J is None
+        np.testing.assert_array_equal(no_jac.oMi, a.oMi)
+
+
+def test_batched_forward_pass_shapes(cell):
+    """No configuration, one (1-D q), strided or integer q: the same as the contiguous batch."""
+    q = random_q(cell, 5, seed=9)
+    ref = cell.forward(q)
+    for jac in (True, False):
+        empty = cell.forward(np.zeros((0, cell.nq)), jacobians=jac)
+        assert empty.oMi.shape == (0, cell.model.njoints, 4, 4)
+        assert (empty.J is None) if not jac else empty.J.shape == (0, 6, cell.nq)
+    one = cell.forward(q[2])
+    assert one.oMi.shape == (1, cell.model.njoints, 4, 4) and one.J.shape == (1, 6, cell.nq)
+    np.testing.assert_array_equal(one.oMi[0], ref.oMi[2])
+    np.testing.assert_array_equal(one.J[0], ref.J[2])
+    wide = np.zeros((5, 2 * cell.nq))
+    wide[:, ::2] = q
+    strided = cell.forward(wide[:, ::2])
+    np.testing.assert_array_equal(strided.oMi, ref.oMi)
+    np.testing.assert_array_equal(strided.J, ref.J)
+    np.testing.assert_array_equal(cell.forward(np.asfortranarray(q)).J, ref.J)
+    ints = np.array([[0, -1, 1, 0, 2, 0, 1]])
+    np.testing.assert_array_equal(cell.forward(ints).oMi, cell.forward(ints.astype(float)).oMi)
+    with pytest.raises(ValueError, match="columns"):
+        cell.forward(np.zeros((2, cell.nq + 1)))
 
 
 def test_no_turntable_cell(tmp_path):

@@ -42,9 +42,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import types
+from numba.extending import intrinsic
 
 from ..config import pose_matrix
 from ..errors import UserError
+from ..jit import njit
 
 URDF_DIR = Path(__file__).resolve().parent
 SHIPPED_ROBOTS = {"ur5": URDF_DIR / "ur5.urdf"}
@@ -97,6 +100,91 @@ def inverse_transform(T: np.ndarray) -> np.ndarray:
     out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
     out[..., 3, 3] = 1.0
     return out
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c rounded once (LLVM's fma): how OpenBLAS's small-matrix kernels, hence numpy's
+    matmul, accumulate, so that :func:`_forward_kernel` repeats numpy's rounding."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+@njit(cache=True, inline="always")
+def _rodrigues(c, s, K, aa, n, r, k):
+    """Entry (r, k) of R = c I + s [a]x + (1 - c) a a^T, summed in that order."""
+    return (c * (1.0 if r == k else 0.0) + s * K[n, r, k]) + (1.0 - c) * aa[n, r, k]
+
+
+@njit(cache=True, inline="always")
+def _row_col(o, p, r, M, n, k):
+    """Entry (r, k) of oMi[p] @ M[n], accumulated k = 0..3 with fused multiply-adds."""
+    acc = o[p, r, 0] * M[n, 0, k]
+    acc = _fma(o[p, r, 1], M[n, 1, k], acc)
+    acc = _fma(o[p, r, 2], M[n, 2, k], acc)
+    return _fma(o[p, r, 3], M[n, 3, k], acc)
+
+
+@njit(cache=True)
+def _forward_kernel(q, index, placement, axis, K, aa, oMi, J, jacobians):
+    """Joint placements oMi (T, nj, 4, 4) and, when ``jacobians``, the world joint Jacobian J
+    (T, 6, nv) of q (T, nq), written in place (chain arrays: :meth:`Cell._revolute_chain`).
+
+    Per joint j with parent p, placement M, axis a and angle x: R = c I + s [a]x + (1 - c) a a^T
+    (c, s = cos x, sin x), A = oMi[p] M, oMi[j] = (A_R R, A_t), w = oMi[j]_R a, J[:, v] =
+    (oMi[j]_t x w, w). The operations and their order are those of the numpy batched code this
+    replaced: matrix products accumulate k = 0, 1, ... with fused multiply-adds as OpenBLAS's
+    dgemm does, oMi[j]_R @ a as its dgemv (fma(r2, a2, fma(r0, a0, r1 a1))), the cross product
+    as np.cross (no fma), so results match it bit for bit on the machine it was checked on.
+    R and each row of A are kept in scalars (registers): arrays would be reloaded after every
+    store into oMi, which they might alias."""
+    for t in range(q.shape[0]):
+        o = oMi[t]
+        for r in range(4):
+            for k in range(4):
+                o[0, r, k] = 1.0 if r == k else 0.0
+        for n in range(index.shape[0]):
+            j, p, iq, iv = index[n, 0], index[n, 1], index[n, 2], index[n, 3]
+            c = np.cos(q[t, iq])
+            s = np.sin(q[t, iq])
+            r00 = _rodrigues(c, s, K, aa, n, 0, 0)
+            r01 = _rodrigues(c, s, K, aa, n, 0, 1)
+            r02 = _rodrigues(c, s, K, aa, n, 0, 2)
+            r10 = _rodrigues(c, s, K, aa, n, 1, 0)
+            r11 = _rodrigues(c, s, K, aa, n, 1, 1)
+            r12 = _rodrigues(c, s, K, aa, n, 1, 2)
+            r20 = _rodrigues(c, s, K, aa, n, 2, 0)
+            r21 = _rodrigues(c, s, K, aa, n, 2, 1)
+            r22 = _rodrigues(c, s, K, aa, n, 2, 2)
+            for r in range(3):
+                a0 = _row_col(o, p, r, placement, n, 0)
+                a1 = _row_col(o, p, r, placement, n, 1)
+                a2 = _row_col(o, p, r, placement, n, 2)
+                a3 = _row_col(o, p, r, placement, n, 3)
+                o[j, r, 0] = _fma(a2, r20, _fma(a1, r10, a0 * r00))
+                o[j, r, 1] = _fma(a2, r21, _fma(a1, r11, a0 * r01))
+                o[j, r, 2] = _fma(a2, r22, _fma(a1, r12, a0 * r02))
+                o[j, r, 3] = a3
+            o[j, 3, 0] = 0.0
+            o[j, 3, 1] = 0.0
+            o[j, 3, 2] = 0.0
+            o[j, 3, 3] = 1.0
+            if jacobians:
+                ax, ay, az = axis[n, 0], axis[n, 1], axis[n, 2]
+                wx = _fma(o[j, 0, 2], az, _fma(o[j, 0, 0], ax, o[j, 0, 1] * ay))
+                wy = _fma(o[j, 1, 2], az, _fma(o[j, 1, 0], ax, o[j, 1, 1] * ay))
+                wz = _fma(o[j, 2, 2], az, _fma(o[j, 2, 0], ax, o[j, 2, 1] * ay))
+                px, py, pz = o[j, 0, 3], o[j, 1, 3], o[j, 2, 3]
+                J[t, 0, iv] = py * wz - pz * wy
+                J[t, 1, iv] = pz * wx - px * wz
+                J[t, 2, iv] = px * wy - py * wx
+                J[t, 3, iv] = wx
+                J[t, 4, iv] = wy
+                J[t, 5, iv] = wz
 
 
 @dataclass
@@ -329,52 +417,51 @@ class Cell:
         return q, single
 
     def _revolute_chain(self):
-        """(joint, parent, placement (4, 4), axis (3,), [axis]x (3, 3), axis axis^T (3, 3), q index,
-        v index) of every joint, in Pinocchio's order, when all are one-angle revolute joints (what
-        the batched forward pass handles); else None."""
-        chain = []
+        """The chain as arrays for :func:`_forward_kernel` when all joints are one-angle revolute
+        joints (what the batched forward pass handles); else None. In Pinocchio's order (parents
+        first): ``index`` (n, 4) int64 rows (joint, parent, q index, v index); ``placement``
+        (n, 4, 4) in the parent; ``axis`` (n, 3); Rodrigues' constant parts ``K`` = [axis]x and
+        ``aa`` = axis axis^T (n, 3, 3)."""
+        axes = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+        index, placement, axis, K, aa = [], [], [], [], []
         for j in range(1, self.model.njoints):
             jm = self.model.joints[j]
             kind = jm.shortname()
-            axes = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
             if kind in axes:
-                axis = np.array(axes[kind])
+                a = np.array(axes[kind])
             elif kind == "JointModelRevoluteUnaligned":
-                axis = np.array(jm.extract().axis, dtype=float)
+                a = np.array(jm.extract().axis, dtype=float)
             else:
                 return None
+            index.append((j, int(self.model.parents[j]), int(jm.idx_q), int(jm.idx_v)))
+            placement.append(np.array(self.model.jointPlacements[j].homogeneous))
+            axis.append(a)
             # Rodrigues' constant parts: R = c I + s [a]x + (1 - c) a a^T
-            K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-            chain.append((j, int(self.model.parents[j]), np.array(self.model.jointPlacements[j].homogeneous),
-                          axis, K, np.outer(axis, axis), int(jm.idx_q), int(jm.idx_v)))
-        return chain
+            K.append([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+            aa.append(np.outer(a, a))
+        if sorted(i[3] for i in index) != list(range(self.model.nv)):
+            return None                            # the kernel writes every column of J once
+        n = len(index)
+        return (np.array(index, dtype=np.int64).reshape(n, 4), np.array(placement, dtype=float).reshape(n, 4, 4),
+                np.array(axis, dtype=float).reshape(n, 3), np.array(K, dtype=float).reshape(n, 3, 3),
+                np.array(aa, dtype=float).reshape(n, 3, 3))
 
     def forward(self, q, data: CellData | None = None, jacobians: bool = True) -> Kinematics:
         """Joint placements (T, njoints, 4, 4) and the world joint Jacobian (T, 6, nv) of q (T, nq).
 
-        Batched over T on Pinocchio's model (its joint placements and axes): a Python loop of one
-        Pinocchio call per configuration spends 95 % of its time converting the results. Equal to
+        Batched over T on Pinocchio's model (its joint placements and axes) by one compiled
+        kernel (:func:`_forward_kernel`, ~1 us per configuration): a Python loop of one Pinocchio
+        call per configuration spends 95 % of its time converting the results. Equal to
         :meth:`forward_pinocchio` to rounding (tests/test_robot_model.py)."""
         if self._chain is None:
             return self.forward_pinocchio(q, data, jacobians)
         q, _ = self._q(q)
-        T, nj = len(q), self.model.njoints
+        q = np.ascontiguousarray(q, dtype=np.float64)       # one compiled signature
+        T, nj, nv = len(q), self.model.njoints, self.model.nv
         oMi = np.empty((T, nj, 4, 4))
-        oMi[:, 0] = np.eye(4)
-        J = np.zeros((T, 6, self.model.nv)) if jacobians else None
-        eye = np.eye(3)
-        for j, parent, M, a, K, aa, iq, iv in self._chain:
-            c, s = np.cos(q[:, iq]), np.sin(q[:, iq])
-            R = c[:, None, None] * eye + s[:, None, None] * K + (1.0 - c)[:, None, None] * aa
-            A = oMi[:, parent] @ M
-            oMi[:, j, :3, :3] = A[:, :3, :3] @ R
-            oMi[:, j, :3, 3] = A[:, :3, 3]
-            oMi[:, j, 3] = (0.0, 0.0, 0.0, 1.0)
-            if jacobians:
-                w = oMi[:, j, :3, :3] @ a                 # the axis in the world
-                J[:, 3:, iv] = w
-                J[:, :3, iv] = np.cross(oMi[:, j, :3, 3], w)   # v at the world origin
-        return Kinematics(oMi, J)
+        J = np.empty((T if jacobians else 0, 6, nv))
+        _forward_kernel(q, *self._chain, oMi, J, bool(jacobians))
+        return Kinematics(oMi, J if jacobians else None)
 
     def forward_pinocchio(self, q, data: CellData | None = None, jacobians: bool = True) -> Kinematics:
         """:meth:`forward` by one ``pinocchio.computeJointJacobians`` (or ``forwardKinematics``) per
