@@ -31,6 +31,10 @@ tool_step          P_{-delta}(-|c_i - c_i-1|) (10)                 consecutive p
 regularisation     |c_i - c_i-1|^2 (11)                            consecutive pairs
 turntable_hold     (theta_i - theta_i-1)^2                          within each cut's run
 =================  ==============================================  =============================
+
+The joint limits themselves are box bounds the solver keeps by projection
+(:func:`.solver.newton`); the ``limits`` penalty keeps the margin inside them and the
+curve between the points.
 """
 
 from __future__ import annotations
