@@ -155,6 +155,31 @@ def test_near_sphere_pairs_match_every_pair_measured(cell):
         assert len(t) > 0 or below < 0
 
 
+
+def test_near_sphere_pairs_in_any_order(cell):
+    """Pairs in any order (shuffled, reversed, repeated: runs of one sphere against consecutive
+    ones are what the kernel takes fastest, but any list is measured), a NaN centre (never near,
+    never the least), no configuration and no pair."""
+    rng = np.random.default_rng(6)
+    pairs = cell.collision.self_pairs("rect")
+    q = rng.uniform(-np.pi, np.pi, size=(30, cell.nq))
+    C, r, _ = cell.sphere_centres(q, tool="rect")
+    C[4, 7] = np.nan
+    mixed = np.concatenate([pairs[rng.permutation(len(pairs))[:300]], pairs[:40, ::-1], pairs[:5], pairs[:1]])
+    i, j = mixed[:, 0], mixed[:, 1]
+    d = np.linalg.norm(C[:, i] - C[:, j], axis=2) - r[i] - r[j]
+    for below in (0.0, 0.05, np.inf):
+        t, p, gap, least = near_sphere_pairs(C, r, mixed, below, least=True)
+        want_t, want_p = np.nonzero(d < below)
+        assert np.array_equal(t, want_t) and np.array_equal(p, want_p)
+        np.testing.assert_array_equal(gap, d[want_t, want_p])
+        np.testing.assert_array_equal(least, np.nanmin(d, axis=1))
+        assert near_sphere_pairs(C, r, mixed, below)[3] is None
+    t, p, gap, least = near_sphere_pairs(C[:0], r, mixed, 0.05, least=True)
+    assert t.shape == p.shape == gap.shape == least.shape == (0,)
+    t, p, gap, least = near_sphere_pairs(C, r, mixed[:0], 0.05, least=True)
+    assert len(t) == 0 and np.all(least == np.inf)
+
 def test_clay_distances_against_a_sphere_under_turntable(cell):
     """Tool samples against a clay sphere centred on the workpiece origin: |X| - R, whatever the angle."""
     m = trimesh.creation.icosphere(subdivisions=5, radius=0.06)

@@ -263,3 +263,113 @@ def load_cell_doc(tmp_path):
     p = tmp_path / "c.json"
     p.write_text(json.dumps(cell_doc()))
     return load_cell(p)
+
+
+# --------------------------------------------------- compiled point kernels vs their numpy code
+
+def numpy_cross_cols(w, p):
+    """w x p for w (..., 3, n) columns and points p (..., 3), as the numpy code did it."""
+    px, py, pz = p[..., 0, None], p[..., 1, None], p[..., 2, None]
+    wx, wy, wz = w[..., 0, :], w[..., 1, :], w[..., 2, :]
+    return np.stack([wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px], axis=-2)
+
+
+def numpy_point_map(Jlin, Jang, B=None):
+    T, _, n = Jlin.shape
+    cols = np.broadcast_to(np.eye(3), (T, 3, 3)) if B is None else np.swapaxes(B, 1, 2)
+    M = np.empty((T, 4, 3, n))
+    M[:, :3] = numpy_cross_cols(Jang[:, None], cols)
+    M[:, 3] = Jlin
+    return M.reshape(T, 4, 3 * n)
+
+
+def numpy_point_jacobian_world(cell, kin, joint, P):
+    J = kin.J
+    mask = cell.support[np.asarray(joint)]
+    Jb = J.reshape((J.shape[0],) + (1,) * (P.ndim - 2) + J.shape[1:])
+    return (Jb[..., :3, :] + numpy_cross_cols(Jb[..., 3:, :], P)) * mask[..., None, :]
+
+
+def numpy_tool_jacobians(cell, kin, tool):
+    W = kin.oMi[:, cell.workpiece_joint] @ cell.workpiece_placement
+    X = kin.oMi[:, cell.flange_joint] @ cell.tool_joint_placement[tool]
+    J = kin.J
+    lin = (J[:, :3] + numpy_cross_cols(J[:, 3:], X[:, :3, 3])) * cell.sign_rel
+    RWt = np.swapaxes(W[:, :3, :3], 1, 2)
+    return np.linalg.inv(W) @ X, np.concatenate([RWt @ lin, RWt @ (J[:, 3:] * cell.sign_rel)], axis=1)
+
+
+def numpy_spheres(cell, kin, tool):
+    local, radii, link = cell.collision.sphere_set(tool)
+    M = kin.oMi[:, link]
+    C = M[..., :3, 3] + M[..., :3, 0] * local[:, 0, None] + M[..., :3, 1] * local[:, 1, None] \
+        + M[..., :3, 2] * local[:, 2, None]
+    Ch = np.concatenate([C, np.ones(C.shape[:2] + (1,))], axis=2)
+    JC = (Ch @ numpy_point_map(kin.J[:, :3], kin.J[:, 3:])).reshape(C.shape + (cell.nq,))
+    return C, JC * cell.support[link][None, :, None, :]
+
+
+def assert_close(a, b):
+    """Equal to the numpy code: bit for bit where OpenBLAS's small products accumulate with fused
+    multiply-adds from zero (AVX2 / AVX-512 builds), 1e-14 leaves room for other BLAS builds."""
+    assert a.shape == b.shape and a.dtype == b.dtype
+    np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+
+
+@pytest.mark.parametrize("T", [1, 2, 50])
+def test_point_kernels_equal_the_numpy_code(cell, T):
+    """Sphere centres and Jacobians, tool Jacobians, tool points with and without Jacobians, point
+    maps and world point Jacobians (one joint, a joint per point, per configuration) against the
+    numpy code the compiled kernels replaced (the zero configuration too: exact zeros)."""
+    q = random_q(cell, T, seed=11)
+    q[0] = 0.0
+    kin = cell.forward(q)
+    for tool in (None, "rect"):
+        C, radii, link, JC = cell.spheres(q, tool=tool, kin=kin)
+        C0, JC0 = numpy_spheres(cell, kin, tool)
+        assert_close(C, C0)
+        assert_close(JC, JC0)
+        np.testing.assert_array_equal(cell.sphere_centres(q, tool)[0], C)
+        np.testing.assert_array_equal(cell.sphere_centres(None, tool, kin=cell.forward(q, jacobians=False))[0], C)
+    pose, Jt = cell.tool_jacobians(q, "rect", kin=kin)
+    pose0, Jt0 = numpy_tool_jacobians(cell, kin, "rect")
+    np.testing.assert_allclose(pose, pose0, rtol=0, atol=1e-15)          # the inverse: a solve, not R^T
+    assert_close(Jt, Jt0)
+    rng = np.random.default_rng(12)
+    for S in (1, 2, 17):
+        P = rng.normal(size=(S, 3)) * 0.05
+        Ph = np.concatenate([P, np.ones((S, 1))], axis=1)
+        X, JX = cell.tool_points(q, "rect", P, tcp=(pose, Jt))
+        assert_close(X, Ph @ np.swapaxes(pose[:, :3, :], 1, 2))
+        assert_close(JX, (Ph @ numpy_point_map(Jt[:, :3], Jt[:, 3:], pose[:, :3, :3])).reshape(T, S, 3, cell.nq))
+        np.testing.assert_array_equal(cell.tool_points(q, "rect", P)[1], JX)
+        X1 = cell.tool_positions(q, "rect", P, poses=pose)
+        assert_close(X1, P @ np.swapaxes(pose[:, :3, :3], 1, 2) + pose[:, None, :3, 3])
+        np.testing.assert_array_equal(cell.tool_positions(q, "rect", P), X1)
+    from sculpt.robot.model import point_map
+    for B in (None, pose[:, :3, :3]):
+        assert_close(point_map(kin.J[:, :3], kin.J[:, 3:], B), numpy_point_map(kin.J[:, :3], kin.J[:, 3:], B))
+    nj = cell.model.njoints
+    for joint, shape in [(cell.workpiece_joint, (T, 9, 3)), (np.full(9, cell.flange_joint), (T, 9, 3)),
+                         (rng.integers(0, nj, 9), (T, 9, 3)), (rng.integers(0, nj, (T, 1)), (T, 1, 3)),
+                         (rng.integers(0, nj, T), (T, 3)), (rng.integers(0, nj, (4, 5)), (T, 4, 5, 3)),
+                         (rng.integers(0, nj, (T, 4, 1)), (T, 4, 5, 3))]:
+        P = rng.normal(size=shape)
+        Jp = cell.point_jacobian_world(kin, joint, P)
+        assert Jp.shape == shape + (cell.nq,)
+        assert_close(Jp, numpy_point_jacobian_world(cell, kin, joint, P))
+
+
+def test_point_kernels_without_configurations(cell):
+    """Empty batches keep their shapes."""
+    q = np.zeros((0, cell.nq))
+    kin = cell.forward(q)
+    C, radii, link, JC = cell.spheres(q, tool="rect", kin=kin)
+    assert C.shape == (0, len(radii), 3) and JC.shape == (0, len(radii), 3, cell.nq)
+    assert cell.sphere_centres(q, "rect")[0].shape == (0, len(radii), 3)
+    pose, Jt = cell.tool_jacobians(q, "rect", kin=kin)
+    assert pose.shape == (0, 4, 4) and Jt.shape == (0, 6, cell.nq)
+    X, JX = cell.tool_points(q, "rect", np.zeros((5, 3)), tcp=(pose, Jt))
+    assert X.shape == (0, 5, 3) and JX.shape == (0, 5, 3, cell.nq)
+    assert cell.tool_positions(q, "rect", np.zeros((5, 3)), poses=pose).shape == (0, 5, 3)
+    assert cell.point_jacobian_world(kin, cell.workpiece_joint, np.zeros((0, 4, 3))).shape == (0, 4, 3, cell.nq)

@@ -85,10 +85,10 @@ def point_map(Jlin: np.ndarray, Jang: np.ndarray, B: np.ndarray | None = None) -
     ONE batched matrix product (no loop, no (T, S, 3, n) temporaries but the result).
     """
     T, _, n = Jlin.shape
-    cols = np.broadcast_to(np.eye(3), (T, 3, 3)) if B is None else np.swapaxes(B, 1, 2)   # (T, j, 3)
+    J = np.concatenate([Jlin, Jang], axis=1).astype(np.float64, copy=False)
+    B = _EYE if B is None else np.ascontiguousarray(B, dtype=np.float64)
     M = np.empty((T, 4, 3, n))
-    M[:, :3] = _cross_cols(Jang[:, None], cols)
-    M[:, 3] = Jlin
+    _point_map_kernel(J, B, M)                  # the rows of _cross_cols(Jang, B's columns), then Jlin
     return M.reshape(T, 4, 3 * n)
 
 
@@ -185,6 +185,185 @@ def _forward_kernel(q, index, placement, axis, K, aa, oMi, J, jacobians):
                 J[t, 3, iv] = wx
                 J[t, 4, iv] = wy
                 J[t, 5, iv] = wz
+
+
+# ------------------------------------------------------------ batched point kernels
+#
+# The kernels below compute what the numpy code they replaced did, in its operations and order,
+# so that results match it bit for bit (signed zeros included) on the machine they were checked
+# on: a numpy matmul of stacked matrices with two or more rows is OpenBLAS's dgemm, which
+# accumulates k = 0, 1, ... with fused multiply-adds from +0 (``_fma(a, b, 0.0)`` first, not
+# ``a * b``: the sign of an exact zero differs); an elementwise expression is evaluated as
+# written (numba does not contract a * b + c without fastmath). A one-row product (a single
+# point) is dgemv, accumulated otherwise: those calls keep the numpy code.
+
+_EYE = np.eye(3)[None]                      # the identity frame of point_map(B=None), (1, 3, 3)
+
+
+@njit(cache=True, inline="always")
+def _frame_map(J, t, B, tb, M):
+    """M (4, 3, nv) of :func:`point_map` for configuration t of the twist Jacobian J (T, 6, nv)
+    (rows: linear, angular) and the frame rotation B[tb] (its [:3, :3]): M[j] = Jang x B[:, j]
+    by :func:`_cross_cols`'s operations, M[3] = Jlin."""
+    nv = J.shape[2]
+    for j in range(3):
+        px, py, pz = B[tb, 0, j], B[tb, 1, j], B[tb, 2, j]
+        for v in range(nv):
+            wx, wy, wz = J[t, 3, v], J[t, 4, v], J[t, 5, v]
+            M[j, 0, v] = wy * pz - wz * py
+            M[j, 1, v] = wz * px - wx * pz
+            M[j, 2, v] = wx * py - wy * px
+    for r in range(3):
+        for v in range(nv):
+            M[3, r, v] = J[t, r, v]
+
+
+@njit(cache=True, inline="always")
+def _apply_map(h0, h1, h2, h3, m0, m1, m2, m3, out):
+    """out (n,) = [h0, h1, h2, h3] @ [m0; m1; m2; m3] (rows (n,) of a flattened point map) as dgemm
+    accumulates it: one contiguous loop (vectorised)."""
+    for c in range(len(out)):
+        out[c] = _fma(h3, m3[c], _fma(h2, m2[c], _fma(h1, m1[c], _fma(h0, m0[c], 0.0))))
+
+
+@njit(cache=True)
+def _point_map_kernel(J, B, out):
+    """:func:`point_map` into out (T, 4, 3, nv); B (T or 1, 3+, 3+)."""
+    M = np.empty((4, 3, J.shape[2]))
+    for t in range(J.shape[0]):
+        _frame_map(J, t, B, t if B.shape[0] > 1 else 0, M)
+        out[t] = M
+
+
+@njit(cache=True)
+def _spheres_kernel(oMi, local, link, J, eye, mask, jacobians, C, JC):
+    """Sphere centres C (T, K, 3) (world) of local centres (K, 3) on joints ``link`` (K,), and when
+    ``jacobians`` their velocity Jacobians JC (T, K, 3, nv) times ``mask`` (K, 3 nv) (1.0 / 0.0: the
+    joints that carry the sphere, along JC[t, k] flattened). C = t + R_0 l_0 + R_1 l_1 + R_2 l_2
+    summed left to right; JC = [C, 1] @ point_map(J) (``eye``: the identity frame) as dgemm."""
+    T, K, nv = C.shape[0], C.shape[1], J.shape[2]
+    M = np.empty((4, 3, nv))
+    Mf = M.reshape(4, 3 * nv)
+    JCf = JC.reshape(JC.shape[0], K, 3 * nv)
+    for t in range(T):
+        if jacobians:
+            _frame_map(J, t, eye, 0, M)
+        for k in range(K):
+            j = link[k]
+            l0, l1, l2 = local[k, 0], local[k, 1], local[k, 2]
+            for r in range(3):
+                C[t, k, r] = ((oMi[t, j, r, 3] + oMi[t, j, r, 0] * l0) + oMi[t, j, r, 1] * l1) + oMi[t, j, r, 2] * l2
+            if jacobians:
+                o = JCf[t, k]
+                _apply_map(C[t, k, 0], C[t, k, 1], C[t, k, 2], 1.0, Mf[0], Mf[1], Mf[2], Mf[3], o)
+                mk = mask[k]
+                for c in range(3 * nv):
+                    o[c] *= mk[c]
+
+
+@njit(cache=True)
+def _tool_points_kernel(Ph, pose, Jt, X, JX):
+    """Points Ph (S, 4) (homogeneous, tool frame) at poses (T, 4, 4): X (T, S, 3) = Ph @ pose[:3]^T
+    and JX (T, S, 3, nv) = Ph @ point_map(Jt, pose[:3, :3]), as dgemm."""
+    T, S, nv = X.shape[0], X.shape[1], Jt.shape[2]
+    M = np.empty((4, 3, nv))
+    Mf = M.reshape(4, 3 * nv)
+    JXf = JX.reshape(T, S, 3 * nv)
+    for t in range(T):
+        _frame_map(Jt, t, pose, t, M)
+        for s in range(S):
+            h0, h1, h2, h3 = Ph[s, 0], Ph[s, 1], Ph[s, 2], Ph[s, 3]
+            for r in range(3):
+                X[t, s, r] = _fma(h3, pose[t, r, 3], _fma(h2, pose[t, r, 2],
+                                                           _fma(h1, pose[t, r, 1], _fma(h0, pose[t, r, 0], 0.0))))
+            _apply_map(h0, h1, h2, h3, Mf[0], Mf[1], Mf[2], Mf[3], JXf[t, s])
+
+
+@njit(cache=True)
+def _tool_positions_kernel(P, pose, X):
+    """X (T, S, 3) = P (S, 3) @ R^T (dgemm) + t of poses (T, 4, 4)."""
+    for t in range(X.shape[0]):
+        for s in range(X.shape[1]):
+            p0, p1, p2 = P[s, 0], P[s, 1], P[s, 2]
+            for r in range(3):
+                X[t, s, r] = _fma(p2, pose[t, r, 2], _fma(p1, pose[t, r, 1], _fma(p0, pose[t, r, 0], 0.0))) \
+                    + pose[t, r, 3]
+
+
+@njit(cache=True)
+def _point_jacobian_kernel(J, P, joint, support, uniform, out):
+    """World velocity Jacobians out (T, N, 3, nv) of points P (T, N, 3) carried by joint[t, n]
+    (joint (T or 1, N or 1)): Jv + Jw x P (by :func:`_cross_cols`), kept where ``support`` (nj, nv)
+    says the joint moves the point; there +0.0 when ``uniform`` (one joint: those columns are not
+    computed), else the value times 0.0 (as a mask product)."""
+    T, N, nv = P.shape[0], P.shape[1], J.shape[2]
+    for t in range(T):
+        tj = t if joint.shape[0] > 1 else 0
+        for n in range(N):
+            j = joint[tj, n if joint.shape[1] > 1 else 0]
+            px, py, pz = P[t, n, 0], P[t, n, 1], P[t, n, 2]
+            for v in range(nv):
+                on = support[j, v]
+                if uniform and not on:
+                    out[t, n, 0, v] = 0.0
+                    out[t, n, 1, v] = 0.0
+                    out[t, n, 2, v] = 0.0
+                    continue
+                wx, wy, wz = J[t, 3, v], J[t, 4, v], J[t, 5, v]
+                a0 = J[t, 0, v] + (wy * pz - wz * py)
+                a1 = J[t, 1, v] + (wz * px - wx * pz)
+                a2 = J[t, 2, v] + (wx * py - wy * px)
+                if not uniform:
+                    m = 1.0 if on else 0.0
+                    a0, a1, a2 = a0 * m, a1 * m, a2 * m
+                out[t, n, 0, v] = a0
+                out[t, n, 1, v] = a1
+                out[t, n, 2, v] = a2
+
+
+@njit(cache=True, inline="always")
+def _mat44(A, B, r, c):
+    """(A @ B)[r, c] of 4x4 matrices as dgemm accumulates it."""
+    return _fma(A[r, 3], B[3, c], _fma(A[r, 2], B[2, c], _fma(A[r, 1], B[1, c], _fma(A[r, 0], B[0, c], 0.0))))
+
+
+@njit(cache=True)
+def _tcp_kernel(oMi, wj, Pw, fj, Pt, J, sign, pose, Jrel):
+    """:meth:`Cell.tool_jacobians` of joint placements oMi (T, nj, 4, 4) and the world Jacobian J
+    (T, 6, nv): W = oMi[wj] Pw, X = oMi[fj] Pt, pose = inverse_transform(W) X (T, 4, 4), Jrel
+    (T, 6, nv) = R_W^T [(Jv + Jw x X_t) sign; Jw sign], each by the operations of the numpy code
+    (dgemm's fused accumulation, einsum's (0 + a0 b0) + a1 b1 + a2 b2 for R^T t)."""
+    T, nv = oMi.shape[0], J.shape[2]
+    W, X, Wi = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    lin, ang = np.empty((3, nv)), np.empty((3, nv))
+    for t in range(T):
+        A, F = oMi[t, wj], oMi[t, fj]
+        for r in range(4):
+            for c in range(4):
+                W[r, c] = _mat44(A, Pw, r, c)
+                X[r, c] = _mat44(F, Pt, r, c)
+        for r in range(3):
+            for c in range(3):
+                Wi[r, c] = W[c, r]
+            Wi[r, 3] = -(((0.0 + W[0, r] * W[0, 3]) + W[1, r] * W[1, 3]) + W[2, r] * W[2, 3])
+            Wi[3, r] = 0.0
+        Wi[3, 3] = 1.0
+        for r in range(4):
+            for c in range(4):
+                pose[t, r, c] = _mat44(Wi, X, r, c)
+        px, py, pz = X[0, 3], X[1, 3], X[2, 3]
+        for v in range(nv):
+            wx, wy, wz = J[t, 3, v], J[t, 4, v], J[t, 5, v]
+            lin[0, v] = (J[t, 0, v] + (wy * pz - wz * py)) * sign[v]
+            lin[1, v] = (J[t, 1, v] + (wz * px - wx * pz)) * sign[v]
+            lin[2, v] = (J[t, 2, v] + (wx * py - wy * px)) * sign[v]
+            ang[0, v] = wx * sign[v]
+            ang[1, v] = wy * sign[v]
+            ang[2, v] = wz * sign[v]
+        for r in range(3):
+            for v in range(nv):
+                Jrel[t, r, v] = _fma(W[2, r], lin[2, v], _fma(W[1, r], lin[1, v], _fma(W[0, r], lin[0, v], 0.0)))
+                Jrel[t, 3 + r, v] = _fma(W[2, r], ang[2, v], _fma(W[1, r], ang[1, v], _fma(W[0, r], ang[0, v], 0.0)))
 
 
 @dataclass
@@ -491,6 +670,22 @@ class Cell:
         joint = np.asarray(joint)
         if joint.size and (joint == joint.flat[0]).all():
             joint = joint.flat[0]
+        P = np.asarray(P)
+        if P.ndim >= 2 and P.shape[-1] == 3 and len(P) == len(J) and joint.size \
+                and np.broadcast_shapes(joint.shape, P.shape[:-1]) == P.shape[:-1]:
+            # one compiled pass: no (T, ..., 3, nv) temporaries but the result
+            T, N, nv = len(P), int(np.prod(P.shape[1:-1], dtype=np.int64)), J.shape[-1]
+            if joint.ndim == 0:
+                jt = joint.reshape(1, 1)
+            elif joint.ndim <= P.ndim - 2:          # the middle axes only: one row for every t
+                jt = np.broadcast_to(joint, P.shape[1:-1]).reshape(1, N)
+            else:
+                jt = np.broadcast_to(joint, P.shape[:-1]).reshape(T, N)
+            out = np.empty((T, N, 3, nv))
+            _point_jacobian_kernel(np.ascontiguousarray(J, dtype=np.float64),
+                                   np.ascontiguousarray(P, dtype=np.float64).reshape(T, N, 3),
+                                   np.ascontiguousarray(jt, dtype=np.int64), self.support, joint.ndim == 0, out)
+            return out.reshape(P.shape + (nv,))
         mask = self.support[joint]                                  # (nv,) or (..., nv)
         extra = P.ndim - 2
         Jb = J.reshape((J.shape[0],) + (1,) * extra + J.shape[1:])
@@ -536,14 +731,16 @@ class Cell:
         velocity of the TCP relative to the workpiece, in workpiece coordinates."""
         tool = self.tool(tool)
         kin = kin if kin is not None and kin.J is not None else self.forward(q, data)
-        W = self.world_to_workpiece(None, kin=kin)
-        X = kin.oMi[:, self.flange_joint] @ self.tool_joint_placement[tool.name]
-        J = kin.J
-        lin = (J[:, :3, :] + _cross_cols(J[:, 3:, :], X[:, :3, 3])) * self.sign_rel
-        ang = J[:, 3:, :] * self.sign_rel
-        RWt = np.swapaxes(W[:, :3, :3], 1, 2)
-        Jrel = np.concatenate([RWt @ lin, RWt @ ang], axis=1)
-        return inverse_transform(W) @ X, Jrel
+        # one compiled pass over the configurations, by the operations of the numpy code:
+        #   W = world_to_workpiece, X = oMi[flange] @ tool placement,
+        #   lin = (Jv + Jw x X_t) * sign_rel, ang = Jw * sign_rel,
+        #   Jrel = [R_W^T lin; R_W^T ang], pose = inverse_transform(W) @ X
+        T, nv = len(kin.oMi), kin.J.shape[-1]
+        pose, Jrel = np.empty((T, 4, 4)), np.empty((T, 6, nv))
+        _tcp_kernel(np.ascontiguousarray(kin.oMi, dtype=np.float64), self.workpiece_joint, self.workpiece_placement,
+                    self.flange_joint, self.tool_joint_placement[tool.name],
+                    np.ascontiguousarray(kin.J, dtype=np.float64), self.sign_rel, pose, Jrel)
+        return pose, Jrel
 
     def tool_points(self, q, tool, P_tool: np.ndarray | None = None, data: CellData | None = None,
                     kin: Kinematics | None = None, tcp=None):
@@ -554,9 +751,16 @@ class Cell:
         P_tool = tool.samples() if P_tool is None else np.asarray(P_tool, dtype=float)
         pose, Jt = self.tool_jacobians(q, tool, data, kin) if tcp is None else tcp
         Ph = np.concatenate([P_tool, np.ones((len(P_tool), 1))], axis=1)          # (S, 4)
-        X = Ph @ np.swapaxes(pose[:, :3, :], 1, 2)                                 # (T, S, 3)
-        M = point_map(Jt[:, :3], Jt[:, 3:], pose[:, :3, :3])
-        JX = (Ph @ M).reshape(len(pose), len(P_tool), 3, self.nq)
+        if len(P_tool) == 1 or Jt.shape[1:] != (6, self.nq):        # one point: numpy's dgemv rounding
+            X = Ph @ np.swapaxes(pose[:, :3, :], 1, 2)                             # (T, S, 3)
+            M = point_map(Jt[:, :3], Jt[:, 3:], pose[:, :3, :3])
+            JX = (Ph @ M).reshape(len(pose), len(P_tool), 3, self.nq)
+            return X, JX
+        # X = Ph @ pose[:3]^T, JX = Ph @ point_map(Jlin, Jang, R) in one compiled pass
+        T, S = len(pose), len(P_tool)
+        X, JX = np.empty((T, S, 3)), np.empty((T, S, 3, self.nq))
+        _tool_points_kernel(Ph, np.ascontiguousarray(pose, dtype=np.float64),
+                            np.ascontiguousarray(Jt, dtype=np.float64), X, JX)
         return X, JX
 
     def tool_positions(self, q, tool, P_tool: np.ndarray | None = None, data: CellData | None = None,
@@ -569,7 +773,11 @@ class Cell:
             if len(q) == 0:
                 return np.zeros((0, len(P_tool), 3))
             poses = self.tool_poses(np.asarray(q, dtype=float), tool, data=data, kin=kin)
-        return np.matmul(P_tool, np.swapaxes(poses[:, :3, :3], 1, 2)) + poses[:, None, :3, 3]
+        if P_tool.ndim != 2 or len(P_tool) == 1:                   # one point: numpy's dgemv rounding
+            return np.matmul(P_tool, np.swapaxes(poses[:, :3, :3], 1, 2)) + poses[:, None, :3, 3]
+        X = np.empty((len(poses), len(P_tool), 3))
+        _tool_positions_kernel(np.ascontiguousarray(P_tool), np.ascontiguousarray(poses, dtype=np.float64), X)
+        return X                                                    # P_tool @ R^T + t
 
     def tool_points_world(self, q, tool, P_tool: np.ndarray | None = None, data: CellData | None = None,
                           kin: Kinematics | None = None):
@@ -591,10 +799,11 @@ class Cell:
         Jacobians (the same numbers :meth:`spheres` gives)."""
         kin = kin or self.forward(q, data, jacobians=False)
         local, radii, link = self.collision.sphere_set(tool)
-        M = kin.oMi[:, link]                                            # (T, K, 4, 4)
-        # R @ local column by column: twice einsum's speed on the head's ~10^5 configurations
-        C = M[..., :3, 3] + M[..., :3, 0] * local[:, 0, None] + M[..., :3, 1] * local[:, 1, None] \
-            + M[..., :3, 2] * local[:, 2, None]
+        C = np.empty((len(kin.oMi), len(link), 3))
+        # t + R[:, 0] l0 + R[:, 1] l1 + R[:, 2] l2 per sphere, compiled (no (T, K, 4, 4) gather)
+        _spheres_kernel(np.ascontiguousarray(kin.oMi, dtype=np.float64), np.ascontiguousarray(local, dtype=np.float64),
+                        np.ascontiguousarray(link, dtype=np.int64), np.zeros((0, 6, self.model.nv)), _EYE,
+                        np.zeros((0, self.model.nv)), False, C, np.zeros((0, 0, 3, self.model.nv)))
         return C, radii, link
 
     def spheres(self, q, tool=None, data: CellData | None = None, kin: Kinematics | None = None):
@@ -604,10 +813,20 @@ class Cell:
         sphere, J (T, K, 3, nq) world velocity Jacobians of the centres.
         """
         kin = kin if kin is not None and kin.J is not None else self.forward(q, data)
-        C, radii, link = self.sphere_centres(None, tool, kin=kin)
-        Ch = np.concatenate([C, np.ones(C.shape[:2] + (1,))], axis=2)              # (T, K, 4)
-        JC = (Ch @ point_map(kin.J[:, :3], kin.J[:, 3:])).reshape(C.shape + (self.nq,))
-        JC *= self.support[link][None, :, None, :]
+        local, radii, link = self.collision.sphere_set(tool)
+        T, K, nv = len(kin.oMi), len(link), kin.J.shape[-1]
+        if K == 1:                                                  # one sphere: numpy's dgemv rounding
+            C, radii, link = self.sphere_centres(None, tool, kin=kin)
+            Ch = np.concatenate([C, np.ones(C.shape[:2] + (1,))], axis=2)          # (T, K, 4)
+            JC = (Ch @ point_map(kin.J[:, :3], kin.J[:, 3:])).reshape(C.shape + (self.nq,))
+            JC *= self.support[link][None, :, None, :]
+            return C, radii, link, JC
+        # the centres (:meth:`sphere_centres`) and JC = [C, 1] @ point_map(Jlin, Jang) times the
+        # joints that carry each sphere, in one compiled pass
+        C, JC = np.empty((T, K, 3)), np.empty((T, K, 3, nv))
+        _spheres_kernel(np.ascontiguousarray(kin.oMi, dtype=np.float64), np.ascontiguousarray(local, dtype=np.float64),
+                        np.ascontiguousarray(link, dtype=np.int64), np.ascontiguousarray(kin.J, dtype=np.float64), _EYE,
+                        np.tile(self.support[link], (1, 3)).astype(np.float64), True, C, JC)
         return C, radii, link, JC
 
     # ---------------------------------------------------------------- the rest
