@@ -605,6 +605,49 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
     assert rebuild(cell, tool, q, lay, ok, p, lambda qs: 1.0) is None
 
 
+def test_a_run_across_a_left_out_cut_that_finds_no_clear_way_leaves_out_the_next(cell_and_params):
+    """Three cuts, the second failing on its own points: the run from the first cut across it to
+    the third must cross a wall of the clearance on the elbow (between the first cut's end and
+    the third's start, wider than the planner's edge step), which no path can; the third cut goes too (named by the planner's
+    verdict: no figure failed on the free points it bridges), and the run from the first cut to
+    the rest pose, clear of the wall, is planned instead (straight) and clear."""
+    from sculpt.optimise.patch import NO_CLEAR_RUN, rebuild
+    from sculpt.optimise.problem import Figures
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    cuts = [(k, *straight_cut(0.0315, y=y, n=5)) for k, y in ((0, -0.02), (1, 0.0), (2, 0.02))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    (_, a0, b0), (_, a1, b1), (_, a2, b2) = lay.cuts
+    from sculpt.optimise.free_motion import EDGE_STEP_RAD
+
+    x_from, x_to = q[b0 - 1, 2], q[a2, 2]
+    wall = x_from + np.array([0.2, 0.8]) * (x_to - x_from)        # between the two, not towards the rest pose
+    assert abs(wall[1] - wall[0]) > EDGE_STEP_RAD and (q[0, 2] - wall[0]) * (x_from - wall[0]) > 0
+    lo, hi = wall.min(), wall.max()
+
+    def per_config(qs):
+        return np.where((qs[:, 2] > lo) & (qs[:, 2] < hi), -1.0, 1.0)
+
+    def clearance(qs):
+        return float(per_config(qs).min())
+
+    clearance.per_config = per_config
+    fig = Figures(lay.T)
+    fig.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
+    fig.put("robot_obstacle_m", np.array([-0.004]), np.array([a1 + 2]))        # inside cut 1
+    q2, lay2, gone = rebuild(cell, tool, q, lay, fig, {**p, "free_search_rounds": 4}, clearance)
+    assert gone == [(1, ["robot_obstacle_m"]), (2, [NO_CLEAR_RUN])]
+    assert [k for k, _, _ in lay2.cuts] == [0]
+    (_, c0, d0), = lay2.cuts
+    assert np.array_equal(q2[c0:d0], q[a0:b0])
+    assert per_config(q2[d0:]).min() == 1.0                      # the new run home is clear
+    run = q2[d0:-1]
+    x, y = q2[d0 - 1], q2[-1]
+    t = np.linalg.norm(run - x, axis=1) / np.linalg.norm(y - x)
+    np.testing.assert_allclose(run, x + t[:, None] * (y - x), atol=1e-9)
+
+
 def test_interpolation_error_is_a_constraint_on_engaged_steps(cell_and_params):
     """Eq. 8 as a penalty: a joint step between two cut points whose interpolation error
     r~ (1 - cos(beta / 2)) exceeds interpolation_error_m is penalised (the figure reports it), a

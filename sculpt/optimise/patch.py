@@ -354,11 +354,16 @@ def failing_points(fig, params) -> dict:
     return {name: m for name, m in masks.items() if m.any()}
 
 
+#: dropped_cuts' name for a cut left out because the planner found no clear free run to it
+NO_CLEAR_RUN = "free_run_clearance"
+
+
 def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     """The trajectory q (T, nq) without the cuts that fail on their own inter or cut points, and
     with the free runs that fail (or whose neighbours changed) planned again (:func:`.structure.
     assemble`); the other points keep their configurations. A failing free run for which the
-    planner finds no clear way either takes the cut it leads to out too.
+    planner finds no clear way either takes the cut it leads to out too, and so does a run
+    planned across left-out cuts (a bridge) that finds none.
 
     Returns (q', layout', [(cut index, names of the failing figures)] of the cuts left out), or
     None when nothing would change or every cut fails."""
@@ -390,6 +395,31 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
             c = g if g < n else n - 1
             gone.append((c, sorted(k for k, m in masks.items() if m[ends[g]:starts[g]].any())))
             out.add(c)
+    # a run across left-out cuts is planned here; where the planner finds no clear way, the cut
+    # it leads to (the last kept cut, for the run to the rest pose) is left out too, and the run
+    # from the cut before to the one after is planned instead (on the bunny's back the run that
+    # bridged a left-out cut ran the wrist 39 mm into the upper arm, and the repair that followed
+    # swung a joint 8.5 rad to get it out)
+    bridges = {}
+    short = -1
+    while short is not None and len(out) < n:
+        kept, prev, short = [c for c in range(n) if c not in out], -1, None
+        for c in kept + [n]:
+            if c != prev + 1 and (prev, c) not in bridges:
+                q_from, q_to = q[ends[prev + 1] - 1], q[starts[c]]
+                base = min(0.0, float(clearance(np.stack([q_from, q_to]))))
+                bridges[prev, c] = free_motion.plan(cell, tool, q_from, q_to, q[0], clearance, params)
+                drop = c if c < n else prev       # (-1: rest to rest, nothing to leave out)
+                if bridges[prev, c][1] < base - 1e-9 and drop >= 0:
+                    # named by what failed on the free points it bridges, else by the planner's verdict
+                    span = slice(ends[prev + 1] - 1, starts[c] + 1)
+                    free_pts = layout.segment[span] == FREE
+                    gone.append((drop, sorted(k for k, m in masks.items() if (m[span] & free_pts).any())
+                                 or [NO_CLEAR_RUN]))
+                    out.add(drop)
+                    short = drop
+                    break
+            prev = c
     gone.sort()
     if len(out) == n:
         return None
@@ -398,8 +428,10 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
         return None
     keep_free, prev = [], -1
     for c in kept + [n]:
-        if c != prev + 1:                 # a cut between is left out: a new gap, planned
-            keep_free.append(None)
+        if c != prev + 1:                 # a cut between is left out: the run planned across it
+            way, _, stop = bridges[prev, c]
+            run, at = free_motion.points(cell, tool, way, params, stop)
+            keep_free.append((run, np.arange(len(run)) == (-1 if at is None else at)))
         elif not replan[c]:
             keep_free.append((q[ends[c]:starts[c]], layout.stop[ends[c]:starts[c]]))
         else:                             # planned again, unless that is no clearer than what it has

@@ -301,10 +301,10 @@ class PatchProblem:
             if D and len(d):
                 # world velocity of a workpiece-frame point's world image: R_W JX + (what the workpiece does)
                 t_, s_ = np.divmod(k_all, S)
-                Jwp = self.cell.point_jacobian_world(kin, np.full(S, self.cell.workpiece_joint), Xw)
+                Jwp = self._workpiece_point_jacobians(kin, t_, Xw[t_, s_])
                 gk = Gob[k_all, o_all]
                 gwp = np.einsum("mji,mj->mi", W[t_, :3, :3], gk)
-                dq = np.einsum("mx,mxn->mn", gwp, JX[t_, s_]) + np.einsum("mx,mxn->mn", gk, Jwp[t_, s_])
+                dq = np.einsum("mx,mxn->mn", gwp, JX[t_, s_]) + np.einsum("mx,mxn->mn", gk, Jwp)
             else:
                 dq = np.zeros((len(d), nq))
             asm.add("tool_obstacles", wc,
@@ -489,16 +489,23 @@ class PatchProblem:
         dq = None
         if D:
             t_, k_ = np.divmod(kk, K)
-            Jwp = cell.point_jacobian_world(kin, np.full(K, cell.workpiece_joint), C)
+            Jwp = self._workpiece_point_jacobians(kin, t_, C[t_, k_])
             # d(Cw) = R_W^T (JC - Jwp) dq, so d d_W = (R_W g) . (JC - Jwp) dq
             gw = np.einsum("mij,mj->mi", W[t_, :3, :3], g[kk])
-            dq = np.einsum("mx,mxn->mn", gw, JC[t_, k_] - Jwp[t_, k_])
+            dq = np.einsum("mx,mxn->mn", gw, JC[t_, k_] - Jwp)
         low = None
         if least:
             low = np.full(M, np.inf)
             np.minimum.at(low, tK, dW)
         out["robot_workpiece"] = (tK[kk], dW[kk], dq, low)
         return out
+
+    def _workpiece_point_jacobians(self, kin, t: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """World velocity Jacobians (R, 3, nq) of world points P (R, 3) carried by the workpiece at
+        configurations t (R,) of ``kin``: only the rows a term uses (for every tool sample of every
+        point it was a (T, S, 3, nq) array, 65 MB on the chin, for a few hundred rows)."""
+        return self.cell.point_jacobian_world(Kinematics(None, kin.J[t]), self.cell.workpiece_joint,
+                                              P[:, None])[:, 0]
 
     def plan_between(self, q: np.ndarray, verdict: bool = False) -> None:
         """Choose the configurations between points that the between rows check, for the steps of
