@@ -12,9 +12,23 @@ from __future__ import annotations
 import os
 
 import numba
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "forksafe"
 
-__all__ = ["njit", "prange"]
+__all__ = ["fma", "njit", "prange"]
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """a * b + c rounded once (LLVM's fma), for compiled kernels: how OpenBLAS's small-matrix
+    kernels, hence numpy's matmul, accumulate, so that a kernel replacing a numpy product can
+    repeat its rounding (numba has no fma of its own)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen

@@ -335,3 +335,112 @@ def test_assembly_sums_every_block_of_rows_with_repeated_points(m, kind):
     H = 1.7 * np.einsum("r,ria,rij,rjb->ab", w, Jd, A, Jd)
     np.testing.assert_allclose(asm.grad.ravel(), grad, rtol=0, atol=1e-12 * np.abs(grad).max())
     np.testing.assert_allclose(asm.dense_hessian(), H, rtol=0, atol=1e-12 * np.abs(H).max())
+
+
+def _rows_in_turn(idx, J, wg, A, T, bands):
+    """The assembly one scalar row at a time in plain Python floats: for each row r and component
+    i, grad += wg_ri J_rki and HB[o, t] += J_rli (A_r J_rki) for the pairs (k, l) in turn."""
+    M, K, m, nq = J.shape
+    grad = [[0.0] * nq for _ in range(T)]
+    HB = [[[[0.0] * nq for _ in range(nq)] for _ in range(T)] for _ in range(bands + 1)]
+    for r in range(M):
+        for i in range(m):
+            w, a_r = float(wg[r, i]), float(A[r])
+            AJ = [[a_r * float(J[r, k, i, b]) for b in range(nq)] for k in range(K)]
+            for k in range(K):
+                for a in range(nq):
+                    grad[idx[r, k]][a] += w * float(J[r, k, i, a])
+            for k in range(K):
+                for l in range(K):
+                    o = idx[r, l] - idx[r, k]
+                    if o < 0:
+                        continue
+                    blk = HB[o][idx[r, k]]
+                    for a in range(nq):
+                        x = float(J[r, l, i, a])
+                        for b in range(nq):
+                            blk[a][b] += x * AJ[k][b]
+    return np.array(grad), np.array(HB)
+
+
+@pytest.mark.parametrize("m, kind, nq", [(1, "one_sided", 7), (3, "quadratic", 7), (1, "quadratic", 9),
+                                         (3, "quadratic", 3)])
+def test_assembly_of_runs_is_the_row_by_row_sum_to_the_bit(m, kind, nq):
+    """Rows come in runs on the same points (a trajectory point's samples), which the compiled
+    assembly gathers and sums in registers: each element must still receive the same products in
+    the same order as one scalar row at a time, whatever the run's length (1 to beyond the
+    gathered maximum), with points repeated within a row, and for nq that spans more than one
+    vector of lanes."""
+    rng = np.random.default_rng(11)
+    T, K = 12, 3
+    lengths = [1, 2, 3, 5, 28, 140, 4, 1, 9]
+    rows = []
+    for n_run in lengths:
+        start = int(rng.integers(0, T - 2))
+        pts = start + rng.integers(0, 3, size=K)
+        pts[0] = start
+        if rng.random() < 0.4:
+            pts[1] = pts[0]                                 # a repeated point
+        rows += [pts] * n_run
+    idx = np.array(rows, dtype=np.int64)
+    M = len(idx)
+    r = rng.normal(scale=0.5, size=(M, m))
+    J = rng.normal(size=(M, K, m, nq))
+    w = rng.uniform(0.1, 2.0, size=M)
+    activation = Activation(kind, 0.2)
+    asm = Assembly(T, nq, bands=2)
+    asm.add("x", 1.7, Residual(r, idx, J, w), activation)
+    ww = 1.7 * w
+    _, g, A = activation(r)
+    a_diag = 2.0 * ww if kind == "quadratic" else ww * A[:, 0, 0]
+    grad, HB = _rows_in_turn(idx, J, ww[:, None] * g, a_diag, T, 2)
+    assert np.array_equal(asm.grad, grad)
+    assert np.array_equal(asm.HB, HB)
+
+
+def test_stencil_terms_without_jacobians():
+    """Zero-width Jacobians (an evaluation without derivatives) give the same residuals."""
+    X, JX = chain.points(Q0, P_TOOL)
+    _, R, _, Jw = chain.pose(Q0)
+    rows = np.arange(1, len(Q0) - 1)
+    rel = np.random.default_rng(5).uniform(0.2, 1.0, (len(rows), P_TOOL.shape[0]))
+    JX0, Jw0 = JX[..., :0], Jw[..., :0]
+    pairs = [(terms.orthogonal(X, JX, R, Jw, rows, rel), terms.orthogonal(X, JX0, R, Jw0, rows, rel)),
+             (terms.smoothness(X, JX, rows, rel), terms.smoothness(X, JX0, rows, rel)),
+             (terms.tool_step(X, JX, rows), terms.tool_step(X, JX0, rows)),
+             (terms.tool_regularisation(X, JX, rows), terms.tool_regularisation(X, JX0, rows))]
+    for full, bare in pairs:
+        assert np.array_equal(full.r, bare.r) and np.array_equal(full.idx, bare.idx)
+        assert bare.J.shape == full.J.shape[:-1] + (0,)
+        assert (full.w is None and bare.w is None) or np.array_equal(full.w, bare.w)
+
+
+def test_stencil_terms_refuse_points_outside_the_trajectory():
+    X, JX = chain.points(Q0, P_TOOL)
+    rel = np.ones((1, P_TOOL.shape[0]))
+    with pytest.raises(IndexError):
+        terms.smoothness(X, JX, np.array([len(Q0) - 1]), rel)
+    with pytest.raises(IndexError):
+        terms.tool_step(X, JX, np.array([len(Q0)]))
+
+
+def test_stencil_terms_of_a_subset_of_the_samples():
+    """X[:, sub] (as the problem takes the secondary terms' samples) has the samples outermost in
+    memory, which the kernels walk in tiles of points: the same residuals as from a contiguous
+    copy, over more points than a tile."""
+    q = chain.trajectory(40, seed=3)
+    X, JX = chain.points(q, chain.tool_samples(9))
+    _, R, _, Jw = chain.pose(q)
+    sub = np.array([0, 2, 3, 7, 8])
+    Xs, JXs = X[:, sub], JX[:, sub]
+    assert not JXs.flags["C_CONTIGUOUS"]
+    Xc, JXc = np.ascontiguousarray(Xs), np.ascontiguousarray(JXs)
+    rows = np.arange(1, len(q) - 1)
+    rel = np.random.default_rng(6).uniform(0.2, 1.0, (len(rows), len(sub)))
+    for build in (lambda X_, J_: terms.orthogonal(X_, J_, R, Jw[..., :J_.shape[-1]], rows, rel),
+                  lambda X_, J_: terms.smoothness(X_, J_, rows, rel),
+                  lambda X_, J_: terms.tool_step(X_, J_, rows),
+                  lambda X_, J_: terms.tool_regularisation(X_, J_, rows)):
+        for width in (chain.NQ, 0):
+            a, b = build(Xs, JXs[..., :width]), build(Xc, JXc[..., :width])
+            assert np.array_equal(a.r, b.r) and np.array_equal(a.idx, b.idx) and np.array_equal(a.J, b.J)

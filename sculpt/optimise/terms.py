@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..jit import fma, njit
 from .residuals import Residual
 
 _EPS = 1e-12
@@ -153,34 +154,135 @@ def joint_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Residua
 
 
 # ----------------------------------------------------------------------------- eqs. 6, 7
+#
+# The stencil terms are computed per (trajectory point, sample) by compiled kernels that write
+# the residual, its Jacobian blocks and its index rows in place: the numpy formulation they
+# replaced built a dozen (T', S, 3, 3) temporaries and stacked them. Each kernel repeats that
+# formulation's operations in its order (noted where it matters), so the results are the same
+# to rounding: element-wise products and sums as numpy's ufuncs (no fused multiply-adds), the
+# 3x3 by 3 x nq products as OpenBLAS's dgemm behind np.matmul, the contractions over one axis as
+# np.einsum's loops (bit for bit on the machine this was checked on, as sculpt.robot.model's kernel).
 
 
-def _stencil(X: np.ndarray, rows: np.ndarray):
-    """Backward / forward differences at interior points ``rows`` (M,) of X (T, S, 3)."""
-    vm = X[rows] - X[rows - 1]
-    vp = X[rows + 1] - X[rows]
-    nm = np.linalg.norm(vm, axis=-1)
-    npl = np.linalg.norm(vp, axis=-1)
-    return vm, vp, np.maximum(nm, _EPS), np.maximum(npl, _EPS)
+@njit(cache=True, inline="always")
+def _at_least_eps(x):
+    """np.maximum(x, _EPS) (NaN stays NaN)."""
+    return _EPS if x < _EPS else x
 
 
-def _proj(v_hat: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """d(v / |v|) / dv = (I - v_hat v_hat^T) / |v|, shape (..., 3, 3)."""
-    return (np.eye(3) - v_hat[..., :, None] * v_hat[..., None, :]) / n[..., None, None]
+def _checked_rows(rows, T: int, before: int, after: int) -> np.ndarray:
+    """rows as int64, refused (IndexError, as numpy's indexing would) when ``rows - before`` or
+    ``rows + after`` is out of range for T points; the kernels do not check bounds."""
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    if len(rows) and (rows.min() - before < -T or rows.max() + after >= T):
+        bad = rows[(rows - before < -T) | (rows + after >= T)][0]
+        raise IndexError(f"stencil at point {bad} reaches outside the {T} trajectory points")
+    return rows
 
 
-def _three_point(dr_dm: np.ndarray, dr_dc: np.ndarray, dr_dp: np.ndarray, JX: np.ndarray,
-                 rows: np.ndarray, extra: np.ndarray | None = None):
-    """Chain a scalar residual's local gradients (T', S, 3) at c_{i-1}, c_i, c_{i+1} to q blocks."""
-    Jm = np.einsum("tsx,tsxn->tsn", dr_dm, JX[rows - 1])
-    Jc = np.einsum("tsx,tsxn->tsn", dr_dc, JX[rows])
-    if extra is not None:
-        Jc = Jc + extra
-    Jp = np.einsum("tsx,tsxn->tsn", dr_dp, JX[rows + 1])
-    Tn, S = dr_dc.shape[:2]
-    J = np.stack([Jm, Jc, Jp], axis=2).reshape(Tn * S, 3, 1, -1)
-    idx = np.repeat(np.stack([rows - 1, rows, rows + 1], axis=1), S, axis=0)
-    return J, idx
+def _as_float(a: np.ndarray) -> np.ndarray:
+    """a as float64, not copied when it is (any layout: the kernels index strided arrays, and a
+    subset of the samples, X[:, sub], is one)."""
+    return np.asarray(a, dtype=np.float64)
+
+
+_TILE = 16
+
+
+def _sample_major(X: np.ndarray, JX: np.ndarray) -> bool:
+    """Whether the samples are the outer axis in memory (X[:, sub] is so laid out): the kernels
+    then take the points in tiles of _TILE and, within a tile, each sample's points in turn, so
+    that both what they read and what they write stay near what they touched last."""
+    A = JX if JX.shape[-1] else X
+    return bool(A.shape[0] > 1 and A.shape[1] > 1 and abs(A.strides[1]) > abs(A.strides[0]))
+
+
+@njit(cache=True, inline="always")
+def _orthogonal_at(X, JX, R, du, rows, t, s, S, r, J, idx):
+    """Row t S + s of :func:`orthogonal` (point rows[t], sample s); du (T', 3, nq) = d u / d q."""
+    nq = JX.shape[3]
+    i = rows[t]
+    u0, u1, u2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+    row = t * S + s
+    idx[row, 0] = i - 1
+    idx[row, 1] = i
+    idx[row, 2] = i + 1
+    m0 = X[i, s, 0] - X[i - 1, s, 0]
+    m1 = X[i, s, 1] - X[i - 1, s, 1]
+    m2 = X[i, s, 2] - X[i - 1, s, 2]
+    p0 = X[i + 1, s, 0] - X[i, s, 0]
+    p1 = X[i + 1, s, 1] - X[i, s, 1]
+    p2 = X[i + 1, s, 2] - X[i, s, 2]
+    nm = _at_least_eps(np.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
+    npl = _at_least_eps(np.sqrt(p0 * p0 + p1 * p1 + p2 * p2))
+    hm0, hm1, hm2 = m0 / nm, m1 / nm, m2 / nm
+    hp0, hp1, hp2 = p0 / npl, p1 / npl, p2 / npl
+    v0, v1, v2 = 0.5 * (hm0 + hp0), 0.5 * (hm1 + hp1), 0.5 * (hm2 + hp2)
+    nv = _at_least_eps(np.sqrt(v0 * v0 + v1 * v1 + v2 * v2))
+    vh0, vh1, vh2 = v0 / nv, v1 / nv, v2 / nv
+    c = u0 * vh0 + u1 * vh1 + u2 * vh2
+    s2 = 1.0 - c * c
+    sl = np.sqrt(0.5 * (nm + npl))
+    r[row, 0] = sl * s2
+    # dc/dv = (u - c vh) / |v|; (dc/dv)^T dv/dc_{i-1} = -(dc/dv)^T Pm / 2, Pm = d hm / d vm
+    g0, g1, g2 = (u0 - c * vh0) / nv, (u1 - c * vh1) / nv, (u2 - c * vh2) / nv
+    dm0 = -0.5 * (((1.0 - hm0 * hm0) / nm) * g0 + ((0.0 - hm1 * hm0) / nm) * g1
+                  + ((0.0 - hm2 * hm0) / nm) * g2)
+    dm1 = -0.5 * (((0.0 - hm0 * hm1) / nm) * g0 + ((1.0 - hm1 * hm1) / nm) * g1
+                  + ((0.0 - hm2 * hm1) / nm) * g2)
+    dm2 = -0.5 * (((0.0 - hm0 * hm2) / nm) * g0 + ((0.0 - hm1 * hm2) / nm) * g1
+                  + ((1.0 - hm2 * hm2) / nm) * g2)
+    dp0 = 0.5 * (((1.0 - hp0 * hp0) / npl) * g0 + ((0.0 - hp1 * hp0) / npl) * g1
+                 + ((0.0 - hp2 * hp0) / npl) * g2)
+    dp1 = 0.5 * (((0.0 - hp0 * hp1) / npl) * g0 + ((1.0 - hp1 * hp1) / npl) * g1
+                 + ((0.0 - hp2 * hp1) / npl) * g2)
+    dp2 = 0.5 * (((0.0 - hp0 * hp2) / npl) * g0 + ((0.0 - hp1 * hp2) / npl) * g1
+                 + ((1.0 - hp2 * hp2) / npl) * g2)
+    a = s2 / (2.0 * sl)
+    b = -2.0 * c * sl
+    # dr = s2 / (2 sqrt l) dl - 2 c sqrt l dc, dl/dc_{i-1} = -hm / 2, dl/dc_{i+1} = hp / 2
+    rm0 = a * (-0.5 * hm0) + b * dm0
+    rm1 = a * (-0.5 * hm1) + b * dm1
+    rm2 = a * (-0.5 * hm2) + b * dm2
+    rp0 = a * (0.5 * hp0) + b * dp0
+    rp1 = a * (0.5 * hp1) + b * dp1
+    rp2 = a * (0.5 * hp2) + b * dp2
+    rc0 = a * (0.5 * (hm0 - hp0)) + b * (-dm0 - dp0)
+    rc1 = a * (0.5 * (hm1 - hp1)) + b * (-dm1 - dp1)
+    rc2 = a * (0.5 * (hm2 - hp2)) + b * (-dm2 - dp2)
+    bv0, bv1, bv2 = b * vh0, b * vh1, b * vh2
+    for n in range(nq):
+        J[row, 0, 0, n] = rm0 * JX[i - 1, s, 0, n] + rm1 * JX[i - 1, s, 1, n] + rm2 * JX[i - 1, s, 2, n]
+        J[row, 1, 0, n] = ((rc0 * JX[i, s, 0, n] + rc1 * JX[i, s, 1, n] + rc2 * JX[i, s, 2, n])
+                           + (bv0 * du[t, 0, n] + bv1 * du[t, 1, n] + bv2 * du[t, 2, n]))
+        J[row, 2, 0, n] = rp0 * JX[i + 1, s, 0, n] + rp1 * JX[i + 1, s, 1, n] + rp2 * JX[i + 1, s, 2, n]
+
+
+@njit(cache=True)
+def _orthogonal_kernel(X, JX, R, Jw, rows, sample_major, r, J, idx):
+    """:func:`orthogonal` for every (row, sample): r (T' S, 1), J (T' S, 3, 1, nq), idx (T' S, 3);
+    the samples in the outer loop when they are the outer axis of X and JX in memory."""
+    S = X.shape[1]
+    nq = JX.shape[3]
+    du = np.empty((rows.shape[0], 3, nq))
+    for t in range(rows.shape[0]):
+        i = rows[t]
+        u0, u1, u2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+        # du/dq = w x u = -(u x Jw)
+        for n in range(nq):
+            jx, jy, jz = Jw[i, 0, n], Jw[i, 1, n], Jw[i, 2, n]
+            du[t, 0, n] = -(u1 * jz - u2 * jy)
+            du[t, 1, n] = -(u2 * jx - u0 * jz)
+            du[t, 2, n] = -(u0 * jy - u1 * jx)
+    if sample_major:                            # tiles of _TILE points, each sample in turn
+        for t0 in range(0, rows.shape[0], _TILE):
+            for s in range(S):
+                for t in range(t0, min(t0 + _TILE, rows.shape[0])):
+                    _orthogonal_at(X, JX, R, du, rows, t, s, S, r, J, idx)
+    else:
+        for t in range(rows.shape[0]):
+            for s in range(S):
+                _orthogonal_at(X, JX, R, du, rows, t, s, S, r, J, idx)
 
 
 def orthogonal(X: np.ndarray, JX: np.ndarray, R: np.ndarray, Jw: np.ndarray, rows: np.ndarray,
@@ -192,32 +294,104 @@ def orthogonal(X: np.ndarray, JX: np.ndarray, R: np.ndarray, Jw: np.ndarray, row
     direction (column 0 of R_i); v_ij = (v_-/|v_-| + v_+/|v_+|) / 2 the local cut direction.
     Use with the quadratic activation.
     """
-    rows = np.asarray(rows, dtype=np.int64)
-    vm, vp, nm, npl = _stencil(X, rows)
-    hm, hp = vm / nm[..., None], vp / npl[..., None]
-    v = 0.5 * (hm + hp)
-    nv = np.maximum(np.linalg.norm(v, axis=-1), _EPS)
-    vh = v / nv[..., None]
-    u = R[rows][:, None, :, 0]                                   # (T', 1, 3)
-    c = np.einsum("tsx,tsx->ts", np.broadcast_to(u, vh.shape), vh)
-    s2 = 1.0 - c * c
-    l = 0.5 * (nm + npl)
-    sl = np.sqrt(l)
-    r = sl * s2
-    # dr = s2 / (2 sqrt l) dl - 2 c sqrt l dc;  dc/du = vh, dc/dv = (u - c vh) / |v|
-    dc_dv = (u - c[..., None] * vh) / nv[..., None]
-    dv_dm = -0.5 * np.einsum("tsxy,tsx->tsy", _proj(hm, nm), dc_dv)   # (dc/dv)^T dv/dc_{i-1}
-    dv_dp = 0.5 * np.einsum("tsxy,tsx->tsy", _proj(hp, npl), dc_dv)
-    dv_dc = -dv_dm - dv_dp
-    a = (s2 / (2.0 * sl))[..., None]
-    b = (-2.0 * c * sl)[..., None]
-    dr_dm = a * (-0.5 * hm) + b * dv_dm
-    dr_dp = a * (0.5 * hp) + b * dv_dp
-    dr_dc = a * (0.5 * (hm - hp)) + b * dv_dc
-    du = _rot_column_jacobian(R[rows][:, :, 0], Jw[rows])             # (T', 3, nq)
-    extra = np.einsum("tsx,txn->tsn", b * vh, du)
-    J, idx = _three_point(dr_dm, dr_dc, dr_dp, JX, rows, extra)
-    return Residual(r.reshape(-1, 1), idx, J, relevance.reshape(-1))
+    T, S = X.shape[:2]
+    nq = JX.shape[-1]
+    rows = _checked_rows(rows, T, 1, 1)
+    M = len(rows) * S
+    r, J, idx = np.empty((M, 1)), np.empty((M, 3, 1, nq)), np.empty((M, 3), dtype=np.int64)
+    X, JX = _as_float(X), _as_float(JX)
+    _orthogonal_kernel(X, JX, _as_float(R), _as_float(Jw), rows, _sample_major(X, JX), r, J, idx)
+    return Residual(r, idx, J, relevance.reshape(-1))
+
+
+@njit(cache=True, inline="always")
+def _smoothness_d(hmx, hmy, hpx, hpy, eye, dex, nm, npl, sl):
+    """Entry (x, y) of d r / d c_{i-1}, d r / d c_{i+1}, d r / d c_i (see :func:`_smoothness_kernel`)."""
+    Pm = (eye - hmx * hmy) / nm
+    Pp = (eye - hpx * hpy) / npl
+    return (dex * (-0.5 * hmy) + sl * Pm, dex * (0.5 * hpy) + sl * Pp,
+            dex * (0.5 * (hmy - hpy)) - sl * (Pm + Pp))
+
+
+@njit(cache=True, inline="always")
+def _times3(a0, a1, a2, J0, J1, J2):
+    """(a0, a1, a2) . (J0, J1, J2) as OpenBLAS's dgemm behind np.matmul: fma(a2, J2, fma(a1, J1, a0 J0))."""
+    return fma(a2, J2, fma(a1, J1, a0 * J0))
+
+
+@njit(cache=True, inline="always")
+def _smoothness_at(X, JX, rows, t, s, S, r, J, idx):
+    """Row t S + s of :func:`smoothness` (point rows[t], sample s).
+
+    With hm, hp = v_-/|v_-|, v_+/|v_+|, e = hp - hm, l = (|v_-| + |v_+|) / 2, sl = sqrt(l):
+    d r / d c_{i-1} = e (dl/dc_{i-1})^T / (2 sl) + sl Pm with dl/dc_{i-1} = -hm / 2 and
+    Pm = (I - hm hm^T) / |v_-| = d hm / d v_- (likewise Pp; d r / d c_i = -(the other two)).
+    All 27 entries are kept in scalars (registers): the stores into J (which might alias an
+    array) would force arrays to be reloaded."""
+    nq = JX.shape[3]
+    i = rows[t]
+    row = t * S + s
+    idx[row, 0] = i - 1
+    idx[row, 1] = i
+    idx[row, 2] = i + 1
+    m0 = X[i, s, 0] - X[i - 1, s, 0]
+    m1 = X[i, s, 1] - X[i - 1, s, 1]
+    m2 = X[i, s, 2] - X[i - 1, s, 2]
+    p0 = X[i + 1, s, 0] - X[i, s, 0]
+    p1 = X[i + 1, s, 1] - X[i, s, 1]
+    p2 = X[i + 1, s, 2] - X[i, s, 2]
+    nm = _at_least_eps(np.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
+    npl = _at_least_eps(np.sqrt(p0 * p0 + p1 * p1 + p2 * p2))
+    hm0, hm1, hm2 = m0 / nm, m1 / nm, m2 / nm
+    hp0, hp1, hp2 = p0 / npl, p1 / npl, p2 / npl
+    sl = np.sqrt(0.5 * (nm + npl))
+    e0, e1, e2 = hp0 - hm0, hp1 - hm1, hp2 - hm2
+    r[row, 0] = sl * e0
+    r[row, 1] = sl * e1
+    r[row, 2] = sl * e2
+    if nq == 0:
+        return
+    q = 1.0 / (2.0 * sl)
+    d0, d1, d2 = q * e0, q * e1, q * e2
+    m00, p00, c00 = _smoothness_d(hm0, hm0, hp0, hp0, 1.0, d0, nm, npl, sl)
+    m01, p01, c01 = _smoothness_d(hm0, hm1, hp0, hp1, 0.0, d0, nm, npl, sl)
+    m02, p02, c02 = _smoothness_d(hm0, hm2, hp0, hp2, 0.0, d0, nm, npl, sl)
+    m10, p10, c10 = _smoothness_d(hm1, hm0, hp1, hp0, 0.0, d1, nm, npl, sl)
+    m11, p11, c11 = _smoothness_d(hm1, hm1, hp1, hp1, 1.0, d1, nm, npl, sl)
+    m12, p12, c12 = _smoothness_d(hm1, hm2, hp1, hp2, 0.0, d1, nm, npl, sl)
+    m20, p20, c20 = _smoothness_d(hm2, hm0, hp2, hp0, 0.0, d2, nm, npl, sl)
+    m21, p21, c21 = _smoothness_d(hm2, hm1, hp2, hp1, 0.0, d2, nm, npl, sl)
+    m22, p22, c22 = _smoothness_d(hm2, hm2, hp2, hp2, 1.0, d2, nm, npl, sl)
+    Jm, Jc, Jp, out = JX[i - 1, s], JX[i, s], JX[i + 1, s], J[row]
+    for n in range(nq):
+        a0, a1, a2 = Jm[0, n], Jm[1, n], Jm[2, n]
+        out[0, 0, n] = _times3(m00, m01, m02, a0, a1, a2)
+        out[0, 1, n] = _times3(m10, m11, m12, a0, a1, a2)
+        out[0, 2, n] = _times3(m20, m21, m22, a0, a1, a2)
+        a0, a1, a2 = Jc[0, n], Jc[1, n], Jc[2, n]
+        out[1, 0, n] = _times3(c00, c01, c02, a0, a1, a2)
+        out[1, 1, n] = _times3(c10, c11, c12, a0, a1, a2)
+        out[1, 2, n] = _times3(c20, c21, c22, a0, a1, a2)
+        a0, a1, a2 = Jp[0, n], Jp[1, n], Jp[2, n]
+        out[2, 0, n] = _times3(p00, p01, p02, a0, a1, a2)
+        out[2, 1, n] = _times3(p10, p11, p12, a0, a1, a2)
+        out[2, 2, n] = _times3(p20, p21, p22, a0, a1, a2)
+
+
+@njit(cache=True)
+def _smoothness_kernel(X, JX, rows, sample_major, r, J, idx):
+    """:func:`smoothness` for every (row, sample): r (T' S, 3), J (T' S, 3, 3, nq), idx (T' S, 3);
+    the samples in the outer loop when they are the outer axis of X and JX in memory."""
+    S = X.shape[1]
+    if sample_major:                            # tiles of _TILE points, each sample in turn
+        for t0 in range(0, rows.shape[0], _TILE):
+            for s in range(S):
+                for t in range(t0, min(t0 + _TILE, rows.shape[0])):
+                    _smoothness_at(X, JX, rows, t, s, S, r, J, idx)
+    else:
+        for t in range(rows.shape[0]):
+            for s in range(S):
+                _smoothness_at(X, JX, rows, t, s, S, r, J, idx)
 
 
 def smoothness(X: np.ndarray, JX: np.ndarray, rows: np.ndarray, relevance: np.ndarray) -> Residual:
@@ -227,26 +401,14 @@ def smoothness(X: np.ndarray, JX: np.ndarray, rows: np.ndarray, relevance: np.nd
     order, but smooth at alpha = 0 where alpha itself is not. relevance (T', S) is H*_{a,tau}(d_T).
     Use with the quadratic activation.
     """
-    rows = np.asarray(rows, dtype=np.int64)
-    vm, vp, nm, npl = _stencil(X, rows)
-    hm, hp = vm / nm[..., None], vp / npl[..., None]
-    l = 0.5 * (nm + npl)
-    sl = np.sqrt(l)
-    e = hp - hm
-    r = sl[..., None] * e                                               # (T', S, 3)
-    Pm, Pp = _proj(hm, nm), _proj(hp, npl)
-    # d r / d c_{i-1} = e (dl/dc_{i-1}) / (2 sl) + sl Pm ; dl/dc_{i-1} = -hm / 2
-    de = (1.0 / (2.0 * sl))[..., None, None] * e[..., :, None]         # (T', S, 3, 1)
-    Dm = de * (-0.5 * hm)[..., None, :] + sl[..., None, None] * Pm
-    Dp = de * (0.5 * hp)[..., None, :] + sl[..., None, None] * Pp
-    Dc = de * (0.5 * (hm - hp))[..., None, :] - sl[..., None, None] * (Pm + Pp)
-    Jm = np.matmul(Dm, JX[rows - 1])      # batched 3x3 products: matmul is ~5x einsum here
-    Jc = np.matmul(Dc, JX[rows])
-    Jp = np.matmul(Dp, JX[rows + 1])
-    Tn, S = l.shape
-    J = np.stack([Jm, Jc, Jp], axis=2).reshape(Tn * S, 3, 3, -1)
-    idx = np.repeat(np.stack([rows - 1, rows, rows + 1], axis=1), S, axis=0)
-    return Residual(r.reshape(-1, 3), idx, J, relevance.reshape(-1))
+    T, S = X.shape[:2]
+    nq = JX.shape[-1]
+    rows = _checked_rows(rows, T, 1, 1)
+    M = len(rows) * S
+    r, J, idx = np.empty((M, 3)), np.empty((M, 3, 3, nq)), np.empty((M, 3), dtype=np.int64)
+    X, JX = _as_float(X), _as_float(JX)
+    _smoothness_kernel(X, JX, rows, _sample_major(X, JX), r, J, idx)
+    return Residual(r, idx, J, relevance.reshape(-1))
 
 
 # ----------------------------------------------------------------------------- eqs. 8-11
@@ -272,31 +434,93 @@ def joint_step(q: np.ndarray, rows: np.ndarray, radius_m: np.ndarray) -> Residua
     return Residual(r.reshape(-1, 1), idx, J.reshape(M * nq, 2, 1, nq))
 
 
-def _two_point(X: np.ndarray, JX: np.ndarray, rows: np.ndarray):
-    d = X[rows] - X[rows - 1]                                           # (M, S, 3)
-    M, S = d.shape[:2]
-    idx = np.repeat(np.stack([rows - 1, rows], axis=1), S, axis=0)
-    return d, idx, M, S
+@njit(cache=True, inline="always")
+def _tool_step_at(X, JX, rows, t, s, S, r, J, idx):
+    """Row t S + s of :func:`tool_step` (point rows[t], sample s)."""
+    nq = JX.shape[3]
+    i = rows[t]
+    row = t * S + s
+    idx[row, 0] = i - 1
+    idx[row, 1] = i
+    d0 = X[i, s, 0] - X[i - 1, s, 0]
+    d1 = X[i, s, 1] - X[i - 1, s, 1]
+    d2 = X[i, s, 2] - X[i - 1, s, 2]
+    n = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    r[row, 0] = -n
+    n = _at_least_eps(n)
+    u0, u1, u2 = d0 / n, d1 / n, d2 / n
+    for k in range(nq):
+        J[row, 0, 0, k] = u0 * JX[i - 1, s, 0, k] + u1 * JX[i - 1, s, 1, k] + u2 * JX[i - 1, s, 2, k]
+        J[row, 1, 0, k] = -(u0 * JX[i, s, 0, k] + u1 * JX[i, s, 1, k] + u2 * JX[i, s, 2, k])
+
+
+@njit(cache=True)
+def _tool_step_kernel(X, JX, rows, sample_major, r, J, idx):
+    """:func:`tool_step` for every (row, sample): r (M S, 1), J (M S, 2, 1, nq), idx (M S, 2)."""
+    S = X.shape[1]
+    if sample_major:                            # tiles of _TILE points, each sample in turn
+        for t0 in range(0, rows.shape[0], _TILE):
+            for s in range(S):
+                for t in range(t0, min(t0 + _TILE, rows.shape[0])):
+                    _tool_step_at(X, JX, rows, t, s, S, r, J, idx)
+    else:
+        for t in range(rows.shape[0]):
+            for s in range(S):
+                _tool_step_at(X, JX, rows, t, s, S, r, J, idx)
 
 
 def tool_step(X: np.ndarray, JX: np.ndarray, rows: np.ndarray) -> Residual:
     """Eq. 10: residual -|c_i,j - c_i-1,j| for P_{-delta}; rows (M,) points i with i - 1 before them."""
-    rows = np.asarray(rows, dtype=np.int64)
-    d, idx, M, S = _two_point(X, JX, rows)
-    n = np.linalg.norm(d, axis=-1)
-    u = d / np.maximum(n, _EPS)[..., None]
-    Jc = np.einsum("msx,msxn->msn", u, JX[rows])
-    Jm = np.einsum("msx,msxn->msn", u, JX[rows - 1])
-    J = np.stack([Jm, -Jc], axis=2).reshape(M * S, 2, 1, -1)
-    return Residual(-n.reshape(-1, 1), idx, J)
+    T, S = X.shape[:2]
+    nq = JX.shape[-1]
+    rows = _checked_rows(rows, T, 1, 0)
+    M = len(rows) * S
+    r, J, idx = np.empty((M, 1)), np.empty((M, 2, 1, nq)), np.empty((M, 2), dtype=np.int64)
+    X, JX = _as_float(X), _as_float(JX)
+    _tool_step_kernel(X, JX, rows, _sample_major(X, JX), r, J, idx)
+    return Residual(r, idx, J)
+
+
+@njit(cache=True, inline="always")
+def _tool_regularisation_at(X, JX, rows, t, s, S, r, J, idx):
+    """Row t S + s of :func:`tool_regularisation` (point rows[t], sample s)."""
+    nq = JX.shape[3]
+    i = rows[t]
+    row = t * S + s
+    idx[row, 0] = i - 1
+    idx[row, 1] = i
+    for x in range(3):
+        r[row, x] = X[i, s, x] - X[i - 1, s, x]
+        for k in range(nq):
+            J[row, 0, x, k] = -JX[i - 1, s, x, k]
+            J[row, 1, x, k] = JX[i, s, x, k]
+
+
+@njit(cache=True)
+def _tool_regularisation_kernel(X, JX, rows, sample_major, r, J, idx):
+    """:func:`tool_regularisation` for every (row, sample): r (M S, 3), J (M S, 2, 3, nq), idx (M S, 2)."""
+    S = X.shape[1]
+    if sample_major:                            # tiles of _TILE points, each sample in turn
+        for t0 in range(0, rows.shape[0], _TILE):
+            for s in range(S):
+                for t in range(t0, min(t0 + _TILE, rows.shape[0])):
+                    _tool_regularisation_at(X, JX, rows, t, s, S, r, J, idx)
+    else:
+        for t in range(rows.shape[0]):
+            for s in range(S):
+                _tool_regularisation_at(X, JX, rows, t, s, S, r, J, idx)
 
 
 def tool_regularisation(X: np.ndarray, JX: np.ndarray, rows: np.ndarray) -> Residual:
     """Eq. 11: residual c_i,j - c_i-1,j (3 per row), for the quadratic activation."""
-    rows = np.asarray(rows, dtype=np.int64)
-    d, idx, M, S = _two_point(X, JX, rows)
-    J = np.stack([-JX[rows - 1], JX[rows]], axis=2).reshape(M * S, 2, 3, -1)
-    return Residual(d.reshape(-1, 3), idx, J)
+    T, S = X.shape[:2]
+    nq = JX.shape[-1]
+    rows = _checked_rows(rows, T, 1, 0)
+    M = len(rows) * S
+    r, J, idx = np.empty((M, 3)), np.empty((M, 2, 3, nq)), np.empty((M, 2), dtype=np.int64)
+    X, JX = _as_float(X), _as_float(JX)
+    _tool_regularisation_kernel(X, JX, rows, _sample_major(X, JX), r, J, idx)
+    return Residual(r, idx, J)
 
 
 def joint_hold(q: np.ndarray, rows: np.ndarray, joint: int) -> Residual:

@@ -42,12 +42,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import types
-from numba.extending import intrinsic
 
 from ..config import pose_matrix
 from ..errors import UserError
-from ..jit import njit
+from ..jit import fma, njit
 
 URDF_DIR = Path(__file__).resolve().parent
 SHIPPED_ROBOTS = {"ur5": URDF_DIR / "ur5.urdf"}
@@ -102,18 +100,6 @@ def inverse_transform(T: np.ndarray) -> np.ndarray:
     return out
 
 
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """a * b + c rounded once (LLVM's fma): how OpenBLAS's small-matrix kernels, hence numpy's
-    matmul, accumulate, so that :func:`_forward_kernel` repeats numpy's rounding."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        return builder.fma(*args)
-
-    return sig, codegen
-
-
 @njit(cache=True, inline="always")
 def _rodrigues(c, s, K, aa, n, r, k):
     """Entry (r, k) of R = c I + s [a]x + (1 - c) a a^T, summed in that order."""
@@ -124,9 +110,9 @@ def _rodrigues(c, s, K, aa, n, r, k):
 def _row_col(o, p, r, M, n, k):
     """Entry (r, k) of oMi[p] @ M[n], accumulated k = 0..3 with fused multiply-adds."""
     acc = o[p, r, 0] * M[n, 0, k]
-    acc = _fma(o[p, r, 1], M[n, 1, k], acc)
-    acc = _fma(o[p, r, 2], M[n, 2, k], acc)
-    return _fma(o[p, r, 3], M[n, 3, k], acc)
+    acc = fma(o[p, r, 1], M[n, 1, k], acc)
+    acc = fma(o[p, r, 2], M[n, 2, k], acc)
+    return fma(o[p, r, 3], M[n, 3, k], acc)
 
 
 @njit(cache=True)
@@ -165,9 +151,9 @@ def _forward_kernel(q, index, placement, axis, K, aa, oMi, J, jacobians):
                 a1 = _row_col(o, p, r, placement, n, 1)
                 a2 = _row_col(o, p, r, placement, n, 2)
                 a3 = _row_col(o, p, r, placement, n, 3)
-                o[j, r, 0] = _fma(a2, r20, _fma(a1, r10, a0 * r00))
-                o[j, r, 1] = _fma(a2, r21, _fma(a1, r11, a0 * r01))
-                o[j, r, 2] = _fma(a2, r22, _fma(a1, r12, a0 * r02))
+                o[j, r, 0] = fma(a2, r20, fma(a1, r10, a0 * r00))
+                o[j, r, 1] = fma(a2, r21, fma(a1, r11, a0 * r01))
+                o[j, r, 2] = fma(a2, r22, fma(a1, r12, a0 * r02))
                 o[j, r, 3] = a3
             o[j, 3, 0] = 0.0
             o[j, 3, 1] = 0.0
@@ -175,9 +161,9 @@ def _forward_kernel(q, index, placement, axis, K, aa, oMi, J, jacobians):
             o[j, 3, 3] = 1.0
             if jacobians:
                 ax, ay, az = axis[n, 0], axis[n, 1], axis[n, 2]
-                wx = _fma(o[j, 0, 2], az, _fma(o[j, 0, 0], ax, o[j, 0, 1] * ay))
-                wy = _fma(o[j, 1, 2], az, _fma(o[j, 1, 0], ax, o[j, 1, 1] * ay))
-                wz = _fma(o[j, 2, 2], az, _fma(o[j, 2, 0], ax, o[j, 2, 1] * ay))
+                wx = fma(o[j, 0, 2], az, fma(o[j, 0, 0], ax, o[j, 0, 1] * ay))
+                wy = fma(o[j, 1, 2], az, fma(o[j, 1, 0], ax, o[j, 1, 1] * ay))
+                wz = fma(o[j, 2, 2], az, fma(o[j, 2, 0], ax, o[j, 2, 1] * ay))
                 px, py, pz = o[j, 0, 3], o[j, 1, 3], o[j, 2, 3]
                 J[t, 0, iv] = py * wz - pz * wy
                 J[t, 1, iv] = pz * wx - px * wz
@@ -192,7 +178,7 @@ def _forward_kernel(q, index, placement, axis, K, aa, oMi, J, jacobians):
 # The kernels below compute what the numpy code they replaced did, in its operations and order,
 # so that results match it bit for bit (signed zeros included) on the machine they were checked
 # on: a numpy matmul of stacked matrices with two or more rows is OpenBLAS's dgemm, which
-# accumulates k = 0, 1, ... with fused multiply-adds from +0 (``_fma(a, b, 0.0)`` first, not
+# accumulates k = 0, 1, ... with fused multiply-adds from +0 (``fma(a, b, 0.0)`` first, not
 # ``a * b``: the sign of an exact zero differs); an elementwise expression is evaluated as
 # written (numba does not contract a * b + c without fastmath). A one-row product (a single
 # point) is dgemv, accumulated otherwise: those calls keep the numpy code.
@@ -223,7 +209,7 @@ def _apply_map(h0, h1, h2, h3, m0, m1, m2, m3, out):
     """out (n,) = [h0, h1, h2, h3] @ [m0; m1; m2; m3] (rows (n,) of a flattened point map) as dgemm
     accumulates it: one contiguous loop (vectorised)."""
     for c in range(len(out)):
-        out[c] = _fma(h3, m3[c], _fma(h2, m2[c], _fma(h1, m1[c], _fma(h0, m0[c], 0.0))))
+        out[c] = fma(h3, m3[c], fma(h2, m2[c], fma(h1, m1[c], fma(h0, m0[c], 0.0))))
 
 
 @njit(cache=True)
@@ -274,8 +260,8 @@ def _tool_points_kernel(Ph, pose, Jt, X, JX):
         for s in range(S):
             h0, h1, h2, h3 = Ph[s, 0], Ph[s, 1], Ph[s, 2], Ph[s, 3]
             for r in range(3):
-                X[t, s, r] = _fma(h3, pose[t, r, 3], _fma(h2, pose[t, r, 2],
-                                                           _fma(h1, pose[t, r, 1], _fma(h0, pose[t, r, 0], 0.0))))
+                X[t, s, r] = fma(h3, pose[t, r, 3], fma(h2, pose[t, r, 2],
+                                                           fma(h1, pose[t, r, 1], fma(h0, pose[t, r, 0], 0.0))))
             _apply_map(h0, h1, h2, h3, Mf[0], Mf[1], Mf[2], Mf[3], JXf[t, s])
 
 
@@ -286,7 +272,7 @@ def _tool_positions_kernel(P, pose, X):
         for s in range(X.shape[1]):
             p0, p1, p2 = P[s, 0], P[s, 1], P[s, 2]
             for r in range(3):
-                X[t, s, r] = _fma(p2, pose[t, r, 2], _fma(p1, pose[t, r, 1], _fma(p0, pose[t, r, 0], 0.0))) \
+                X[t, s, r] = fma(p2, pose[t, r, 2], fma(p1, pose[t, r, 1], fma(p0, pose[t, r, 0], 0.0))) \
                     + pose[t, r, 3]
 
 
@@ -324,7 +310,7 @@ def _point_jacobian_kernel(J, P, joint, support, uniform, out):
 @njit(cache=True, inline="always")
 def _mat44(A, B, r, c):
     """(A @ B)[r, c] of 4x4 matrices as dgemm accumulates it."""
-    return _fma(A[r, 3], B[3, c], _fma(A[r, 2], B[2, c], _fma(A[r, 1], B[1, c], _fma(A[r, 0], B[0, c], 0.0))))
+    return fma(A[r, 3], B[3, c], fma(A[r, 2], B[2, c], fma(A[r, 1], B[1, c], fma(A[r, 0], B[0, c], 0.0))))
 
 
 @njit(cache=True)
@@ -362,8 +348,8 @@ def _tcp_kernel(oMi, wj, Pw, fj, Pt, J, sign, pose, Jrel):
             ang[2, v] = wz * sign[v]
         for r in range(3):
             for v in range(nv):
-                Jrel[t, r, v] = _fma(W[2, r], lin[2, v], _fma(W[1, r], lin[1, v], _fma(W[0, r], lin[0, v], 0.0)))
-                Jrel[t, 3 + r, v] = _fma(W[2, r], ang[2, v], _fma(W[1, r], ang[1, v], _fma(W[0, r], ang[0, v], 0.0)))
+                Jrel[t, r, v] = fma(W[2, r], lin[2, v], fma(W[1, r], lin[1, v], fma(W[0, r], lin[0, v], 0.0)))
+                Jrel[t, 3 + r, v] = fma(W[2, r], ang[2, v], fma(W[1, r], ang[1, v], fma(W[0, r], ang[0, v], 0.0)))
 
 
 @dataclass
