@@ -378,14 +378,18 @@ class PatchProblem:
         JXz = JX[:, sub] if D else np.zeros(Xs.shape + (0,))   # value only: zero-width Jacobians cost nothing
         dTs, dWs = dT.reshape(T, S)[:, sub], dW.reshape(T, S)[:, sub]
         S = len(sub)
+        # both weigh a point's samples by their nearness to the clay (the inverted smooth step):
+        # the points with no sample near it (most of free motion) have no row to compute
         if len(self.orth_rows) and p["orthogonal_weight_per_m"] > 0:
             rel = act.inverted_step(dWs[self.orth_rows], a_orth, tau_orth)[0]
+            live = (rel > 0).any(axis=1)
             Jw = Jt[:, 3:] if D else np.zeros((T, 3, 0))
-            res = terms.orthogonal(Xs, JXz, pose[:, :3, :3], Jw, self.orth_rows, rel)
+            res = terms.orthogonal(Xs, JXz, pose[:, :3, :3], Jw, self.orth_rows[live], rel[live])
             asm.add("orthogonal", p["orthogonal_weight_per_m"] / S, res.select(res.w > 0), QUADRATIC, D)
         if len(self.smooth_rows) and p["smooth_weight_per_m"] > 0:
             rel = act.inverted_step(dTs[self.smooth_rows], a_sm, tau_sm)[0]
-            res = terms.smoothness(Xs, JXz, self.smooth_rows, rel)
+            live = (rel > 0).any(axis=1)
+            res = terms.smoothness(Xs, JXz, self.smooth_rows[live], rel[live])
             asm.add("smooth", p["smooth_weight_per_m"] / S, res.select(res.w > 0), QUADRATIC, D)
         asm.add("joint_step", p["joint_step_weight_per_m2"], terms.joint_step(q, self.steps, self.step_radius),
                 QUADRATIC, D)
