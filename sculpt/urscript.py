@@ -451,9 +451,10 @@ def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_s
 
     Each cut's angle is replaced by the angle modulo one turn (whole steps
     when 360 / step_deg is an integer) nearest to the previous command,
-    among those inside ``limits_deg``; the first is unwrapped against
-    ``start_step``. So the table never turns more than half a turn between
-    two cuts unless a limit forces it.
+    among those inside ``limits_deg`` (the angle itself where two are as near:
+    a half turn goes the way the trajectory turns); the first is unwrapped
+    against ``start_step``. So the table never turns more than half a turn
+    between two cuts unless a limit forces it.
     """
     step = np.radians(step_deg)
     per_turn = 360.0 / step_deg
@@ -470,7 +471,10 @@ def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_s
             if cands.size == 0:
                 raise InfeasibleError(f"turntable angle {np.degrees(n * step):.2f} deg of cut {c} is outside "
                                       f"the table's limits {list(limits_deg)} deg", field="turntable.limits_deg")
-            n = int(cands[np.argmin(np.abs(cands - prev))])
+            d = np.abs(cands - prev)
+            # a half turn either way is no longer one way than the other: then the way the
+            # trajectory turns (its own angle), which is the way the optimiser checked the turn
+            n = n if n in cands[d == d.min()] else int(cands[np.argmin(d)])
         elif not (lo <= n <= hi):
             raise InfeasibleError(f"turntable angle {np.degrees(n * step):.2f} deg of cut {c} is outside "
                                   f"the table's limits {list(limits_deg)} deg", field="turntable.limits_deg")
