@@ -446,15 +446,20 @@ def tool_speed(timed: Timed, cell, tools: dict) -> np.ndarray:
 # turntable plan
 
 
+#: a turn the trajectory makes at most this much (deg) longer than the other way is kept its way
+TURN_TIE_DEG = 10.0
+
+
 def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_step: int) -> np.ndarray:
     """Step indices (C,) for cut angles (C,) (rad): snapped to the grid and unwrapped.
 
     Each cut's angle is replaced by the angle modulo one turn (whole steps
     when 360 / step_deg is an integer) nearest to the previous command,
-    among those inside ``limits_deg`` (the angle itself where two are as near:
-    a half turn goes the way the trajectory turns); the first is unwrapped
-    against ``start_step``. So the table never turns more than half a turn
-    between two cuts unless a limit forces it.
+    among those inside ``limits_deg`` (the angle itself where it is at most
+    TURN_TIE_DEG farther: about a half turn goes the way the trajectory turns);
+    the first is unwrapped against ``start_step``. So the table never turns
+    more than half a turn (and TURN_TIE_DEG) between two cuts unless a limit
+    forces it.
     """
     step = np.radians(step_deg)
     per_turn = 360.0 / step_deg
@@ -472,9 +477,11 @@ def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_s
                 raise InfeasibleError(f"turntable angle {np.degrees(n * step):.2f} deg of cut {c} is outside "
                                       f"the table's limits {list(limits_deg)} deg", field="turntable.limits_deg")
             d = np.abs(cands - prev)
-            # a half turn either way is no longer one way than the other: then the way the
-            # trajectory turns (its own angle), which is the way the optimiser checked the turn
-            n = n if n in cands[d == d.min()] else int(cands[np.argmin(d)])
+            # about a half turn either way: the way the trajectory turns (its own angle), the way
+            # the optimiser checked the wire's sweep (the bunny's right side turned 46.8 -> -135
+            # deg, and the other way, 3.6 deg shorter, swept the handle 2.3 mm into the target)
+            own = n in cands and abs(n - prev) <= d.min() + TURN_TIE_DEG / step_deg
+            n = n if own else int(cands[np.argmin(d)])
         elif not (lo <= n <= hi):
             raise InfeasibleError(f"turntable angle {np.degrees(n * step):.2f} deg of cut {c} is outside "
                                   f"the table's limits {list(limits_deg)} deg", field="turntable.limits_deg")

@@ -307,11 +307,15 @@ def test_turntable_unwrap_never_long_way():
             assert abs(n - prev) <= abs(alt - prev) or not (-200 <= alt <= 200)
         prev = n
     assert np.all(np.abs(st) <= 200)
-    # a half turn either way: the way the trajectory turns (its own angle), which the optimiser
-    # checked the wire's sweep for; the bunny's left side turned 0 -> 180 deg and the export swept
-    # it -180 deg the other way, 0.5 mm into the target
+    # about a half turn either way: the way the trajectory turns (its own angle), which the
+    # optimiser checked the wire's sweep for; the bunny's left side turned 0 -> 180 deg and the
+    # export swept it -180 deg the other way, 0.5 mm into the target
     assert list(turntable_steps(np.radians([0.0, 180.0]), 1.8, [-360.0, 360.0], 0)) == [0, 100]
     assert list(turntable_steps(np.radians([0.0, -180.0]), 1.8, [-360.0, 360.0], 0)) == [0, -100]
+    assert list(turntable_steps(np.radians([46.8, -135.0]), 1.8, [-360.0, 360.0], 26)) == [26, -75]
+    # ... up to TURN_TIE_DEG the longer way; beyond it the short way
+    assert list(turntable_steps(np.radians([0.0, -183.6]), 1.8, [-360.0, 360.0], 0)) == [0, -102]
+    assert list(turntable_steps(np.radians([0.0, -192.6]), 1.8, [-360.0, 360.0], 0)) == [0, 93]
     assert list(turntable_steps(np.radians([0.0, 540.0]), 1.8, [-360.0, 360.0], 0)) == [0, -100]
 
 
