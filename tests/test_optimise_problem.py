@@ -1079,13 +1079,17 @@ def test_between_points_a_piece_ends_at_its_stop_on_the_old_table_angle(cell_and
     assert abs(fd - np.sum(g * v)) <= 1e-4 * abs(g).max() * np.abs(v).sum()
 
 
-@pytest.mark.parametrize("kind", ["free", "approach"])
+@pytest.mark.parametrize("kind", ["free", "approach", "cut"])
 def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path, kind):
     """A small ball put where a robot sphere passes halfway along a step swung round the base (of
-    free motion, or of the approach), clear of both its ends: the points' figure stays clear,
-    the figure between points names the ball (the ball's analytic distance to the spheres at the
-    between-point configurations off the cuts), and the rows' gradient agrees with central
-    differences at the step's stencil points."""
+    free motion, of the approach, or of a cut: a wrist flip between two cut points swings the arm
+    as free motion does), clear of both its ends: the points' figure stays clear, the figure
+    between points names the ball (the ball's analytic distance to the spheres at the
+    between-point configurations off the cuts and on the cut steps that turn a joint more than
+    BETWEEN_JOINT_STEP_RAD), and the rows' gradient agrees with central differences at the
+    step's stencil points."""
+    from sculpt.optimise.problem import BETWEEN_JOINT_STEP_RAD
+
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     cell, p = make_cell(tmp_path / "a")
@@ -1094,9 +1098,12 @@ def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path, kind):
     if kind == "free":
         first = np.flatnonzero(lay.segment == 0)
         t = int(first[(first > 2) & (first < lay.cuts[0][1] - 2)][0])
-    else:                                                  # the approach's last point, before the cut
+    elif kind == "approach":                               # the approach's last point, before the cut
         t = int(lay.cuts[0][1]) + int(p["inter_points"]) - 1
         assert lay.segment[t - 1] == lay.segment[t] == 1 and lay.segment[t + 1] == 2
+    else:                                                  # a cut point between two cut points
+        t = int(lay.cuts[0][1]) + int(p["inter_points"]) + 1
+        assert lay.segment[t - 1] == lay.segment[t] == lay.segment[t + 1] == 2
     q = q.copy()
     q[t, 0] += 0.4                                         # a free point swung round the base
     prob.plan_between(q)
@@ -1122,7 +1129,8 @@ def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path, kind):
     between = fig.values["robot_obstacle_between_m"][0]
     # the oracle: every sphere at every between-point configuration off the cuts (free motion,
     # approach, retract) against the ball
-    off = (lay.segment[start] != 2) | (lay.segment[start + 1] != 2)
+    swung = np.abs(q[start + 1, :6] - q[start, :6]).max(axis=1) > BETWEEN_JOINT_STEP_RAD
+    off = (lay.segment[start] != 2) | (lay.segment[start + 1] != 2) | swung
     Cb, rb, _ = cell_b.sphere_centres(qb[off])
     ball_d = (np.linalg.norm(Cb - where, axis=2) - rb - ball_r).min()
     assert at_points > 0 > ball_d

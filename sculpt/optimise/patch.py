@@ -76,9 +76,9 @@ HARD = {
     "gouge_m": (None, "tool penetrating the target", "gouge"),
     "free_tool_workpiece_between_m": (0.0, "tool in free motion vs workpiece, between points", "free_workpiece"),
     "turn_tool_workpiece_m": (0.0, "tool vs workpiece while the table turns", "free_workpiece"),
-    "self_between_m": (0.0, "robot self-collision off the cuts, between points", "self"),
-    "robot_obstacle_between_m": (0.0, "robot vs obstacle off the cuts, between points", "obstacles"),
-    "robot_workpiece_between_m": (0.0, "robot vs workpiece off the cuts, between points", "robot_workpiece"),
+    "self_between_m": (0.0, "robot self-collision between points (off cuts, swinging cut steps)", "self"),
+    "robot_obstacle_between_m": (0.0, "robot vs obstacle between points (off cuts, swinging cut steps)", "obstacles"),
+    "robot_workpiece_between_m": (0.0, "robot vs workpiece between points (off cuts, swinging cut steps)", "robot_workpiece"),
     "gouge_between_m": (None, "tool penetrating the target, between points", "gouge"),
 }
 

@@ -168,6 +168,7 @@ class PatchProblem:
         self.limit_plan = tuple(np.repeat(a, len(inner)) for a in _intervals(curve)) \
             + (np.tile(inner, sum(pc.last - pc.first for pc in curve)),)
         self.plan = None       # the configurations between points checked: plan_between
+        self.plan_spheres = None   # (M,) bool: those of them where the robot's spheres are checked
         self.verdict_n = {}    # interval start -> configurations the final check puts in it
         self.between_floor = {}   # interval start -> at least this many (densify)
         self.pose_rows = np.flatnonzero(np.isin(seg, (INTER, CUT)))
@@ -531,9 +532,16 @@ class PatchProblem:
         start, first, last = _intervals(self.pieces)
         n = np.full(len(start), n_sw)
         spacing = float(self.p["between_spacing_m"]) / (4.0 if verdict else 1.0)
+        seg = self.layout.segment
+        qh = self.held(q)          # a step onto a stop ends there on the old table angle (:meth:`stencils`)
+        arm = np.abs(qh[start + 1, :6] - q[start, :6]).max(axis=1) if len(start) else np.zeros(0)
+        # a cut's step that swings the arm as a free one does (a wrist flip between two cut points:
+        # the bunny's back swung a joint 0.9 rad there, and the export found the arm 2.4 mm into
+        # itself between them) gets the free motion's checks
+        big = arm > BETWEEN_JOINT_STEP_RAD
+        spheres = (seg[start] != CUT) | (seg[start + 1] != CUT) | big
         if len(start) and spacing > 0:
             X = self.cell.tool_positions(q, self.tool, self.P_coll)
-            qh = self.held(q)      # a step onto a stop ends there on the old table angle (:meth:`stencils`)
             X_end = X[start + 1]
             into = np.flatnonzero(np.isin(start + 1, self.stops))
             if len(into):
@@ -554,9 +562,7 @@ class PatchProblem:
             # where the arm moves freely its links swing past each other and the table: enough
             # configurations that no joint of the arm turns more than BETWEEN_JOINT_STEP_RAD (a
             # quarter of it for the verdict) between two checked ones
-            seg = self.layout.segment
-            free = (seg[start] == FREE) | (seg[start + 1] == FREE)
-            arm = np.abs(qh[start + 1, :6] - q[start, :6]).max(axis=1)
+            free = (seg[start] == FREE) | (seg[start + 1] == FREE) | big
             swing = np.ceil(arm / (BETWEEN_JOINT_STEP_RAD / (4.0 if verdict else 1.0))).astype(np.int64) - 1
             n = np.where(free, np.maximum(n, np.minimum(swing, cap)), n)
             if verdict:
@@ -567,6 +573,7 @@ class PatchProblem:
         reps = np.repeat(np.arange(len(start)), n)
         k = np.arange(len(reps)) - np.repeat(np.cumsum(n) - n, n)          # 0 .. n - 1 in each interval
         self.plan = (start[reps], first[reps], last[reps], (k + 1.0) / (n[reps] + 1.0))
+        self.plan_spheres = spheres[reps]
 
     def densify(self, starts) -> int:
         """From the next plan on, check the intervals starting at ``starts`` as densely as the final
@@ -700,11 +707,12 @@ class PatchProblem:
                 _, JX = cell.tool_points(qb[rows], tool, P, tcp=(pose_a, Jt))  # (R, S, 3, nq)
                 G = np.einsum("mx,mxn->mn", g[mm, ss], JX[inv.ravel(), ss])     # d r / d q_between
             asm.add(name, wc, _stencil_residual(r[mm, ss], mm, G, stencil, nq), one_sided(lam_k), D)
-        # the robot's spheres off the cuts (free motion, approach and retract): a step that swings a
-        # link through another (or the table) between two clear points is seen only here (the
-        # export refused the head's chin for a retract 1.15 mm into an obstacle between its points);
-        # a cut's steps (a millimetre or so of tool travel) move the arm too little to matter
-        fm = np.flatnonzero((seg[start] != CUT) | (seg[start + 1] != CUT))
+        # the robot's spheres off the cuts (free motion, approach and retract) and on a cut's steps
+        # that swing the arm (plan_between): a step that swings a link through another (or the
+        # table) between two clear points is seen only here (the export refused the head's chin
+        # for a retract 1.15 mm into an obstacle between its points); a cut's other steps (a
+        # millimetre or so of tool travel) move the arm too little to matter
+        fm = np.flatnonzero(self.plan_spheres)
         if len(fm):
             lam_c = self.p["clearance_margin_m"]
             rows = self._sphere_rows(qb[fm], None, False, lam_c + band, least=fig is not None, key="between_spheres")
