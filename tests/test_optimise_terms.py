@@ -310,6 +310,19 @@ def test_assembly_refuses_wide_coupling():
         Assembly(5, 2, bands=2).add("x", 1.0, res, Activation("quadratic"))
 
 
+def _assembled(rng, idx, m, nq, kind, T, bands):
+    """Random rows on the points idx (M, K) (m components, weights per row) added with weight 1.7:
+    (the Assembly, r, J, w, the activation)."""
+    M, K = idx.shape
+    r = rng.normal(scale=0.5, size=(M, m))
+    J = rng.normal(size=(M, K, m, nq))
+    w = rng.uniform(0.1, 2.0, size=M)
+    activation = Activation(kind, 0.2)
+    asm = Assembly(T, nq, bands=bands)
+    asm.add("x", 1.7, Residual(r, idx, J, w), activation)
+    return asm, r, J, w, activation
+
+
 @pytest.mark.parametrize("m, kind", [(1, "one_sided"), (1, "quadratic"), (3, "quadratic"), (3, "smooth_step_norm")])
 def test_assembly_sums_every_block_of_rows_with_repeated_points(m, kind):
     """The compiled accumulation against the dense sum of w J^T A J and w J^T g: rows whose
@@ -320,12 +333,7 @@ def test_assembly_sums_every_block_of_rows_with_repeated_points(m, kind):
     idx = start[:, None] + rng.integers(0, 4, size=(M, K))     # within 3 of the row's first point
     idx[:, 0] = start
     idx[::5, 1] = idx[::5, 0]                                   # repeats
-    r = rng.normal(scale=0.5, size=(M, m))
-    J = rng.normal(size=(M, K, m, nq))
-    w = rng.uniform(0.1, 2.0, size=M)
-    activation = Activation(kind, 0.2)
-    asm = Assembly(T, nq, bands=3)
-    asm.add("x", 1.7, Residual(r, idx, J, w), activation)
+    asm, r, J, w, activation = _assembled(rng, idx, m, nq, kind, T, bands=3)
     _, g, A = activation(r)
     Jd = np.zeros((M, m, T * nq))
     for row in range(M):
@@ -366,11 +374,10 @@ def _rows_in_turn(idx, J, wg, A, T, bands):
 @pytest.mark.parametrize("m, kind, nq", [(1, "one_sided", 7), (3, "quadratic", 7), (1, "quadratic", 9),
                                          (3, "quadratic", 3)])
 def test_assembly_of_runs_is_the_row_by_row_sum_to_the_bit(m, kind, nq):
-    """Rows come in runs on the same points (a trajectory point's samples), which the compiled
-    assembly gathers and sums in registers: each element must still receive the same products in
-    the same order as one scalar row at a time, whatever the run's length (1 to beyond the
-    gathered maximum), with points repeated within a row, and for nq that spans more than one
-    vector of lanes."""
+    """Rows come in runs on the same points (a trajectory point's samples): the compiled assembly
+    gives each element the same products in the same order as one scalar row at a time (so an
+    evaluation's energy, gradient and Hessian do not depend on how its rows are grouped), whatever
+    the run's length (1 to 140), with points repeated within a row, for several nq."""
     rng = np.random.default_rng(11)
     T, K = 12, 3
     lengths = [1, 2, 3, 5, 28, 140, 4, 1, 9]
@@ -383,13 +390,7 @@ def test_assembly_of_runs_is_the_row_by_row_sum_to_the_bit(m, kind, nq):
             pts[1] = pts[0]                                 # a repeated point
         rows += [pts] * n_run
     idx = np.array(rows, dtype=np.int64)
-    M = len(idx)
-    r = rng.normal(scale=0.5, size=(M, m))
-    J = rng.normal(size=(M, K, m, nq))
-    w = rng.uniform(0.1, 2.0, size=M)
-    activation = Activation(kind, 0.2)
-    asm = Assembly(T, nq, bands=2)
-    asm.add("x", 1.7, Residual(r, idx, J, w), activation)
+    asm, r, J, w, activation = _assembled(rng, idx, m, nq, kind, T, bands=2)
     ww = 1.7 * w
     _, g, A = activation(r)
     a_diag = 2.0 * ww if kind == "quadratic" else ww * A[:, 0, 0]

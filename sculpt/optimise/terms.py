@@ -197,12 +197,53 @@ def _sample_major(X: np.ndarray, JX: np.ndarray) -> bool:
     return bool(A.shape[0] > 1 and A.shape[1] > 1 and abs(A.strides[1]) > abs(A.strides[0]))
 
 
+def _stencil_rows(kernel, X: np.ndarray, JX: np.ndarray, rows, before: int, after: int, m: int,
+                  extra: tuple = ()) -> Residual:
+    """The Residual of a stencil kernel over points rows (T',) and every sample of X (T, S, 3):
+    one row per (point, sample), m components, on the points rows - before .. rows + after;
+    ``kernel(X, JX, *extra, rows, sample_major, r, J, idx)`` fills r, J and idx."""
+    T, S = X.shape[:2]
+    nq = JX.shape[-1]
+    K = before + after + 1
+    rows = _checked_rows(rows, T, before, after)
+    M = len(rows) * S
+    r, J, idx = np.empty((M, m)), np.empty((M, K, m, nq)), np.empty((M, K), dtype=np.int64)
+    X, JX = _as_float(X), _as_float(JX)
+    kernel(X, JX, *extra, rows, _sample_major(X, JX), r, J, idx)
+    return Residual(r, idx, J)
+
+
+@njit(cache=True)
+def _visit_order(n_rows, S, sample_major):
+    """(n_rows S, 2) the (row, sample) pairs in the order the stencil kernels take them: in tiles
+    of _TILE rows, each sample in turn, when ``sample_major`` (:func:`_sample_major`), else row
+    by row."""
+    out = np.empty((n_rows * S, 2), np.int64)
+    tile = _TILE if sample_major else 1
+    k = 0
+    for t0 in range(0, n_rows, tile):
+        for s in range(S):
+            for t in range(t0, min(t0 + tile, n_rows)):
+                out[k, 0], out[k, 1] = t, s
+                k += 1
+    return out
+
+
 @njit(cache=True, inline="always")
-def _orthogonal_at(X, JX, R, du, rows, t, s, S, r, J, idx):
-    """Row t S + s of :func:`orthogonal` (point rows[t], sample s); du (T', 3, nq) = d u / d q."""
-    nq = JX.shape[3]
+def _two_point(rows, t, s, S, idx):
+    """The stencil of row t S + s (point i = rows[t] and the one before it; idx written): i, row."""
     i = rows[t]
-    u0, u1, u2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+    row = t * S + s
+    idx[row, 0] = i - 1
+    idx[row, 1] = i
+    return i, row
+
+
+@njit(cache=True, inline="always")
+def _three_point(X, rows, t, s, S, idx):
+    """The stencil of row t S + s (point i = rows[t], sample s; idx written): |v_-|, |v_+| (at
+    least _EPS) and v_-/|v_-|, v_+/|v_+| of v_- = c_i - c_i-1, v_+ = c_i+1 - c_i, and i."""
+    i = rows[t]
     row = t * S + s
     idx[row, 0] = i - 1
     idx[row, 1] = i
@@ -215,8 +256,15 @@ def _orthogonal_at(X, JX, R, du, rows, t, s, S, r, J, idx):
     p2 = X[i + 1, s, 2] - X[i, s, 2]
     nm = _at_least_eps(np.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
     npl = _at_least_eps(np.sqrt(p0 * p0 + p1 * p1 + p2 * p2))
-    hm0, hm1, hm2 = m0 / nm, m1 / nm, m2 / nm
-    hp0, hp1, hp2 = p0 / npl, p1 / npl, p2 / npl
+    return i, row, nm, npl, m0 / nm, m1 / nm, m2 / nm, p0 / npl, p1 / npl, p2 / npl
+
+
+@njit(cache=True, inline="always")
+def _orthogonal_at(t, s, X, JX, R, du, rows, S, r, J, idx):
+    """Row t S + s of :func:`orthogonal` (point rows[t], sample s); du (T', 3, nq) = d u / d q."""
+    nq = JX.shape[3]
+    i, row, nm, npl, hm0, hm1, hm2, hp0, hp1, hp2 = _three_point(X, rows, t, s, S, idx)
+    u0, u1, u2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
     v0, v1, v2 = 0.5 * (hm0 + hp0), 0.5 * (hm1 + hp1), 0.5 * (hm2 + hp2)
     nv = _at_least_eps(np.sqrt(v0 * v0 + v1 * v1 + v2 * v2))
     vh0, vh1, vh2 = v0 / nv, v1 / nv, v2 / nv
@@ -274,15 +322,9 @@ def _orthogonal_kernel(X, JX, R, Jw, rows, sample_major, r, J, idx):
             du[t, 0, n] = -(u1 * jz - u2 * jy)
             du[t, 1, n] = -(u2 * jx - u0 * jz)
             du[t, 2, n] = -(u0 * jy - u1 * jx)
-    if sample_major:                            # tiles of _TILE points, each sample in turn
-        for t0 in range(0, rows.shape[0], _TILE):
-            for s in range(S):
-                for t in range(t0, min(t0 + _TILE, rows.shape[0])):
-                    _orthogonal_at(X, JX, R, du, rows, t, s, S, r, J, idx)
-    else:
-        for t in range(rows.shape[0]):
-            for s in range(S):
-                _orthogonal_at(X, JX, R, du, rows, t, s, S, r, J, idx)
+    order = _visit_order(rows.shape[0], S, sample_major)
+    for k in range(order.shape[0]):
+        _orthogonal_at(order[k, 0], order[k, 1], X, JX, R, du, rows, S, r, J, idx)
 
 
 def orthogonal(X: np.ndarray, JX: np.ndarray, R: np.ndarray, Jw: np.ndarray, rows: np.ndarray,
@@ -294,14 +336,9 @@ def orthogonal(X: np.ndarray, JX: np.ndarray, R: np.ndarray, Jw: np.ndarray, row
     direction (column 0 of R_i); v_ij = (v_-/|v_-| + v_+/|v_+|) / 2 the local cut direction.
     Use with the quadratic activation.
     """
-    T, S = X.shape[:2]
-    nq = JX.shape[-1]
-    rows = _checked_rows(rows, T, 1, 1)
-    M = len(rows) * S
-    r, J, idx = np.empty((M, 1)), np.empty((M, 3, 1, nq)), np.empty((M, 3), dtype=np.int64)
-    X, JX = _as_float(X), _as_float(JX)
-    _orthogonal_kernel(X, JX, _as_float(R), _as_float(Jw), rows, _sample_major(X, JX), r, J, idx)
-    return Residual(r, idx, J, relevance.reshape(-1))
+    res = _stencil_rows(_orthogonal_kernel, X, JX, rows, 1, 1, 1, (_as_float(R), _as_float(Jw)))
+    res.w = relevance.reshape(-1)
+    return res
 
 
 @njit(cache=True, inline="always")
@@ -320,7 +357,7 @@ def _times3(a0, a1, a2, J0, J1, J2):
 
 
 @njit(cache=True, inline="always")
-def _smoothness_at(X, JX, rows, t, s, S, r, J, idx):
+def _smoothness_at(t, s, X, JX, rows, S, r, J, idx):
     """Row t S + s of :func:`smoothness` (point rows[t], sample s).
 
     With hm, hp = v_-/|v_-|, v_+/|v_+|, e = hp - hm, l = (|v_-| + |v_+|) / 2, sl = sqrt(l):
@@ -329,21 +366,7 @@ def _smoothness_at(X, JX, rows, t, s, S, r, J, idx):
     All 27 entries are kept in scalars (registers): the stores into J (which might alias an
     array) would force arrays to be reloaded."""
     nq = JX.shape[3]
-    i = rows[t]
-    row = t * S + s
-    idx[row, 0] = i - 1
-    idx[row, 1] = i
-    idx[row, 2] = i + 1
-    m0 = X[i, s, 0] - X[i - 1, s, 0]
-    m1 = X[i, s, 1] - X[i - 1, s, 1]
-    m2 = X[i, s, 2] - X[i - 1, s, 2]
-    p0 = X[i + 1, s, 0] - X[i, s, 0]
-    p1 = X[i + 1, s, 1] - X[i, s, 1]
-    p2 = X[i + 1, s, 2] - X[i, s, 2]
-    nm = _at_least_eps(np.sqrt(m0 * m0 + m1 * m1 + m2 * m2))
-    npl = _at_least_eps(np.sqrt(p0 * p0 + p1 * p1 + p2 * p2))
-    hm0, hm1, hm2 = m0 / nm, m1 / nm, m2 / nm
-    hp0, hp1, hp2 = p0 / npl, p1 / npl, p2 / npl
+    i, row, nm, npl, hm0, hm1, hm2, hp0, hp1, hp2 = _three_point(X, rows, t, s, S, idx)
     sl = np.sqrt(0.5 * (nm + npl))
     e0, e1, e2 = hp0 - hm0, hp1 - hm1, hp2 - hm2
     r[row, 0] = sl * e0
@@ -383,15 +406,9 @@ def _smoothness_kernel(X, JX, rows, sample_major, r, J, idx):
     """:func:`smoothness` for every (row, sample): r (T' S, 3), J (T' S, 3, 3, nq), idx (T' S, 3);
     the samples in the outer loop when they are the outer axis of X and JX in memory."""
     S = X.shape[1]
-    if sample_major:                            # tiles of _TILE points, each sample in turn
-        for t0 in range(0, rows.shape[0], _TILE):
-            for s in range(S):
-                for t in range(t0, min(t0 + _TILE, rows.shape[0])):
-                    _smoothness_at(X, JX, rows, t, s, S, r, J, idx)
-    else:
-        for t in range(rows.shape[0]):
-            for s in range(S):
-                _smoothness_at(X, JX, rows, t, s, S, r, J, idx)
+    order = _visit_order(rows.shape[0], S, sample_major)
+    for k in range(order.shape[0]):
+        _smoothness_at(order[k, 0], order[k, 1], X, JX, rows, S, r, J, idx)
 
 
 def smoothness(X: np.ndarray, JX: np.ndarray, rows: np.ndarray, relevance: np.ndarray) -> Residual:
@@ -401,14 +418,9 @@ def smoothness(X: np.ndarray, JX: np.ndarray, rows: np.ndarray, relevance: np.nd
     order, but smooth at alpha = 0 where alpha itself is not. relevance (T', S) is H*_{a,tau}(d_T).
     Use with the quadratic activation.
     """
-    T, S = X.shape[:2]
-    nq = JX.shape[-1]
-    rows = _checked_rows(rows, T, 1, 1)
-    M = len(rows) * S
-    r, J, idx = np.empty((M, 3)), np.empty((M, 3, 3, nq)), np.empty((M, 3), dtype=np.int64)
-    X, JX = _as_float(X), _as_float(JX)
-    _smoothness_kernel(X, JX, rows, _sample_major(X, JX), r, J, idx)
-    return Residual(r, idx, J, relevance.reshape(-1))
+    res = _stencil_rows(_smoothness_kernel, X, JX, rows, 1, 1, 3)
+    res.w = relevance.reshape(-1)
+    return res
 
 
 # ----------------------------------------------------------------------------- eqs. 8-11
@@ -435,13 +447,10 @@ def joint_step(q: np.ndarray, rows: np.ndarray, radius_m: np.ndarray) -> Residua
 
 
 @njit(cache=True, inline="always")
-def _tool_step_at(X, JX, rows, t, s, S, r, J, idx):
+def _tool_step_at(t, s, X, JX, rows, S, r, J, idx):
     """Row t S + s of :func:`tool_step` (point rows[t], sample s)."""
     nq = JX.shape[3]
-    i = rows[t]
-    row = t * S + s
-    idx[row, 0] = i - 1
-    idx[row, 1] = i
+    i, row = _two_point(rows, t, s, S, idx)
     d0 = X[i, s, 0] - X[i - 1, s, 0]
     d1 = X[i, s, 1] - X[i - 1, s, 1]
     d2 = X[i, s, 2] - X[i - 1, s, 2]
@@ -458,37 +467,21 @@ def _tool_step_at(X, JX, rows, t, s, S, r, J, idx):
 def _tool_step_kernel(X, JX, rows, sample_major, r, J, idx):
     """:func:`tool_step` for every (row, sample): r (M S, 1), J (M S, 2, 1, nq), idx (M S, 2)."""
     S = X.shape[1]
-    if sample_major:                            # tiles of _TILE points, each sample in turn
-        for t0 in range(0, rows.shape[0], _TILE):
-            for s in range(S):
-                for t in range(t0, min(t0 + _TILE, rows.shape[0])):
-                    _tool_step_at(X, JX, rows, t, s, S, r, J, idx)
-    else:
-        for t in range(rows.shape[0]):
-            for s in range(S):
-                _tool_step_at(X, JX, rows, t, s, S, r, J, idx)
+    order = _visit_order(rows.shape[0], S, sample_major)
+    for k in range(order.shape[0]):
+        _tool_step_at(order[k, 0], order[k, 1], X, JX, rows, S, r, J, idx)
 
 
 def tool_step(X: np.ndarray, JX: np.ndarray, rows: np.ndarray) -> Residual:
     """Eq. 10: residual -|c_i,j - c_i-1,j| for P_{-delta}; rows (M,) points i with i - 1 before them."""
-    T, S = X.shape[:2]
-    nq = JX.shape[-1]
-    rows = _checked_rows(rows, T, 1, 0)
-    M = len(rows) * S
-    r, J, idx = np.empty((M, 1)), np.empty((M, 2, 1, nq)), np.empty((M, 2), dtype=np.int64)
-    X, JX = _as_float(X), _as_float(JX)
-    _tool_step_kernel(X, JX, rows, _sample_major(X, JX), r, J, idx)
-    return Residual(r, idx, J)
+    return _stencil_rows(_tool_step_kernel, X, JX, rows, 1, 0, 1)
 
 
 @njit(cache=True, inline="always")
-def _tool_regularisation_at(X, JX, rows, t, s, S, r, J, idx):
+def _tool_regularisation_at(t, s, X, JX, rows, S, r, J, idx):
     """Row t S + s of :func:`tool_regularisation` (point rows[t], sample s)."""
     nq = JX.shape[3]
-    i = rows[t]
-    row = t * S + s
-    idx[row, 0] = i - 1
-    idx[row, 1] = i
+    i, row = _two_point(rows, t, s, S, idx)
     for x in range(3):
         r[row, x] = X[i, s, x] - X[i - 1, s, x]
         for k in range(nq):
@@ -500,27 +493,14 @@ def _tool_regularisation_at(X, JX, rows, t, s, S, r, J, idx):
 def _tool_regularisation_kernel(X, JX, rows, sample_major, r, J, idx):
     """:func:`tool_regularisation` for every (row, sample): r (M S, 3), J (M S, 2, 3, nq), idx (M S, 2)."""
     S = X.shape[1]
-    if sample_major:                            # tiles of _TILE points, each sample in turn
-        for t0 in range(0, rows.shape[0], _TILE):
-            for s in range(S):
-                for t in range(t0, min(t0 + _TILE, rows.shape[0])):
-                    _tool_regularisation_at(X, JX, rows, t, s, S, r, J, idx)
-    else:
-        for t in range(rows.shape[0]):
-            for s in range(S):
-                _tool_regularisation_at(X, JX, rows, t, s, S, r, J, idx)
+    order = _visit_order(rows.shape[0], S, sample_major)
+    for k in range(order.shape[0]):
+        _tool_regularisation_at(order[k, 0], order[k, 1], X, JX, rows, S, r, J, idx)
 
 
 def tool_regularisation(X: np.ndarray, JX: np.ndarray, rows: np.ndarray) -> Residual:
     """Eq. 11: residual c_i,j - c_i-1,j (3 per row), for the quadratic activation."""
-    T, S = X.shape[:2]
-    nq = JX.shape[-1]
-    rows = _checked_rows(rows, T, 1, 0)
-    M = len(rows) * S
-    r, J, idx = np.empty((M, 3)), np.empty((M, 2, 3, nq)), np.empty((M, 2), dtype=np.int64)
-    X, JX = _as_float(X), _as_float(JX)
-    _tool_regularisation_kernel(X, JX, rows, _sample_major(X, JX), r, J, idx)
-    return Residual(r, idx, J)
+    return _stencil_rows(_tool_regularisation_kernel, X, JX, rows, 1, 0, 3)
 
 
 def joint_hold(q: np.ndarray, rows: np.ndarray, joint: int) -> Residual:

@@ -57,23 +57,6 @@ def _se3(T: np.ndarray):
     return pin.SE3(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
 
 
-def _cross_cols(w: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """w x p where w (..., 3, n) holds n column vectors and p (..., 3) one point: (..., 3, n).
-
-    w and p broadcast against each other (e.g. w (T, 1, 3, n) with p (T, S, 3))."""
-    px, py, pz = p[..., 0, None], p[..., 1, None], p[..., 2, None]
-    wx, wy, wz = w[..., 0, :], w[..., 1, :], w[..., 2, :]
-    shape = np.broadcast_shapes(wx.shape, px.shape)
-    out = np.empty(shape[:-1] + (3, shape[-1]))
-    np.multiply(wy, pz, out=out[..., 0, :])
-    out[..., 0, :] -= wz * py
-    np.multiply(wz, px, out=out[..., 1, :])
-    out[..., 1, :] -= wx * pz
-    np.multiply(wx, py, out=out[..., 2, :])
-    out[..., 2, :] -= wy * px
-    return out
-
-
 def point_map(Jlin: np.ndarray, Jang: np.ndarray, B: np.ndarray | None = None) -> np.ndarray:
     """(T, 4, 3 * n) matrix M with ``J(p) = [p, 1] @ M`` the (3, n) velocity Jacobian of a point.
 
@@ -86,7 +69,7 @@ def point_map(Jlin: np.ndarray, Jang: np.ndarray, B: np.ndarray | None = None) -
     J = np.concatenate([Jlin, Jang], axis=1).astype(np.float64, copy=False)
     B = _EYE if B is None else np.ascontiguousarray(B, dtype=np.float64)
     M = np.empty((T, 4, 3, n))
-    _point_map_kernel(J, B, M)                  # the rows of _cross_cols(Jang, B's columns), then Jlin
+    _point_map_kernel(J, B, M)                  # the rows Jang x (B's columns), then Jlin
     return M.reshape(T, 4, 3 * n)
 
 
@@ -180,8 +163,9 @@ def _forward_kernel(q, index, placement, axis, K, aa, oMi, J, jacobians):
 # on: a numpy matmul of stacked matrices with two or more rows is OpenBLAS's dgemm, which
 # accumulates k = 0, 1, ... with fused multiply-adds from +0 (``fma(a, b, 0.0)`` first, not
 # ``a * b``: the sign of an exact zero differs); an elementwise expression is evaluated as
-# written (numba does not contract a * b + c without fastmath). A one-row product (a single
-# point) is dgemv, accumulated otherwise: those calls keep the numpy code.
+# written (numba does not contract a * b + c without fastmath). (A one-row product, a single
+# point, is dgemv in numpy, accumulated otherwise: there the kernels differ from it in the
+# last bit.)
 
 _EYE = np.eye(3)[None]                      # the identity frame of point_map(B=None), (1, 3, 3)
 
@@ -190,7 +174,7 @@ _EYE = np.eye(3)[None]                      # the identity frame of point_map(B=
 def _frame_map(J, t, B, tb, M):
     """M (4, 3, nv) of :func:`point_map` for configuration t of the twist Jacobian J (T, 6, nv)
     (rows: linear, angular) and the frame rotation B[tb] (its [:3, :3]): M[j] = Jang x B[:, j]
-    by :func:`_cross_cols`'s operations, M[3] = Jlin."""
+    each (wy pz - wz py, wz px - wx pz, wx py - wy px), M[3] = Jlin."""
     nv = J.shape[2]
     for j in range(3):
         px, py, pz = B[tb, 0, j], B[tb, 1, j], B[tb, 2, j]
@@ -279,7 +263,7 @@ def _tool_positions_kernel(P, pose, X):
 @njit(cache=True)
 def _point_jacobian_kernel(J, P, joint, support, uniform, out):
     """World velocity Jacobians out (T, N, 3, nv) of points P (T, N, 3) carried by joint[t, n]
-    (joint (T or 1, N or 1)): Jv + Jw x P (by :func:`_cross_cols`), kept where ``support`` (nj, nv)
+    (joint (T or 1, N or 1)): Jv + Jw x P (as in :func:`_frame_map`), kept where ``support`` (nj, nv)
     says the joint moves the point; there +0.0 when ``uniform`` (one joint: those columns are not
     computed), else the value times 0.0 (as a mask product)."""
     T, N, nv = P.shape[0], P.shape[1], J.shape[2]
@@ -657,34 +641,21 @@ class Cell:
         if joint.size and (joint == joint.flat[0]).all():
             joint = joint.flat[0]
         P = np.asarray(P)
-        if P.ndim >= 2 and P.shape[-1] == 3 and len(P) == len(J) and joint.size \
-                and np.broadcast_shapes(joint.shape, P.shape[:-1]) == P.shape[:-1]:
-            # one compiled pass: no (T, ..., 3, nv) temporaries but the result
-            T, N, nv = len(P), int(np.prod(P.shape[1:-1], dtype=np.int64)), J.shape[-1]
-            if joint.ndim == 0:
-                jt = joint.reshape(1, 1)
-            elif joint.ndim <= P.ndim - 2:          # the middle axes only: one row for every t
-                jt = np.broadcast_to(joint, P.shape[1:-1]).reshape(1, N)
-            else:
-                jt = np.broadcast_to(joint, P.shape[:-1]).reshape(T, N)
-            out = np.empty((T, N, 3, nv))
-            _point_jacobian_kernel(np.ascontiguousarray(J, dtype=np.float64),
-                                   np.ascontiguousarray(P, dtype=np.float64).reshape(T, N, 3),
-                                   np.ascontiguousarray(jt, dtype=np.int64), self.support, joint.ndim == 0, out)
-            return out.reshape(P.shape + (nv,))
-        mask = self.support[joint]                                  # (nv,) or (..., nv)
-        extra = P.ndim - 2
-        Jb = J.reshape((J.shape[0],) + (1,) * extra + J.shape[1:])
-        if mask.ndim == 1:
-            # one joint for all points: only the joints that carry it have columns (for the
-            # workpiece, the turntable's alone), so the others are not computed only to be zeroed
-            cols = np.flatnonzero(mask)
-            out = np.zeros(P.shape + (J.shape[-1],))
-            Jc = Jb[..., cols]
-            out[..., cols] = Jc[..., :3, :] + _cross_cols(Jc[..., 3:, :], P)
-            return out
-        out = Jb[..., :3, :] + _cross_cols(Jb[..., 3:, :], P)
-        return out * mask[..., None, :]
+        T, N, nv = len(P), int(np.prod(P.shape[1:-1], dtype=np.int64)), J.shape[-1]
+        if joint.size == 0 or N == 0:
+            return np.zeros(P.shape + (nv,))
+        # one compiled pass: no (T, ..., 3, nv) temporaries but the result
+        if joint.ndim == 0:
+            jt = joint.reshape(1, 1)
+        elif joint.ndim <= P.ndim - 2:          # the middle axes only: one row for every t
+            jt = np.broadcast_to(joint, P.shape[1:-1]).reshape(1, N)
+        else:
+            jt = np.broadcast_to(joint, P.shape[:-1]).reshape(T, N)
+        out = np.empty((T, N, 3, nv))
+        _point_jacobian_kernel(np.ascontiguousarray(J, dtype=np.float64),
+                               np.ascontiguousarray(P, dtype=np.float64).reshape(T, N, 3),
+                               np.ascontiguousarray(jt, dtype=np.int64), self.support, joint.ndim == 0, out)
+        return out.reshape(P.shape + (nv,))
 
     # --------------------------------------------------------------- the API
 
@@ -737,14 +708,9 @@ class Cell:
         P_tool = tool.samples() if P_tool is None else np.asarray(P_tool, dtype=float)
         pose, Jt = self.tool_jacobians(q, tool, data, kin) if tcp is None else tcp
         Ph = np.concatenate([P_tool, np.ones((len(P_tool), 1))], axis=1)          # (S, 4)
-        if len(P_tool) == 1 or Jt.shape[1:] != (6, self.nq):        # one point: numpy's dgemv rounding
-            X = Ph @ np.swapaxes(pose[:, :3, :], 1, 2)                             # (T, S, 3)
-            M = point_map(Jt[:, :3], Jt[:, 3:], pose[:, :3, :3])
-            JX = (Ph @ M).reshape(len(pose), len(P_tool), 3, self.nq)
-            return X, JX
         # X = Ph @ pose[:3]^T, JX = Ph @ point_map(Jlin, Jang, R) in one compiled pass
         T, S = len(pose), len(P_tool)
-        X, JX = np.empty((T, S, 3)), np.empty((T, S, 3, self.nq))
+        X, JX = np.empty((T, S, 3)), np.empty((T, S, 3, Jt.shape[2]))
         _tool_points_kernel(Ph, np.ascontiguousarray(pose, dtype=np.float64),
                             np.ascontiguousarray(Jt, dtype=np.float64), X, JX)
         return X, JX
@@ -759,8 +725,6 @@ class Cell:
             if len(q) == 0:
                 return np.zeros((0, len(P_tool), 3))
             poses = self.tool_poses(np.asarray(q, dtype=float), tool, data=data, kin=kin)
-        if P_tool.ndim != 2 or len(P_tool) == 1:                   # one point: numpy's dgemv rounding
-            return np.matmul(P_tool, np.swapaxes(poses[:, :3, :3], 1, 2)) + poses[:, None, :3, 3]
         X = np.empty((len(poses), len(P_tool), 3))
         _tool_positions_kernel(np.ascontiguousarray(P_tool), np.ascontiguousarray(poses, dtype=np.float64), X)
         return X                                                    # P_tool @ R^T + t
@@ -801,12 +765,6 @@ class Cell:
         kin = kin if kin is not None and kin.J is not None else self.forward(q, data)
         local, radii, link = self.collision.sphere_set(tool)
         T, K, nv = len(kin.oMi), len(link), kin.J.shape[-1]
-        if K == 1:                                                  # one sphere: numpy's dgemv rounding
-            C, radii, link = self.sphere_centres(None, tool, kin=kin)
-            Ch = np.concatenate([C, np.ones(C.shape[:2] + (1,))], axis=2)          # (T, K, 4)
-            JC = (Ch @ point_map(kin.J[:, :3], kin.J[:, 3:])).reshape(C.shape + (self.nq,))
-            JC *= self.support[link][None, :, None, :]
-            return C, radii, link, JC
         # the centres (:meth:`sphere_centres`) and JC = [C, 1] @ point_map(Jlin, Jang) times the
         # joints that carry each sphere, in one compiled pass
         C, JC = np.empty((T, K, 3)), np.empty((T, K, 3, nv))
