@@ -1275,3 +1275,78 @@ def test_joint_limits_hold_on_the_joint_curve_between_points(cell_and_params):
         e[tt, j] = h
         fd = (prob.evaluate(q + e, False)[0].total - prob.evaluate(q - e, False)[0].total) / (2 * h)
         assert abs(fd - g[tt, j]) <= 1e-4 * max(1.0, abs(g).max()), (tt, fd, g[tt, j])
+
+
+def test_a_plan_measures_its_ends_with_its_first_candidate(cell_and_params):
+    """free_motion.plan measures the run's two ends with the first candidate's samples (and the
+    samples on both table angles of a turning run together): the plan is the one of a clearance
+    measured one configuration at a time (the values are each configuration's own), bit for bit,
+    in fewer calls."""
+    from sculpt.optimise import free_motion
+    from sculpt.optimise.patch import free_clearance
+
+    cell, p = cell_and_params
+    tool, clay, q, lay = _two_cuts_on_two_table_angles(cell, p)
+    p = {**p, "free_search_rounds": 0}
+    batched = free_clearance(cell, tool, clay, p)
+    calls = []
+
+    def counted(X):
+        calls.append(len(X))
+        return batched.per_config(X)
+
+    def clearance(X):
+        return float(counted(X).min())
+
+    clearance.per_config = counted
+
+    def one_at_a_time(X):                  # no per_config: free_motion measures each configuration alone
+        return float(batched.per_config(X).min())
+
+    for a, b in free_motion.free_gaps(lay):
+        q_from, q_to = q[a - 1], q[b]
+        calls.clear()
+        way, c, stop = free_motion.plan(cell, tool, q_from, q_to, cell.rest_q, clearance, p)
+        way1, c1, stop1 = free_motion.plan(cell, tool, q_from, q_to, cell.rest_q, one_at_a_time, p)
+        assert c == c1 and stop == stop1 and len(way) == len(way1)
+        assert all(np.array_equal(x, y) for x, y in zip(way, way1))
+        # the first call: the two ends and the straight line's samples (on both table angles where
+        # the table turns)
+        turning = abs(q_to[-1] - q_from[-1]) > 1e-9
+        assert calls[0] >= 2 + (2 if turning else 1) * free_motion.CHECK_SAMPLES
+
+
+def test_the_seed_scores_its_tries_in_batches_where_the_score_can(cell_and_params):
+    """seed with a score that has ``many`` (several runs in one call, each as the score would)
+    keeps the same runs, bit for bit, as one call per try, and scores every try through it."""
+    from sculpt.optimise.problem import sphere_clearance_arrays
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    V, F = slab()
+    clay = Clay(V, F, 0.003)
+    cuts = [(0, *straight_cut(0.031, y=-0.01, n=7)), (1, *straight_cut(0.031, y=0.01, n=7))]
+    lay = build_layout(cuts, p)
+    cap = 0.5          # more than any clearance here: no try is enough, every one is scored
+    singles, batches = [], []
+
+    def score(q_run):
+        singles.append(q_run.tobytes())
+        return min(cap, sphere_clearance(cell, tool, clay, q_run))
+
+    score.enough = cap
+
+    def batched(q_run):
+        return min(cap, sphere_clearance(cell, tool, clay, q_run))
+
+    def many(runs):
+        batches.append(len(runs))
+        v = np.min(list(sphere_clearance_arrays(cell, tool, clay, np.concatenate(runs)).values()), axis=0)
+        return [min(cap, float(x.min())) for x in np.split(v, np.cumsum([len(r) for r in runs])[:-1])]
+
+    batched.enough, batched.many = cap, many
+    q1, lay1, un1 = seed(cell, tool, lay, p, score=score)
+    q2, lay2, un2 = seed(cell, tool, lay, p, score=batched)
+    assert np.array_equal(q1, q2) and un1 == un2 and lay1.cuts == lay2.cuts
+    assert np.array_equal(lay1.ref_rotation, lay2.ref_rotation, equal_nan=True)
+    assert batches and max(batches) > 1 and sum(batches) >= len(set(singles)) > 0

@@ -199,3 +199,70 @@ def test_the_seed_puts_every_piece_on_a_clear_configuration(cell, post):
     q, out, unreachable = seed(cell, tool, lay, p, score=score, hints=hints)
     assert not unreachable and len(out.cuts) == len(runs)
     assert min(sphere_clearance(cell, tool, post, q[a:b]) for _, a, b in out.cuts) >= 0.0
+
+
+def test_measured_on_demand_is_what_the_batched_clearances_give(cell, post):
+    """configuration_pieces measures each pose's branches only where asked (_Measures): the
+    values it has are those of _clearances on the same poses, the cut's per pose and branch, the
+    approach's and retract's the least over their poses."""
+    from sculpt.optimise.reach import _clearances, _Measures
+    from sculpt.optimise.structure import lead_poses, tilt_rotations
+
+    tool = cell.tool("rect-10")
+    p = _params(cell)
+    P, R = _ring(0.1005, 0.06, 24)
+    idx = np.arange(len(P))
+    combos = [(Rt, a) for Rt in tilt_rotations([20.0]) for a in (0.0, np.pi)]
+    lead = (int(p["inter_points"]), p["inter_lift_m"], p["inter_lead_m"])
+    ms = _Measures(cell, tool, post, P, R, idx, combos, lead)
+    rng = np.random.default_rng(2)
+    wants = [((int(r), int(c)), rng.random(8) < 0.5)
+             for r, c in zip(rng.integers(0, 24, 30), rng.integers(0, 4, 30))]
+    wants += [((int(r), int(c), bool(i)), rng.random(8) < 0.5)
+              for r, c, i in zip(rng.integers(0, 24, 10), rng.integers(0, 4, 10), rng.integers(0, 2, 10))]
+    assert ms.measure(wants)
+    for key, mask in wants:
+        r, c = key[0], key[1]
+        if len(key) == 2:
+            C, Q = _clearances(cell, tool, post, [(P[r:r + 1], R[r:r + 1], *combos[c])])[0]
+            C, Q = C[0], Q[0]
+        else:
+            Pl, Rl = lead_poses(P[r], R[r], *lead, into=key[2])
+            C, Q = _clearances(cell, tool, post, [(Pl, Rl, *combos[c])])[0]
+            C, Q = C.min(axis=0), Q
+        got = ms.C(key)
+        assert np.array_equal(ms.Q(key), Q, equal_nan=True)
+        assert np.array_equal(got[mask], C[mask])              # measured where asked (or -inf: no branch)
+        assert np.all(np.isnan(got[~mask]) | (got[~mask] == C[~mask]))     # elsewhere not yet, or the same
+
+
+def test_body_clearance_is_the_best_over_every_angle_and_tilt(cell, post):
+    """body_clearance skips the angles and tilts that cannot raise a point's best: the same values,
+    bit for bit, as measuring every one."""
+    from sculpt.optimise.geometry import primitive_distance
+    from sculpt.optimise.reach import _angles
+    from sculpt.optimise.structure import tilt_rotations
+
+    tool = cell.tool("rect-10")
+    P, R = _ring(0.1005, 0.06, 48)
+    down = P * [1.0, 1.0, 0.0] + [0.0, 0.0, 0.002]        # under the clay, the handle into the table
+    P = np.vstack([P, down])
+    R = np.concatenate([R, np.repeat(_frame([0, 0, -1], [0, 1, 0])[None], len(down), axis=0)])
+    tilts = [20.0, -20.0, 40.0]
+    got = body_clearance(cell, tool, post, P, R, tilts)
+    centres, radii = tcp_body(cell, tool)
+    n, K = len(P), len(radii)
+    obstacles = [ob for ob in cell.collision.obstacles if cell.flange_joint not in ob.exclude_links]
+    best = np.full(n, -np.inf)
+    for Rt in tilt_rotations(tilts):
+        X = np.einsum("nij,kj->nki", R @ Rt, centres) + P[:, None]
+        clear_w = (post.query(X.reshape(-1, 3), 0.01)[1] - np.tile(radii, n)).reshape(n, K).min(axis=1)
+        for a in _angles(cell):
+            q = np.zeros((1, cell.nq))
+            q[0, -1] = a
+            W = cell.world_to_workpiece(q)[0]
+            D = primitive_distance(obstacles, X.reshape(-1, 3) @ W[:3, :3].T + W[:3, 3])[0].min(axis=1) \
+                - np.tile(radii, n)
+            best = np.maximum(best, np.minimum(clear_w, D.reshape(n, K).min(axis=1)))
+    assert np.array_equal(got, best)
+    assert (got < 0).any() and (got > 0).any()

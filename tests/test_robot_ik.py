@@ -135,3 +135,40 @@ def test_ik_branches_reproduce_the_poses_and_keep_their_index_along_a_path(cell)
     far = poses[:1].copy()
     far[0, :3, 3] += [3.0, 0.0, 0.0]
     assert not ik_branches(cell, "rect", far, q_true[0, -1])[1].any()
+
+
+def test_the_compiled_branch_choice_is_the_numpy_one_bit_for_bit(cell):
+    """choose_branch's kernel repeats the numpy dynamic programme exactly: the same joints, bit for
+    bit, from seeds near and far, with poses out of reach (no solutions) among them."""
+    from sculpt.robot.ik import _Solver
+
+    s = _Solver(cell, "rect")
+    rng = np.random.default_rng(7)
+    for k in range(20):
+        q_true = smooth_path(cell, n=int(rng.integers(1, 50)), seed=10 + k)
+        poses = cell.tool_poses(q_true, "rect")
+        if k % 3 == 0:
+            poses[rng.integers(0, len(poses)), :3, 3] += [3.0, 0.0, 0.0]
+        sols = s.analytic_solutions(s.flange_targets(poses, q_true[0, -1]))
+        seed = cell.rest_q + rng.uniform(-3.0, 3.0, cell.nq)
+        q1, have1 = s.choose_branch(sols, seed)
+        q2, have2 = s.choose_branch_numpy(sols, seed)
+        assert np.array_equal(have1, have2) and np.array_equal(q1, q2, equal_nan=True)
+
+
+def test_ik_branches_of_several_jobs_are_each_jobs_own(cell):
+    """ik_branches_many over jobs on different table angles gives each job what ik_branches gives
+    it alone, and a second solve of the same poses (remembered solutions, reach margins) the
+    same IK result."""
+    from sculpt.robot.ik import ik_branches, ik_branches_many, solve_cut
+
+    q_true = smooth_path(cell, seed=5)
+    poses = cell.tool_poses(q_true, "rect")
+    a = float(q_true[0, -1])
+    jobs = [(poses, a), (poses[::3], a + 10 * cell.turntable_step), (poses[:1], None)]
+    for (P, t), (Q, valid) in zip(jobs, ik_branches_many(cell, "rect", jobs)):
+        Q1, valid1 = ik_branches(cell, "rect", P, t)
+        assert np.array_equal(Q, Q1, equal_nan=True) and np.array_equal(valid, valid1)
+    r1 = solve_cut(cell, "rect", poses, q_seed=q_true[0])
+    r2 = solve_cut(cell, "rect", poses, q_seed=q_true[0])
+    assert np.array_equal(r1.q, r2.q) and r1.margin == r2.margin and r1.turntable == r2.turntable

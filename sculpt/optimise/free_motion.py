@@ -110,7 +110,19 @@ def held_clearance(cell, clearance, way: list, stop: int | None = None):
     checked samples (CHECK_SAMPLES per segment at least, at most EDGE_STEP_RAD apart) strictly
     between the ends. Returns (clearance, stop), stop as (segment k, fraction s in [0, 1)) of the
     polyline, or None when a0 == a1."""
-    per = lambda X: np.asarray(clearance_per_config(clearance, X))      # noqa: E731
+    return _held_clearance(cell, clearance, way, stop)[:2]
+
+
+def _held_clearance(cell, clearance, way: list, stop: int | None = None, extra=None):
+    """:func:`held_clearance`, and the per-configuration clearances of the configurations ``extra``
+    (m, nq) (None: none) measured with its first configurations (one call of ``clearance`` the
+    fewer: each configuration's clearance is its own)."""
+    def per(*Xs):
+        sizes = [len(X) for X in Xs]
+        c = np.asarray(clearance_per_config(clearance, np.concatenate(Xs)))
+        return np.split(c, np.cumsum(sizes)[:-1])
+
+    pre = [] if extra is None else [np.asarray(extra, dtype=float)]
     W = np.array(way, dtype=float)
     a0, a1 = W[0, -1], W[-1, -1]
     K = len(W) - 1
@@ -124,10 +136,11 @@ def held_clearance(cell, clearance, way: list, stop: int | None = None):
     if not _turns(cell, a0, a1):
         if cell.has_turntable:
             D[:, -1] = a0
-        return float(per(D).min()), None
+        *ex, c = per(*pre, D)
+        return float(c.min()), None, (ex[0] if ex else None)
     D0, D1 = D.copy(), D.copy()
     D0[:, -1], D1[:, -1] = a0, a1
-    c0, c1 = per(D0), per(D1)
+    *ex, c0, c1 = per(*pre, D0, D1)
     before = np.minimum.accumulate(c0)                  # arriving at sample j on a0, j included
     after = np.minimum.accumulate(c1[::-1])[::-1]       # leaving sample j on a1
     if stop is not None:
@@ -138,10 +151,10 @@ def held_clearance(cell, clearance, way: list, stop: int | None = None):
         j = inner[np.argsort(-sides, kind="stable")[:TURN_CANDIDATES]]
     Q, at = turn_configurations(D, [(int(x), a0, a1) for x in j])
     ct = np.full(len(D), np.inf)
-    np.minimum.at(ct, at, per(Q))
+    np.minimum.at(ct, at, per(Q)[0])
     total = np.minimum(np.minimum(before[j], after[j]), ct[j])
     best = int(np.argmax(total))
-    return float(total[best]), (int(seg[j[best]]), float(frac[j[best]]))
+    return float(total[best]), (int(seg[j[best]]), float(frac[j[best]])), (ex[0] if ex else None)
 
 
 def split_at(way: list, where) -> tuple[list, int | None]:
@@ -167,11 +180,16 @@ def plan(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarray, cle
     the arm held there (:func:`held_clearance`).
     """
     # a run cannot be clearer than its ends (an approach start may itself sit inside a margin):
-    # a candidate that gets no worse than them counts as clear
-    base = min(0.0, float(clearance(np.stack([q_from, q_to]))))
+    # a candidate that gets no worse than them counts as clear (with per-configuration
+    # clearances, the ends measured with the first candidate, the straight line)
+    ends = np.stack([q_from, q_to])
+    per = getattr(clearance, "per_config", None) is not None
+    base = None if per else min(0.0, float(clearance(ends)))
     best = None
     for way in candidates(cell, tool, q_from, q_to, rest, params["free_lift_m"]):
-        c, where = held_clearance(cell, clearance, way)
+        c, where, at_ends = _held_clearance(cell, clearance, way, extra=ends if base is None else None)
+        if base is None:
+            base = min(0.0, float(at_ends.min()))
         way, stop = split_at(way, where)
         if c >= base - 1e-9:
             return held(way, stop), c, stop

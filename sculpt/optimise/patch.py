@@ -174,13 +174,25 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
 
     scored = {}     # the seed's tries often land on the same joints (posture seeds of one branch)
 
+    # distances past the cap are not resolved: the score is min(cap, clearance) either way
     def score(q_run):
         key = q_run.tobytes()
         if key not in scored:
-            scored[key] = min(cap, sphere_clearance(cell, tool, clay, q_run))
+            scored[key] = min(cap, sphere_clearance(cell, tool, clay, q_run, cutoff=cap))
         return scored[key]
 
-    score.enough = cap
+    def many(runs):
+        """score of each run, the runs not scored yet in one distance query (each configuration's
+        clearance is its own, so each run's score is what score gives it)."""
+        todo = {r.tobytes(): r for r in runs if r.tobytes() not in scored}
+        if todo:
+            Q = list(todo.values())
+            least = np.min(list(sphere_clearance_arrays(cell, tool, clay, np.concatenate(Q), cap).values()), axis=0)
+            for key, v in zip(todo, np.split(least, np.cumsum([len(r) for r in Q])[:-1])):
+                scored[key] = min(cap, float(v.min()))
+        return [scored[r.tobytes()] for r in runs]
+
+    score.enough, score.many = cap, many
     q, layout, unreachable = seed(cell, tool, layout0, p, q_start, score=score,
                                   clearance=free_clearance(cell, tool, clay, p), hints=hints)
     layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)

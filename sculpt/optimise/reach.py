@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..robot.ik import ik_branches
+from ..robot.ik import ik_branches_many
 from ..robot.model import inverse_transform
 from ..tool import pose_matrices
 from .geometry import primitive_distance
@@ -74,12 +74,19 @@ def body_clearance(cell, tool, clay, position: np.ndarray, rotation: np.ndarray,
             if not obstacles:
                 best = np.maximum(best, clear_w)
                 continue
+            # min(clear_w, obstacles) <= clear_w: only the points whose best is below clear_w
+            # can gain (the others keep theirs exactly)
+            live = np.flatnonzero(~(best >= clear_w))
+            if not len(live):
+                break
             q = np.zeros((1, cell.nq))
             q[0, -1] = a
             W = cell.world_to_workpiece(q)[0]
-            Xw = X.reshape(-1, 3) @ W[:3, :3].T + W[:3, 3]
-            D = primitive_distance(obstacles, Xw)[0].min(axis=1) - np.tile(radii, n)
-            best = np.maximum(best, np.minimum(clear_w, D.reshape(n, K).min(axis=1)))
+            # (the product on all points, as one BLAS call of that shape rounds it)
+            Xw = (X.reshape(-1, 3) @ W[:3, :3].T + W[:3, 3]).reshape(n, K, 3)[live]
+            D = primitive_distance(obstacles, Xw.reshape(-1, 3), gradient=False)[0].min(axis=1) \
+                - np.tile(radii, len(live))
+            best[live] = np.maximum(best[live], np.minimum(clear_w[live], D.reshape(len(live), K).min(axis=1)))
     return best
 
 
@@ -98,8 +105,11 @@ def _clearances(cell, tool, clay, jobs: list):
     not exist, and the configurations (n, 8, nq); None without an analytic IK. Distances past a
     centimetre are not resolved, nor the clearance of a configuration already in contact (only
     the sign against a margin counts here)."""
-    sols = [ik_branches(cell, tool, pose_matrices(P, R @ Rt), a) for P, R, Rt, a in jobs]
-    if any(x is None for x in sols):
+    if not jobs:
+        return []
+    # one analytic IK pass for all jobs (each pose's solutions are its own)
+    sols = ik_branches_many(cell, tool, [(pose_matrices(P, R @ Rt), a) for P, R, Rt, a in jobs])
+    if sols is None:
         return None
     Qs = [Q[valid] for Q, valid in sols]
     out = [np.full(valid.shape, -np.inf) for _, valid in sols]
@@ -111,6 +121,101 @@ def _clearances(cell, tool, clay, jobs: list):
             C[valid] = c[k:k + len(q)]
             k += len(q)
     return [(C, Q) for C, (Q, _) in zip(out, sols)]
+
+
+def _branches(cell, tool, jobs: list):
+    """The IK branches of :func:`_clearances`'s jobs without their clearances: per job q (n, 8, nq)
+    and valid (n, 8); None without an analytic IK."""
+    if not jobs:
+        return []
+    return ik_branches_many(cell, tool, [(pose_matrices(P, R @ Rt), a) for P, R, Rt, a in jobs])
+
+
+def _least_clearances(cell, tool, clay, Qs: list) -> list:
+    """:func:`_clearances`'s measure of configurations: per array of Qs (k, nq) the whole robot's
+    clearance (k,) (one distance query for all; each configuration's value is its own)."""
+    sizes = [len(q) for q in Qs]
+    if not sum(sizes):
+        return [np.zeros(0) for _ in Qs]
+    c = np.min(list(sphere_clearance_arrays(cell, tool, clay, np.concatenate(Qs), cutoff=0.01,
+                                            floor=0.0).values()), axis=0)
+    return np.split(c, np.cumsum(sizes)[:-1])
+
+
+class _Measures:
+    """What :func:`configuration_pieces` measured, by pose and configuration: per (row, combo) of
+    a cut pose, and per (row, combo, into) of its approach (into) or retract poses, the IK
+    branches and, per branch, the whole robot's clearance (the least over the lead poses), NaN
+    where not measured yet and -inf where the branch does not exist (at one of the poses).
+
+    Every pose's branches and every configuration's clearance are its own, whatever is solved or
+    measured with it: measured on demand, only the branches asked for and once, they are what
+    :func:`_clearances` gives them."""
+
+    def __init__(self, cell, tool, clay, position, rotation, idx, combos, lead):
+        self.cell, self.tool, self.clay = cell, tool, clay
+        self.position, self.rotation, self.idx, self.combos, self.lead = position, rotation, idx, combos, lead
+        self.store = {}
+
+    def solve(self, keys) -> bool:
+        """IK of the keys' poses not solved yet, in one pass (the cut poses of a combo as one job,
+        as :func:`_clearances` takes them); False without an analytic IK."""
+        todo = [k for k in dict.fromkeys(keys) if k not in self.store]
+        if not todo:
+            return True
+        cut = {}
+        for k in todo:
+            if len(k) == 2:
+                cut.setdefault(k[1], []).append(k[0])
+        jobs, owners = [], []
+        for c, rows in cut.items():
+            sel = self.idx[rows]
+            jobs.append((self.position[sel], self.rotation[sel], *self.combos[c]))
+            owners.append([(r, c) for r in rows])
+        for k in todo:
+            if len(k) == 3:
+                row, c, into = k
+                P, R = lead_poses(self.position[self.idx[row]], self.rotation[self.idx[row]], *self.lead, into=into)
+                jobs.append((P, R, *self.combos[c]))
+                owners.append(k)
+        sols = _branches(self.cell, self.tool, jobs)
+        if sols is None:
+            return False
+        for own, (Q, valid) in zip(owners, sols):
+            if isinstance(own, list):           # cut poses: one row each
+                for j, key in enumerate(own):
+                    C = np.where(valid[j], np.nan, -np.inf)
+                    self.store[key] = (Q[j], valid[j], C)
+            else:                               # the lead poses of one cut pose
+                C = np.where(valid.all(axis=0), np.nan, -np.inf)
+                self.store[own] = (Q, valid, C)
+        return True
+
+    def measure(self, wants) -> bool:
+        """Measure, for each (key, branch mask (8,) bool) of ``wants``, the masked branches not
+        measured yet (one distance query for all); False without an analytic IK."""
+        wants = list(wants)
+        if not self.solve([k for k, _ in wants]):
+            return False
+        todo = {}
+        for k, mask in wants:
+            C = self.store[k][2]
+            todo[k] = todo.get(k, np.zeros(8, bool)) | (np.asarray(mask, bool) & np.isnan(C))
+        items, Qs = [], []
+        for k, b in todo.items():
+            Q = self.store[k][0]
+            for br in np.flatnonzero(b):
+                items.append((k, int(br)))
+                Qs.append(Q[br][None] if len(k) == 2 else Q[:, br])
+        for (k, br), c in zip(items, _least_clearances(self.cell, self.tool, self.clay, Qs)):
+            self.store[k][2][br] = c[0] if len(k) == 2 else c.min()
+        return True
+
+    def C(self, key) -> np.ndarray:
+        return self.store[key][2]
+
+    def Q(self, key) -> np.ndarray:
+        return self.store[key][0]
 
 
 #: rad: the most a joint may turn between two measured poses of a piece on one branch
@@ -156,56 +261,77 @@ def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.nd
     combos = [(Rt, a) for Rt in tilt_rotations(params["seed_tilt_deg"]) for a in _angles(cell)]
     lead = (int(params["inter_points"]), params["inter_lift_m"], params["inter_lead_m"])
 
-    def measure(rows, cs):
-        return _clearances(cell, tool, clay, [(position[idx[rows]], rotation[idx[rows]], *combos[c]) for c in cs])
+    # each pose's branches and clearances measured once, and only those a decision reads
+    ms = _Measures(cell, tool, clay, position, rotation, idx, combos, lead)
+    every = np.ones(8, bool)
 
-    def lead_clear(row_combos, into):
-        """(8,) least clearance over the approach (into) or retract poses at each (row, combo)."""
-        jobs = []
-        for row, c in row_combos:
-            P, R = lead_poses(position[idx[row]], rotation[idx[row]], lead[0], lead[1], lead[2], into=into)
-            jobs.append((P, R, *combos[c]))
-        return [C.min(axis=0) for C, _ in _clearances(cell, tool, clay, jobs)]
+    def one(br):
+        mask = np.zeros(8, bool)
+        mask[br] = True
+        return mask
 
     # the common case first: one untilted configuration carries the whole cut out of contact (the
     # optimiser makes up a missing margin: the eye's lids split at the margin lost clay for nothing)
     for c in range(len(_angles(cell))):
-        whole = measure(list(range(m)), [c])
-        if whole is None:
+        keys = [(r, c) for r in range(m)]
+        if not ms.solve(keys[:1]):
             return [(0, n, None)], []
-        C = whole[0][0]
-        ok = np.all(C >= 0.0, axis=0)
+        # the first branch that exists and is clear at every measured pose: the ones still in
+        # the running solved and measured on the next rows, 4, 8, 16, ... at a time (most fail early)
+        ok, r0, size = every, 0, 4
+        while ok.any() and r0 < m:
+            rows = keys[r0:r0 + size]
+            ms.solve(rows)
+            ok = ok & np.all([ms.store[k][1] for k in rows], axis=0)
+            ms.measure([(k, ok) for k in rows])
+            ok = ok & np.all([ms.C(k) >= 0.0 for k in rows], axis=0)
+            r0, size = r0 + len(rows), 2 * size
         if ok.any():
-            br = int(np.flatnonzero(ok)[0])
-            return [(0, n, (combos[c][0], combos[c][1], br))], []
+            return [(0, n, (combos[c][0], combos[c][1], int(np.flatnonzero(ok)[0])))], []
     pieces, gone, i = [], [], 0
     while i < m:
-        first = measure([i], range(len(combos)))
-        start = np.array([C[0] for C, _ in first])                 # (combos, 8)
+        keys = [(i, c) for c in range(len(combos))]
+        ms.measure([(k, every) for k in keys])
+        start = np.array([ms.C(k) for k in keys])                  # (combos, 8)
         limit = margin if (start >= margin).any() else 0.0
         alive = start >= limit
         cs = np.flatnonzero(alive.any(axis=1))
         if len(cs):                                                 # the approach must be clear too
             with_lead = alive.copy()
-            for c, lc in zip(cs, lead_clear([(i, c) for c in cs], True)):
-                with_lead[c] &= lc >= limit
+            ms.measure([((i, c, True), alive[c]) for c in cs])     # (the branches alive there)
+            for c in cs:
+                with_lead[c] &= ms.C((i, c, True)) >= limit
             alive = with_lead if with_lead.any() else alive         # else the approach is the optimiser's
         if not alive.any():
             gone.append((i, i + 1))
             i += 1
             continue
         reach = np.where(alive, m, 0)                               # row where each fails (m: never)
-        last = {c: first[c][1][0] for c in np.flatnonzero(alive.any(axis=1))}   # (8, nq) per combo
+        last = {c: ms.Q((i, c)) for c in np.flatnonzero(alive.any(axis=1))}   # (8, nq) per combo
         j = i + 1
         while j < m and (reach[alive] == m).any():
             rows = list(range(j, min(m, j + chunk)))
             cs = np.flatnonzero((alive & (reach == m)).any(axis=1))
-            for c, (C, Q) in zip(cs, measure(rows, cs)):
+            ms.solve([(r, c) for c in cs for r in rows])
+            got, wants = {}, []
+            for c in cs:
+                Q = np.array([ms.Q((r, c)) for r in rows])
                 # clear, and no joint turning more than MAX_BRANCH_STEP_RAD between measured poses
                 # (a branch that does is no path the seed can follow)
                 d = np.diff(np.concatenate([last[c][None], Q]), axis=0)
                 step = np.abs((d + np.pi) % (2.0 * np.pi) - np.pi).max(axis=2)
-                ok = (C >= limit) & (step <= MAX_BRANCH_STEP_RAD)   # (len(rows), 8); NaN steps fail
+                fine = step <= MAX_BRANCH_STEP_RAD                  # (len(rows), 8); NaN steps fail
+                got[c] = (Q, fine)
+                # a branch still going fails at its first too large step whatever its clearance
+                # there: measured up to it
+                live = alive[c] & (reach[c] == m)
+                upto = np.where(fine.all(axis=0), len(rows), np.argmin(fine, axis=0))
+                wants += [((r, c), live & (k < upto)) for k, r in enumerate(rows)]
+            ms.measure(wants)
+            for c in cs:
+                Q, fine = got[c]
+                C = np.array([ms.C((r, c)) for r in rows])
+                ok = (C >= limit) & fine                            # NaN: not measured, never read
                 last[c] = Q[-1]
                 for br in np.flatnonzero(alive[c] & (reach[c] == m)):
                     bad = np.flatnonzero(~ok[:, br])
@@ -218,11 +344,22 @@ def configuration_pieces(cell, tool, clay, position: np.ndarray, rotation: np.nd
         # turntable angle: a reconfiguration between pieces is a long free motion beside the clay
         order = sorted(zip(*np.nonzero(alive)), key=lambda cb: -reach[cb])[:16]
         tail = {cb: range(max(i, int(reach[cb]) - RETRACT_ROWS), int(reach[cb])) for cb in order}
-        retract = iter(lead_clear([(r, c) for c, br in order for r in tail[c, br]], False))
+        # (each one's last row with a clear retract: its tail measured from the end back, all
+        # candidates' next rows at once, until one is clear)
+        pending, found = {cb: list(tail[cb]) for cb in order if len(tail[cb])}, {}
+        while pending:
+            ms.measure([((rows[-1], c, False), one(br)) for (c, br), rows in pending.items()])
+            later = {}
+            for (c, br), rows in pending.items():
+                if ms.C((rows[-1], c, False))[br] >= limit:
+                    found[c, br] = rows[-1]
+                elif len(rows) > 1:
+                    later[c, br] = rows[:-1]
+            pending = later
         cands = []
         for c, br in order:
-            clear = [r for r in tail[c, br] if next(retract)[br] >= limit]
-            cands.append((bool(clear), clear[-1] + 1 if clear else int(reach[c, br]), c, int(br)))
+            r = found.get((c, br))
+            cands.append((r is not None, r + 1 if r is not None else int(reach[c, br]), c, int(br)))
         far = max(end for ok_, end, _, _ in cands if ok_ == max(x[0] for x in cands))
         prev = pieces[-1][2] if pieces else None
 

@@ -133,17 +133,24 @@ def continuous(cell, q_run: np.ndarray, q_near: np.ndarray) -> np.ndarray:
     (Limits of +-2 pi let an IK wrap a joint mid-cut, which would be a full turn of the robot.)
     """
     q = np.unwrap(q_run, axis=0)
+    if not len(q):
+        return q
+    # every joint's seven shifts at once (n, nq, 7), then each joint's first least key
+    shifts = np.arange(-3, 4)
+    V = q[:, :, None] + (2.0 * np.pi) * shifts
+    inside = np.all((V >= (cell.lower - 1e-9)[:, None]) & (V <= (cell.upper + 1e-9)[:, None]), axis=0)
+    # the elbow beyond +-pi folds the arm onto itself; every other joint: least travel
+    folded = np.zeros(inside.shape, bool)
+    if q.shape[1] > 2 and 2 < cell.arm_nq:
+        folded[2] = np.abs(V[:, 2]).max(axis=0) > np.pi
+    near = np.abs(V[0] - np.asarray(q_near, dtype=float)[:q.shape[1], None])
     for j in range(q.shape[1]):
         best = None
-        for m in range(-3, 4):
-            v = q[:, j] + 2.0 * np.pi * m
-            inside = np.all((v >= cell.lower[j] - 1e-9) & (v <= cell.upper[j] + 1e-9))
-            # the elbow beyond +-pi folds the arm onto itself; every other joint: least travel
-            folded = j == 2 and j < cell.arm_nq and np.abs(v).max() > np.pi
-            key = (not inside, folded, abs(v[0] - q_near[j]))
+        for m in range(len(shifts)):
+            key = (not inside[j, m], bool(folded[j, m]), near[j, m])
             if best is None or key < best[0]:
-                best = (key, v)
-        q[:, j] = best[1]
+                best = (key, m)
+        q[:, j] = V[:, j, best[1]]
     return q
 
 
@@ -246,13 +253,15 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
     Each cut's inter + cut + inter poses go through ``cell.ik`` from several posture seeds
     (:func:`posture_seeds`); the run that reaches most poses and, among those, scores best with
     ``score(q_run) -> float`` (higher is better, e.g. the least clearance, capped where it is
-    enough), then starts nearest the previous run, is kept. When no run is clear enough, the
-    cut's frames are tilted by each of ``seed_tilt_deg`` (roll about the facing axis, then pitch
-    about the aligning axis) and tried again; a tilt that scores better becomes the cut's
-    reference for pose matching. ``hints`` (one per cut, or None): a configuration known to carry
-    the cut clear (tilt rotation (3, 3), turntable angle, IK branch index of
-    :func:`..robot.ik.ik_branches`; from :func:`.reach.configuration_pieces`, for the pieces of
-    a split cut), tried before the tilts when the first tries fall short.
+    enough: ``score.enough``), then starts nearest the previous run, is kept. ``score.many(runs)
+    -> list of floats``, where the score has it, scores several runs in one call, each as
+    ``score`` would to the bit: the tries are then scored 1, 2, 4, ... at a time, the same run
+    kept. When no run is clear enough, the cut's frames are tilted by each of ``seed_tilt_deg``
+    (roll about the facing axis, then pitch about the aligning axis) and tried again; a tilt that
+    scores better becomes the cut's reference for pose matching. ``hints`` (one per cut, or
+    None): a configuration known to carry the cut clear (tilt rotation (3, 3), turntable angle,
+    IK branch index of :func:`..robot.ik.ik_branches`; from :func:`.reach.configuration_pieces`,
+    for the pieces of a split cut), tried before the tilts when the first tries fall short.
 
     The placeholders of :func:`build_layout` (one free point between runs) are replaced by free
     runs planned by :func:`.free_motion.plan` with ``clearance(q (N, nq)) -> least clearance
@@ -291,14 +300,43 @@ def seed(cell, tool, layout: Layout, params: dict, q_start: np.ndarray | None = 
 
         def attempt(frames, tries, best):
             poses = pose_matrices(layout.ref_position[a:b], frames)
-            for qs, table in tries:
-                kw = {"turntable": table} if cell.has_turntable else {}
-                q_run, ok = branch_run(cell, tool, poses, table, qs) if isinstance(qs, int) else \
-                    cell.ik(tool, poses, q_seed=qs, **kw)
-                q_run, ok = continuous(cell, np.array(q_run, dtype=float), q_prev), np.asarray(ok, bool)
-                travel = float(np.abs(q_run[0] - q_prev).max())
-                sc = score(q_run) if score is not None else 0.0
-                key = (int(ok.sum()), sc, -travel)
+            many = getattr(score, "many", None) if score is not None else None
+            runs, scores = [], {}
+
+            def run(i):
+                """(q_run, ok, travel, poses reached) of try i (the tries before it first)."""
+                while len(runs) <= i:
+                    qs, table = tries[len(runs)]
+                    kw = {"turntable": table} if cell.has_turntable else {}
+                    q_run, ok = branch_run(cell, tool, poses, table, qs) if isinstance(qs, int) else \
+                        cell.ik(tool, poses, q_seed=qs, **kw)
+                    q_run, ok = continuous(cell, np.array(q_run, dtype=float), q_prev), np.asarray(ok, bool)
+                    runs.append((q_run, ok, float(np.abs(q_run[0] - q_prev).max()), int(ok.sum())))
+                return runs[i]
+
+            upto = 0
+            for i in range(len(tries)):
+                if many is not None and i == upto:
+                    # score.many: the next tries' scores, 1, 2, 4, ... tries at a time (a try that is
+                    # enough ends the attempt), of the runs that can count, in one call
+                    upto = min(len(tries), 2 * i + 1)
+                    todo = {}
+                    for j in range(i, upto):
+                        q_j, _, _, reached_j = run(j)
+                        if best is None or reached_j >= best[0][0]:
+                            todo.setdefault(q_j.tobytes(), q_j)
+                    todo = {key: x for key, x in todo.items() if key not in scores}
+                    if todo:
+                        scores.update(zip(todo, many(list(todo.values()))))
+                q_run, ok, travel, reached = run(i)
+                if best is not None and reached < best[0][0]:
+                    continue        # neither better (it reaches fewer poses) nor done, whatever it scores
+                if score is None:
+                    sc = 0.0
+                else:
+                    sc = scores.get(q_run.tobytes()) if many is not None else None
+                    sc = score(q_run) if sc is None else sc
+                key = (reached, sc, -travel)
                 if best is None or key > best[0]:
                     best = (key, q_run, ok, frames)
                 if ok.all() and sc >= enough:

@@ -24,11 +24,14 @@ from __future__ import annotations
 
 import os
 import sys
+import weakref
+from collections import OrderedDict
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..jit import njit
 from .model import SHIPPED_ROBOTS, inverse_transform
 
 TWO_PI = 2.0 * np.pi
@@ -93,11 +96,136 @@ def _wrap(d):
     return (d + np.pi) % TWO_PI - np.pi
 
 
+@njit(cache=True, inline="always")
+def _wrap1(d):
+    """:func:`_wrap` of one number, numpy's remainder (fmod, then shifted into [0, 2 pi)) step by step."""
+    a = d + np.pi
+    m = np.fmod(a, TWO_PI)
+    if m != 0.0:
+        if m < 0.0:
+            m += TWO_PI
+    else:
+        m = 0.0
+    return m - np.pi
+
+
+@njit(cache=True)
+def _least_travel_kernel(S, count, seed, max_step, lo, hi, q):
+    """:meth:`_Solver.choose_branch` compiled: S (N, M, 6) the solutions of each pose (the first
+    count[i] rows of S[i]), seed (6,); writes q (N, 6) (NaN rows kept where count is 0). numpy's
+    operations in its order (sums of the six squared steps from the first joint on, the first of
+    equal costs taken), so the result is the same bit for bit."""
+    N = S.shape[0]
+    M = S.shape[1]
+    idx = np.empty(N, np.int64)
+    n = 0
+    for i in range(N):
+        if count[i] > 0:
+            idx[n] = i
+            n += 1
+    if n == 0:
+        return
+    i0 = idx[0]
+    cost = np.empty(M)
+    new = np.empty(M)
+    for k in range(count[i0]):
+        s = 0.0
+        for j in range(6):
+            d = _wrap1(S[i0, k, j] - seed[j])
+            s += d * d
+        cost[k] = s
+    back = np.zeros((n, M), np.int64)
+    for t in range(n - 1):
+        a, b = idx[t], idx[t + 1]
+        for kb in range(count[b]):
+            best = np.inf
+            arg = -1
+            for ka in range(count[a]):
+                s = 0.0
+                mx = 0.0
+                for j in range(6):
+                    d = _wrap1(S[b, kb, j] - S[a, ka, j])
+                    s += d * d
+                    ad = abs(d)
+                    if ad > mx:
+                        mx = ad
+                step = s + (1e6 if mx > max_step else 0.0)
+                tot = step + cost[ka]
+                if arg < 0 or tot < best:
+                    best = tot
+                    arg = ka
+            back[t + 1, kb] = arg
+            new[kb] = best
+        for kb in range(count[b]):
+            cost[kb] = new[kb]
+    last = idx[n - 1]
+    j = 0
+    for k in range(1, count[last]):
+        if cost[k] < cost[j]:
+            j = k
+    chosen = np.empty(n, np.int64)
+    chosen[n - 1] = j
+    for t in range(n - 1, 0, -1):
+        j = back[t, j]
+        chosen[t - 1] = j
+    prev = np.empty(6)
+    for k in range(6):
+        prev[k] = seed[k]
+    for t in range(n):
+        i = idx[t]
+        for k in range(6):
+            v = prev[k] + _wrap1(S[i, chosen[t], k] - prev[k])
+            if v > hi[k]:
+                v = v - TWO_PI
+            if v < lo[k]:
+                v = v + TWO_PI
+            q[i, k] = v
+            prev[k] = v
+
+
+#: whether a (URDF path, flange frame) is the shipped UR5's (resolving the paths costs half a millisecond)
+_ANALYTIC_ARM: dict = {}
+#: ur_analytic_ik's finite solutions (k, 6) by flange target (its 128 bytes): the seed solves the
+#: same poses on the same table angle from several posture seeds, and the reach tests again. At
+#: most _SOLUTIONS_MAX (under 1 kB each; the head's chin solves 46 000), the oldest half dropped
+#: when full
+_SOLUTIONS: dict = {}
+_SOLUTIONS_MAX = 1 << 15
+#: the last cuts' reach margins (:meth:`_Solver.margins`) by (cell, tool, poses): per angle (each
+#: angle's margin is its own, whatever other angles are computed with it); the seed asks for the
+#: same cut's from every posture seed
+_MARGINS: OrderedDict = OrderedDict()
+#: the last cuts' analytic solutions packed for :func:`_least_travel_kernel`, by flange targets
+_PACKED: OrderedDict = OrderedDict()
+_RECENT = 16
+
+
+def _recent(cache: OrderedDict, key, make):
+    """cache[key], made by make() if missing; the :data:`_RECENT` last used kept."""
+    hit = cache.get(key)
+    if hit is None:
+        hit = cache[key] = make()
+        if len(cache) > _RECENT:
+            cache.popitem(last=False)
+    else:
+        cache.move_to_end(key)
+    return hit
+
+
+def _is_analytic(cell) -> bool:
+    key = (str(cell.urdf_path), cell.flange_name)
+    out = _ANALYTIC_ARM.get(key)
+    if out is None:
+        out = _ANALYTIC_ARM[key] = bool(cell.urdf_path.resolve() == SHIPPED_ROBOTS["ur5"].resolve()
+                                        and cell.flange_name == "tool0")
+    return out
+
+
 class _Solver:
     def __init__(self, cell, tool):
         self.cell = cell
         self.tool = cell.tool(tool)
-        self.analytic = cell.urdf_path.resolve() == SHIPPED_ROBOTS["ur5"].resolve() and cell.flange_name == "tool0"
+        self.analytic = _is_analytic(cell)
         self.to_flange = inverse_transform(self.tool.flange_to_tool)
         self.base_inv = inverse_transform(cell.base_pose)
         self.na = cell.arm_nq
@@ -105,16 +233,36 @@ class _Solver:
         self.max_step = 1.0     # rad: a larger joint step between neighbouring poses is a branch flip
 
     # poses of the flange in the robot base frame for a turntable angle
-    def flange_targets(self, poses_wp: np.ndarray, angle: float | None) -> np.ndarray:
+    def flange_targets(self, poses_wp: np.ndarray, angle: float | None, W: np.ndarray | None = None) -> np.ndarray:
+        """W: the workpiece's pose at that angle (:meth:`workpiece`) when known."""
+        if W is None:
+            W = self.workpiece(angle)
+        return self.base_inv @ W @ poses_wp @ self.to_flange
+
+    def workpiece(self, angle: float | None) -> np.ndarray:
+        """(4, 4) the workpiece frame in the world, the turntable at ``angle`` (None: the rest pose's)."""
         q = self.cell.rest_q.copy()
         if angle is not None:
             q[-1] = angle
-        W = self.cell.world_to_workpiece(q[None])[0]
-        return self.base_inv @ W @ poses_wp @ self.to_flange
+        return self.cell.world_to_workpiece(q[None])[0]
 
     def margins(self, poses_wp: np.ndarray, angles: np.ndarray) -> np.ndarray:
         """(A,) least reach margin (m) of the cut over turntable angles (None: the cell's rest angle),
-        all angles in one batch."""
+        the angles not known yet (:data:`_MARGINS`) in one batch."""
+        poses_wp = np.ascontiguousarray(poses_wp, dtype=np.float64)
+        key = (id(self.cell), self.tool.name, poses_wp.shape, poses_wp.tobytes())
+        ref, known = _recent(_MARGINS, key, lambda: (weakref.ref(self.cell), {}))
+        if ref() is not self.cell:                  # another cell where a dead one was
+            ref, known = _MARGINS[key] = (weakref.ref(self.cell), {})
+        keys = [None if a is None else np.float64(a).tobytes() for a in angles]
+        todo = [i for i, k in enumerate(keys) if k not in known]
+        if todo:
+            got = self._margins(poses_wp, np.asarray(angles)[todo])
+            for i, v in zip(todo, got):
+                known[keys[i]] = v
+        return np.array([known[k] for k in keys], dtype=float)
+
+    def _margins(self, poses_wp: np.ndarray, angles: np.ndarray) -> np.ndarray:
         q = np.tile(self.cell.rest_q, (len(angles), 1))
         if self.cell.has_turntable:
             q[:, -1] = [self.cell.rest_q[-1] if a is None else a for a in angles]
@@ -128,18 +276,63 @@ class _Solver:
 
     # ------------------------------------------------------------ analytic
     def analytic_solutions(self, F: np.ndarray) -> list[np.ndarray]:
-        import ur_analytic_ik
+        """Per flange target of F (N, 4, 4) (robot base frame) its finite analytic solutions
+        (k, 6), read-only (remembered by target: :data:`_SOLUTIONS`)."""
+        F = np.ascontiguousarray(F, dtype=np.float64).reshape(-1, 4, 4)
+        raw = F.tobytes()
+        keys = [raw[128 * i:128 * (i + 1)] for i in range(len(F))]
+        sols = [_SOLUTIONS.get(k) for k in keys]
+        miss = [i for i, s in enumerate(sols) if s is None]
+        if miss:
+            import ur_analytic_ik
 
-        sols = []
-        with _native_stdout_silenced():
-            raw = [ur_analytic_ik.ur5.inverse_kinematics(np.ascontiguousarray(T)) for T in F]
-        for s in raw:
-            s = np.array(s, dtype=float).reshape(-1, 6)
-            sols.append(s[np.all(np.isfinite(s), axis=1)])
+            with _native_stdout_silenced():
+                got = [ur_analytic_ik.ur5.inverse_kinematics(np.ascontiguousarray(F[i])) for i in miss]
+            if len(_SOLUTIONS) + len(miss) > _SOLUTIONS_MAX:
+                for k in list(_SOLUTIONS)[:max(len(_SOLUTIONS) // 2, len(_SOLUTIONS) + len(miss) - _SOLUTIONS_MAX)]:
+                    del _SOLUTIONS[k]
+            # all of them as one array (np.array of each pose's list of (6,) arrays costs more than the IK)
+            counts = [len(s) for s in got]
+            flat = [x for s in got for x in s]
+            S = np.concatenate(flat).astype(float, copy=False).reshape(-1, 6) if flat else np.zeros((0, 6))
+            finite = np.all(np.isfinite(S), axis=1)
+            k = 0
+            for i, n in zip(miss, counts):
+                s, f = S[k:k + n], finite[k:k + n]
+                k += n
+                s = s.copy() if f.all() else s[f]
+                s.setflags(write=False)
+                sols[i] = _SOLUTIONS[keys[i]] = s
         return sols
 
-    def choose_branch(self, sols: list[np.ndarray], seed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Least-travel path through the solution sets (dynamic programme): q (N, 6), have (N,) bool."""
+    @staticmethod
+    def _packed(sols: list[np.ndarray]):
+        """sols and (S (N, M, 6), count (N,)): each pose's solutions in the first count rows of S."""
+        N = len(sols)
+        M = max([len(s) for s in sols] + [1])
+        S = np.zeros((N, M, 6))
+        count = np.zeros(N, np.int64)
+        for i, s in enumerate(sols):
+            S[i, :len(s)] = s
+            count[i] = len(s)
+        return sols, (S, count)
+
+    def choose_branch(self, sols: list[np.ndarray], seed: np.ndarray, packed=None) -> tuple[np.ndarray, np.ndarray]:
+        """Least-travel path through the solution sets (dynamic programme): q (N, 6), have (N,) bool.
+        ``packed``: :meth:`_packed`'s arrays of sols, when known."""
+        N = len(sols)
+        have = np.array([len(s) > 0 for s in sols], dtype=bool)
+        q = np.full((N, 6), np.nan)
+        if not have.any():
+            return q, have
+        S, count = packed if packed is not None else self._packed(sols)[1]
+        _least_travel_kernel(S, count, np.ascontiguousarray(seed[:6], dtype=np.float64), float(self.max_step),
+                             np.ascontiguousarray(self.cell.lower[:6], dtype=np.float64),
+                             np.ascontiguousarray(self.cell.upper[:6], dtype=np.float64), q)
+        return q, have
+
+    def choose_branch_numpy(self, sols: list[np.ndarray], seed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`choose_branch` in numpy (the reference the compiled kernel repeats)."""
         N = len(sols)
         have = np.array([len(s) > 0 for s in sols])
         q = np.full((N, 6), np.nan)
@@ -211,7 +404,9 @@ class _Solver:
         method = ["numeric"] * N
         have = np.zeros(N, bool)
         if self.analytic:
-            qa, have = self.choose_branch(self.analytic_solutions(self.flange_targets(poses_wp, angle)), seed)
+            F = np.ascontiguousarray(self.flange_targets(poses_wp, angle))
+            sols, packed = _recent(_PACKED, F.tobytes(), lambda: self._packed(self.analytic_solutions(F)))
+            qa, have = self.choose_branch(sols, seed, packed)
             q[have, :6] = qa[have]
             for i in np.flatnonzero(have):
                 method[i] = "analytic"
@@ -296,24 +491,48 @@ def ik_branches(cell, tool, poses, turntable: float | None = None):
     that fits). None when the cell's arm has no analytic IK (another robot than the shipped UR5
     or another flange).
     """
+    out = ik_branches_many(cell, tool, [(poses, turntable)])
+    return None if out is None else out[0]
+
+
+def ik_branches_many(cell, tool, jobs: list):
+    """:func:`ik_branches` of several sets of poses at once: ``jobs`` a list of (poses (N, 4, 4),
+    turntable angle); per job (q (N, 8, nq), valid (N, 8)), the same as one call each (every
+    pose's solutions are its own), or None without an analytic IK."""
     solver = _Solver(cell, tool)
     if not solver.analytic:
         return None
-    poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
-    N, na = len(poses), solver.na
-    angle = None if not cell.has_turntable else float(turntable if turntable is not None else cell.rest_q[-1])
-    F = solver.flange_targets(poses, angle)
-    q = np.full((N, 8, cell.nq), np.nan)
-    for i, sol in enumerate(solver.analytic_solutions(F)):
-        if not len(sol):
-            continue
-        centre = F[i, :3, 3] - UR5_D6 * F[i, :3, 2]
+    na, nq = solver.na, cell.nq
+    Fs, angles, Ws = [], [], {}
+    for poses, turntable in jobs:
+        poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
+        angle = None if not cell.has_turntable else float(turntable if turntable is not None else cell.rest_q[-1])
+        if angle not in Ws:
+            Ws[angle] = solver.workpiece(angle)
+        Fs.append(solver.flange_targets(poses, angle, Ws[angle]))
+        angles.append(angle)
+    sizes = [len(F) for F in Fs]
+    F = np.concatenate(Fs) if Fs else np.zeros((0, 4, 4))
+    N = len(F)
+    q = np.full((N, 8, nq), np.nan)
+    sols = solver.analytic_solutions(F)
+    count = np.array([len(s) for s in sols], dtype=np.int64)
+    if count.any():
+        pose = np.repeat(np.arange(N), count)
+        S = np.concatenate([s for s in sols if len(s)])
+        centre = F[:, :3, 3] - UR5_D6 * F[:, :3, 2]
+        azimuth = np.arctan2(centre[:, 1], centre[:, 0])
         # the two shoulder solutions lie phi and pi - phi from the wrist centre's azimuth
-        reach_over = np.abs(_wrap(sol[:, 0] - np.arctan2(centre[1], centre[0]))) > 0.5 * np.pi
-        b = 4 * reach_over + 2 * (sol[:, 2] > 0) + (sol[:, 4] > 0)
-        q[i, b, :na] = sol
+        reach_over = np.abs(_wrap(S[:, 0] - azimuth[pose])) > 0.5 * np.pi
+        b = 4 * reach_over + 2 * (S[:, 2] > 0) + (S[:, 4] > 0)
+        q[pose, b, :na] = S
+        # two solutions of one pose on one branch (a degenerate pose): the last, as one pose at a time
+        key = pose * 8 + b
+        if len(np.unique(key)) < len(key):
+            for i in np.unique(pose[np.isin(key, key[np.flatnonzero(np.diff(np.sort(key)) == 0)])]):
+                q[i, b[pose == i], :na] = S[pose == i]
     if cell.has_turntable:
-        q[..., -1] = angle
+        q[..., -1] = np.repeat(np.array(angles, dtype=float), sizes)[:, None]
     lo, hi = cell.lower[:na], cell.upper[:na]
     arm = q[..., :na]
     fit = np.full_like(arm, np.nan)
@@ -323,7 +542,11 @@ def ik_branches(cell, tool, poses, turntable: float | None = None):
         fit[fits] = v[fits]
     q[..., :na] = fit
     valid = np.all(np.isfinite(q), axis=2)
-    return q, valid
+    out, k = [], 0
+    for n in sizes:
+        out.append((q[k:k + n], valid[k:k + n]))
+        k += n
+    return out
 
 
 def solve_paths(cell, poses: np.ndarray, path_offsets: np.ndarray, path_tool: list, q_seed=None, **kw):
