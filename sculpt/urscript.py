@@ -59,6 +59,7 @@ import numpy as np
 
 from . import __version__
 from .errors import InfeasibleError, UserError
+from .robot.model import TURN_TIE_DEG
 
 SEGMENT_FREE, SEGMENT_INTER, SEGMENT_CUT = 0, 1, 2
 ARM_DOF = 6
@@ -446,8 +447,6 @@ def tool_speed(timed: Timed, cell, tools: dict) -> np.ndarray:
 # turntable plan
 
 
-#: a turn the trajectory makes at most this much (deg) longer than the other way is kept its way
-TURN_TIE_DEG = 10.0
 
 
 def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_step: int) -> np.ndarray:

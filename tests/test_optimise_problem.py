@@ -1350,3 +1350,82 @@ def test_the_seed_scores_its_tries_in_batches_where_the_score_can(cell_and_param
     assert np.array_equal(q1, q2) and un1 == un2 and lay1.cuts == lay2.cuts
     assert np.array_equal(lay1.ref_rotation, lay2.ref_rotation, equal_nan=True)
     assert batches and max(batches) > 1 and sum(batches) >= len(set(singles)) > 0
+
+
+def test_the_table_turns_the_short_way_between_cuts_where_the_limits_allow(cell_and_params):
+    """Cuts with the table at 48.6, -142.2 and 3.6 deg from a rest pose at 0 deg, limits +-360
+    deg: the least travel alone turns 190.8 deg from the first cut to the second, which the export
+    (:func:`sculpt.urscript.turntable_steps`, the oracle) would turn 169.2 deg the other way; the
+    seed's turns are the export's: the second cut a turn on, at 217.8 deg (the third is then
+    reached by the long way, the short one being past the +360 deg limit)."""
+    from sculpt.optimise.structure import least_travel_turns
+    from sculpt.urscript import turntable_steps
+
+    cell, _ = cell_and_params
+    assert cell.has_turntable and np.allclose([cell.lower[-1], cell.upper[-1]], [-2 * np.pi, 2 * np.pi])
+    rest = np.zeros(cell.nq)
+    angles = np.radians([48.6, -142.2, 3.6])
+    runs = [np.zeros((3, cell.nq)) for _ in angles]
+    for r, a in zip(runs, angles):
+        r[:, -1] = a
+    out = least_travel_turns(cell, runs, rest)
+    got = np.array([o[0, -1] for o in out])
+    steps = turntable_steps(got, 1.8, [-360.0, 360.0], 0)
+    np.testing.assert_allclose(np.radians(steps * 1.8), got, atol=1e-9)
+    np.testing.assert_allclose(np.degrees(got), [48.6, 217.8, 3.6], atol=1e-9)
+
+
+def test_short_turns_moves_a_cut_a_whole_turn_only_where_its_turn_is_the_long_way(cell_and_params):
+    """short_turns on runs with the table at 0, 225 and 297 deg after a rest pose at 0 deg: the
+    turn to 225 deg is the long way (135 deg the other way), so that run and the one after it
+    take their angles a turn lower (-135, -63 deg), which is what the export commands
+    (turntable_steps as the oracle); runs whose turns are all short keep their angles."""
+    from sculpt.optimise.structure import short_turns
+    from sculpt.urscript import turntable_steps
+
+    cell, p = cell_and_params
+    rest = np.zeros(cell.nq)
+
+    def runs(*deg):
+        out = [np.zeros((2, cell.nq)) for _ in deg]
+        for r, a in zip(out, np.radians(deg)):
+            r[:, -1] = a
+        return out
+
+    shift = short_turns(cell, runs(0.0, 225.0, 297.0), rest, p["joint_limit_margin_rad"])
+    np.testing.assert_allclose(shift, [0.0, -2 * np.pi, -2 * np.pi])
+    got = np.radians([0.0, 225.0, 297.0]) + shift
+    np.testing.assert_allclose(np.radians(turntable_steps(got, 1.8, [-360.0, 360.0], 0) * 1.8), got, atol=1e-9)
+    assert not short_turns(cell, runs(0.0, 90.0, 180.0, 0.0, -170.0), rest).any()
+
+
+def test_the_rebuild_turns_the_table_the_short_way_across_a_left_out_cut(cell_and_params):
+    """Three cuts with the table at 0, 180 and 225 deg, the second failing: across it the table
+    would turn 225 deg, so the third cut takes its angle a turn lower (-135 deg, what the export
+    commands), its arm joints as they were, and the runs to it and from it home are planned at
+    that angle; the first cut and the run to it stay as they were."""
+    from sculpt.optimise.patch import rebuild
+    from sculpt.optimise.problem import Figures
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    cuts = [(k, *straight_cut(0.0315, y=y, n=5)) for k, y in ((0, -0.02), (1, 0.0), (2, 0.02))]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    q = q.copy()
+    (_, a0, b0), (_, a1, b1), (_, a2, b2) = lay.cuts
+    assert np.allclose(q[:b0, -1], q[0, -1])              # rest to cut 0 on one table angle
+    base = q[0, -1]
+    q[b0:a2, -1] = base + np.pi                          # cut 1 and the runs beside it at +180
+    q[a2:, -1] = base + np.radians(225.0)
+    q[-1] = q[0]
+    fig = Figures(lay.T)
+    fig.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
+    fig.put("robot_obstacle_m", np.array([-0.004]), np.array([a1 + 2]))        # inside cut 1
+    q2, lay2, gone = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0)
+    assert gone == [(1, ["robot_obstacle_m"])]
+    (_, c0, d0), (_, c2, d2) = lay2.cuts
+    assert np.array_equal(q2[:d0], q[:b0])
+    np.testing.assert_allclose(q2[c2:d2, -1], base + np.radians(225.0) - 2 * np.pi, atol=1e-12)
+    assert np.array_equal(q2[c2:d2, :-1], q[a2:b2, :-1])
+    assert np.all(np.abs(np.diff(q2[:, -1])) <= np.pi + 1e-9)     # no step of the table past a half turn
+    assert abs(q2[c2, -1] - q2[d0 - 1, -1]) <= np.pi               # the turn across the left-out cut

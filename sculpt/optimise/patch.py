@@ -33,7 +33,7 @@ from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance, sphere_clearance_arrays
 from .reach import body_clearance, reachable_runs, split_by_configuration, split_paths
 from .solver import newton, single_blas_thread
-from .structure import CUT, FREE, INTER, Layout, assemble, build_layout, resample_path, seed
+from .structure import CUT, FREE, INTER, Layout, assemble, build_layout, resample_path, seed, short_turns
 
 KIND = {FREE: "free", INTER: "inter", CUT: "cut"}
 
@@ -411,18 +411,29 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     # it leads to (the last kept cut, for the run to the rest pose) is left out too, and the run
     # from the cut before to the one after is planned instead (on the bunny's back the run that
     # bridged a left-out cut ran the wrist 39 mm into the upper arm, and the repair that followed
-    # swung a joint 8.5 rad to get it out)
+    # swung a joint 8.5 rad to get it out). The table turns the short way round between the kept
+    # cuts (:func:`.structure.short_turns`): a kept cut may take its angle a whole turn on, and a
+    # run whose two ends do not move by the same turn is planned again like a bridge
+    def turned(x, t):
+        x = np.array(x, dtype=float)
+        if cell.has_turntable:
+            x[..., -1] += t
+        return x
+
     bridges = {}
     short = -1
     while short is not None and len(out) < n:
         kept, prev, short = [c for c in range(n) if c not in out], -1, None
+        turn = dict(zip(kept, short_turns(cell, [q[a:b] for c, (_, a, b) in enumerate(layout.cuts) if c not in out],
+                                          q[0], params["joint_limit_margin_rad"])))
         for c in kept + [n]:
-            if c != prev + 1 and (prev, c) not in bridges:
-                q_from, q_to = q[ends[prev + 1] - 1], q[starts[c]]
+            key = (prev, c, turn.get(prev, 0.0), turn.get(c, 0.0))
+            if (c != prev + 1 or key[2] != key[3]) and key not in bridges:
+                q_from, q_to = turned(q[ends[prev + 1] - 1], key[2]), turned(q[starts[c]], key[3])
                 base = min(0.0, float(clearance(np.stack([q_from, q_to]))))
-                bridges[prev, c] = free_motion.plan(cell, tool, q_from, q_to, q[0], clearance, params)
+                bridges[key] = free_motion.plan(cell, tool, q_from, q_to, q[0], clearance, params)
                 drop = c if c < n else prev       # (-1: rest to rest, nothing to leave out)
-                if bridges[prev, c][1] < base - 1e-9 and drop >= 0:
+                if bridges[key][1] < base - 1e-9 and drop >= 0:
                     # named by what failed on the free points it bridges, else by the planner's verdict
                     span = slice(ends[prev + 1] - 1, starts[c] + 1)
                     free_pts = layout.segment[span] == FREE
@@ -436,16 +447,17 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     if len(out) == n:
         return None
     kept = [c for c in range(n) if c not in out]
-    if not out and not any(replan):
+    if not out and not any(replan) and not any(turn.values()):
         return None
     keep_free, prev = [], -1
     for c in kept + [n]:
-        if c != prev + 1:                 # a cut between is left out: the run planned across it
-            way, _, stop = bridges[prev, c]
+        t = turn.get(c, 0.0)
+        if c != prev + 1 or turn.get(prev, 0.0) != t:     # a bridge, or a run whose ends turned apart
+            way, _, stop = bridges[prev, c, turn.get(prev, 0.0), t]
             run, at = free_motion.points(cell, tool, way, params, stop)
             keep_free.append((run, np.arange(len(run)) == (-1 if at is None else at)))
         elif not replan[c]:
-            keep_free.append((q[ends[c]:starts[c]], layout.stop[ends[c]:starts[c]]))
+            keep_free.append((turned(q[ends[c]:starts[c]], t), layout.stop[ends[c]:starts[c]]))
         else:                             # planned again, unless that is no clearer than what it has
             old = q[ends[c]:starts[c]]
             q_from, q_to = q[ends[c] - 1], q[starts[c]]
@@ -453,12 +465,12 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
             was = float(clearance(np.vstack([q_from[None], old, q_to[None]])))
             if clear >= min(0.0, was):
                 run, at = free_motion.points(cell, tool, way, params, stop)
-                keep_free.append((run, np.arange(len(run)) == (-1 if at is None else at)))
+                keep_free.append((turned(run, t), np.arange(len(run)) == (-1 if at is None else at)))
             else:
-                keep_free.append((old, layout.stop[ends[c]:starts[c]]))
+                keep_free.append((turned(old, t), layout.stop[ends[c]:starts[c]]))
         prev = c
-    runs = [(k, q[a:b], layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b], layout.ref_rotation[a:b])
-            for c, (k, a, b) in enumerate(layout.cuts) if c not in out]
+    runs = [(k, turned(q[a:b], turn[c]), layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b],
+             layout.ref_rotation[a:b]) for c, (k, a, b) in enumerate(layout.cuts) if c not in out]
     q_new, lay_new = assemble(cell, tool, runs, q[0], params, clearance, keep_free)
     return q_new, lay_new, gone
 

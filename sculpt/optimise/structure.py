@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import log
+from ..robot.model import TURN_TIE_DEG
 from ..tool import pose_matrices
 from . import free_motion
 
@@ -154,12 +155,24 @@ def continuous(cell, q_run: np.ndarray, q_near: np.ndarray) -> np.ndarray:
     return q
 
 
-def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0) -> list:
+#: rad: what a table turn longer than the short way (by more than TURN_TIE_DEG) adds to the
+#: travel of :func:`least_travel_turns`: taken only where the limits leave no short turn
+LONG_TURN_COST = 100.0
+
+
+def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, joints=None) -> list:
     """The runs (list of (n_c, nq) joint runs, in job order between two rest poses ``rest``) with
     each revolute joint of each run (the turntable too) shifted by the multiple of 2 pi that makes
     the job's travel in that joint least, rest to rest: a shortest path over the runs, one joint
     at a time (the shifts of one joint do not change another's travel). A shift keeps the run
     ``margin`` (rad) inside the joint's limits where one does, else inside the limits.
+    ``joints``: the joints to shift (None: every one but the elbow).
+
+    The table turns the short way round between two runs (and from and to the rest pose), as the
+    export commands it (:func:`sculpt.urscript.turntable_steps`): a turn more than TURN_TIE_DEG
+    longer than the shortest one the limits allow costs LONG_TURN_COST more. (On the bunny's left
+    side, once the rebuild had left out the cuts at 180 deg, the trajectory turned 0 -> 225 deg;
+    the export turned -135 deg and swept the tool 11 mm into the target.)
 
     :func:`continuous` picks each run's turn nearest the run before it, which drifts: on the head
     a wrist went run by run towards its limit of -2 pi until the next run could only be reached
@@ -170,31 +183,82 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0) 
     if not runs:
         return runs
     out = [np.array(r, dtype=float) for r in runs]
-    for j in range(cell.nq):
+    shifts = np.arange(-3, 4)
+    tie = np.radians(TURN_TIE_DEG)
+    for j in (range(cell.nq) if joints is None else joints):
         if j == 2:
             continue
-        options = []            # per run: the shifts m that keep it inside the limits
+        table = cell.has_turntable and j == cell.nq - 1
+
+        def inside(x, by):
+            return (x >= cell.lower[j] + by - 1e-9) & (x <= cell.upper[j] - by + 1e-9)
+
+        options, reach = [], []     # per run: its shifts inside the limits; the run's first value at any of them
         for r in out:
-            def inside(m, by):
-                return bool(np.all((r[:, j] + 2 * np.pi * m >= cell.lower[j] + by - 1e-9)
-                                   & (r[:, j] + 2 * np.pi * m <= cell.upper[j] - by + 1e-9)))
-            options.append([m for m in range(-3, 4) if inside(m, margin)]
-                           or [m for m in range(-3, 4) if inside(m, 0.0)] or [0])
+            within = [m for m in shifts if np.all(inside(r[:, j] + 2 * np.pi * m, margin))] \
+                or [m for m in shifts if np.all(inside(r[:, j] + 2 * np.pi * m, 0.0))] or [0]
+            options.append(within)
+            reach.append(r[0, j] + 2 * np.pi * np.array([m for m in shifts if np.all(inside(r[:, j] + 2 * np.pi * m, 0.0))]
+                                                       or [0]))
+        rest_reach = rest[j] + 2 * np.pi * shifts[inside(rest[j] + 2 * np.pi * shifts, 0.0)]
+
+        def turn(start, end, to):
+            """(new, old) travel from the ends ``end`` to the starts ``start``; ``to``: every value the
+            new start may take inside the limits (the short turn is the least to one of them)."""
+            d = np.abs(start[:, None] - end[None, :])
+            if table and len(to):
+                short = np.abs(to[:, None] - end[None, :]).min(axis=0)
+                d = d + LONG_TURN_COST * (d > short[None, :] + tie)
+            return d
+
         # cost[c][k]: least travel from the rest pose to the end of run c taken with options[c][k]
-        cost = [np.array([abs(out[0][0, j] + 2 * np.pi * m - rest[j]) for m in options[0]])]
+        first = np.array([out[0][0, j] + 2 * np.pi * m for m in options[0]])
+        cost = [turn(first, np.array([rest[j]]), reach[0])[:, 0]]
         back = []
         for c in range(1, len(out)):
             end = np.array([out[c - 1][-1, j] + 2 * np.pi * m for m in options[c - 1]])
             start = np.array([out[c][0, j] + 2 * np.pi * m for m in options[c]])
-            total = cost[-1][None, :] + np.abs(start[:, None] - end[None, :])       # (new, old)
+            total = cost[-1][None, :] + turn(start, end, reach[c])       # (new, old)
             back.append(np.argmin(total, axis=1))
             cost.append(total.min(axis=1))
         last = np.array([out[-1][-1, j] + 2 * np.pi * m for m in options[-1]])
-        k = int(np.argmin(cost[-1] + np.abs(last - rest[j])))
+        k = int(np.argmin(cost[-1] + turn(np.array([rest[j]]), last, rest_reach)[0]))
         for c in range(len(out) - 1, -1, -1):
             out[c][:, j] += 2 * np.pi * options[c][k]
             if c > 0:
                 k = int(back[c - 1][k])
+    return out
+
+
+def short_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """(n,) the whole turns (rad, multiples of 2 pi) to add to the table angle of each of the runs
+    (list of (n_c, nq), in job order after the rest pose ``rest``) so that the table turns the
+    short way round from each run to the next, by the export's rule (:func:`sculpt.urscript.
+    turntable_steps`): a run keeps its angle, moved by the turn the runs before it took, where its
+    turn from the run before is at most TURN_TIE_DEG longer than the shortest one the limits
+    allow; else it takes the shortest (``margin`` inside the limits where one is). Zeros without
+    a turntable, and where every turn is short already."""
+    out = np.zeros(len(runs))
+    if not cell.has_turntable or not len(runs):
+        return out
+    j = cell.nq - 1
+    tie = np.radians(TURN_TIE_DEG)
+    turns = 2.0 * np.pi * np.arange(-3, 4)
+    prev, carried = float(rest[j]), 0.0
+    for c, r in enumerate(runs):
+        a = np.asarray(r, dtype=float)[:, j]
+
+        def inside(t, by):
+            return bool(np.all((a + t >= cell.lower[j] + by - 1e-9) & (a + t <= cell.upper[j] - by + 1e-9)))
+
+        fits = [t for t in turns if inside(t, 0.0)]
+        if fits:
+            shortest = min(abs(a[0] + t - prev) for t in fits)
+            if not (inside(carried, 0.0) and abs(a[0] + carried - prev) <= shortest + tie):
+                near = [t for t in fits if inside(t, margin)] or fits
+                carried = float(min(near, key=lambda t: abs(a[0] + t - prev)))
+        out[c] = carried
+        prev = float(a[-1] + carried)
     return out
 
 

@@ -336,6 +336,11 @@ def _tcp_kernel(oMi, wj, Pw, fj, Pt, J, sign, pose, Jrel):
                 Jrel[t, 3 + r, v] = fma(W[2, r], ang[2, v], fma(W[1, r], ang[1, v], fma(W[0, r], ang[0, v], 0.0)))
 
 
+#: deg: a table turn at most this much longer than the other way round still counts as the short
+#: way (about a half turn either way is as good; the export keeps the trajectory's direction there)
+TURN_TIE_DEG = 10.0
+
+
 @dataclass
 class Kinematics:
     """Result of one batched forward pass (all in the world frame).
