@@ -27,7 +27,9 @@ error of snapping it to the grid is measured with forward kinematics like the
 thinning deviation and must stay below the same tolerance. Each cut's angle
 is unwrapped against the previous command (the equivalent angle modulo 360
 degrees nearest to it, inside ``turntable.limits_deg``) so that the table
-never turns the long way round. What runs is therefore not the trajectory's
+never turns the long way round between the cuts of a patch; between patches,
+through the rest pose, the table turns as the trajectory does (it unwinds
+there what the patch before wound). What runs is therefore not the trajectory's
 own table angle off cut (it interpolates between cuts) but the commanded one:
 held until the pause, turned there with the arm at rest. The motion is
 re-checked on that commanded schedule, and the robot against the target at
@@ -449,7 +451,8 @@ def tool_speed(timed: Timed, cell, tools: dict) -> np.ndarray:
 
 
 
-def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_step: int) -> np.ndarray:
+def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_step: int, follow=None,
+                    start_rad: float | None = None) -> np.ndarray:
     """Step indices (C,) for cut angles (C,) (rad): snapped to the grid and unwrapped.
 
     Each cut's angle is replaced by the angle modulo one turn (whole steps
@@ -459,16 +462,29 @@ def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_s
     the first is unwrapped against ``start_step``. So the table never turns
     more than half a turn (and TURN_TIE_DEG) between two cuts unless a limit
     forces it.
+
+    ``follow`` (C,) bool: the cuts reached through the rest pose (a patch's first): there the
+    command turns by the trajectory's own turn from the angle before (``start_rad`` for the
+    first, default the start step's angle) wherever the limits allow, however long: at the rest
+    pose the trajectory unwinds what the patch before wound the table (the bunny's left side ended
+    at -315 deg and turned back to 0 deg; the short way, to -360 deg, left the next patch a turn
+    low, where its own turns ran into the limit and had to go the other way, into the target).
     """
     step = np.radians(step_deg)
     per_turn = 360.0 / step_deg
     raw = np.rint(np.asarray(angles_rad, float) / step).astype(np.int64)
+    follow = np.zeros(len(raw), bool) if follow is None else np.asarray(follow, bool)
     lo, hi = np.ceil(limits_deg[0] / step_deg - 1e-9), np.floor(limits_deg[1] / step_deg + 1e-9)
     exact_turn = abs(per_turn - round(per_turn)) < 1e-9
     out = np.empty_like(raw)
     prev = int(start_step)
+    prev_raw = prev if start_rad is None else int(np.rint(start_rad / step))
     for c, n in enumerate(raw):
-        if exact_turn:
+        kept = prev + int(n - prev_raw)              # the trajectory's own turn from the command before
+        prev_raw = int(n)
+        if follow[c] and lo <= kept <= hi:
+            n = kept
+        elif exact_turn:
             turn = int(round(per_turn))
             cands = n + turn * np.arange(-4, 5)
             cands = cands[(cands >= lo) & (cands <= hi)]
@@ -665,7 +681,11 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
         step_rad = np.radians(tt["step_deg"])
         cut_angle = np.array([np.median(timed.q[a:b, ARM_DOF]) for a, b in cuts])
         start_step = int(np.rint(timed.q[0, ARM_DOF] / step_rad))
-        steps = turntable_steps(cut_angle, tt["step_deg"], tt["limits_deg"], start_step)
+        # a patch's first cut is reached through the rest pose, where the trajectory's own turn holds
+        first_of_patch = np.array([c == 0 or timed.patch_id[a] != timed.patch_id[cuts[c - 1][0]]
+                                   for c, (a, _) in enumerate(cuts)])
+        steps = turntable_steps(cut_angle, tt["step_deg"], tt["limits_deg"], start_step, first_of_patch,
+                                timed.q[0, ARM_DOF])
 
     # pauses between cuts: where the trajectory turns the table (its stop); else, among the
     # off-cut samples of each gap where the arm is at rest, the one where the tool (the next
@@ -700,9 +720,12 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
             turn = k[np.abs(timed.q[k, ARM_DOF] - timed.q[k - 1, ARM_DOF]) > 0.5 * np.radians(tt["step_deg"])]
             if len(turn) > 1 and steps is not None:
                 prev = start_step if c == 0 else int(steps[c - 1])
+                was = timed.q[0, ARM_DOF] if c == 0 else cut_angle[c - 1]
                 via_steps = []
                 for v in turn[:-1]:
-                    prev = int(turntable_steps(timed.q[v:v + 1, ARM_DOF], tt["step_deg"], tt["limits_deg"], prev)[0])
+                    prev = int(turntable_steps(timed.q[v:v + 1, ARM_DOF], tt["step_deg"], tt["limits_deg"], prev,
+                                               first_of_patch[c:c + 1], was)[0])
+                    was = timed.q[v, ARM_DOF]
                     via_steps.append(prev)
                 vias[c] = (turn[:-1].tolist(), via_steps)
             rest = turn[-1:] if len(turn) else rest

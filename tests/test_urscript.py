@@ -87,9 +87,9 @@ def ik_dls(cell, tool, T, q0, iters=200):
     return q
 
 
-def job(cell, n_cuts=3, tools=(0, 0, 1), patches=(0, 0, 1), table_steps=(0, 10, -190)):
+def job(cell, n_cuts=3, tools=(0, 0, 1), patches=(0, 0, 1), table_steps=(0, 10, 10)):
     """rest -> per cut: above, down (inter), straight cut 8 cm along x (cut), up (inter) -> rest;
-    the table turns during the free moves (a whole turn before the third cut)."""
+    the table turns during the free moves."""
     rest = cell.rest_q.copy()
     seed = np.radians([180.0, -90.0, 90.0, -90.0, -90.0, 0.0, 0.0])
     R = cell.tool_poses(seed[None], "rect-10")[0, :3, :3]
@@ -270,7 +270,7 @@ def test_set_tcp_is_the_flange_to_tool_pose(cell_setup):
 
 def test_turntable_and_tool_change(cell_setup):
     cfg, cell, tools = cell_setup
-    timed = make_timed(job(cell))
+    timed = make_timed(job(cell, patches=(0, 0, 0), table_steps=(0, 10, -190)))    # a whole turn before cut 3
     cfg = copy.deepcopy(cfg)
     cfg["export"]["split_per_patch"] = False
     text = export_urscript(timed, cell, cfg, tools, PROV).programs[0].text
@@ -317,6 +317,13 @@ def test_turntable_unwrap_never_long_way():
     assert list(turntable_steps(np.radians([0.0, -183.6]), 1.8, [-360.0, 360.0], 0)) == [0, -102]
     assert list(turntable_steps(np.radians([0.0, -192.6]), 1.8, [-360.0, 360.0], 0)) == [0, 93]
     assert list(turntable_steps(np.radians([0.0, 540.0]), 1.8, [-360.0, 360.0], 0)) == [0, -100]
+    # a patch's first cut, reached through the rest pose: the trajectory's own turn, however long.
+    # The bunny's left side ended at -315 deg and the trajectory turned back to 0 deg for the right
+    # side; the short way (to -360 deg) left that patch a turn low, where its turn 46.8 -> -135 deg
+    # would have left the limits and went the other way (+178.2 deg), into the target
+    ang = np.radians([0.0, 46.8, -135.0])
+    assert list(turntable_steps(ang, 1.8, [-360.0, 360.0], -175)) == [-200, -174, -75]
+    assert list(turntable_steps(ang, 1.8, [-360.0, 360.0], -175, [True, False, False])) == [0, 26, -75]
 
 
 def test_digital_channel(cell_setup):

@@ -157,16 +157,21 @@ def continuous(cell, q_run: np.ndarray, q_near: np.ndarray) -> np.ndarray:
 
 #: rad: what a table turn longer than the short way (by more than TURN_TIE_DEG) adds to the
 #: travel of :func:`least_travel_turns`: taken only where the limits leave no short turn
-LONG_TURN_COST = 100.0
+LONG_TURN_COST = 1e4
+#: rad: what :func:`short_turns` adds for each run it moves a whole turn: more than moving one
+#: can save in travel (4 pi), less than a long turn
+MOVE_COST = 100.0
 
 
-def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, joints=None) -> list:
+def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, joints=None,
+                       move_cost: float = 0.0) -> list:
     """The runs (list of (n_c, nq) joint runs, in job order between two rest poses ``rest``) with
     each revolute joint of each run (the turntable too) shifted by the multiple of 2 pi that makes
     the job's travel in that joint least, rest to rest: a shortest path over the runs, one joint
     at a time (the shifts of one joint do not change another's travel). A shift keeps the run
     ``margin`` (rad) inside the joint's limits where one does, else inside the limits.
-    ``joints``: the joints to shift (None: every one but the elbow).
+    ``joints``: the joints to shift (None: every one but the elbow); ``move_cost`` (rad): added for
+    each run shifted from where it is.
 
     The table turns the short way round between two runs (and from and to the rest pose), as the
     export commands it (:func:`sculpt.urscript.turntable_steps`): a turn more than TURN_TIE_DEG
@@ -211,14 +216,17 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
                 d = d + LONG_TURN_COST * (d > short[None, :] + tie)
             return d
 
+        def moved(c):
+            return move_cost * (np.array(options[c]) != 0) if move_cost else 0.0
+
         # cost[c][k]: least travel from the rest pose to the end of run c taken with options[c][k]
         first = np.array([out[0][0, j] + 2 * np.pi * m for m in options[0]])
-        cost = [turn(first, np.array([rest[j]]), reach[0])[:, 0]]
+        cost = [turn(first, np.array([rest[j]]), reach[0])[:, 0] + moved(0)]
         back = []
         for c in range(1, len(out)):
             end = np.array([out[c - 1][-1, j] + 2 * np.pi * m for m in options[c - 1]])
             start = np.array([out[c][0, j] + 2 * np.pi * m for m in options[c]])
-            total = cost[-1][None, :] + turn(start, end, reach[c])       # (new, old)
+            total = cost[-1][None, :] + turn(start, end, reach[c]) + np.reshape(moved(c), (-1, 1))   # (new, old)
             back.append(np.argmin(total, axis=1))
             cost.append(total.min(axis=1))
         last = np.array([out[-1][-1, j] + 2 * np.pi * m for m in options[-1]])
@@ -232,34 +240,16 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
 
 def short_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """(n,) the whole turns (rad, multiples of 2 pi) to add to the table angle of each of the runs
-    (list of (n_c, nq), in job order after the rest pose ``rest``) so that the table turns the
-    short way round from each run to the next, by the export's rule (:func:`sculpt.urscript.
-    turntable_steps`): a run keeps its angle, moved by the turn the runs before it took, where its
-    turn from the run before is at most TURN_TIE_DEG longer than the shortest one the limits
-    allow; else it takes the shortest (``margin`` inside the limits where one is). Zeros without
-    a turntable, and where every turn is short already."""
-    out = np.zeros(len(runs))
+    (list of (n_c, nq), in job order between two rest poses ``rest``) so that the table turns the
+    short way round from run to run and from and to the rest pose (:func:`least_travel_turns`'s
+    rule, the export's), moving as few runs as that needs (MOVE_COST each). Zeros without a
+    turntable, and where every turn is short already."""
     if not cell.has_turntable or not len(runs):
-        return out
+        return np.zeros(len(runs))
     j = cell.nq - 1
-    tie = np.radians(TURN_TIE_DEG)
-    turns = 2.0 * np.pi * np.arange(-3, 4)
-    prev, carried = float(rest[j]), 0.0
-    for c, r in enumerate(runs):
-        a = np.asarray(r, dtype=float)[:, j]
-
-        def inside(t, by):
-            return bool(np.all((a + t >= cell.lower[j] + by - 1e-9) & (a + t <= cell.upper[j] - by + 1e-9)))
-
-        fits = [t for t in turns if inside(t, 0.0)]
-        if fits:
-            shortest = min(abs(a[0] + t - prev) for t in fits)
-            if not (inside(carried, 0.0) and abs(a[0] + carried - prev) <= shortest + tie):
-                near = [t for t in fits if inside(t, margin)] or fits
-                carried = float(min(near, key=lambda t: abs(a[0] + t - prev)))
-        out[c] = carried
-        prev = float(a[-1] + carried)
-    return out
+    out = least_travel_turns(cell, runs, rest, margin, joints=[j], move_cost=MOVE_COST)
+    turns = np.array([o[0, j] - np.asarray(r, dtype=float)[0, j] for o, r in zip(out, runs)])
+    return 2.0 * np.pi * np.rint(turns / (2.0 * np.pi))        # whole turns, exactly
 
 
 def posture_seeds(cell, q_from: np.ndarray) -> list[np.ndarray]:
