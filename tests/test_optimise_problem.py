@@ -1429,3 +1429,22 @@ def test_the_rebuild_turns_the_table_the_short_way_across_a_left_out_cut(cell_an
     assert np.array_equal(q2[c2:d2, :-1], q[a2:b2, :-1])
     assert np.all(np.abs(np.diff(q2[:, -1])) <= np.pi + 1e-9)     # no step of the table past a half turn
     assert abs(q2[c2, -1] - q2[d0 - 1, -1]) <= np.pi               # the turn across the left-out cut
+
+
+def test_a_job_that_winds_the_table_unwinds_it_at_the_rest_pose(cell_and_params):
+    """The bunny's left side: cuts at 0, -135, -270, -225 and -315 deg from a rest pose at 0 deg,
+    every turn between them short. Only the return to the rest pose is long (315 deg against 45),
+    and no choice of turns avoids one long turn. The least travel keeps the runs as they are:
+    the long turn stays at the rest pose, where the export follows the trajectory. Moving the
+    last cut to 45 deg would travel 90 deg less but put the long turn between two cuts, where
+    the export would turn the other way. short_turns moves nothing."""
+    from sculpt.optimise.structure import least_travel_turns, short_turns
+
+    cell, p = cell_and_params
+    rest = np.zeros(cell.nq)
+    runs = [np.zeros((2, cell.nq)) for _ in range(5)]
+    for r, a in zip(runs, np.radians([0.0, -135.0, -270.0, -225.0, -315.0])):
+        r[:, -1] = a
+    out = least_travel_turns(cell, runs, rest, p["joint_limit_margin_rad"])
+    assert all(np.array_equal(o, r) for o, r in zip(out, runs))
+    assert not short_turns(cell, runs, rest, p["joint_limit_margin_rad"]).any()

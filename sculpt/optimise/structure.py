@@ -173,9 +173,11 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
     ``joints``: the joints to shift (None: every one but the elbow); ``move_cost`` (rad): added for
     each run shifted from where it is.
 
-    The table turns the short way round between two runs (and from and to the rest pose), as the
-    export commands it (:func:`sculpt.urscript.turntable_steps`): a turn more than TURN_TIE_DEG
-    longer than the shortest one the limits allow costs LONG_TURN_COST more. (On the bunny's left
+    The table turns the short way round between two runs, as the export commands it
+    (:func:`sculpt.urscript.turntable_steps`): a turn more than TURN_TIE_DEG longer than the
+    shortest one the limits allow costs LONG_TURN_COST more. (From and to the rest pose the export
+    follows the trajectory's turn, however long: a job that winds the table round the workpiece
+    unwinds it there.) (On the bunny's left
     side, once the rebuild had left out the cuts at 180 deg, the trajectory turned 0 -> 225 deg;
     the export turned -135 deg and swept the tool 11 mm into the target.)
 
@@ -205,7 +207,6 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
             options.append(within)
             reach.append(r[0, j] + 2 * np.pi * np.array([m for m in shifts if np.all(inside(r[:, j] + 2 * np.pi * m, 0.0))]
                                                        or [0]))
-        rest_reach = rest[j] + 2 * np.pi * shifts[inside(rest[j] + 2 * np.pi * shifts, 0.0)]
 
         def turn(start, end, to):
             """(new, old) travel from the ends ``end`` to the starts ``start``; ``to``: every value the
@@ -221,7 +222,7 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
 
         # cost[c][k]: least travel from the rest pose to the end of run c taken with options[c][k]
         first = np.array([out[0][0, j] + 2 * np.pi * m for m in options[0]])
-        cost = [turn(first, np.array([rest[j]]), reach[0])[:, 0] + moved(0)]
+        cost = [np.abs(first - rest[j]) + moved(0)]
         back = []
         for c in range(1, len(out)):
             end = np.array([out[c - 1][-1, j] + 2 * np.pi * m for m in options[c - 1]])
@@ -230,7 +231,7 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
             back.append(np.argmin(total, axis=1))
             cost.append(total.min(axis=1))
         last = np.array([out[-1][-1, j] + 2 * np.pi * m for m in options[-1]])
-        k = int(np.argmin(cost[-1] + turn(np.array([rest[j]]), last, rest_reach)[0]))
+        k = int(np.argmin(cost[-1] + np.abs(last - rest[j])))
         for c in range(len(out) - 1, -1, -1):
             out[c][:, j] += 2 * np.pi * options[c][k]
             if c > 0:
@@ -241,8 +242,8 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
 def short_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """(n,) the whole turns (rad, multiples of 2 pi) to add to the table angle of each of the runs
     (list of (n_c, nq), in job order between two rest poses ``rest``) so that the table turns the
-    short way round from run to run and from and to the rest pose (:func:`least_travel_turns`'s
-    rule, the export's), moving as few runs as that needs (MOVE_COST each). Zeros without a
+    short way round from run to run (:func:`least_travel_turns`'s rule, the export's), moving as
+    few runs as that needs (MOVE_COST each). Zeros without a
     turntable, and where every turn is short already."""
     if not cell.has_turntable or not len(runs):
         return np.zeros(len(runs))
