@@ -161,6 +161,10 @@ LONG_TURN_COST = 1e4
 #: rad: what :func:`short_turns` adds for each run it moves a whole turn: more than moving one
 #: can save in travel (4 pi), less than a long turn
 MOVE_COST = 100.0
+#: rad: what a table angle inside its limits but not ``margin`` inside them adds: the table may
+#: sit on its limit where the only other way is a long turn (the bunny's left side, whose cuts
+#: wind from 0 to -315 deg, needs -360 deg on the way)
+MARGIN_COST = 1e3
 
 
 def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, joints=None,
@@ -200,13 +204,18 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
         def inside(x, by):
             return (x >= cell.lower[j] + by - 1e-9) & (x <= cell.upper[j] - by + 1e-9)
 
-        options, reach = [], []     # per run: its shifts inside the limits; the run's first value at any of them
+        # per run: its shifts inside the limits (for an arm joint those ``margin`` inside them
+        # where there are any; for the table each one outside the margin costs MARGIN_COST), what
+        # that adds, and the run's first value at any shift inside the limits
+        options, penalty, reach = [], [], []
         for r in out:
-            within = [m for m in shifts if np.all(inside(r[:, j] + 2 * np.pi * m, margin))] \
-                or [m for m in shifts if np.all(inside(r[:, j] + 2 * np.pi * m, 0.0))] or [0]
+            fits = [m for m in shifts if np.all(inside(r[:, j] + 2 * np.pi * m, 0.0))] or [0]
+            kept = [m for m in fits if np.all(inside(r[:, j] + 2 * np.pi * m, margin))]
+            within = fits if table else (kept or fits)
             options.append(within)
-            reach.append(r[0, j] + 2 * np.pi * np.array([m for m in shifts if np.all(inside(r[:, j] + 2 * np.pi * m, 0.0))]
-                                                       or [0]))
+            penalty.append(MARGIN_COST * np.array([m not in kept for m in within]) if table and kept != fits
+                           else 0.0)
+            reach.append(r[0, j] + 2 * np.pi * np.array(fits))
 
         def turn(start, end, to):
             """(new, old) travel from the ends ``end`` to the starts ``start``; ``to``: every value the
@@ -218,7 +227,7 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
             return d
 
         def moved(c):
-            return move_cost * (np.array(options[c]) != 0) if move_cost else 0.0
+            return (move_cost * (np.array(options[c]) != 0) if move_cost else 0.0) + penalty[c]
 
         # cost[c][k]: least travel from the rest pose to the end of run c taken with options[c][k]
         first = np.array([out[0][0, j] + 2 * np.pi * m for m in options[0]])
