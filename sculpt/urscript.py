@@ -449,8 +449,6 @@ def tool_speed(timed: Timed, cell, tools: dict) -> np.ndarray:
 # turntable plan
 
 
-
-
 def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_step: int, follow=None,
                     start_rad: float | None = None) -> np.ndarray:
     """Step indices (C,) for cut angles (C,) (rad): snapped to the grid and unwrapped.

@@ -201,11 +201,27 @@ def test_the_seed_puts_every_piece_on_a_clear_configuration(cell, post):
     assert min(sphere_clearance(cell, tool, post, q[a:b]) for _, a, b in out.cuts) >= 0.0
 
 
+def _clearances(cell, tool, clay, P, R, Rt, angle):
+    """Every IK branch of the TCP poses (P (n, 3), R (n, 3, 3)) tilted by Rt, on one table angle,
+    and its whole-robot clearance, measured all at once: (n, 8) clearances (-inf where the branch
+    does not exist) and the configurations (n, 8, nq)."""
+    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.robot.ik import ik_branches
+    from sculpt.tool import pose_matrices
+
+    Q, valid = ik_branches(cell, tool, pose_matrices(P, R @ Rt), angle)
+    C = np.full(valid.shape, -np.inf)
+    if valid.any():
+        C[valid] = np.min(list(sphere_clearance_arrays(cell, tool, clay, Q[valid], cutoff=0.01,
+                                                       floor=0.0).values()), axis=0)
+    return C, Q
+
+
 def test_measured_on_demand_is_what_the_batched_clearances_give(cell, post):
     """configuration_pieces measures each pose's branches only where asked (_Measures): the
-    values it has are those of _clearances on the same poses, the cut's per pose and branch, the
-    approach's and retract's the least over their poses."""
-    from sculpt.optimise.reach import _clearances, _Measures
+    values it has are those of measuring every branch of the same poses at once, the cut's per
+    pose and branch, the approach's and retract's the least over their poses."""
+    from sculpt.optimise.reach import _Measures
     from sculpt.optimise.structure import lead_poses, tilt_rotations
 
     tool = cell.tool("rect-10")
@@ -224,11 +240,11 @@ def test_measured_on_demand_is_what_the_batched_clearances_give(cell, post):
     for key, mask in wants:
         r, c = key[0], key[1]
         if len(key) == 2:
-            C, Q = _clearances(cell, tool, post, [(P[r:r + 1], R[r:r + 1], *combos[c])])[0]
+            C, Q = _clearances(cell, tool, post, P[r:r + 1], R[r:r + 1], *combos[c])
             C, Q = C[0], Q[0]
         else:
             Pl, Rl = lead_poses(P[r], R[r], *lead, into=key[2])
-            C, Q = _clearances(cell, tool, post, [(Pl, Rl, *combos[c])])[0]
+            C, Q = _clearances(cell, tool, post, Pl, Rl, *combos[c])
             C, Q = C.min(axis=0), Q
         got = ms.C(key)
         assert np.array_equal(ms.Q(key), Q, equal_nan=True)

@@ -137,6 +137,43 @@ def test_ik_branches_reproduce_the_poses_and_keep_their_index_along_a_path(cell)
     assert not ik_branches(cell, "rect", far, q_true[0, -1])[1].any()
 
 
+def _least_travel_numpy(solver, sols, seed):
+    """The least-travel branch choice in numpy, as choose_branch was before it was compiled: a
+    dynamic programme over the poses with solutions, wrapped joint differences, a flip costing ~inf."""
+    from sculpt.robot.ik import TWO_PI, _wrap
+
+    N = len(sols)
+    have = np.array([len(s) > 0 for s in sols])
+    q = np.full((N, 6), np.nan)
+    idx = np.flatnonzero(have)
+    if not len(idx):
+        return q, have
+    cost = (_wrap(sols[idx[0]] - seed[:6]) ** 2).sum(1)
+    back = []
+    for a, b in zip(idx[:-1], idx[1:]):
+        diff = _wrap(sols[b][:, None, :] - sols[a][None, :, :])                        # (nb, na, 6)
+        step = (diff ** 2).sum(2) + 1e6 * (np.abs(diff).max(2) > solver.max_step)
+        tot = step + cost[None, :]
+        k = np.argmin(tot, axis=1)
+        back.append(k)
+        cost = tot[np.arange(len(k)), k]
+    j = int(np.argmin(cost))
+    chosen = [j]
+    for k in reversed(back):
+        j = int(k[j])
+        chosen.append(j)
+    chosen.reverse()
+    lo, hi = solver.cell.lower[:6], solver.cell.upper[:6]
+    prev = seed[:6]
+    for i, j in zip(idx, chosen):
+        v = prev + _wrap(sols[i][j] - prev)
+        v = np.where(v > hi, v - TWO_PI, v)
+        v = np.where(v < lo, v + TWO_PI, v)
+        q[i] = v
+        prev = v
+    return q, have
+
+
 def test_the_compiled_branch_choice_is_the_numpy_one_bit_for_bit(cell):
     """choose_branch's kernel repeats the numpy dynamic programme exactly: the same joints, bit for
     bit, from seeds near and far, with poses out of reach (no solutions) among them."""
@@ -152,7 +189,7 @@ def test_the_compiled_branch_choice_is_the_numpy_one_bit_for_bit(cell):
         sols = s.analytic_solutions(s.flange_targets(poses, q_true[0, -1]))
         seed = cell.rest_q + rng.uniform(-3.0, 3.0, cell.nq)
         q1, have1 = s.choose_branch(sols, seed)
-        q2, have2 = s.choose_branch_numpy(sols, seed)
+        q2, have2 = _least_travel_numpy(s, sols, seed)
         assert np.array_equal(have1, have2) and np.array_equal(q1, q2, equal_nan=True)
 
 

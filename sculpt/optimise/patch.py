@@ -30,7 +30,7 @@ import numpy as np
 from .. import log
 from . import free_motion
 from .geometry import Clay
-from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance, sphere_clearance_arrays
+from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance_arrays
 from .reach import body_clearance, reachable_runs, split_by_configuration, split_paths
 from .solver import newton, single_blas_thread
 from .structure import CUT, FREE, INTER, Layout, assemble, build_layout, resample_path, seed, short_turns
@@ -175,15 +175,9 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     scored = {}     # the seed's tries often land on the same joints (posture seeds of one branch)
 
     # distances past the cap are not resolved: the score is min(cap, clearance) either way
-    def score(q_run):
-        key = q_run.tobytes()
-        if key not in scored:
-            scored[key] = min(cap, sphere_clearance(cell, tool, clay, q_run, cutoff=cap))
-        return scored[key]
-
     def many(runs):
-        """score of each run, the runs not scored yet in one distance query (each configuration's
-        clearance is its own, so each run's score is what score gives it)."""
+        """min(cap, least clearance) of each run (N_r, nq), the runs not scored yet in one distance
+        query (each configuration's clearance is its own, so a run's score is the same alone)."""
         todo = {r.tobytes(): r for r in runs if r.tobytes() not in scored}
         if todo:
             Q = list(todo.values())
@@ -191,6 +185,9 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
             for key, v in zip(todo, np.split(least, np.cumsum([len(r) for r in Q])[:-1])):
                 scored[key] = min(cap, float(v.min()))
         return [scored[r.tobytes()] for r in runs]
+
+    def score(q_run):
+        return many([q_run])[0]
 
     score.enough, score.many = cap, many
     q, layout, unreachable = seed(cell, tool, layout0, p, q_start, score=score,

@@ -98,42 +98,19 @@ def _angles(cell) -> list:
     return [a for a in np.arange(8) * (np.pi / 4) if lo <= a <= hi] or [float(np.clip(0.0, lo, hi))]
 
 
-def _clearances(cell, tool, clay, jobs: list):
-    """Whole-robot clearance (m) of each IK branch for several sets of TCP poses at once (one
-    distance query for all): ``jobs`` is a list of (position (n, 3), rotation (n, 3, 3), tilt
-    rotation Rt (3, 3), turntable angle). Per job (n, 8) clearances, -inf where the branch does
-    not exist, and the configurations (n, 8, nq); None without an analytic IK. Distances past a
-    centimetre are not resolved, nor the clearance of a configuration already in contact (only
-    the sign against a margin counts here)."""
-    if not jobs:
-        return []
-    # one analytic IK pass for all jobs (each pose's solutions are its own)
-    sols = ik_branches_many(cell, tool, [(pose_matrices(P, R @ Rt), a) for P, R, Rt, a in jobs])
-    if sols is None:
-        return None
-    Qs = [Q[valid] for Q, valid in sols]
-    out = [np.full(valid.shape, -np.inf) for _, valid in sols]
-    if sum(len(q) for q in Qs):
-        c = np.min(list(sphere_clearance_arrays(cell, tool, clay, np.concatenate(Qs), cutoff=0.01,
-                                                floor=0.0).values()), axis=0)
-        k = 0
-        for C, (_, valid), q in zip(out, sols, Qs):
-            C[valid] = c[k:k + len(q)]
-            k += len(q)
-    return [(C, Q) for C, (Q, _) in zip(out, sols)]
-
-
 def _branches(cell, tool, jobs: list):
-    """The IK branches of :func:`_clearances`'s jobs without their clearances: per job q (n, 8, nq)
-    and valid (n, 8); None without an analytic IK."""
+    """The IK branches of several sets of TCP poses in one analytic IK pass: ``jobs`` is a list of
+    (position (n, 3), rotation (n, 3, 3), tilt rotation Rt (3, 3), turntable angle). Per job
+    q (n, 8, nq) and valid (n, 8); None without an analytic IK."""
     if not jobs:
         return []
     return ik_branches_many(cell, tool, [(pose_matrices(P, R @ Rt), a) for P, R, Rt, a in jobs])
 
 
 def _least_clearances(cell, tool, clay, Qs: list) -> list:
-    """:func:`_clearances`'s measure of configurations: per array of Qs (k, nq) the whole robot's
-    clearance (k,) (one distance query for all; each configuration's value is its own)."""
+    """Per array of Qs (k, nq) the whole robot's clearance (k,) (m; one distance query for all, each
+    configuration's value its own). Distances past a centimetre are not resolved, nor the clearance
+    of a configuration already in contact (only the sign against a margin counts here)."""
     sizes = [len(q) for q in Qs]
     if not sum(sizes):
         return [np.zeros(0) for _ in Qs]
@@ -150,7 +127,7 @@ class _Measures:
 
     Every pose's branches and every configuration's clearance are its own, whatever is solved or
     measured with it: measured on demand, only the branches asked for and once, they are what
-    :func:`_clearances` gives them."""
+    measuring every branch of every pose at once would give them."""
 
     def __init__(self, cell, tool, clay, position, rotation, idx, combos, lead):
         self.cell, self.tool, self.clay = cell, tool, clay
@@ -158,8 +135,8 @@ class _Measures:
         self.store = {}
 
     def solve(self, keys) -> bool:
-        """IK of the keys' poses not solved yet, in one pass (the cut poses of a combo as one job,
-        as :func:`_clearances` takes them); False without an analytic IK."""
+        """IK of the keys' poses not solved yet, in one pass (the cut poses of a combo as one job);
+        False without an analytic IK."""
         todo = [k for k in dict.fromkeys(keys) if k not in self.store]
         if not todo:
             return True

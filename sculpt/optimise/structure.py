@@ -172,18 +172,19 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
     """The runs (list of (n_c, nq) joint runs, in job order between two rest poses ``rest``) with
     each revolute joint of each run (the turntable too) shifted by the multiple of 2 pi that makes
     the job's travel in that joint least, rest to rest: a shortest path over the runs, one joint
-    at a time (the shifts of one joint do not change another's travel). A shift keeps the run
-    ``margin`` (rad) inside the joint's limits where one does, else inside the limits.
+    at a time (the shifts of one joint do not change another's travel). A shift keeps an arm
+    joint's run ``margin`` (rad) inside the joint's limits where one does, else inside the limits;
+    the table's run inside its limits, MARGIN_COST more where not ``margin`` inside them.
     ``joints``: the joints to shift (None: every one but the elbow); ``move_cost`` (rad): added for
     each run shifted from where it is.
 
     The table turns the short way round between two runs, as the export commands it
     (:func:`sculpt.urscript.turntable_steps`): a turn more than TURN_TIE_DEG longer than the
-    shortest one the limits allow costs LONG_TURN_COST more. (From and to the rest pose the export
-    follows the trajectory's turn, however long: a job that winds the table round the workpiece
-    unwinds it there.) (On the bunny's left
-    side, once the rebuild had left out the cuts at 180 deg, the trajectory turned 0 -> 225 deg;
-    the export turned -135 deg and swept the tool 11 mm into the target.)
+    shortest one the limits allow costs LONG_TURN_COST more. (On the bunny's left side, once the
+    rebuild had left out the cuts at 180 deg, the trajectory turned 0 -> 225 deg; the export
+    turned -135 deg and swept the tool 11 mm into the target.) From and to the rest pose the
+    export follows the trajectory's turn, however long: a job that winds the table round the
+    workpiece unwinds it there.
 
     :func:`continuous` picks each run's turn nearest the run before it, which drifts: on the head
     a wrist went run by run towards its limit of -2 pi until the next run could only be reached
@@ -221,7 +222,7 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
             """(new, old) travel from the ends ``end`` to the starts ``start``; ``to``: every value the
             new start may take inside the limits (the short turn is the least to one of them)."""
             d = np.abs(start[:, None] - end[None, :])
-            if table and len(to):
+            if table:
                 short = np.abs(to[:, None] - end[None, :]).min(axis=0)
                 d = d + LONG_TURN_COST * (d > short[None, :] + tie)
             return d
@@ -252,8 +253,8 @@ def short_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0) -> np.n
     """(n,) the whole turns (rad, multiples of 2 pi) to add to the table angle of each of the runs
     (list of (n_c, nq), in job order between two rest poses ``rest``) so that the table turns the
     short way round from run to run (:func:`least_travel_turns`'s rule, the export's), moving as
-    few runs as that needs (MOVE_COST each). Zeros without a
-    turntable, and where every turn is short already."""
+    few runs as that needs (MOVE_COST each). Zeros without a turntable, and where every turn is
+    short already."""
     if not cell.has_turntable or not len(runs):
         return np.zeros(len(runs))
     j = cell.nq - 1

@@ -331,40 +331,6 @@ class _Solver:
                              np.ascontiguousarray(self.cell.upper[:6], dtype=np.float64), q)
         return q, have
 
-    def choose_branch_numpy(self, sols: list[np.ndarray], seed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`choose_branch` in numpy (the reference the compiled kernel repeats)."""
-        N = len(sols)
-        have = np.array([len(s) > 0 for s in sols])
-        q = np.full((N, 6), np.nan)
-        idx = np.flatnonzero(have)
-        if not len(idx):
-            return q, have
-        # DP over the poses that have solutions, wrapped joint differences
-        cost = (_wrap(sols[idx[0]] - seed[:6]) ** 2).sum(1)
-        back = []
-        for a, b in zip(idx[:-1], idx[1:]):
-            diff = _wrap(sols[b][:, None, :] - sols[a][None, :, :])                   # (nb, na, 6)
-            step = (diff ** 2).sum(2) + 1e6 * (np.abs(diff).max(2) > self.max_step)  # a flip costs ~inf
-            tot = step + cost[None, :]
-            k = np.argmin(tot, axis=1)
-            back.append(k)
-            cost = tot[np.arange(len(k)), k]
-        j = int(np.argmin(cost))
-        chosen = [j]
-        for k in reversed(back):
-            j = int(k[j])
-            chosen.append(j)
-        chosen.reverse()
-        lo, hi = self.cell.lower[:6], self.cell.upper[:6]
-        prev = seed[:6]
-        for i, j in zip(idx, chosen):
-            v = prev + _wrap(sols[i][j] - prev)                       # continuous with the previous pose
-            v = np.where(v > hi, v - TWO_PI, v)
-            v = np.where(v < lo, v + TWO_PI, v)
-            q[i] = v
-            prev = v
-        return q, have
-
     # ------------------------------------------------------------- numeric
     def dls(self, target_wp: np.ndarray, q0: np.ndarray, iters: int = 100, damping: float = 1e-2):
         """Damped least squares for one TCP pose (workpiece frame); turntable held. -> q, residual (2,)"""
