@@ -291,10 +291,20 @@ def _triangle_point(p0, p1, p2, T, j):
 
 
 @njit(cache=True, inline="always")
-def _search(p0, p1, p2, T, box, first, count, order, stack, stack_sq):
-    """Closest face of point p in the tree: (squared distance, face, x0, x1, x2 closest point)."""
-    best, best_face = np.inf, _NO_FACE
+def _search(p0, p1, p2, T, box, first, count, order, stack, stack_sq, hint, bound):
+    """Closest face of point p in the tree: (squared distance, face, x0, x1, x2 closest point).
+
+    ``hint``: a leaf slot (of ``order``) whose face is likely the closest (the answer of a
+    nearby earlier query), or -1. Its distance starts the search as the bound to beat, so that
+    fewer boxes are opened; the answer is the same (boxes as near as the bound are still
+    searched, and ties still go to the lowest face index). ``bound``: a squared distance past
+    which no face is wanted (inf: none); where no face is that near, face ``_NO_FACE``."""
+    best, best_face = bound, _NO_FACE
     c0, c1, c2 = 0.0, 0.0, 0.0
+    if hint >= 0:
+        h0, h1, h2, dh = _triangle_point(p0, p1, p2, T, hint)
+        if dh <= best:
+            c0, c1, c2, best, best_face = h0, h1, h2, dh, order[hint]
     stack[0], stack_sq[0], sp = 0, 0.0, 1
     while sp > 0:
         sp -= 1
@@ -325,8 +335,10 @@ def _search(p0, p1, p2, T, box, first, count, order, stack, stack_sq):
 
 
 @njit(cache=True, parallel=True)
-def _closest_in_tree(P, T, box, first, count, order):
-    """Closest face of each point P[i]: squared distance sq (N,), face (N,), closest point C (N, 3)."""
+def _closest_in_tree(P, hint, T, box, first, count, order, bound):
+    """Closest face of each point P[i]: squared distance sq (N,), face (N,), closest point C (N, 3).
+    ``hint`` (N,): a leaf slot per point to start from, or -1; ``bound`` (N,) squared distances
+    (see ``_search``)."""
     N = len(P)
     sq = np.empty(N)
     face = np.empty(N, np.int64)
@@ -335,12 +347,12 @@ def _closest_in_tree(P, T, box, first, count, order):
         stack = np.empty(128, np.int64)
         stack_sq = np.empty(128)
         sq[i], face[i], C[i, 0], C[i, 1], C[i, 2] = _search(P[i, 0], P[i, 1], P[i, 2], T, box, first, count,
-                                                            order, stack, stack_sq)
+                                                            order, stack, stack_sq, hint[i], bound[i])
     return sq, face, C
 
 
 @njit(cache=True, parallel=True)
-def _signed_in_tree(P, T, box, first, count, order, V, F, fn, vn, en, tol):
+def _signed_in_tree(P, hint, T, box, first, count, order, V, F, fn, vn, en, tol):
     """Signed distance d (N,), face (N,), closest point C (N, 3) and gradient (N, 3) of each point.
 
     The sign is that of (P - C) . n with n the pseudonormal of the feature holding C: the edge
@@ -355,7 +367,7 @@ def _signed_in_tree(P, T, box, first, count, order, V, F, fn, vn, en, tol):
         stack = np.empty(128, np.int64)
         stack_sq = np.empty(128)
         p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
-        sq, f, x0, x1, x2 = _search(p0, p1, p2, T, box, first, count, order, stack, stack_sq)
+        sq, f, x0, x1, x2 = _search(p0, p1, p2, T, box, first, count, order, stack, stack_sq, hint[i], np.inf)
         ia, ib, ic = F[f, 0], F[f, 1], F[f, 2]
         # barycentric coordinates of C in face f (the formula of ``barycentric``)
         v00, v01, v02 = V[ib, 0] - V[ia, 0], V[ib, 1] - V[ia, 1], V[ib, 2] - V[ia, 2]
@@ -411,6 +423,8 @@ class SurfaceDistance:
         self._box, self._first, self._count, self._order = _build_tree(
             tri.min(axis=1), tri.max(axis=1), tri.mean(axis=1), LEAF_FACES, SPLIT_BINS)
         self._tri = np.ascontiguousarray(tri[self._order].reshape(-1, 9))   # corners in leaf order
+        self._slot = np.empty(len(self.F), np.int64)                     # face -> its leaf slot
+        self._slot[self._order] = np.arange(len(self.F))
         self.bounds = (self.V.min(axis=0), self.V.max(axis=0))   # (3,), (3,) axis-aligned box (m)
         from .mesh import edges_of
 
@@ -446,22 +460,44 @@ class SurfaceDistance:
         self.bounds = (V.min(axis=0), V.max(axis=0))
         self._stale_normals = True
 
-    def _run(self, kernel, P: np.ndarray, *extra):
-        """``kernel`` over points P (N, 3) visited in spatial order; its outputs in P's order."""
+    def _run(self, kernel, P: np.ndarray, hint, *extra, order=None):
+        """``kernel`` over points P (N, 3) visited in spatial order (``order``, a permutation, when
+        the caller has it: ``extra`` per-point arrays are then in that order already); its
+        outputs in P's order. ``hint``: None or a face per point (N,) to start its search from
+        (-1: none)."""
         P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64).reshape(-1, 3)
         if not np.isfinite(P).all():
             raise ValueError(f"{np.count_nonzero(~np.isfinite(P).all(axis=1))} query points are not finite")
-        order = self._spatial_order(P)               # nearby points in a row: cache-friendly
-        out = kernel(np.ascontiguousarray(P[order]), self._tri, self._box, self._first, self._count, self._order,
-                     *extra)
+        if order is None:
+            order = self._spatial_order(P)           # nearby points in a row: cache-friendly
+        if hint is None:
+            slots = np.full(len(P), -1, np.int64)
+        else:
+            hint = np.asarray(hint, dtype=np.int64)[order]
+            ok = (hint >= 0) & (hint < len(self._slot))
+            slots = np.where(ok, self._slot[np.where(ok, hint, 0)], -1)
+        out = kernel(np.ascontiguousarray(P[order]), slots, self._tri, self._box, self._first, self._count,
+                     self._order, *extra)
         inv = np.empty_like(order)
         inv[order] = np.arange(len(order))
         return tuple(a[inv] for a in out)
 
-    def closest(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def closest(self, P: np.ndarray, hint=None, within=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unsigned query: distance (N,), closest face (N,), closest point (N, 3). Among faces at
-        exactly the same distance (a shared edge or vertex) the lowest index is returned."""
-        sq, face, C = self._run(_closest_in_tree, P)
+        exactly the same distance (a shared edge or vertex) the lowest index is returned.
+
+        ``hint`` (N,): a face per point likely to be its closest, e.g. the answer of an earlier
+        query at a point nearby (-1: none). It speeds the search up and never changes the answer.
+        ``within`` (m, a number or one per point): the faces farther than this are not searched;
+        where none is as near, the distance is inf, the face -1 and the point NaN."""
+        P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64).reshape(-1, 3)
+        bound = np.full(len(P), np.inf) if within is None else \
+            np.square(np.broadcast_to(np.asarray(within, dtype=np.float64), (len(P),)))
+        order = self._spatial_order(P)
+        sq, face, C = self._run(_closest_in_tree, P, hint, bound[order], order=order)
+        none = face == _NO_FACE
+        if none.any():
+            sq[none], face[none], C[none] = np.inf, -1, np.nan
         return np.sqrt(sq), face, C
 
     def _spatial_order(self, P: np.ndarray) -> np.ndarray:
@@ -476,7 +512,7 @@ class SurfaceDistance:
         Q = np.clip(P, lo, hi)
         return np.linalg.norm(P - Q, axis=1), Q
 
-    def signed(self, P: np.ndarray, cutoff=None):
+    def signed(self, P: np.ndarray, cutoff=None, hint=None):
         """Signed query (negative inside).
 
         The sign is that of (P - C) . n, n the pseudonormal of the feature holding the closest
@@ -486,7 +522,7 @@ class SurfaceDistance:
         ``cutoff`` (m, a number or one per point (N,)): points farther than this outside the
         bounding box get the box distance instead (positive, a lower bound of the true
         distance), face -1, the box point as C and the box distance's gradient; every other
-        point is answered exactly. None answers every point exactly.
+        point is answered exactly. None answers every point exactly. ``hint``: as in :meth:`closest`.
 
         Returns
         -------
@@ -506,11 +542,12 @@ class SurfaceDistance:
                 grad = (P - Q) / np.maximum(db, 1e-300)[:, None]
                 near = ~far
                 if near.any():
-                    d[near], face[near], C[near], grad[near] = self.signed(P[near])
+                    d[near], face[near], C[near], grad[near] = self.signed(
+                        P[near], hint=None if hint is None else np.asarray(hint)[near])
                 return d, face, C, grad
         if self._stale_normals:
             self._normals()
-        return self._run(_signed_in_tree, P, self.V, self.F, self.fn, self.vn, self._edge_normal, 1e-9)
+        return self._run(_signed_in_tree, P, hint, self.V, self.F, self.fn, self.vn, self._edge_normal, 1e-9)
 
     def snap(self, P: np.ndarray):
         """Closest surface points with their face and barycentric coordinates: (C, face, bary, dist)."""

@@ -703,6 +703,14 @@ def test_relief_clay_is_continuous_below_its_box():
     assert np.abs(np.diff(dT)).max() <= np.abs(np.diff(z)).max() + 1e-12     # 1-Lipschitz: no jump
     beside = clay.query(np.array([[0.04, 0.0, lo - 0.002]]), 1.0)[0]
     assert beside[0] > 0
+    # far under the box the box distance is no lower bound (the sign stays negative): a small
+    # cutoff still answers exactly, and a keyed cache does not carry a wrong bound on
+    deep = P - [0.0, 0.0, 0.02]
+    ref = clay.query(deep, 1.0)[0]
+    assert np.all(ref < -0.015)
+    for key in (None, "k", "k"):
+        dT, _, _, _, exact = clay.query(deep + (1e-4 if key else 0.0), 0.005, key=key)
+        assert exact.all() and np.all(dT < -0.015)
 
 
 def test_workpiece_distance_is_continuous_where_carving_stopped():

@@ -174,6 +174,31 @@ def test_answers_depend_on_the_point_alone_and_ties_go_to_the_lowest_face():
             np.testing.assert_array_equal(a[i], b[0])
 
 
+def test_a_hint_never_changes_the_answer_and_within_stops_the_search_at_a_radius():
+    """Any starting face (the right one, a wrong one, none, ties on a vertex) gives the same
+    bytes as no hint; ``within`` answers exactly the points whose closest face is that near and
+    the others with inf, -1 and NaN (brute force over every face is the oracle)."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    sd = SurfaceDistance(m.vertices, m.faces)
+    rng = np.random.default_rng(9)
+    P = np.vstack([rng.uniform(-0.1, 0.1, size=(400, 3)), m.vertices[:40] * 1.2])
+    ref_c, ref_s = sd.closest(P), sd.signed(P)
+    for hint in (ref_c[1], rng.integers(0, len(m.faces), len(P)), np.full(len(P), -1),
+                 np.where(rng.random(len(P)) < 0.5, ref_c[1], -1)):
+        for a, b in zip(sd.closest(P, hint=hint), ref_c):
+            np.testing.assert_array_equal(a, b)
+        for a, b in zip(sd.signed(P, hint=hint), ref_s):
+            np.testing.assert_array_equal(a, b)
+    brute = brute_force_closest(P, m.vertices, m.faces).min(axis=1)
+    within = rng.uniform(0.0, 0.06, len(P))
+    d, face, C = sd.closest(P, hint=rng.integers(-1, len(m.faces), len(P)), within=within)
+    inside, outside = brute < within - 1e-12, brute > within + 1e-12
+    assert inside.sum() > 50 and outside.sum() > 50
+    np.testing.assert_array_equal(d[inside], ref_c[0][inside])
+    np.testing.assert_array_equal(face[inside], ref_c[1][inside])
+    assert np.all(np.isinf(d[outside])) and np.all(face[outside] == -1) and np.isnan(C[outside]).all()
+
+
 def test_cutoff_culls_only_points_far_outside_the_box_and_answers_the_rest_exactly():
     m = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
     sd = SurfaceDistance(m.vertices, m.faces)

@@ -76,7 +76,11 @@ class Clay:
         if not len(k):
             return thick, grad
         P, dT, gT = P[k], dT[k], gT[k]
-        dU, _, C = self.uncut.closest(P)
+        # only an uncut face nearer than |d_T| + s leaves some stock: the search stops there
+        dU, _, C = self.uncut.closest(P, within=np.abs(dT) + self.stock)
+        some = np.isfinite(dU)
+        thick[k[~some]] = 0.0
+        k, P, dT, gT, dU, C = k[some], P[some], dT[some], gT[some], dU[some], C[some]
         # d_U >= |d_T| (a subset of the faces), up to rounding
         ramp, slope, _ = smooth_step(np.maximum(dU - np.abs(dT), 0.0), self.stock)
         thick[k] = self.stock * (1.0 - ramp)
@@ -99,54 +103,84 @@ class Clay:
         the solver evaluates an accepted step's energy first without derivatives and then, at the
         same q, with them.
         """
-        P = np.asarray(P, dtype=np.float64)
+        P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
         N = len(P)
         cut_in = np.asarray(cutoff, dtype=np.float64)
         last = self._last.get(key) if key is not None else None
         if last is not None and last[0].shape == P.shape and last[1].shape == cut_in.shape \
                 and np.array_equal(last[1], cut_in) and np.array_equal(last[0], P):
             return last[2]
-        box = np.linalg.norm(P - np.clip(P, self.lo, self.hi), axis=1) - self.stock
-        lb = box.copy()
         cache = self._cache.get(key) if key is not None else None
-        if cache is not None and len(cache[0]) == N:
-            P0, d0 = cache
-            lb = np.maximum(lb, d0 - self.stock - np.linalg.norm(P - P0, axis=1))
-        cutoff = np.broadcast_to(np.asarray(cutoff, dtype=np.float64), (N,))   # one per point allowed
-        near = lb < cutoff
-        dT = np.maximum(lb, cutoff) + self.stock
-        dW = np.maximum(lb, cutoff)
+        if cache is not None and len(cache[0]) != N:
+            cache = None
+        P0, d0, f0 = cache if cache is not None else (_NO_POINTS, _NO_VALUES, None)
+        cut = np.ascontiguousarray(np.broadcast_to(cut_in, (N,)))          # one per point allowed
+        dW, near = _lower_bounds(P, self.lo, self.hi, self.stock, P0, d0, cut)
+        dT = dW + self.stock
         g = np.zeros((N, 3))
         gW = np.zeros((N, 3))
-        if near.any():
-            d, face, _, gr = self.sd.signed(P[near])
+        k = np.flatnonzero(near)
+        if len(k):
+            Pn = P[k]
+            # the slot's last closest face starts the search (the same answer, found sooner)
+            d, face, _, gr = self.sd.signed(Pn, hint=None if f0 is None else f0[k])
             # beside or above the mesh's bounding box a point cannot be inside the solid: an open
             # mesh's pseudonormals would call points beside its rim "inside". Below it they keep
             # their sign: under a relief (an open sheet on its block) is clay, and a flip at the
             # box's bottom plane would make the distance jump there
-            Pn = P[near]
             out = np.any((Pn[:, :2] < self.lo[:2]) | (Pn[:, :2] > self.hi[:2]), axis=1) | (Pn[:, 2] > self.hi[2])
             flip = out & (d < 0)
             d[flip] = -d[flip]
             gr[flip] = -gr[flip]
-            dT[near] = d
-            g[near] = gr
+            dT[k] = d
+            g[k] = gr
             thick, gthick = self._stock(Pn, d, gr, face)
-            dW[near] = d - thick
-            gW[near] = gr - gthick
+            dW[k] = d - thick
+            gW[k] = gr - gthick
         if key is not None:
-            if cache is not None and len(cache[0]) == N:
-                P0, d0 = cache[0].copy(), cache[1].copy()
+            # the cache is this Clay's own: updated in place
+            if cache is None:
+                self._cache[key] = (P.copy(), dT.copy(), np.full(N, -1, np.int64))
             else:
-                P0, d0 = P.copy(), np.where(near, dT, np.maximum(lb, cutoff) + self.stock)
-            P0[near], d0[near] = P[near], dT[near]
-            self._cache[key] = (P0, d0)
+                P0[k], d0[k] = P[k], dT[k]
+            if len(k):
+                self._cache[key][2][k] = face
         out = (dT, dW, g, gW, near)
-        for a in out:
-            a.setflags(write=False)
+        for a_ in out:
+            a_.setflags(write=False)
         if key is not None:
             self._last[key] = (P.copy(), cut_in.copy(), out)
         return out
+
+
+_NO_POINTS, _NO_VALUES = np.zeros((0, 3)), np.zeros(0)
+
+
+@njit(cache=True)
+def _lower_bounds(P, lo, hi, stock, P0, d0, cutoff):
+    """Lower bound of d_W (N,) at points P (N, 3), and whether it is below ``cutoff`` (N,) (the
+    points to query exactly): the distance to the box [lo, hi] minus the stock (but none under
+    the box, not beside it: a point there keeps its sign, which may be negative); with a cache
+    (P0 (N, 3), d0 (N,) lower bounds of d_T there; empty without), also d0 - |P - P0| - stock.
+    Where the bound is below the cutoff it is the cutoff (the caller answers those exactly)."""
+    N = len(P)
+    lb = np.empty(N)
+    near = np.empty(N, np.bool_)
+    cached = len(P0) == N
+    for i in range(N):
+        sq = 0.0
+        for a in range(3):
+            t = max(lo[a] - P[i, a], P[i, a] - hi[a], 0.0)
+            sq += t * t
+        b = np.sqrt(sq) - stock
+        if P[i, 2] < lo[2] and lo[0] <= P[i, 0] <= hi[0] and lo[1] <= P[i, 1] <= hi[1]:
+            b = -np.inf
+        if cached:
+            e0, e1, e2 = P[i, 0] - P0[i, 0], P[i, 1] - P0[i, 1], P[i, 2] - P0[i, 2]
+            b = max(b, d0[i] - stock - np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
+        near[i] = b < cutoff[i]
+        lb[i] = max(b, cutoff[i])
+    return lb, near
 
 
 def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf, gradient: bool = True):

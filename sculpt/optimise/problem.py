@@ -314,8 +314,21 @@ class PatchProblem:
                 fig.put("tool_obstacle_m", np.minimum(Dob.min(axis=1), 1.0), tS)
         a_orth, tau_orth = p["orthogonal_tolerance_m"], p["orthogonal_tau_m"]
         a_sm, tau_sm = p["smooth_tolerance_m"], p["smooth_tau_m"]
-        far = max(cutoff, a_orth + tau_orth, a_sm + tau_sm)
-        dT, dW, g, gW, _ = self.clay.query(X.reshape(-1, 3), far, key="tool")
+        free = segS == FREE
+        lam_f = p["free_workpiece_margin_m"]
+        lam_g = -0.5 * p["gouge_tolerance_m"]   # penalise from half the tolerance: the hard check allows all of it
+        if fig is not None:
+            need = max(cutoff, a_orth + tau_orth, a_sm + tau_sm)   # the figures' least clearances
+        else:
+            # exact only where a row may be active: the wire within its margin of W (free motion) or
+            # of T (engaged), and the secondary terms' samples within their tolerance and width;
+            # the rest keep a lower bound past that, and the clay's cache skips them while they
+            # stay clear by more than they moved (most of the loop, most of the time)
+            slack = self.wire_radius + max(band, 0.0) + 1e-3
+            need = np.where(free, lam_f + slack, max(lam_g + slack, 0.0)).reshape(T, S)
+            need[:, self.secondary] = np.maximum(need[:, self.secondary], max(a_orth + tau_orth, a_sm + tau_sm))
+            need = need.reshape(-1)
+        dT, dW, g, gW, _ = self.clay.query(X.reshape(-1, 3), need, key="tool")
 
         def rows(d, sel, lam, grad, J, t):
             """Residual of the rows ``sel`` of d whose value lies below lam (+ band), with q-Jacobians."""
@@ -323,12 +336,9 @@ class PatchProblem:
             dq = np.einsum("mx,mxn->mn", grad[k], J[k]) if D else np.zeros((len(k), nq))
             return Residual(d[k, None], t[k, None], dq[:, None, None, :])
 
-        free = segS == FREE
-        lam_f = p["free_workpiece_margin_m"]
         dWw = dW - self.wire_radius              # in free motion too, the wire's surface must clear W
         asm.add("free_workpiece", wc,
                 rows(dWw, np.flatnonzero(free), lam_f, gW, JXf, tS), one_sided(lam_f), D)
-        lam_g = -0.5 * p["gouge_tolerance_m"]   # penalise from half the tolerance: the hard check allows all of it
         eng = np.flatnonzero(~free)
         dTw = dT - self.wire_radius              # the wire's surface, not its centre line, cuts the clay
         asm.add("gouge", wc, rows(dTw, eng, lam_g, g, JXf, tS), one_sided(lam_g), D)
@@ -356,7 +366,7 @@ class PatchProblem:
                 JXt = JXt.reshape(-1, 3, nq)
             else:
                 Xt, JXt = self.cell.tool_positions(Q, self.tool, self.P_coll, data=self.data), None
-            _, dWt, _, gWt, _ = self.clay.query(Xt.reshape(-1, 3), cutoff)
+            _, dWt, _, gWt, _ = self.clay.query(Xt.reshape(-1, 3), cutoff, key="turns")
             dWt = dWt - self.wire_radius
             tt = np.repeat(tq, Xt.shape[1])
             asm.add("free_workpiece", wc, rows(dWt, np.arange(len(dWt)), lam_f, gWt, JXt, tt), one_sided(lam_f), D)
@@ -669,18 +679,23 @@ class PatchProblem:
         # an interval whose either end engages is checked against the target: the step from
         # free motion onto an approach ends in the clay
         engaged = (seg[start] != FREE) | (seg[start + 1] != FREE)
-        cut = max(-lam_g, lam_f) + max(band, 0.0) + 1e-3
         nw = len(self.P_coll)
+        M = len(qb)
+        # exact only where a row may be active (the wire within its margin, as at the points); the
+        # figures' least clearances a little farther
+        slack = self.wire_radius + max(band, 0.0) + 1e-3
+        wide = max(-lam_g, lam_f) + max(band, 0.0) + 1e-3
+        cut = np.repeat(np.where(engaged, max(lam_g + slack, 0.0), lam_f + slack), nw) if fig is None else wide
         X = cell.tool_positions(qb, tool, self.P_coll, poses=poses)              # (M, nw, 3)
         dT, dW, gT, gW, _ = self.clay.query(X.reshape(-1, 3), cut, key="between")
-        M = len(qb)
         r = np.where(engaged[:, None], dT.reshape(M, nw), dW.reshape(M, nw)) - self.wire_radius
         g = np.where(engaged[:, None, None], gT.reshape(M, nw, 3), gW.reshape(M, nw, 3))
         if len(self.P_in):
             # the loop interior sweeps clay only where the tool engages, as at the points
             e = np.flatnonzero(engaged)
             Xi = cell.tool_positions(qb[e], tool, self.P_in, poses=poses[e])
-            dTi, _, gi, _, _ = self.clay.query(Xi.reshape(-1, 3), cut, key="between_interior")
+            dTi, _, gi, _, _ = self.clay.query(Xi.reshape(-1, 3), max(lam_g + slack - self.wire_radius, 0.0) if fig is None else wide,
+                                               key="between_interior")
             ri = np.full((M, len(self.P_in)), np.inf)
             ri[e] = dTi.reshape(len(e), -1)
             gin = np.zeros((M, len(self.P_in), 3))
