@@ -22,18 +22,24 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescription
     pass
 
 
-def stage_modules() -> list:
+def stage_modules(only: str | None = None) -> list:
+    """The stage modules in pipeline order; with ``only`` (a subcommand's name), just that one
+    when it is a stage: each imports its libraries (toppra, pinocchio, numba kernels), seconds
+    a process that runs one stage need not spend."""
+    names = [info.name for info in pkgutil.iter_modules(stages.__path__)
+             if not info.name.startswith("_") and info.name != "cli"]
+    if only is not None and only.replace("-", "_") in names:
+        names = [only.replace("-", "_")]
     mods = []
-    for info in pkgutil.iter_modules(stages.__path__):
-        if info.name.startswith("_") or info.name == "cli":
-            continue
-        mod = importlib.import_module(f"stages.{info.name}")
+    for name in names:
+        mod = importlib.import_module(f"stages.{name}")
         if hasattr(mod, "NAME") and hasattr(mod, "run"):
             mods.append(mod)
     return sorted(mods, key=lambda m: (getattr(m, "ORDER", 100), m.NAME))
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command's parser; ``only``: see :func:`stage_modules`."""
     parser = argparse.ArgumentParser(
         prog="sculpt",
         description="Stylized robotic clay sculpting: a triangle mesh and a sculptor's style choices "
@@ -43,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"sculpt {__version__}")
     sub = parser.add_subparsers(dest="stage", metavar="<stage>", title="stages")
-    for mod in stage_modules():
+    for mod in stage_modules(only):
         p = sub.add_parser(mod.NAME, help=mod.SUMMARY, description=(mod.__doc__ or mod.SUMMARY).strip(),
                            formatter_class=_Formatter)
         mod.configure(p)
@@ -55,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the subcommand is the first word that is not an option (the top level takes no values)
+    parser = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args = parser.parse_args(argv)
     if not getattr(args, "stage", None):
         parser.print_help()
