@@ -316,7 +316,9 @@ class PatchProblem:
         a_sm, tau_sm = p["smooth_tolerance_m"], p["smooth_tau_m"]
         free = segS == FREE
         lam_f = p["free_workpiece_margin_m"]
-        lam_g = -0.5 * p["gouge_tolerance_m"]   # penalise from half the tolerance: the hard check allows all of it
+        # penalised from a quarter of the tolerance the hard check allows: the sweep between the
+        # points dips deeper than they do (from half of it, every patch of the head needed repair runs)
+        lam_g = -0.25 * p["gouge_tolerance_m"]
         if fig is not None:
             need = max(cutoff, a_orth + tau_orth, a_sm + tau_sm)   # the figures' least clearances
         else:
