@@ -335,15 +335,17 @@ def _search(p0, p1, p2, T, box, first, count, order, stack, stack_sq, hint, boun
 
 
 @njit(cache=True, parallel=True)
-def _closest_in_tree(P, hint, T, box, first, count, order, bound):
+def _closest_in_tree(P, visit, hint, T, box, first, count, order, bound):
     """Closest face of each point P[i]: squared distance sq (N,), face (N,), closest point C (N, 3).
-    ``hint`` (N,): a leaf slot per point to start from, or -1; ``bound`` (N,) squared distances
-    (see ``_search``)."""
+    The points are searched in the order ``visit`` (N,) (nearby points in a row share the tree's
+    boxes in the cache); ``hint`` (N,): a leaf slot per point to start from, or -1; ``bound``
+    (N,) squared distances (see ``_search``)."""
     N = len(P)
     sq = np.empty(N)
     face = np.empty(N, np.int64)
     C = np.empty((N, 3))
-    for i in prange(N):
+    for j in prange(N):
+        i = visit[j]
         stack = np.empty(128, np.int64)
         stack_sq = np.empty(128)
         sq[i], face[i], C[i, 0], C[i, 1], C[i, 2] = _search(P[i, 0], P[i, 1], P[i, 2], T, box, first, count,
@@ -352,8 +354,9 @@ def _closest_in_tree(P, hint, T, box, first, count, order, bound):
 
 
 @njit(cache=True, parallel=True)
-def _signed_in_tree(P, hint, T, box, first, count, order, V, F, fn, vn, en, tol):
-    """Signed distance d (N,), face (N,), closest point C (N, 3) and gradient (N, 3) of each point.
+def _signed_in_tree(P, visit, hint, T, box, first, count, order, V, F, fn, vn, en, tol):
+    """Signed distance d (N,), face (N,), closest point C (N, 3) and gradient (N, 3) of each point,
+    searched in the order ``visit`` from the leaf slots ``hint`` (as ``_closest_in_tree``).
 
     The sign is that of (P - C) . n with n the pseudonormal of the feature holding C: the edge
     whose opposite barycentric coordinate is the one below ``tol``, the vertex when two are
@@ -363,7 +366,8 @@ def _signed_in_tree(P, hint, T, box, first, count, order, V, F, fn, vn, en, tol)
     face = np.empty(N, np.int64)
     C = np.empty((N, 3))
     grad = np.empty((N, 3))
-    for i in prange(N):
+    for j in prange(N):
+        i = visit[j]
         stack = np.empty(128, np.int64)
         stack_sq = np.empty(128)
         p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
@@ -460,27 +464,21 @@ class SurfaceDistance:
         self.bounds = (V.min(axis=0), V.max(axis=0))
         self._stale_normals = True
 
-    def _run(self, kernel, P: np.ndarray, hint, *extra, order=None):
-        """``kernel`` over points P (N, 3) visited in spatial order (``order``, a permutation, when
-        the caller has it: ``extra`` per-point arrays are then in that order already); its
-        outputs in P's order. ``hint``: None or a face per point (N,) to start its search from
-        (-1: none)."""
+    def _run(self, kernel, P: np.ndarray, hint, *extra):
+        """``kernel`` over points P (N, 3) visited in spatial order (``extra``: per-point arrays
+        in P's order); its outputs in P's order. ``hint``: None or a face per point (N,) to
+        start its search from (-1: none)."""
         P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64).reshape(-1, 3)
         if not np.isfinite(P).all():
             raise ValueError(f"{np.count_nonzero(~np.isfinite(P).all(axis=1))} query points are not finite")
-        if order is None:
-            order = self._spatial_order(P)           # nearby points in a row: cache-friendly
+        visit = self._spatial_order(P)               # nearby points in a row: cache-friendly
         if hint is None:
             slots = np.full(len(P), -1, np.int64)
         else:
-            hint = np.asarray(hint, dtype=np.int64)[order]
+            hint = np.asarray(hint, dtype=np.int64)
             ok = (hint >= 0) & (hint < len(self._slot))
             slots = np.where(ok, self._slot[np.where(ok, hint, 0)], -1)
-        out = kernel(np.ascontiguousarray(P[order]), slots, self._tri, self._box, self._first, self._count,
-                     self._order, *extra)
-        inv = np.empty_like(order)
-        inv[order] = np.arange(len(order))
-        return tuple(a[inv] for a in out)
+        return kernel(P, visit, slots, self._tri, self._box, self._first, self._count, self._order, *extra)
 
     def closest(self, P: np.ndarray, hint=None, within=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unsigned query: distance (N,), closest face (N,), closest point (N, 3). Among faces at
@@ -493,8 +491,7 @@ class SurfaceDistance:
         P = np.ascontiguousarray(np.atleast_2d(P), dtype=np.float64).reshape(-1, 3)
         bound = np.full(len(P), np.inf) if within is None else \
             np.square(np.broadcast_to(np.asarray(within, dtype=np.float64), (len(P),)))
-        order = self._spatial_order(P)
-        sq, face, C = self._run(_closest_in_tree, P, hint, bound[order], order=order)
+        sq, face, C = self._run(_closest_in_tree, P, hint, np.ascontiguousarray(bound))
         none = face == _NO_FACE
         if none.any():
             sq[none], face[none], C[none] = np.inf, -1, np.nan
