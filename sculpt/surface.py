@@ -27,6 +27,10 @@ batch, its order or the number of threads (same inputs, same bytes).
 ``signed(P, cutoff=c)`` answers points farther than ``c`` outside the mesh's
 bounding box with that box distance (a positive lower bound) without touching
 the tree; distance penalties with a margin below ``c`` see no difference.
+``hint=faces`` starts each point's search from a face likely to be its closest
+(an earlier answer nearby: the optimiser's points move little between two
+evaluations), which prunes the tree sooner and never changes the answer;
+``closest(P, within=r)`` searches no farther than r.
 
 Speed (81,920-face sphere of radius 70 mm, 70,000 loop-tool samples 2 mm
 inside to 28 mm outside, 2 shared cores with one busy): ``signed`` 1.8 us

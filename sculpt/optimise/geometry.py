@@ -93,7 +93,9 @@ class Clay:
 
         Only points that may lie within ``cutoff`` of W (or T) are queried exactly: first the
         distance to the mesh's bounding box is a lower bound; then, with a ``key``, the last
-        exact answer for the same point slot bounds it too (|d| moves no faster than the point).
+        exact answer for the same point slot bounds it too (|d| moves no faster than the point),
+        and its closest face starts the slot's search (the same answer, sooner). Under the box
+        (not beside it) no bound holds: a point there keeps its sign (see below).
         ``cutoff`` is a number or one per point (m).
         Others get a lower bound >= cutoff and a zero gradient (every term using them is inactive
         there). Returns d_T (N,), d_W (N,), grad d_T (N, 3), grad d_W (N, 3), exact (N,) bool,
@@ -146,8 +148,8 @@ class Clay:
             if len(k):
                 self._cache[key][2][k] = face
         out = (dT, dW, g, gW, near)
-        for a_ in out:
-            a_.setflags(write=False)
+        for arr in out:
+            arr.setflags(write=False)
         if key is not None:
             self._last[key] = (P.copy(), cut_in.copy(), out)
         return out
