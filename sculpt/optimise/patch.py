@@ -23,7 +23,7 @@ later patches avoid the clay the earlier ones left.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -217,10 +217,17 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
         prob.plan_between(q)
         return newton(ev, q, fixed_, p, label_, iterations, settled=settled, bounds=(cell.lower, cell.upper))
 
+    checked = {}        # the problem and q of the last check, and its figures
+
     def figures(q):
+        if checked and checked["prob"] is prob and np.array_equal(checked["q"], q):
+            # q checked already on this problem (after a quantisation that changed nothing, a repair
+            # with nothing to repair): the same figures, and its intervals are dense already
+            return replace(checked["fig"], densified=0)
         prob.plan_between(q, verdict=True)      # the configurations between points for q's own steps
         fig = prob.figures(q)
         fig.densified = prob.densify(fig.between_failing)       # the next runs see what this check found
+        checked.update(prob=prob, q=q.copy(), fig=fig)
         return fig
 
     def renewed(old, layout_, q_):
