@@ -222,7 +222,7 @@ def _primitive_field(P, kind, R, c, size, cutoff, gradient):
     :func:`primitive_distance`, one pass per point."""
     N = len(P)
     D = np.empty(N)
-    G = np.zeros((N, 3))
+    G = np.zeros((N if gradient else 0, 3))
     if kind == 0:
         bound = 0.5 * np.sqrt(size[0] ** 2 + size[1] ** 2 + size[2] ** 2)
     else:

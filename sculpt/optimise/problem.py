@@ -291,10 +291,12 @@ class PatchProblem:
             cw = np.einsum("tij,tj->ti", W[:, :3, :3], centre) + W[:, :3, 3]
             near_t = (primitive_distance(self.obstacles, cw)[0].min(axis=1) - reach) < cutoff
             Dob = np.full((T * S, len(self.obstacles)), np.inf)
-            Gob = np.zeros((T * S, len(self.obstacles), 3))
+            Gob = np.zeros((T * S, len(self.obstacles), 3)) if D else None
             if near_t.any():
                 rows = (np.flatnonzero(near_t)[:, None] * S + np.arange(S)).ravel()
-                Dob[rows], Gob[rows] = primitive_distance(self.obstacles, Xw.reshape(-1, 3)[rows], cutoff)
+                Dob[rows], G_ = primitive_distance(self.obstacles, Xw.reshape(-1, 3)[rows], cutoff, gradient=D)
+                if D:
+                    Gob[rows] = G_
             Dob = Dob - self.wire_radius
             lam_o = p["tool_obstacle_margin_m"]
             k_all, o_all = np.nonzero(Dob < lam_o + band)
@@ -485,7 +487,7 @@ class PatchProblem:
                                      cell.point_jacobian_world(kl, lb[:, None], pb[:, None])[:, 0], tl).J[:, 0, 0, :]])
             out["self"] = (np.concatenate([t_, tl]), np.concatenate([gap, dl]), dq, low)
         if self.obstacles:
-            Dob, Gob = primitive_distance(self.obstacles, C.reshape(-1, 3), cutoff + radii.max())
+            Dob, Gob = primitive_distance(self.obstacles, C.reshape(-1, 3), cutoff + radii.max(), gradient=D)
             Dob = Dob - radii[np.tile(np.arange(K), M)][:, None]
             for o, ob in enumerate(self.obstacles):
                 if ob.exclude_links:
@@ -765,8 +767,8 @@ def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff
     workpiece W, ``against="workpiece"``) or ``target`` (the target T itself)): the least clearance
     (m) of the robot's spheres (handle included) at each configuration of q (N, nq), (N,); self
     collision on the links' primitives where their spheres are near (:func:`..robot.collision.
-    self_clearances`). Distances beyond ``cutoff`` from the clay or between links are not
-    resolved (reported as at least the cutoff).
+    self_clearances`). Distances beyond ``cutoff`` from the clay, the obstacles or between links
+    are not resolved (reported as at least the cutoff).
     With a ``floor`` (m), a class is measured only at the configurations whose classes before it
     (in that order) are all at least ``floor``, and is -inf at the others: for tests that only
     ask whether a configuration is that clear."""
@@ -785,7 +787,9 @@ def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff
             live = live[values >= floor]
 
     if cell.collision.obstacles:
-        D, _ = primitive_distance(cell.collision.obstacles, C[live].reshape(-1, 3), gradient=False)
+        # past the cutoff (with the largest sphere's radius) a lower bound, as for the clay
+        D, _ = primitive_distance(cell.collision.obstacles, C[live].reshape(-1, 3), cutoff + radii.max(),
+                                  gradient=False)
         n = len(live)
         D = D - np.tile(radii, n)[:, None]
         for o, ob in enumerate(cell.collision.obstacles):
