@@ -683,6 +683,31 @@ def test_interpolation_error_is_a_constraint_on_engaged_steps(cell_and_params):
     assert prob.evaluate(q2, False)[0].energy.get("interpolation", 0.0) == 0.0
 
 
+def test_energy_is_the_same_when_every_clay_distance_is_exact(cell_and_params):
+    """The energy asks the clay for exact distances only where a row may be active (a margin
+    from it) and takes lower bounds elsewhere: its value, gradient and Gauss-Newton Hessian are
+    those of the same evaluation with every distance within 5 cm exact, and they stay so along
+    a few steps (the keyed caches' bounds carried from one evaluation to the next)."""
+    cell, p = cell_and_params
+    p = {**p, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.06}
+    prob, q, lay = _tiny_problem(cell, p, dip=0.004)
+    ref, _, _ = _tiny_problem(cell, p, dip=0.004)
+    for pr in (prob, ref):
+        pr.pose_weight, pr.match_weight = 0.3, 1.0
+        pr.clay.carve(np.arange(len(pr.clay.carved)))      # W = T: no stock to hide the target's rows
+    query = ref.clay.query
+    ref.clay.query = lambda P, cutoff, key=None: query(P, np.maximum(np.asarray(cutoff, float), 0.05), key)
+    rng = np.random.default_rng(3)
+    q = q + 0.003 * rng.standard_normal(q.shape)
+    for _ in range(4):
+        q = q + 2e-5 * rng.standard_normal(q.shape)       # small steps: the caches' bounds hold
+        a, b = prob.evaluate(q, True)[0], ref.evaluate(q, True)[0]
+        assert {k for k, v in a.energy.items() if v > 0} >= {"gouge", "free_workpiece", "match"}
+        assert a.energy == pytest.approx(b.energy, rel=1e-12, abs=1e-15)
+        np.testing.assert_allclose(a.grad, b.grad, rtol=1e-10, atol=1e-12 * np.abs(b.grad).max())
+        np.testing.assert_allclose(a.HB, b.HB, rtol=1e-10, atol=1e-12 * np.abs(b.HB).max())
+
+
 def test_relief_clay_is_continuous_below_its_box():
     """An open relief sheet: under it is its block, so the signed distance stays negative and
     continuous as a point sinks through the box's bottom plane; beside the box it is outside."""

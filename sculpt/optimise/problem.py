@@ -328,8 +328,7 @@ class PatchProblem:
             # of T (engaged), and the secondary terms' samples within their tolerance and width;
             # the rest keep a lower bound past that, and the clay's cache skips them while they
             # stay clear by more than they moved (most of the loop, most of the time)
-            slack = self.wire_radius + max(band, 0.0) + 1e-3
-            need = np.where(free, lam_f + slack, max(lam_g + slack, 0.0)).reshape(T, S)
+            need = np.where(free, self._exact_reach(lam_f, band), self._exact_reach(lam_g, band)).reshape(T, S)
             need[:, self.secondary] = np.maximum(need[:, self.secondary], max(a_orth + tau_orth, a_sm + tau_sm))
             need = need.reshape(-1)
         dT, dW, g, gW, _ = self.clay.query(X.reshape(-1, 3), need, key="tool")
@@ -448,6 +447,13 @@ class PatchProblem:
             if fig is not None:
                 self.last_match = dist
         return asm, fig
+
+    def _exact_reach(self, lam: float, band: float, wire: bool = True) -> float:
+        """How far from the clay (m, on d_W's scale) a sample's distance must be exact for a row
+        of activation ``lam`` (+ ``band``) on it: the wire's surface (``wire``: the sample lies
+        on its centre line) or the sample itself, with a millimetre to spare. Past it the clay
+        query's lower bound is enough: the row is inactive."""
+        return max(lam + max(band, 0.0) + 1e-3 + (self.wire_radius if wire else 0.0), 0.0)
 
     def _sphere_rows(self, Q: np.ndarray, kinematics, D: bool, below: float, least: bool = False,
                      key: str = "spheres") -> dict:
@@ -687,9 +693,9 @@ class PatchProblem:
         M = len(qb)
         # exact only where a row may be active (the wire within its margin, as at the points); the
         # figures' least clearances a little farther
-        slack = self.wire_radius + max(band, 0.0) + 1e-3
         wide = max(-lam_g, lam_f) + max(band, 0.0) + 1e-3
-        cut = np.repeat(np.where(engaged, max(lam_g + slack, 0.0), lam_f + slack), nw) if fig is None else wide
+        cut = np.repeat(np.where(engaged, self._exact_reach(lam_g, band), self._exact_reach(lam_f, band)), nw) \
+            if fig is None else wide
         X = cell.tool_positions(qb, tool, self.P_coll, poses=poses)              # (M, nw, 3)
         dT, dW, gT, gW, _ = self.clay.query(X.reshape(-1, 3), cut, key="between")
         r = np.where(engaged[:, None], dT.reshape(M, nw), dW.reshape(M, nw)) - self.wire_radius
@@ -698,8 +704,8 @@ class PatchProblem:
             # the loop interior sweeps clay only where the tool engages, as at the points
             e = np.flatnonzero(engaged)
             Xi = cell.tool_positions(qb[e], tool, self.P_in, poses=poses[e])
-            dTi, _, gi, _, _ = self.clay.query(Xi.reshape(-1, 3), max(lam_g + slack - self.wire_radius, 0.0) if fig is None else wide,
-                                               key="between_interior")
+            cut_i = self._exact_reach(lam_g, band, wire=False) if fig is None else wide
+            dTi, _, gi, _, _ = self.clay.query(Xi.reshape(-1, 3), cut_i, key="between_interior")
             ri = np.full((M, len(self.P_in)), np.inf)
             ri[e] = dTi.reshape(len(e), -1)
             gin = np.zeros((M, len(self.P_in), 3))
