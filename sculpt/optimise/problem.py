@@ -207,6 +207,14 @@ class PatchProblem:
         # run, first point after it) per stop, whose table angles are the turn's ends
         self.turn_rows = free_motion.turn_rows(layout) if cell.has_turntable and q_turns is not None else []
         self.turns = [(t, float(q_turns[a, -1]), float(q_turns[b, -1])) for t, a, b in self.turn_rows]
+        # the gouge penalty's lambda: from a quarter of the tolerance the hard check allows, as the
+        # sweep between the points dips deeper than they do (from half of it, every patch of the
+        # head needed repair runs)
+        self.gouge_lambda = -0.25 * float(params["gouge_tolerance_m"])
+        # how far from the clay a wire sample between points is looked at: the deeper of the gouge
+        # penalty and the free-motion margin, with the band and a millimetre
+        self.between_reach = max(-self.gouge_lambda, float(params["free_workpiece_margin_m"])) \
+            + max(float(params["penalty_band_m"]), 0.0) + 1e-3
         # distances are exact only within the cutoff: it must exceed every margin (plus the penalty band)
         self.cutoff = max(float(params["distance_cutoff_m"]),
                           1.5 * (max(params["clearance_margin_m"], params["tool_obstacle_margin_m"],
@@ -318,9 +326,7 @@ class PatchProblem:
         a_sm, tau_sm = p["smooth_tolerance_m"], p["smooth_tau_m"]
         free = segS == FREE
         lam_f = p["free_workpiece_margin_m"]
-        # penalised from a quarter of the tolerance the hard check allows: the sweep between the
-        # points dips deeper than they do (from half of it, every patch of the head needed repair runs)
-        lam_g = -0.25 * p["gouge_tolerance_m"]
+        lam_g = self.gouge_lambda
         if fig is not None:
             need = max(cutoff, a_orth + tau_orth, a_sm + tau_sm)   # the figures' least clearances
         else:
@@ -567,8 +573,7 @@ class PatchProblem:
             if len(into):
                 X_end[into] = self.cell.tool_positions(qh[start[into] + 1], self.tool, self.P_coll)
             travel = np.linalg.norm(X_end - X[start], axis=2).max(axis=1)
-            looks = max(0.5 * self.p["gouge_tolerance_m"], self.p["free_workpiece_margin_m"]) \
-                + max(self.p["penalty_band_m"], 0.0) + 1e-3
+            looks = self.between_reach
             # exact only as far as an adjacent interval's test needs (beyond: a lower bound, also far)
             adj = np.zeros(len(X))
             np.maximum.at(adj, start, travel)
@@ -693,7 +698,7 @@ class PatchProblem:
         M = len(qb)
         # exact only where a row may be active (the wire within its margin, as at the points); the
         # figures' least clearances a little farther
-        wide = max(-lam_g, lam_f) + max(band, 0.0) + 1e-3
+        wide = self.between_reach
         cut = np.repeat(np.where(engaged, self._exact_reach(lam_g, band), self._exact_reach(lam_f, band)), nw) \
             if fig is None else wide
         X = cell.tool_positions(qb, tool, self.P_coll, poses=poses)              # (M, nw, 3)
