@@ -53,8 +53,38 @@ def measure(fn, *args, repeat: int = 1, **kwargs) -> dict:
             "peak_rss_mib": usage.ru_maxrss / 1024.0, "value": out["value"]}
 
 
+#: the packages whose speed the figures depend on, recorded beside them
+PACKAGES = ("numpy", "scipy", "numba", "pin", "coal", "toppra", "trimesh")
+
+
+def _cpu() -> dict:
+    """The processor's model name and clock (MHz) as /proc/cpuinfo gives them (empty elsewhere)."""
+    out = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            key, value = key.strip(), value.strip()
+            if key == "model name" and "cpu_model" not in out:
+                out["cpu_model"] = value
+            elif key == "cpu MHz" and "cpu_mhz" not in out:
+                out["cpu_mhz"] = round(float(value))
+    except (OSError, ValueError):
+        pass
+    return out
+
+
 def machine() -> dict:
-    return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count()}
+    """What the figures were measured on: the same code ran 4x faster on one session's machine
+    and packages than on another's, so both are recorded."""
+    from importlib import metadata
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
+            **_cpu(), "packages": versions}
 
 
 def write_result(name: str, doc: dict) -> Path:
