@@ -253,8 +253,13 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             for _ in range(int(params["line_search_steps"])):
                 trial = project(x + alpha * dx)
                 E_new = evaluate(trial.reshape(T, nq), False).total
-                # Armijo along the projected step: its first-order decrease g . (trial - x)
-                if np.isfinite(E_new) and E_new <= E + 1e-4 * float(g @ (trial - x)):
+                # Armijo along the projected step: its first-order decrease g . (trial - x). A step
+                # that changes nothing passes it when its predicted decrease is below the energy's
+                # round-off: taken whole, the point is a minimum to round-off; shortened, the line
+                # search ran into round-off on a direction that does not descend (it passed, and two
+                # such steps counted as converged, on an uphill direction)
+                if np.isfinite(E_new) and E_new <= E + 1e-4 * float(g @ (trial - x)) and \
+                        (E_new < E or alpha >= alpha0):
                     accepted = True
                     break
                 # backtrack to the minimiser of the quadratic through E, the slope and E(alpha),
