@@ -14,7 +14,7 @@ from sculpt.config import load_cell
 from sculpt.optimise.geometry import Clay, primitive_distance
 from sculpt.optimise.patch import optimise_patch, optimise_patches
 from sculpt.optimise.problem import PatchProblem, sphere_clearance
-from sculpt.optimise.structure import CUT, build_layout, resample_path, seed
+from sculpt.optimise.structure import CUT, FREE, INTER, build_layout, lead_poses, resample_path, seed
 from sculpt.robot import Cell
 from tests.conftest import ROOT
 
@@ -542,8 +542,12 @@ def test_free_motion_hops_over_a_wall(cell_and_params):
     assert wall(dense) >= -1e-3                                     # points on the clear polyline
 
 
+#: (path, first, end) of the three five-point cuts the rebuild tests lay out
+PATHS3 = [(0, 0, 5), (1, 0, 5), (2, 0, 5)]
+
+
 def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_params):
-    """Figures that fail on the second of three cuts and inside the free run after the third:
+    """Figures that fail all along the second of three cuts and inside the free run after the third:
     that cut goes (with the names of what failed), the other cuts keep their configurations, the
     free run before the first cut is kept as it was, the two runs that changed are planned anew
     (a clearance that holds everywhere gives straight runs), and the rest poses stay. A failing
@@ -558,15 +562,15 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
     fig = Figures(lay.T)
     (_, a0, b0), (_, a1, b1), (_, a2, b2) = lay.cuts
     fig.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
-    fig.put("robot_obstacle_m", np.array([-0.004]), np.array([a1 + 3]))        # inside cut 1
+    fig.put("robot_obstacle_m", np.full(b1 - a1, -0.004), np.arange(a1, b1))   # all along cut 1
     fig.put("gouge_m", np.array([-0.5 * p["gouge_tolerance_m"]]), np.array([a0 + 2]))   # within tolerance
     fig.put("free_tool_workpiece_m", np.array([-0.002]), np.array([b2 + 1]))   # the run home
     bad = failing_points(fig, p)
     assert sorted(bad) == ["free_tool_workpiece_m", "robot_obstacle_m"]        # the gouge is within tolerance
-    assert np.flatnonzero(bad["robot_obstacle_m"]).tolist() == [a1 + 3]
+    assert np.flatnonzero(bad["robot_obstacle_m"]).tolist() == list(range(a1, b1))
     assert np.flatnonzero(bad["free_tool_workpiece_m"]).tolist() == [b2 + 1]
-    q2, lay2, gone = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0)
-    assert gone == [(1, ["robot_obstacle_m"])]
+    q2, lay2, paths2, gone = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0, PATHS3)
+    assert gone == [((1, 0, 5), ["robot_obstacle_m"])] and paths2 == [PATHS3[0], PATHS3[2]]
     assert [k for k, _, _ in lay2.cuts] == [0, 2]
     for (_, a, b), (_, a_, b_) in zip([lay.cuts[0], lay.cuts[2]], lay2.cuts):
         assert np.array_equal(q2[a_:b_], q[a:b])
@@ -594,15 +598,99 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
         return float(per_config(qs).min())
 
     blocked.per_config = per_config
-    q3, lay3, gone3 = rebuild(cell, tool, q, lay, fig3, {**p, "free_search_rounds": 4}, blocked)
-    assert gone3 == [(1, ["self_between_m"])]
+    q3, lay3, paths3, gone3 = rebuild(cell, tool, q, lay, fig3, {**p, "free_search_rounds": 4}, blocked, PATHS3)
+    assert gone3 == [((1, 0, 5), ["self_between_m"])]
     assert [k for k, _, _ in lay3.cuts] == [0, 2]
     # nothing failing: nothing to rebuild; every cut failing: nothing left to keep
     ok = Figures(lay.T)
     ok.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
-    assert rebuild(cell, tool, q, lay, ok, p, lambda qs: 1.0) is None
-    ok.put("self_m", np.full(3, -0.01), np.array([a0, a1, a2]))
-    assert rebuild(cell, tool, q, lay, ok, p, lambda qs: 1.0) is None
+    assert rebuild(cell, tool, q, lay, ok, p, lambda qs: 1.0, PATHS3) is None
+    every = np.concatenate([np.arange(a, b) for _, a, b in lay.cuts])
+    ok.put("self_m", np.full(len(every), -0.01), every)
+    assert rebuild(cell, tool, q, lay, ok, p, lambda qs: 1.0, PATHS3) is None
+
+
+def test_failing_cut_points_drop_both_ends_of_a_failing_interval_and_the_end_of_a_failing_lead():
+    """A failing point goes with the point after it (a between row counts at its interval's
+    start); a failing approach takes the first cut point, a failing retract the last."""
+    from sculpt.optimise.patch import failing_cut_points
+
+    seg = np.array([INTER] * 2 + [CUT] * 6 + [INTER] * 2)
+    bad = np.zeros(10, bool)
+    assert not failing_cut_points(seg, bad).any()
+    bad[4] = True                                      # cut point 2 (or the interval 2 -> 3)
+    assert np.flatnonzero(failing_cut_points(seg, bad)).tolist() == [2, 3]
+    bad[:] = False
+    bad[1] = True                                      # the approach
+    assert np.flatnonzero(failing_cut_points(seg, bad)).tolist() == [0, 1]
+    bad[:] = False
+    bad[8] = True                                      # the retract
+    assert np.flatnonzero(failing_cut_points(seg, bad)).tolist() == [5]
+
+
+def test_a_cut_failing_between_two_of_its_points_is_cut_in_two_pieces(cell_and_params):
+    """A twelve-point cut whose step from point 5 to point 6 fails (a wrist swinging through its
+    singularity, say), between two five-point cuts: it becomes two pieces, points 0-4 and 7-11,
+    instead of being left out; points 5 and 6 are reported left out with what failed. The pieces
+    keep their points' configurations and their outer approach and retract; the new retract after
+    point 4 and approach before point 7 lie on the lead lines of those points and their IK reaches
+    them; the free run between the pieces is planned (straight, under a clearance that holds
+    everywhere); the other cuts and free runs keep their points, and the masks follow them (a
+    failing point of the run home stays failing in the new numbering)."""
+    from sculpt.optimise.patch import split_failing_cuts, rebuild
+    from sculpt.optimise.problem import Figures
+
+    cell, p = cell_and_params
+    tool = cell.tools["rect-10"]
+    cuts = [(0, *straight_cut(0.0315, y=-0.02, n=5)), (1, *straight_cut(0.0315, y=0.0, n=12)),
+            (2, *straight_cut(0.0315, y=0.02, n=5))]
+    paths = [(0, 0, 5), (1, 0, 12), (2, 0, 5)]
+    q, lay, _ = seed(cell, tool, build_layout(cuts, p), p)
+    (_, a0, b0), (_, a1, b1), (_, a2, b2) = lay.cuts
+    n_in = int(p["inter_points"])
+    c1 = a1 + n_in                                  # cut 1's first cut point
+    fig = Figures(lay.T)
+    fig.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
+    fig.put("self_between_m", np.array([-0.003]), np.array([c1 + 5]))
+    home = lay.T - 2                                   # a free point of the run home
+    fig.put("free_tool_workpiece_m", np.array([-0.002]), np.array([home]))
+    masks = {"self_between_m": np.zeros(lay.T, bool), "free_tool_workpiece_m": np.zeros(lay.T, bool)}
+    masks["self_between_m"][c1 + 5] = True
+    masks["free_tool_workpiece_m"][home] = True
+    q2, lay2, masks2, paths2, left = split_failing_cuts(cell, tool, q, lay, masks, paths, p, lambda qs: 1.0)
+    assert paths2 == [(0, 0, 5), (1, 0, 5), (1, 7, 12), (2, 0, 5)]
+    assert left == [((1, 5, 7), ["self_between_m"])]
+    assert [k for k, _, _ in lay2.cuts] == [0, 1, 1, 2]
+    (_, e0, f0), (_, e1, f1), (_, e2, f2), (_, e3, f3) = lay2.cuts
+    assert np.array_equal(q2[:f0], q[:b0])                     # rest, run to cut 0, cut 0
+    assert np.array_equal(q2[e3:f3], q[a2:b2]) and np.array_equal(q2[-1], q[-1])
+    # piece one: the old approach and points 0-4, then a new retract
+    assert np.array_equal(q2[e1:e1 + n_in + 5], q[a1:c1 + 5])
+    assert np.all(lay2.segment[f1 - n_in:f1] == INTER) and np.all(lay2.segment[e1 + n_in:f1 - n_in] == CUT)
+    P_out, _ = lead_poses(cuts[1][1][4], cuts[1][2][4], n_in, p["inter_lift_m"], p["inter_lead_m"], into=False)
+    np.testing.assert_allclose(lay2.ref_position[f1 - n_in:f1], P_out)
+    np.testing.assert_allclose(cell.tool_poses(q2[f1 - n_in:f1], tool)[:, :3, 3], P_out, atol=1e-5)
+    # piece two: a new approach, points 7-11 and the old retract
+    P_in, _ = lead_poses(cuts[1][1][7], cuts[1][2][7], n_in, p["inter_lift_m"], p["inter_lead_m"], into=True)
+    np.testing.assert_allclose(lay2.ref_position[e2:e2 + n_in], P_in)
+    np.testing.assert_allclose(cell.tool_poses(q2[e2:e2 + n_in], tool)[:, :3, 3], P_in, atol=1e-5)
+    assert np.array_equal(q2[e2 + n_in:f2], q[c1 + 7:b1])
+    # between the pieces: planned anew, straight
+    run, x, y = q2[f1:e2], q2[f1 - 1], q2[e2]
+    assert len(run) and np.all(lay2.segment[f1:e2] == FREE)
+    t = np.linalg.norm(run - x, axis=1) / np.linalg.norm(y - x)
+    np.testing.assert_allclose(run, x + t[:, None] * (y - x), atol=1e-9)
+    # the masks in the new numbering: the run home's failing point kept, the split cut clean
+    assert not masks2["self_between_m"].any()
+    assert np.flatnonzero(masks2["free_tool_workpiece_m"]).tolist() == [lay2.T - 2]
+    # through the rebuild: the same pieces, the run home planned again
+    q3, lay3, paths3, gone = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0, paths)
+    assert paths3 == paths2 and gone == left
+    assert np.array_equal(q3[:e3], q2[:e3])
+    # a failure all along the cut leaves nothing to split: the rebuild leaves it out whole
+    fig.put("self_between_m", np.full(b1 - a1, -0.003), np.arange(a1, b1))
+    _, lay4, paths4, gone4 = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0, paths)
+    assert gone4 == [((1, 0, 12), ["self_between_m"])] and paths4 == [paths[0], paths[2]]
 
 
 def test_a_run_across_a_left_out_cut_that_finds_no_clear_way_leaves_out_the_next(cell_and_params):
@@ -635,9 +723,9 @@ def test_a_run_across_a_left_out_cut_that_finds_no_clear_way_leaves_out_the_next
     clearance.per_config = per_config
     fig = Figures(lay.T)
     fig.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
-    fig.put("robot_obstacle_m", np.array([-0.004]), np.array([a1 + 2]))        # inside cut 1
-    q2, lay2, gone = rebuild(cell, tool, q, lay, fig, {**p, "free_search_rounds": 4}, clearance)
-    assert gone == [(1, ["robot_obstacle_m"]), (2, [NO_CLEAR_RUN])]
+    fig.put("robot_obstacle_m", np.full(b1 - a1, -0.004), np.arange(a1, b1))   # all along cut 1
+    q2, lay2, paths2, gone = rebuild(cell, tool, q, lay, fig, {**p, "free_search_rounds": 4}, clearance, PATHS3)
+    assert gone == [((1, 0, 5), ["robot_obstacle_m"]), ((2, 0, 5), [NO_CLEAR_RUN])] and paths2 == PATHS3[:1]
     assert [k for k, _, _ in lay2.cuts] == [0]
     (_, c0, d0), = lay2.cuts
     assert np.array_equal(q2[c0:d0], q[a0:b0])
@@ -1453,9 +1541,9 @@ def test_the_rebuild_turns_the_table_the_short_way_across_a_left_out_cut(cell_an
     q[-1] = q[0]
     fig = Figures(lay.T)
     fig.put("robot_obstacle_m", np.full(lay.T, 0.01), np.arange(lay.T))
-    fig.put("robot_obstacle_m", np.array([-0.004]), np.array([a1 + 2]))        # inside cut 1
-    q2, lay2, gone = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0)
-    assert gone == [(1, ["robot_obstacle_m"])]
+    fig.put("robot_obstacle_m", np.full(b1 - a1, -0.004), np.arange(a1, b1))   # all along cut 1
+    q2, lay2, _, gone = rebuild(cell, tool, q, lay, fig, p, lambda qs: 1.0, PATHS3)
+    assert gone == [((1, 0, 5), ["robot_obstacle_m"])]
     (_, c0, d0), (_, c2, d2) = lay2.cuts
     assert np.array_equal(q2[:d0], q[:b0])
     np.testing.assert_allclose(q2[c2:d2, -1], base + np.radians(225.0) - 2 * np.pi, atol=1e-12)

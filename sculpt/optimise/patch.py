@@ -28,12 +28,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .. import log
+from ..tool import pose_matrices
 from . import free_motion
 from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance_arrays
 from .reach import body_clearance, reachable_runs, split_by_configuration, split_paths
 from .solver import newton, single_blas_thread
-from .structure import CUT, FREE, INTER, Layout, assemble, build_layout, resample_path, seed, short_turns
+from .structure import (CUT, FREE, INTER, Layout, assemble, build_layout, continuous, lead_poses, resample_path, seed,
+                        short_turns)
 
 KIND = {FREE: "free", INTER: "inter", CUT: "cut"}
 
@@ -114,7 +116,7 @@ class PatchResult:
     seconds: float = 0.0
     status: str = "converged"
     dropped: list = field(default_factory=list)   #: (path index, first, end) cut points no pose reaches clear
-    dropped_cuts: list = field(default_factory=list)   #: cuts left out after failing: report dicts
+    dropped_cuts: list = field(default_factory=list)   #: cut points left out after failing: report dicts
     split_paths: list = field(default_factory=list)    #: paths cut in pieces one configuration each carries
 
 
@@ -323,17 +325,17 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
             break
         # what the penalties could not fix: leave out the cuts that still fail on their own
         # points, plan the free runs that still fail again, and solve once more
-        plan = rebuild(cell, tool, q, layout, fig, p, free_clearance(cell, tool, clay, p))
+        plan = rebuild(cell, tool, q, layout, fig, p, free_clearance(cell, tool, clay, p), cut_paths)
         if plan is None:
             break
-        q, new_layout, gone = plan
-        out_c = {c for c, _ in gone}
-        dropped_cuts += [{"path": int(cut_paths[c][0]), "first": int(cut_paths[c][1]), "end": int(cut_paths[c][2]),
-                          "constraints": names} for c, names in gone]
-        cut_paths = [cp for c, cp in enumerate(cut_paths) if c not in out_c]
+        n_before = len(cut_paths)
+        q, new_layout, cut_paths, gone = plan
+        dropped_cuts += [{"path": int(k), "first": int(i), "end": int(j), "constraints": names}
+                         for (k, i, j), names in gone]
         if gone:
-            log.warn(f"{label}: {len(gone)} of {len(layout.cuts)} cuts left out: they (or the free motion to "
-                     f"them) still break a hard constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
+            log.warn(f"{label}: {sum(j - i for (_, i, j), _ in gone)} cut points of {len({k for (k, _, _), _ in gone})} "
+                     f"of {n_before} cuts left out ({len(cut_paths)} cuts now): they (or the free motion to them) still "
+                     f"break a hard constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
         layout = new_layout
         if cell.has_turntable:            # planned free runs turn the table between grid angles
             q = quantise_turntable(cell, q, layout, tool, clay)
@@ -374,16 +376,149 @@ def failing_points(fig, params) -> dict:
 NO_CLEAR_RUN = "free_run_clearance"
 
 
-def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
-    """The trajectory q (T, nq) without the cuts that fail on their own inter or cut points, and
+def failing_cut_points(segment: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    """The cut points of one run (its inter + cut + inter points: ``segment`` (n,), ``bad`` (n,)
+    bool, the points where a hard figure fails) to leave out: (m,) bool over its m cut points.
+
+    A failing point goes, and so does the point after it: a between-point row counts at its
+    interval's start, and a piece must not keep both ends of a failing interval. A failing approach
+    takes the first cut point with it (the next piece's approach starts one point on), a failing
+    retract the last."""
+    cut = np.flatnonzero(segment == CUT)
+    m = bad[cut].copy()
+    if len(cut):
+        m[0] |= bool(bad[:cut[0]].any())
+        m[-1] |= bool(bad[cut[-1] + 1:].any())
+    return m | np.concatenate([[False], m[:-1]])
+
+
+def split_failing_cuts(cell, tool, q: np.ndarray, layout, masks: dict, cut_paths: list, params: dict,
+                       clearance, min_points: int = 2):
+    """Each cut that fails on some of its points (``masks``: figure name -> (T,) bool, as
+    :func:`failing_points` gives them) but keeps pieces of at least ``min_points`` clean cut points
+    (:func:`failing_cut_points`), cut in those pieces instead of being left out whole: a wrist that
+    swings through its singularity between two cut points, or a sweep that dips into the target
+    over a few steps, costs those steps, not the cut.
+
+    The pieces keep their points' configurations; a piece end that was not a cut end gets a new
+    approach or retract (:func:`.structure.lead_poses`, its configurations by IK from the end's, on
+    its turntable angle), and the free run between two pieces is planned (:func:`.free_motion.
+    plan` with ``clearance``). The other cuts and the free runs between them keep their points.
+
+    cut_paths : per cut of ``layout``, (path index, first, end) of its cut points in the path.
+    Returns None when no cut splits, else (q' (T', nq), layout', masks' (the masks on the points
+    of q' that came from q, False on the new ones), cut_paths', [((path, first, end), figure
+    names)] of the cut points left out).
+    """
+    bad = np.logical_or.reduce(list(masks.values())) if masks else np.zeros(layout.T, bool)
+    n_inter = int(params["inter_points"])
+    lift, lead = params["inter_lift_m"], params["inter_lead_m"]
+    ends, starts = (list(x) for x in zip(*free_motion.free_gaps(layout)))
+    runs, origins, paths_out, left, split_after = [], [], [], [], []
+    for c, (k, a, b) in enumerate(layout.cuts):
+        seg = layout.segment[a:b]
+        whole = (k, q[a:b], seg, layout.cut_id[a:b], layout.ref_position[a:b], layout.ref_rotation[a:b])
+        if not bad[a:b].any():
+            runs.append(whole), origins.append(np.arange(a, b)), paths_out.append(cut_paths[c])
+            split_after.append(False)
+            continue
+        drop = failing_cut_points(seg, bad[a:b])
+        pieces, _, piece_starts = reachable_runs([(k, np.zeros(len(drop)), np.zeros(len(drop)))], [~drop],
+                                                 min_points)
+        if not pieces:                    # nothing clean enough is left: the rebuild leaves it out
+            runs.append(whole), origins.append(np.arange(a, b)), paths_out.append(cut_paths[c])
+            split_after.append(False)
+            continue
+        cut = np.flatnonzero(seg == CUT) + a
+        path, first, end = cut_paths[c]
+        names = sorted(name for name, m in masks.items() if m[a:b].any())
+        kept = np.zeros(len(cut), bool)
+        for (_, X, _), s0 in zip(pieces, piece_starts):
+            i0, i1 = s0, s0 + len(X)
+            kept[i0:i1] = True
+            P_cut, R_cut = layout.ref_position[cut[i0:i1]], layout.ref_rotation[cut[i0:i1]]
+            # leads go on along the cut's travel; the seed may have half-turned the frames against it
+            ahead = lead if float(R_cut[0][:, 0] @ (P_cut[-1] - P_cut[0])) >= 0.0 else -lead
+            parts = []
+            # the run's own approach where the piece starts the cut and the approach did not fail
+            if i0 == 0 and not bad[a:cut[0]].any():
+                parts.append((np.arange(a, cut[0]), None, None))
+            else:
+                P_in, R_in = lead_poses(P_cut[0], R_cut[0], n_inter, lift, ahead, into=True)
+                parts.append((np.full(n_inter, -1), P_in, R_in))
+            parts.append((cut[i0:i1], None, None))
+            if i1 == len(cut) and not bad[cut[-1] + 1:b].any():
+                parts.append((np.arange(cut[-1] + 1, b), None, None))
+            else:
+                P_out, R_out = lead_poses(P_cut[-1], R_cut[-1], n_inter, lift, ahead, into=False)
+                parts.append((np.full(n_inter, -1), P_out, R_out))
+            idx = np.concatenate([p[0] for p in parts])
+            qs, Ps, Rs, segs = [], [], [], []
+            for j, (where, P_new, R_new) in enumerate(parts):
+                if P_new is None:
+                    qs.append(q[where]), Ps.append(layout.ref_position[where])
+                    Rs.append(layout.ref_rotation[where]), segs.append(layout.segment[where])
+                    continue
+                # IK from the cut end outward: the approach is solved backwards from the piece's first point
+                q_end = q[cut[i0]] if j == 0 else q[cut[i1 - 1]]
+                order = slice(None, None, -1) if j == 0 else slice(None)
+                kw = {"turntable": float(q_end[-1])} if cell.has_turntable else {}
+                q_new, ok = cell.ik(tool, pose_matrices(P_new[order], R_new[order]), q_seed=q_end, **kw)
+                q_new = continuous(cell, np.asarray(q_new, dtype=float), q_end)
+                q_new[~np.asarray(ok, bool)] = q_end          # unreached: the optimiser moves it from there
+                qs.append(q_new[order]), Ps.append(P_new), Rs.append(R_new), segs.append(np.full(n_inter, INTER))
+            runs.append((k, np.concatenate(qs), np.concatenate(segs).astype(np.int8), np.full(len(idx), k),
+                         np.concatenate(Ps), np.concatenate(Rs)))
+            origins.append(idx)
+            paths_out.append((path, first + i0, first + i1))
+            split_after.append(True)
+        split_after[-1] = False           # the gap after the last piece is the cut's own
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], (~kept).view(np.int8), [0]])))
+        left += [((path, first + int(i), first + int(j)), names) for i, j in zip(edges[::2], edges[1::2])]
+    if not left:
+        return None
+    # the free runs: the old ones where both their ends are old, planned where two pieces of a cut
+    # meet or a piece got a new approach or retract
+    keep_free, gap_origin, g_old = [], [], 0
+    for r in range(len(runs) + 1):
+        if r > 0 and split_after[r - 1]:
+            keep_free.append(None), gap_origin.append(None)
+            continue
+        g = g_old
+        g_old += 1
+        if (r > 0 and origins[r - 1][-1] < 0) or (r < len(runs) and origins[r][0] < 0):
+            keep_free.append(None), gap_origin.append(None)
+            continue
+        keep_free.append((q[ends[g]:starts[g]], layout.stop[ends[g]:starts[g]]))
+        gap_origin.append(np.arange(ends[g], starts[g]))
+    q_new, lay_new = assemble(cell, tool, runs, q[0], params, clearance, keep_free)
+    origin = np.full(lay_new.T, -1)
+    origin[0], origin[-1] = 0, layout.T - 1
+    for r, (_, a, b) in enumerate(lay_new.cuts):
+        origin[a:b] = origins[r]
+    for (e, s), o in zip(free_motion.free_gaps(lay_new), gap_origin):
+        if o is not None:
+            origin[e:s] = o
+    masks_new = {name: np.where(origin >= 0, m[np.maximum(origin, 0)], False) for name, m in masks.items()}
+    return q_new, lay_new, masks_new, paths_out, left
+
+
+def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance, cut_paths: list):
+    """The trajectory q (T, nq) with the cuts that fail on some of their own points cut in the
+    pieces that do not (:func:`split_failing_cuts`), without the cuts that keep no such piece, and
     with the free runs that fail (or whose neighbours changed) planned again (:func:`.structure.
     assemble`); the other points keep their configurations. A failing free run for which the
     planner finds no clear way either takes the cut it leads to out too, and so does a run
     planned across left-out cuts (a bridge) that finds none.
 
-    Returns (q', layout', [(cut index, names of the failing figures)] of the cuts left out), or
-    None when nothing would change or every cut fails."""
+    cut_paths : per cut, (path index, first, end) of its cut points in its path.
+    Returns (q', layout', cut_paths' of its cuts, [((path, first, end), names of the failing
+    figures)] of the cut points left out), or None when nothing would change or every cut fails."""
     masks = failing_points(fig, params)
+    split = split_failing_cuts(cell, tool, q, layout, masks, cut_paths, params, clearance)
+    left = []
+    if split is not None:
+        q, layout, masks, cut_paths, left = split
     bad = np.logical_or.reduce(list(masks.values())) if masks else np.zeros(layout.T, bool)
     n = len(layout.cuts)
     gone = []
@@ -451,7 +586,7 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     if len(out) == n:
         return None
     kept = [c for c in range(n) if c not in out]
-    if not out and not any(replan) and not any(turn.values()):
+    if not out and not any(replan) and not any(turn.values()) and split is None:
         return None
     keep_free, prev = [], -1
     for c in kept + [n]:
@@ -476,7 +611,8 @@ def rebuild(cell, tool, q: np.ndarray, layout, fig, params: dict, clearance):
     runs = [(k, turned(q[a:b], turn[c]), layout.segment[a:b], layout.cut_id[a:b], layout.ref_position[a:b],
              layout.ref_rotation[a:b]) for c, (k, a, b) in enumerate(layout.cuts) if c not in out]
     q_new, lay_new = assemble(cell, tool, runs, q[0], params, clearance, keep_free)
-    return q_new, lay_new, gone
+    left = sorted(left + [(tuple(cut_paths[c]), names) for c, names in gone])
+    return q_new, lay_new, [cut_paths[c] for c in kept], left
 
 
 #: the robot's clearances in free motion are resolved up to this (m), beyond it reported as at
