@@ -611,7 +611,7 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
 
 
 def test_failing_cut_points_drop_both_ends_of_a_failing_interval_and_the_end_of_a_failing_lead():
-    """A failing point goes with the point after it (a between row counts at its interval's
+    """A failing cut point goes with the point after it (a between row counts at its interval's
     start); a failing approach takes the first cut point, a failing retract the last."""
     from sculpt.optimise.patch import failing_cut_points
 
@@ -622,7 +622,9 @@ def test_failing_cut_points_drop_both_ends_of_a_failing_interval_and_the_end_of_
     assert np.flatnonzero(failing_cut_points(seg, bad)).tolist() == [2, 3]
     bad[:] = False
     bad[1] = True                                      # the approach
-    assert np.flatnonzero(failing_cut_points(seg, bad)).tolist() == [0, 1]
+    assert np.flatnonzero(failing_cut_points(seg, bad)).tolist() == [0]
+    bad[7] = True                                      # and the last cut point (or its step onto the retract)
+    assert np.flatnonzero(failing_cut_points(seg, bad)).tolist() == [0, 5]
     bad[:] = False
     bad[8] = True                                      # the retract
     assert np.flatnonzero(failing_cut_points(seg, bad)).tolist() == [5]

@@ -380,16 +380,17 @@ def failing_cut_points(segment: np.ndarray, bad: np.ndarray) -> np.ndarray:
     """The cut points of one run (its inter + cut + inter points: ``segment`` (n,), ``bad`` (n,)
     bool, the points where a hard figure fails) to leave out: (m,) bool over its m cut points.
 
-    A failing point goes, and so does the point after it: a between-point row counts at its
+    A failing cut point goes, and so does the point after it: a between-point row counts at its
     interval's start, and a piece must not keep both ends of a failing interval. A failing approach
-    takes the first cut point with it (the next piece's approach starts one point on), a failing
-    retract the last."""
+    takes the first cut point with it (the piece then starts one point on, with an approach of its
+    own), a failing retract the last."""
     cut = np.flatnonzero(segment == CUT)
-    m = bad[cut].copy()
+    m = bad[cut]
+    drop = m | np.concatenate([[False], m[:-1]])
     if len(cut):
-        m[0] |= bool(bad[:cut[0]].any())
-        m[-1] |= bool(bad[cut[-1] + 1:].any())
-    return m | np.concatenate([[False], m[:-1]])
+        drop[0] |= bool(bad[:cut[0]].any())
+        drop[-1] |= bool(bad[cut[-1] + 1:].any())
+    return drop
 
 
 def split_failing_cuts(cell, tool, q: np.ndarray, layout, masks: dict, cut_paths: list, params: dict,
