@@ -24,10 +24,12 @@ bound the rotation (``max_turn``), the chord error of the loop's points and
 the sideways motion in the loop plane (half a voxel each).
 
 Limitation: a motion within the loop's own plane (a plunge along the
-incline axis, a sideways drag) removes the wire-thick slab over the whole
-loop region, where the wire itself would cut only a kerf along its path and
-let the clay inside the loop pass through: an overestimate of at most the
-wire diameter, in the rare places where the tool moves so.
+incline axis, a sideways drag, a loop rocking against a surface) removes the
+slab it sweeps, wire-thick, over the whole loop region, where the wire itself
+would cut only a kerf along its path and let the clay inside the loop pass
+through: an overestimate of the slab's depth there. Such a point is not
+treated as inside the plane of a continuing motion (its depth is bounded by
+its distance to the plane, not the loop outline's; see ``PLANAR_SHARE``).
 
 Every sub-step touches only the band bricks in its bounding box whose
 centre passes the same test with the brick radius as slack; a summed-volume
@@ -44,6 +46,11 @@ from scipy.spatial.transform import Rotation
 from .. import log
 from ..tool import Tool, loop_region_sdf, pose_matrices
 from .grid import BrickGrid, local_offsets
+
+
+#: the largest share of a point's motion in the tool frame along the facing axis x (sine of
+#: the angle to the loop plane) at which the motion counts as within the plane (:meth:`LoopProfile.swept_parts`)
+PLANAR_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -92,8 +99,22 @@ class LoopProfile:
         ends there: between two sub-steps of one continuous motion the plane is inside the
         swept region, so a point's depth is the loop profile's alone. (Taking the planes of
         every sub-step would cap the depth at half a sub-step: gouges would read too shallow.)
+        Except for a point that moves within the plane (its motion in the tool frame less than
+        PLANAR_SHARE along the facing axis): the plane only grazes it, and its depth is at most
+        its distance to the plane at either end. (Otherwise a loop rocking on a bunny's ear, its
+        plane sliding by microns across the surface, read as a gouge of 2.8 mm, the depth of the
+        surface inside the loop's outline, where the wire went 0.1 mm deep.)
         """
         dx = x0 - x1
+        if open_start and open_end:
+            # a point moving (in the tool frame) within the loop plane only grazes it: its plane
+            # is no inside of the swept region, and the slab this sub-step sweeps bounds its depth
+            dy, dz = y1 - y0, z1 - z0
+            dy *= dy
+            dz *= dz
+            dy += dz
+            dy *= PLANAR_SHARE ** 2 / (1.0 - PLANAR_SHARE ** 2)
+            planar = dx * dx < dy
         t = np.divide(x0, dx, out=np.full_like(x0, 0.5), where=np.abs(dx) > 1e-12)
         np.clip(t, 0.0, 1.0, out=t)
         y = y1 - y0
@@ -107,14 +128,14 @@ class LoopProfile:
         apart = np.minimum(ax0, ax1)                    # distance outside the slab, when not crossing
         crossing = (x0 >= 0) != (x1 > 0)
         if open_start and open_end:
-            depth = None
+            depth = np.where(planar, np.maximum(ax0, ax1), np.inf)
         elif open_start:
             depth = ax1
         elif open_end:
             depth = ax0
         else:
             depth = apart
-        s_x = np.where(crossing, -np.inf if depth is None else -depth, apart)
+        s_x = np.where(crossing, -depth, apart)
         np.maximum(s, s_x, out=s)
         s -= self.wire_radius
         return s
