@@ -30,6 +30,13 @@ would cut only a kerf along its path and let the clay inside the loop pass
 through: an overestimate of the slab's depth there. Such a point is not
 treated as inside the plane of a continuing motion (its depth is bounded by
 its distance to the plane, not the loop outline's; see ``PLANAR_SHARE``).
+Still overestimated: a point the plane crosses where the motion along the
+facing axis starts, stops or turns back within one continuing motion (a
+plunge in the loop's plane, then the cut): that sub-step moves it faster
+along x than PLANAR_SHARE, and it reads as deep as it lies inside the loop's
+outline. On g-relief's plunges that reads up to 3 mm where the wire goes
+0.13 mm deep. The exact bound is the point's extent along x over the whole
+motion before and after the sub-step, not measured here.
 
 Every sub-step touches only the band bricks in its bounding box whose
 centre passes the same test with the brick radius as slack; a summed-volume
