@@ -114,14 +114,15 @@ class LoopProfile:
         """
         dx = x0 - x1
         if open_start and open_end:
-            # a point moving (in the tool frame) within the loop plane only grazes it: its plane
-            # is no inside of the swept region, and the slab this sub-step sweeps bounds its depth
-            dy, dz = y1 - y0, z1 - z0
-            dy *= dy
+            # a point moving (in the tool frame) within the loop plane only grazes it: the plane
+            # it crosses is not inside the swept region, and this sub-step's slab bounds its depth
+            in_plane = y1 - y0
+            in_plane *= in_plane
+            dz = z1 - z0
             dz *= dz
-            dy += dz
-            dy *= PLANAR_SHARE ** 2 / (1.0 - PLANAR_SHARE ** 2)
-            planar = dx * dx < dy
+            in_plane += dz
+            # dx^2 < share^2 (dx^2 + in_plane), squared lengths of the point's motion
+            planar = dx * dx < in_plane * (PLANAR_SHARE ** 2 / (1.0 - PLANAR_SHARE ** 2))
         t = np.divide(x0, dx, out=np.full_like(x0, 0.5), where=np.abs(dx) > 1e-12)
         np.clip(t, 0.0, 1.0, out=t)
         y = y1 - y0
