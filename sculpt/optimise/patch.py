@@ -323,8 +323,9 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     for _ in range(int(p["rebuild_rounds"])):
         if not fails:
             break
-        # what the penalties could not fix: leave out the cuts that still fail on their own
-        # points, plan the free runs that still fail again, and solve once more
+        # what the penalties could not fix: cut the cuts that still fail on some of their own
+        # points in the pieces that do not (leave out those with none), plan the free runs that
+        # still fail again, and solve once more
         plan = rebuild(cell, tool, q, layout, fig, p, free_clearance(cell, tool, clay, p), cut_paths)
         if plan is None:
             break
