@@ -365,3 +365,34 @@ def test_a_loop_sliding_in_its_own_plane_against_a_face_gouges_only_as_deep_as_i
     dev = sim.deviation(P[face])
     assert dev.max() > 0.3 * MM                               # the wire does cut the face
     assert dev.max() < 0.55 * MM + 0.25 * MM, dev.max()       # as deep as it goes, within half a voxel
+
+
+@pytest.mark.parametrize("back", [False, True])
+def test_a_loop_plunged_in_its_own_plane_then_cut_out_gouges_only_as_deep_as_it_went(back):
+    """The loop's plane vertical, 0.1 mm inside a box's face (parallel to it), plunged down within
+    its plane into the face's region (its wire slits the face), then cut out along its facing axis
+    (and, with ``back``, back in to where it stopped and out again). The face is cut as deep as the
+    plane went, plus the wire's radius (0.6 mm), not as deep as the face lies inside the loop's
+    outline (up to 5.5 mm: where the motion along x starts within one continuing motion, the first
+    sub-step of the cut read every point it crossed as inside the cut's plane)."""
+    from sculpt.simulate.simulation import carve
+
+    m = trimesh.creation.box(extents=[0.02, 0.04, 0.02])
+    m.apply_translation([-0.0102, 0.0, 0.015])               # the face at x = -0.2 mm, z 5..25 mm
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    xp = -0.3e-3                                             # the plane 0.1 mm inside the face
+    plunge = np.stack([np.full(21, xp), np.zeros(21), np.linspace(0.01, 0.0, 21)], 1)     # 0.5 mm steps down
+    out = np.stack([np.linspace(xp, 2e-3, 6)[1:], np.zeros(5), np.zeros(5)], 1)          # then out along +x
+    path = [plunge, out] + ([out[::-1][1:], np.array([[xp, 0.0, 0.0]]), out] if back else [])
+    pos = np.concatenate(path)
+    n = len(pos)
+    T = pose_matrices(pos, np.repeat(np.eye(3)[None], n, axis=0))
+    tool = Tool.from_config({"name": "t"})                   # rect 10 x 30 mm, 1 mm wire
+    sim = carve(V, F, np.zeros(len(F), np.int64), ["all"], T, np.r_[True, np.zeros(n - 1, bool)],
+                np.zeros(n, np.int64), [tool], {"stock_mm": 3.0, "voxel_mm": 0.5})
+    P, _, _ = surface_samples(V, F, 0.5e-3)
+    face = (np.abs(P[:, 0] + 0.2e-3) < 1e-9) & (np.abs(P[:, 1]) < 0.008) & (P[:, 2] > 0.007) & (P[:, 2] < 0.023)
+    dev = sim.deviation(P[face])
+    real = 0.1 * MM + tool.wire_diameter / 2
+    assert dev.max() > 0.3 * MM                               # the wire does cut the face
+    assert dev.max() < real + 0.25 * MM, dev.max()            # as deep as it went, within half a voxel

@@ -27,16 +27,17 @@ Limitation: a motion within the loop's own plane (a plunge along the
 incline axis, a sideways drag, a loop rocking against a surface) removes the
 slab it sweeps, wire-thick, over the whole loop region, where the wire itself
 would cut only a kerf along its path and let the clay inside the loop pass
-through: an overestimate of the slab's depth there. Such a point is not
-treated as inside the plane of a continuing motion (its depth is bounded by
-its distance to the plane, not the loop outline's; see ``PLANAR_SHARE``).
-Still overestimated: a point the plane crosses where the motion along the
-facing axis starts, stops or turns back within one continuing motion (a
-plunge in the loop's plane, then the cut): that sub-step moves it faster
-along x than PLANAR_SHARE, and it reads as deep as it lies inside the loop's
-outline. On g-relief's plunges that reads up to 3 mm where the wire goes
-0.13 mm deep. The exact bound is the point's extent along x over the whole
-motion before and after the sub-step, not measured here.
+through: an overestimate of the slab's depth there, the one left.
+Where the motion along the facing axis starts, stops or turns back within
+one continuing motion (a plunge in the loop's plane, then the cut; a loop
+rocking against a surface), a point the plane crosses would read as deep as
+it lies inside the loop's outline (on g-relief's plunges up to 3 mm where the
+wire goes 0.13 mm deep); :func:`remeasure_depth` takes its depth along x
+instead as its extent along x over the motion before and after the sub-step
+while it stays inside the loop's outline, read at the sub-steps' ends (a
+neighbouring sub-step that moves it a voxel or more along x counts as a cut
+going on). On g-relief that reads 0.62 mm, on bunny 0.62 mm (from 3.0 and
+2.06 mm).
 
 Every sub-step touches only the band bricks in its bounding box whose
 centre passes the same test with the brick radius as slack; a summed-volume
@@ -53,11 +54,6 @@ from scipy.spatial.transform import Rotation
 from .. import log
 from ..tool import Tool, loop_region_sdf, pose_matrices
 from .grid import BrickGrid, local_offsets
-
-
-#: the largest share of a point's motion in the tool frame along the facing axis x (sine of
-#: the angle to the loop plane) at which the motion counts as within the plane (:meth:`LoopProfile.swept_parts`)
-PLANAR_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -104,25 +100,18 @@ class LoopProfile:
         Along the motion, a point that crosses the loop plane in this sub-step is inside by
         its distance to the plane at the start or the end, but only where the motion begins or
         ends there: between two sub-steps of one continuous motion the plane is inside the
-        swept region, so a point's depth is the loop profile's alone. (Taking the planes of
-        every sub-step would cap the depth at half a sub-step: gouges would read too shallow.)
-        Except for a point that moves within the plane (its motion in the tool frame less than
-        PLANAR_SHARE along the facing axis): the plane only grazes it, and its depth is at most
-        its distance to the plane at either end. (Otherwise a loop rocking on a bunny's ear, its
-        plane sliding by microns across the surface, read as a gouge of 2.8 mm, the depth of the
-        surface inside the loop's outline, where the wire went 0.1 mm deep.)
+        swept region, and the depth along x is taken here as unbounded (the loop profile's
+        alone). (Taking the planes of every sub-step would cap the depth at half a sub-step:
+        gouges would read too shallow.) That holds only where the point goes on along x, before
+        and after, at least that far; :func:`sweep` re-measures, with :func:`remeasure_depth`,
+        the points it deepens that read deeper than this sub-step's own extent along x, against
+        the point's extent along x over the whole motion: exact along x, up to the sub-step ends
+        it samples. That also covers a point the motion carries within the plane (a loop rocking
+        on a bunny's ear, its plane sliding by microns across the surface, read as a gouge of
+        2.8 mm, the depth of the surface inside the loop's outline, where the wire went 0.1 mm
+        deep; with the re-measure, 0.62 mm: that 0.1 mm plus the wire's radius).
         """
         dx = x0 - x1
-        if open_start and open_end:
-            # a point moving (in the tool frame) within the loop plane only grazes it: the plane
-            # it crosses is not inside the swept region, and this sub-step's slab bounds its depth
-            in_plane = y1 - y0
-            in_plane *= in_plane
-            dz = z1 - z0
-            dz *= dz
-            in_plane += dz
-            # dx^2 < share^2 (dx^2 + in_plane), squared lengths of the point's motion
-            planar = dx * dx < in_plane * (PLANAR_SHARE ** 2 / (1.0 - PLANAR_SHARE ** 2))
         t = np.divide(x0, dx, out=np.full_like(x0, 0.5), where=np.abs(dx) > 1e-12)
         np.clip(t, 0.0, 1.0, out=t)
         y = y1 - y0
@@ -136,7 +125,7 @@ class LoopProfile:
         apart = np.minimum(ax0, ax1)                    # distance outside the slab, when not crossing
         crossing = (x0 >= 0) != (x1 > 0)
         if open_start and open_end:
-            depth = np.where(planar, np.maximum(ax0, ax1), np.inf)
+            depth = np.inf                              # re-measured by sweep(), see remeasure_depth
         elif open_start:
             depth = ax1
         elif open_end:
@@ -267,6 +256,91 @@ def _box_count(S: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return out
 
 
+#: the most sub-steps :func:`_x_extent` scans on either side of a sub-step. A scan ends far sooner on
+#: its own (at the reading's depth, the motion's break, or where the point leaves the loop's outline
+#: or crosses back); this only bounds the cost of a point carried along inside the outline for a
+#: long motion without moving along x (a long in-plane drag). A point still undecided there keeps
+#: the unbounded reading: never shallower than the motion's real extent.
+MAX_SCAN = 1024
+
+
+def _x_extent(prof: LoopProfile, P: np.ndarray, sig: np.ndarray, ext: np.ndarray, cap: np.ndarray,
+              poses: np.ndarray, js: np.ndarray, sign: float, cut_short: bool) -> np.ndarray:
+    """Grow ``ext``, in place, to the points' extent along x on side ``sign * sig`` of the loop
+    plane over the tool poses ``poses[js]`` (in scan order), while the point's (y, z) there stays
+    inside the loop's outline and on that side; a point stops once it reaches ``cap``, or at the
+    end of ``js``: the motion's end, or (``cut_short``) the scan's limit :data:`MAX_SCAN`, where a
+    point still going becomes unbounded (inf). Returns ``ext``.
+
+    P : (m, 3) points (workpiece frame, m); sig : (m,) +1 or -1, the side each point approaches
+    the plane from; ext, cap : (m,) float64 (m); poses : (K, 4, 4) tool poses; js : (j,) int
+    indices into poses. The poses go in blocks of 2, 4, ... 64 (one matrix product each): most
+    scans end within a few poses.
+    """
+    alive = np.flatnonzero(ext < cap)
+    b0, n = 0, 2
+    while b0 < len(js) and len(alive):
+        J = js[b0:b0 + n]
+        R = poses[J, :3, :3]                                                          # (j, 3, 3)
+        U = (P[alive] @ R.transpose(1, 0, 2).reshape(3, -1)).reshape(len(alive), len(J), 3)
+        U -= np.einsum("jk,jkl->jl", poses[J, :3, 3], R)[None]                        # tool frame (a, j, 3)
+        v = sign * sig[alive, None] * U[..., 0]
+        ok = np.logical_and.accumulate((prof.sdf(U[..., 1], U[..., 2]) <= 0) & (v >= 0), axis=1)
+        ext[alive] = np.maximum(ext[alive], np.where(ok, v, -np.inf).max(axis=1))
+        alive = alive[ok[:, -1] & (ext[alive] < cap[alive])]
+        b0, n = b0 + n, min(2 * n, 64)
+    if cut_short:
+        ext[alive] = np.inf                               # the scan's limit, not the motion's end
+    return ext
+
+
+def remeasure_depth(prof: LoopProfile, steps: SubSteps, k: int, first: int, last: int, bo: np.ndarray,
+                    offsets: np.ndarray, a0: np.ndarray, l0: np.ndarray, a1: np.ndarray, l1: np.ndarray,
+                    s: np.ndarray, old: np.ndarray, h: float) -> None:
+    """Correct, in place, the readings ``s`` of sub-step k (inside one continuing motion, both
+    ends open) where :meth:`LoopProfile.swept_parts` took the depth along x as unbounded but the
+    motion along x starts, stops or turns back nearby (an in-plane plunge, then the cut).
+
+    Only the voxels this sub-step deepens (s < old) that cross the plane and read deeper than the
+    sub-step's own extent along x (s + r < -max(|x0|, |x1|)) are re-measured. Their depth along x
+    is min(past, future): past, the largest sigma x the point had at the starts of the earlier
+    sub-steps of the motion (``first`` .. k - 1) while its (y, z) stayed inside the loop's outline
+    and on its approach side sigma; future, likewise -sigma x at the ends of the later ones
+    (k + 1 .. ``last``). A scan stops at the reading's own depth (-s_loop: no deeper reading is
+    possible), at the motion's bounds, or where the point leaves the outline or crosses back. A
+    neighbouring sub-step that moves the point by a voxel or more along x (towards the plane
+    before, away after) continues a real cut: that side stays unbounded without a scan.
+    The new reading is max(-min(past, future), s_loop) - r.
+
+    bo : (n, 3) brick origins (workpiece frame, m); offsets : (b, 3) voxel offsets in a brick (m);
+    a0, a1 : (n, 3) float32 brick origins in the tool frame at the sub-step's start and end (m);
+    l0, l1 : (b, 3) float32 offsets in those frames (m); s : (n, b) float32 readings (m, updated);
+    old : (n, b) the field before this sub-step (m); h : voxel (m).
+    """
+    r = prof.wire_radius
+    bi, vi = np.nonzero(s < old)
+    x0 = a0[bi, 0] + l0[vi, 0]
+    x1 = a1[bi, 0] + l1[vi, 0]
+    sv = s[bi, vi]
+    sel = ((x0 >= 0) != (x1 > 0)) & (sv + r < -np.maximum(np.abs(x0), np.abs(x1)))
+    if not sel.any():
+        return
+    bi, vi, x0, x1 = bi[sel], vi[sel], x0[sel].astype(np.float64), x1[sel].astype(np.float64)
+    P = bo[bi] + offsets[vi]
+    sig = np.where(x0 >= 0, 1.0, -1.0)
+    cap = -(sv[sel].astype(np.float64) + r)                       # -s_loop at the crossing
+    past, fut = np.abs(x0), np.abs(x1)
+    Rp, op = steps.start[k - 1, :3, :3], steps.start[k - 1, :3, 3]
+    past[sig * ((P - op) @ Rp[:, 0]) - past >= h] = np.inf
+    Rn, on = steps.end[k + 1, :3, :3], steps.end[k + 1, :3, 3]
+    fut[-sig * ((P - on) @ Rn[:, 0]) - fut >= h] = np.inf
+    past = _x_extent(prof, P, sig, past, cap, steps.start, np.arange(k - 1, max(first, k - MAX_SCAN) - 1, -1),
+                     1.0, k - MAX_SCAN > first)
+    fut = _x_extent(prof, P, sig, fut, np.minimum(cap, past), steps.end,
+                    np.arange(k + 1, min(last, k + MAX_SCAN) + 1), -1.0, k + MAX_SCAN < last)
+    s[bi, vi] = np.maximum(-np.minimum(past, fut), -cap) - r
+
+
 def sweep(grid: BrickGrid, profile, steps: SubSteps, near: float | None = None,
           tool_of_step: np.ndarray | None = None) -> SweepResult:
     """Remove the swept loop region of every sub-step from ``grid`` (in place, in order).
@@ -304,6 +378,9 @@ def sweep(grid: BrickGrid, profile, steps: SubSteps, near: float | None = None,
     brk = steps.breaks
     open_start = ~brk
     open_end = np.r_[~brk[1:], False]
+    idx = np.arange(K)
+    first = np.maximum.accumulate(np.where(brk, idx, 0))                          # first sub-step of k's motion
+    last = np.minimum.accumulate(np.where(np.r_[brk[1:], True], idx, K - 1)[::-1])[::-1]    # and its last
     active = np.flatnonzero(live)
     log.info(f"sweep: {K} sub-steps, {len(active)} near the clay")
     for n_done, k in enumerate(active):
@@ -325,6 +402,8 @@ def sweep(grid: BrickGrid, profile, steps: SubSteps, near: float | None = None,
         s = prof.swept_parts(*(a[:, j, None] + l[None, :, j] for a, l in ((a0, l0), (a1, l1)) for j in range(3)),
                              open_start[k], open_end[k])
         old = grid.tool[ids]
+        if open_start[k] and open_end[k]:
+            remeasure_depth(prof, steps, k, first[k], last[k], bo, offsets, a0, l0, a1, l1, s, old, h)
         removed[k] = int(np.count_nonzero((s <= 0) & (old > 0) & (grid.stock[ids] < 0)))
         grid.tool[ids] = np.minimum(old, s)
     return SweepResult(removed, steps)
