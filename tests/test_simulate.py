@@ -343,28 +343,35 @@ def test_a_table_turn_is_a_break_not_a_chord():
     assert swept.result.removed.sum() > 0 and turned.result.removed.sum() == 0
 
 
+def _face_gouge(positions: np.ndarray) -> float:
+    """The deepest cut (m) into the x = -0.2 mm face of a box (x <= -0.2 mm, z 5..25 mm) by the
+    10 x 30 mm loop, its frame the world's, through the TCP positions (n, 3) in one motion;
+    measured on the face's middle (|y| < 8 mm, z 7..23 mm), 0.5 mm voxels."""
+    from sculpt.simulate.simulation import carve
+
+    m = trimesh.creation.box(extents=[0.02, 0.04, 0.02])
+    m.apply_translation([-0.0102, 0.0, 0.015])
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    n = len(positions)
+    T = pose_matrices(positions, np.repeat(np.eye(3)[None], n, axis=0))
+    sim = carve(V, F, np.zeros(len(F), np.int64), ["all"], T, np.r_[True, np.zeros(n - 1, bool)],
+                np.zeros(n, np.int64), [Tool.from_config({"name": "t"})], {"stock_mm": 3.0, "voxel_mm": 0.5})
+    P, _, _ = surface_samples(V, F, 0.5e-3)
+    face = (np.abs(P[:, 0] + 0.2e-3) < 1e-9) & (np.abs(P[:, 1]) < 0.008) & (P[:, 2] > 0.007) & (P[:, 2] < 0.023)
+    return float(sim.deviation(P[face]).max())
+
+
 def test_a_loop_sliding_in_its_own_plane_against_a_face_gouges_only_as_deep_as_it_goes():
     """The loop's plane vertical, a hair beside a box's face, dragged sideways (within its plane)
     while it rocks 0.05 mm into the face and out again: the face is cut as deep as the plane goes,
     plus the wire's radius (0.55 mm), not as deep as the face lies inside the loop's outline (up
     to 5 mm: every point the rocking plane crosses once read as inside a continuing cut)."""
-    from sculpt.simulate.simulation import carve
-
-    m = trimesh.creation.box(extents=[0.02, 0.04, 0.02])
-    m.apply_translation([-0.0102, 0.0, 0.015])               # the face at x = -0.2 mm, z 5..25 mm
-    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
     n = 41
     y = np.linspace(-0.01, 0.01, n)                          # 0.5 mm steps along the loop's width
     x = np.where(np.arange(n) % 2 == 0, -0.25e-3, -0.15e-3)  # 0.1 mm across the plane each step
-    T = pose_matrices(np.stack([x, y, np.zeros(n)], 1), np.repeat(np.eye(3)[None], n, axis=0))
-    tool = Tool.from_config({"name": "t"})                   # rect 10 x 30 mm, 1 mm wire
-    sim = carve(V, F, np.zeros(len(F), np.int64), ["all"], T, np.r_[True, np.zeros(n - 1, bool)],
-                np.zeros(n, np.int64), [tool], {"stock_mm": 3.0, "voxel_mm": 0.5})
-    P, _, _ = surface_samples(V, F, 0.5e-3)
-    face = (np.abs(P[:, 0] + 0.2e-3) < 1e-9) & (np.abs(P[:, 1]) < 0.008) & (P[:, 2] > 0.007) & (P[:, 2] < 0.023)
-    dev = sim.deviation(P[face])
-    assert dev.max() > 0.3 * MM                               # the wire does cut the face
-    assert dev.max() < 0.55 * MM + 0.25 * MM, dev.max()       # as deep as it goes, within half a voxel
+    deepest = _face_gouge(np.stack([x, y, np.zeros(n)], 1))
+    assert deepest > 0.3 * MM                                 # the wire does cut the face
+    assert deepest < 0.55 * MM + 0.25 * MM, deepest           # as deep as it goes, within half a voxel
 
 
 @pytest.mark.parametrize("back", [False, True])
@@ -375,24 +382,11 @@ def test_a_loop_plunged_in_its_own_plane_then_cut_out_gouges_only_as_deep_as_it_
     plane went, plus the wire's radius (0.6 mm), not as deep as the face lies inside the loop's
     outline (up to 5.5 mm: where the motion along x starts within one continuing motion, the first
     sub-step of the cut read every point it crossed as inside the cut's plane)."""
-    from sculpt.simulate.simulation import carve
-
-    m = trimesh.creation.box(extents=[0.02, 0.04, 0.02])
-    m.apply_translation([-0.0102, 0.0, 0.015])               # the face at x = -0.2 mm, z 5..25 mm
-    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
     xp = -0.3e-3                                             # the plane 0.1 mm inside the face
     plunge = np.stack([np.full(21, xp), np.zeros(21), np.linspace(0.01, 0.0, 21)], 1)     # 0.5 mm steps down
     out = np.stack([np.linspace(xp, 2e-3, 6)[1:], np.zeros(5), np.zeros(5)], 1)          # then out along +x
     path = [plunge, out] + ([out[::-1][1:], np.array([[xp, 0.0, 0.0]]), out] if back else [])
-    pos = np.concatenate(path)
-    n = len(pos)
-    T = pose_matrices(pos, np.repeat(np.eye(3)[None], n, axis=0))
-    tool = Tool.from_config({"name": "t"})                   # rect 10 x 30 mm, 1 mm wire
-    sim = carve(V, F, np.zeros(len(F), np.int64), ["all"], T, np.r_[True, np.zeros(n - 1, bool)],
-                np.zeros(n, np.int64), [tool], {"stock_mm": 3.0, "voxel_mm": 0.5})
-    P, _, _ = surface_samples(V, F, 0.5e-3)
-    face = (np.abs(P[:, 0] + 0.2e-3) < 1e-9) & (np.abs(P[:, 1]) < 0.008) & (P[:, 2] > 0.007) & (P[:, 2] < 0.023)
-    dev = sim.deviation(P[face])
-    real = 0.1 * MM + tool.wire_diameter / 2
-    assert dev.max() > 0.3 * MM                               # the wire does cut the face
-    assert dev.max() < real + 0.25 * MM, dev.max()            # as deep as it went, within half a voxel
+    deepest = _face_gouge(np.concatenate(path))
+    real = 0.1 * MM + 0.5 * MM                                # the plane's depth plus the wire's radius
+    assert deepest > 0.3 * MM                                 # the wire does cut the face
+    assert deepest < real + 0.25 * MM, deepest                # as deep as it went, within half a voxel
