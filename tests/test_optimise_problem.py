@@ -639,7 +639,7 @@ def test_a_cut_failing_between_two_of_its_points_is_cut_in_two_pieces(cell_and_p
     them; the free run between the pieces is planned (straight, under a clearance that holds
     everywhere); the other cuts and free runs keep their points, and the masks follow them (a
     failing point of the run home stays failing in the new numbering)."""
-    from sculpt.optimise.patch import split_failing_cuts, rebuild
+    from sculpt.optimise.patch import failing_points, rebuild, split_failing_cuts
     from sculpt.optimise.problem import Figures
 
     cell, p = cell_and_params
@@ -656,9 +656,8 @@ def test_a_cut_failing_between_two_of_its_points_is_cut_in_two_pieces(cell_and_p
     fig.put("self_between_m", np.array([-0.003]), np.array([c1 + 5]))
     home = lay.T - 2                                   # a free point of the run home
     fig.put("free_tool_workpiece_m", np.array([-0.002]), np.array([home]))
-    masks = {"self_between_m": np.zeros(lay.T, bool), "free_tool_workpiece_m": np.zeros(lay.T, bool)}
-    masks["self_between_m"][c1 + 5] = True
-    masks["free_tool_workpiece_m"][home] = True
+    masks = failing_points(fig, p)
+    assert sorted(masks) == ["free_tool_workpiece_m", "self_between_m"]
     q2, lay2, masks2, paths2, left = split_failing_cuts(cell, tool, q, lay, masks, paths, p, lambda qs: 1.0)
     assert paths2 == [(0, 0, 5), (1, 0, 5), (1, 7, 12), (2, 0, 5)]
     assert left == [((1, 5, 7), ["self_between_m"])]

@@ -32,7 +32,7 @@ from ..tool import pose_matrices
 from . import free_motion
 from .geometry import Clay
 from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance_arrays
-from .reach import body_clearance, reachable_runs, split_by_configuration, split_paths
+from .reach import body_clearance, clean_runs, reachable_runs, split_by_configuration, split_paths
 from .solver import newton, single_blas_thread
 from .structure import (CUT, FREE, INTER, Layout, assemble, build_layout, continuous, lead_poses, resample_path, seed,
                         short_turns)
@@ -425,8 +425,7 @@ def split_failing_cuts(cell, tool, q: np.ndarray, layout, masks: dict, cut_paths
             split_after.append(False)
             continue
         drop = failing_cut_points(seg, bad[a:b])
-        pieces, _, piece_starts = reachable_runs([(k, np.zeros(len(drop)), np.zeros(len(drop)))], [~drop],
-                                                 min_points)
+        pieces, dropped = clean_runs(~drop, min_points)
         if not pieces:                    # nothing clean enough is left: the rebuild leaves it out
             runs.append(whole), origins.append(np.arange(a, b)), paths_out.append(cut_paths[c])
             split_after.append(False)
@@ -434,10 +433,7 @@ def split_failing_cuts(cell, tool, q: np.ndarray, layout, masks: dict, cut_paths
         cut = np.flatnonzero(seg == CUT) + a
         path, first, end = cut_paths[c]
         names = sorted(name for name, m in masks.items() if m[a:b].any())
-        kept = np.zeros(len(cut), bool)
-        for (_, X, _), s0 in zip(pieces, piece_starts):
-            i0, i1 = s0, s0 + len(X)
-            kept[i0:i1] = True
+        for i0, i1 in pieces:
             P_cut, R_cut = layout.ref_position[cut[i0:i1]], layout.ref_rotation[cut[i0:i1]]
             # leads go on along the cut's travel; the seed may have half-turned the frames against it
             ahead = lead if float(R_cut[0][:, 0] @ (P_cut[-1] - P_cut[0])) >= 0.0 else -lead
@@ -475,8 +471,7 @@ def split_failing_cuts(cell, tool, q: np.ndarray, layout, masks: dict, cut_paths
             paths_out.append((path, first + i0, first + i1))
             split_after.append(True)
         split_after[-1] = False           # the gap after the last piece is the cut's own
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], (~kept).view(np.int8), [0]])))
-        left += [((path, first + int(i), first + int(j)), names) for i, j in zip(edges[::2], edges[1::2])]
+        left += [((path, first + i, first + j), names) for i, j in dropped]
     if not left:
         return None
     # the free runs: the old ones where both their ends are old, planned where two pieces of a cut

@@ -400,6 +400,22 @@ def split_paths(runs: list, run_starts: list) -> list:
     return [{"path": k, "pieces": len(v), "starts": v} for k, v in sorted(starts.items()) if len(v) > 1]
 
 
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[first, end) index ranges of the runs of True in ``mask`` (n,) bool, in order."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask, bool).view(np.int8), [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def clean_runs(good: np.ndarray, min_points: int) -> tuple[list, list]:
+    """The runs of True in ``good`` (n,) bool of at least ``min_points``, and the ranges left
+    out (the False points and the shorter runs), each as [first, end) index ranges in order."""
+    keep = [(a, b) for a, b in true_runs(good) if b - a >= min_points]
+    kept = np.zeros(len(good), bool)
+    for a, b in keep:
+        kept[a:b] = True
+    return keep, true_runs(~kept)
+
+
 def reachable_runs(paths: list, ok: list, min_points: int = 2) -> tuple[list, list]:
     """Split each path (path index, position (n, 3), rotation (n, 3, 3)) at the points where ``ok``
     (per path, (n,) bool) is False. Returns the runs of at least ``min_points`` reachable points,
@@ -407,16 +423,9 @@ def reachable_runs(paths: list, ok: list, min_points: int = 2) -> tuple[list, li
     each run starts in its path (list of int)."""
     out, dropped, run_starts = [], [], []
     for (k, P, R), good in zip(paths, ok):
-        good = np.asarray(good, bool)
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], good.view(np.int8), [0]])))
-        starts, ends = edges[::2], edges[1::2]
-        keep = [(a, b) for a, b in zip(starts, ends) if b - a >= min_points]
+        keep, left = clean_runs(good, min_points)
         for a, b in keep:
             out.append((k, P[a:b], R[a:b]))
-            run_starts.append(int(a))
-        kept = np.zeros(len(good), bool)
-        for a, b in keep:
-            kept[a:b] = True
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], (~kept).view(np.int8), [0]])))
-        dropped += [(int(k), int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+            run_starts.append(a)
+        dropped += [(int(k), a, b) for a, b in left]
     return out, dropped, run_starts
