@@ -111,7 +111,7 @@ golden: $(STAMP)
 
 # --- the README's field reference, generated from schemas/ (a test fails when it is stale)
 docs: $(STAMP)
-	$(BIN)/python -c "import pathlib, sculpt.schemadoc as d; p = pathlib.Path('README.md'); p.write_text(d.splice(p.read_text()))"
+	$(BIN)/python -c "import pathlib, sculpt.core.schemadoc as d; p = pathlib.Path('README.md'); p.write_text(d.splice(p.read_text()))"
 
 # --- regenerate the procedural example meshes
 examples: $(STAMP)

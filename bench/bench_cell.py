@@ -10,7 +10,7 @@
   Jacobians, and the collision spheres (arm + handle) with theirs.
 - ``distances``: ``Cell.distances`` with the clay: spheres vs obstacles (coal), sphere pairs
   (self), tool samples vs obstacles, spheres vs clay and tool samples vs clay
-  (``sculpt.surface``: exact closest points from its numba box tree, pseudonormal sign), all
+  (``sculpt.geometry.surface``: exact closest points from its numba box tree, pseudonormal sign), all
   with their q-Jacobians; cutoff 50 mm. The machine's load average is recorded at the start and
   the end: the 2 cores are shared, and timings scale with it.
 - ``distances_two_meshes``: the same with target and workpiece meshes (the paper's T and W;
@@ -18,11 +18,11 @@
 - ``surface_50k``: ``SurfaceDistance.signed`` of 50,000 points within 5 mm of the 81,920-face
   sphere, and of 50,000 points uniform in a 0.16 m cube around it (per point); and, as the
   reference measured under the same load, libigl's AABB ``squared_distance`` (what
-  ``sculpt.surface`` used before) on the same points in the same spatial order.
+  ``sculpt.geometry.surface`` used before) on the same points in the same spatial order.
 
 Measured 2026-12-13 on the shared 2 cores at load 2.4-2.6, three runs: distances 274, 276 and
 273 ms (goal 300; bench/results/cell.json keeps the last), against 613 ms (best of three at
-load 2.4) when ``sculpt.surface`` used libigl's AABB: tool samples vs clay 388 -> 120-125 ms,
+load 2.4) when ``sculpt.geometry.surface`` used libigl's AABB: tool samples vs clay 388 -> 120-125 ms,
 spheres vs clay 106 -> 36-39 ms; the rest (coal, sphere pairs, kinematics, ~95 ms) unchanged.
 Peak memory 221 -> 281 MiB (numba's compiler). The first of the three calls in each forked
 child is slower (numba loads the compiled kernels from its cache), so the best is the one kept.
@@ -38,10 +38,10 @@ import numpy as np
 import trimesh
 
 from bench._harness import measure, write_result
-from sculpt.config import load_cell
+from sculpt.core.config import load_cell
 from sculpt.robot import Cell
 from sculpt.robot.ik import solve_paths
-from sculpt.surface import SurfaceDistance
+from sculpt.geometry.surface import SurfaceDistance
 
 ROOT = Path(__file__).resolve().parent.parent
 R_CLAY = 0.07

@@ -28,7 +28,7 @@ EXAMPLE = ROOT / "examples" / "head"
 def build_inputs(folder: Path, geodesic: str = "heat", rings: int = 15) -> tuple[Path, int]:
     import trimesh
 
-    from sculpt.mesh import load_mesh, mean_edge_length
+    from sculpt.geometry.mesh import load_mesh, mean_edge_length
 
     V, F = load_mesh(EXAMPLE / "head.off")
     V2, F2 = trimesh.remesh.subdivide_to_size(V, F, max_edge=0.29 * mean_edge_length(V, F))
@@ -54,9 +54,9 @@ def run_stage(design: Path, out: Path) -> dict:
 
 
 def run_library(design_path: Path) -> dict:
-    from sculpt.config import design_mesh_path, load_design
+    from sculpt.core.config import design_mesh_path, load_design
     from sculpt.decompose import decompose
-    from sculpt.mesh import load_mesh
+    from sculpt.geometry.mesh import load_mesh
 
     design = load_design(design_path)
     V, F = load_mesh(design_mesh_path(design))

@@ -68,7 +68,7 @@ def run_example(name: str) -> dict:
     if proc.returncode:
         doc["pipeline_stderr_tail"] = proc.stderr[-2000:]
     if (build / "patches.npz").exists():
-        from sculpt.artefacts import load_npz
+        from sculpt.core.artefacts import load_npz
 
         doc["patch_names"] = list(load_npz(build / "patches.npz", "sculpt.patches").meta["patch_names"])
     traj = build / "trajectory.npz"

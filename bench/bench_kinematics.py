@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from bench._harness import measure, write_result
-from sculpt.config import load_cell
+from sculpt.core.config import load_cell
 from sculpt.robot import Cell
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from bench._harness import measure, write_result
-from sculpt.artefacts import load_npz
-from sculpt.config import load_cell
+from sculpt.core.artefacts import load_npz
+from sculpt.core.config import load_cell
 from sculpt.retime import Limits, baseline_duration, retime, summarise
 from sculpt.robot import Cell
-from sculpt.tool import tools_from_cell
+from sculpt.robot.tool import tools_from_cell
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -19,8 +19,8 @@ import trimesh
 
 from bench._harness import measure, write_result
 from sculpt.simulate.simulation import DEFAULTS, carve
-from sculpt.simulate.mesh_out import encode_ply
-from sculpt.tool import Tool
+from sculpt.geometry.mesh_out import encode_ply
+from sculpt.robot.tool import Tool
 
 RADIUS = 0.075
 PATCHES = 6

@@ -14,9 +14,9 @@ import os
 import numpy as np
 
 from bench._harness import measure, write_result
-from sculpt.curvature import principal_curvatures
+from sculpt.geometry.curvature import principal_curvatures
 from sculpt.frames import Realign, tool_frames
-from sculpt.surface import SurfaceDistance
+from sculpt.geometry.surface import SurfaceDistance
 
 
 def torus(R=0.08, r=0.02, nu=250, nv=200):

@@ -15,7 +15,7 @@ patch. The steps, each a function here:
    of the two are within one mean edge length of each other (they then share
    or neighbour a triangle, which is the finest contact the mesh can
    resolve). Touching strokes with two different names are refused.
-4. :mod:`sculpt.geodesic` -- one distance field per group (Fig. 8 left).
+4. :mod:`sculpt.geometry.geodesic` -- one distance field per group (Fig. 8 left).
 5. :func:`grow_core_patches` -- the paper grows all patches at once with a
    priority queue keyed by these distances. Where the fields are geodesic
    distances the queue hands each face to the group that is nearest to it, so
@@ -48,11 +48,12 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from . import log
-from .errors import UserError
-from .geodesic import distance_fields
-from .mesh import apply_transform, boundary_loops, clean_mesh, edges_of, face_pairs, walk_loops, workpiece_transform
-from .surface import SurfaceDistance
+from .core import log
+from .core.errors import UserError
+from .geometry.geodesic import distance_fields
+from .geometry.mesh import (apply_transform, boundary_loops, clean_mesh, edges_of, face_pairs, walk_loops,
+    workpiece_transform)
+from .geometry.surface import SurfaceDistance
 
 #: name of the single patch when the design has no strokes
 WHOLE_MESH = "all"
@@ -170,7 +171,7 @@ def densify_strokes(surface: SurfaceDistance, snapped: list[np.ndarray], step: f
             lengths.append(len(idx))
             continue
         if graph is None:
-            from .geodesic import edge_graph
+            from .geometry.geodesic import edge_graph
 
             graph = edge_graph(V, F)
             vf = vertex_face_incidence(F, len(V)).T.tocsr()   # (V, F)
@@ -504,7 +505,7 @@ def patch_topology(F: np.ndarray, faces: np.ndarray) -> tuple[list[np.ndarray], 
 
 
 def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decomposition:
-    """Decompose a raw mesh by the strokes of a design (defaults filled, see sculpt.config).
+    """Decompose a raw mesh by the strokes of a design (defaults filled, see sculpt.core.config).
 
     Parameters
     ----------
@@ -650,7 +651,7 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
 
 def arrays_of(d: Decomposition) -> dict[str, np.ndarray]:
     """The arrays of patches.npz (see schemas/patches.v1.schema.json)."""
-    from .artefacts import ragged
+    from .core.artefacts import ragged
 
     pf, pf_off = ragged(d.patch_faces)
     bd, bd_off = ragged(d.boundary) if d.boundary else (np.zeros(0), np.zeros(1, np.int64))

@@ -1,7 +1,7 @@
 """Tool frames along toolpaths: the facing / aligning / incline directions of
 Section 4.4 (Fig. 10) and the curvature re-alignment of eq. 2 (Fig. 11).
 
-Frame convention (the one of :mod:`sculpt.tool`): a rotation ``R`` (3, 3) has
+Frame convention (the one of :mod:`sculpt.robot.tool`): a rotation ``R`` (3, 3) has
 the columns
 
 - ``R[:, 0]`` **facing** x: the path tangent projected onto the tangent plane
@@ -122,9 +122,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .curvature import Curvature, principal_curvatures
-from .errors import UserError
-from .surface import face_normals, vertex_normals
+from .geometry.curvature import Curvature, principal_curvatures
+from .core.errors import UserError
+from .geometry.surface import face_normals, vertex_normals
 
 @dataclass(frozen=True)
 class Realign:
@@ -146,7 +146,7 @@ class Realign:
     @classmethod
     def from_config(cls, cfg: dict | None, field_prefix: str = "realign") -> "Realign":
         """From a design.json ``realign`` object (millimetres), refusing values out of the schema's range."""
-        from .artefacts import fill_defaults, load_schema
+        from .core.artefacts import fill_defaults, load_schema
 
         root = load_schema("sculpt.design", 1)
         sch = root["$defs"]["realign"]
@@ -750,7 +750,7 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
     limited = np.zeros(n, dtype=bool)
     if rough_path.any():
         if max_step is None:
-            from .artefacts import schema_defaults
+            from .core.artefacts import schema_defaults
 
             max_step = np.radians(schema_defaults("sculpt.design", 1, "patch")["max_normal_turn_deg"])
         Rb, limited = limit_frame_turns(Rb, off, rough_path, max_step)

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import json
 
-from sculpt import log
-from sculpt.artefacts import atomic_write_bytes
-from sculpt.config import load_cell
+from sculpt.core import log
+from sculpt.core.artefacts import atomic_write_bytes
+from sculpt.core.config import load_cell
 
 NAME = "cell-check"
 SUMMARY = "check a cell.json: robot, limits, tools, collision spheres, reach; PNG of the rest pose"

@@ -14,8 +14,9 @@ import pkgutil
 import sys
 
 import stages
-from sculpt import __version__, log
-from sculpt.errors import UserError
+from sculpt import __version__
+from sculpt.core import log
+from sculpt.core.errors import UserError
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):

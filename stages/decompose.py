@@ -12,13 +12,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sculpt import artefacts, log
-from sculpt.config import design_mesh_path, load_design
+from sculpt.core import artefacts, log
+from sculpt.core.config import design_mesh_path, load_design
 from sculpt.decompose import DESIGN_FIELDS, arrays_of, decompose
-from sculpt.errors import UserError
-from sculpt.mesh import load_mesh
+from sculpt.core.errors import UserError
+from sculpt.geometry.mesh import load_mesh
 
-from ._common import add_input, add_output
+from stages._common import add_input, add_output
 
 NAME = "decompose"
 SUMMARY = "split the target mesh into patches grown from the design's strokes (Section 4.2)"

@@ -15,15 +15,15 @@ import hashlib
 import re
 from pathlib import Path
 
-from sculpt import log
-from sculpt.artefacts import (atomic_write_bytes, atomic_write_text, canonical_json, load_npz, load_schema,
-                              make_meta, save_json, sha256_file, to_jsonable, validate)
-from sculpt.config import load_cell
-from sculpt.errors import UserError
-from sculpt.optimise.geometry import Clay
-from sculpt.tool import check_tools, tools_from_cell
+from sculpt.core import log
+from sculpt.core.artefacts import (atomic_write_bytes, atomic_write_text, canonical_json, load_npz,
+    load_schema, make_meta, save_json, sha256_file, to_jsonable, validate)
+from sculpt.core.config import load_cell
+from sculpt.core.errors import UserError
+from sculpt.geometry.clay import Clay
+from sculpt.robot.tool import check_tools, tools_from_cell
 
-from ._common import add_input, add_output, beside
+from stages._common import add_input, add_output, beside
 
 NAME = "export-urscript"
 SUMMARY = "write URScript programs (servoj or movej, turntable, tool changes) and trajectory.mcap"
@@ -53,9 +53,9 @@ def part_files(out: Path, n: int) -> list[Path]:
 
 
 def run(args) -> int:
-    from sculpt.mcap_log import mcap_bytes, message_counts
+    from sculpt.export.mcap import mcap_bytes, message_counts
     from sculpt.robot import Cell
-    from sculpt.urscript import Timed, check_tool_poses, export_urscript, turntable_settings
+    from sculpt.export.urscript import Timed, check_tool_poses, export_urscript, turntable_settings
 
     timed_path, cell_path, out = Path(args.timed), Path(args.cell), Path(args.output)
     cell_cfg = load_cell(cell_path)

@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from sculpt import artefacts, log
-from sculpt.config import load_cell, load_design, patch_settings
-from sculpt.errors import UserError
+from sculpt.core import artefacts, log
+from sculpt.core.config import load_cell, load_design, patch_settings
+from sculpt.core.errors import UserError
 from sculpt.paths.job import PatchJob, init_paths
-from sculpt.tool import select_tool, tools_from_cell
+from sculpt.robot.tool import select_tool, tools_from_cell
 
-from ._common import add_input, add_output, beside
+from stages._common import add_input, add_output, beside
 
 NAME = "init-paths"
 SUMMARY = "initial toolpaths per patch: harmonic isolines (eq. 1) or the styles of Section 7.1"

@@ -32,14 +32,15 @@ from pathlib import Path
 
 import numpy as np
 
-from sculpt import __version__, log
-from sculpt.artefacts import load_json, load_npz, make_meta, save_json, save_npz, sha256_arrays, sha256_file
-from sculpt.config import load_cell, public
-from sculpt.errors import InfeasibleError, UserError
+from sculpt import __version__
+from sculpt.core import log
+from sculpt.core.artefacts import load_json, load_npz, make_meta, save_json, save_npz, sha256_arrays, sha256_file
+from sculpt.core.config import load_cell, public
+from sculpt.core.errors import InfeasibleError, UserError
 from sculpt.optimise.merge import Part, merge_parts, meta_difference, patch_inputs_sha256, patches_with_paths
 from sculpt.optimise.patch import WORKPIECE_MODEL, optimise_patches
 from sculpt.robot import Cell
-from sculpt.tool import check_tools, describe_tools, tools_from_cell
+from sculpt.robot.tool import check_tools, describe_tools, tools_from_cell
 from stages._common import add_input, beside
 
 NAME = "optimise"

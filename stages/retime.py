@@ -12,14 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from sculpt import log
-from sculpt.artefacts import load_npz, make_meta, save_json, save_npz, sha256_file, to_jsonable, validate
-from sculpt.config import load_cell, public
-from sculpt.errors import InfeasibleError, UserError
+from sculpt.core import log
+from sculpt.core.artefacts import load_npz, make_meta, save_json, save_npz, sha256_file, to_jsonable, validate
+from sculpt.core.config import load_cell, public
+from sculpt.core.errors import InfeasibleError, UserError
 from sculpt.retime import Limits, baseline_duration, retime, summarise, violations
-from sculpt.tool import tools_from_cell
+from sculpt.robot.tool import tools_from_cell
 
-from ._common import add_input, add_output, beside
+from stages._common import add_input, add_output, beside
 
 NAME = "retime"
 SUMMARY = "time the joint trajectory with toppra (joint limits, 3-8 cm/s cut speed) -> timed.npz"

@@ -20,19 +20,19 @@ from pathlib import Path
 
 import numpy as np
 
-from sculpt import log
-from sculpt.artefacts import (atomic_write_bytes, load_npz, make_meta, save_json, sha256_arrays, to_jsonable,
-                              validate)
-from sculpt.config import load_cell, public
-from sculpt.errors import UserError
+from sculpt.core import log
+from sculpt.core.artefacts import (atomic_write_bytes, load_npz, make_meta, save_json, sha256_arrays,
+    to_jsonable, validate)
+from sculpt.core.config import load_cell, public
+from sculpt.core.errors import UserError
 from sculpt.simulate.simulation import carve, table_turns
-from sculpt.simulate.mesh_out import encode_ply
+from sculpt.geometry.mesh_out import encode_ply
 from sculpt.simulate.preview import render_preview
-from sculpt.tool import pose_matrices
-from sculpt.tool import check_tools, tools_from_cell
-from sculpt.urscript import turntable_settings
+from sculpt.robot.tool import pose_matrices
+from sculpt.robot.tool import check_tools, tools_from_cell
+from sculpt.export.urscript import turntable_settings
 
-from ._common import add_input, add_output, beside
+from stages._common import add_input, add_output, beside
 
 NAME = "simulate"
 SUMMARY = "Predict the carved surface from poses, trajectory or timed motion: carved.ply, fidelity.json, preview.png."
@@ -113,7 +113,7 @@ def _stock_surface(cell: dict, settings: dict, mesh_to_workpiece: np.ndarray):
         return None, None
     import trimesh
 
-    from sculpt.surface import SurfaceDistance
+    from sculpt.geometry.surface import SurfaceDistance
 
     path = Path(cell["_dir"]) / name
     if not path.exists():

@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from sculpt import log
-from sculpt.artefacts import load_npz, make_meta, save_npz, sha256_arrays
-from sculpt.config import load_cell, load_design, patch_settings
-from sculpt.curvature import principal_curvatures
-from sculpt.errors import UserError
+from sculpt.core import log
+from sculpt.core.artefacts import load_npz, make_meta, save_npz, sha256_arrays
+from sculpt.core.config import load_cell, load_design, patch_settings
+from sculpt.geometry.curvature import principal_curvatures
+from sculpt.core.errors import UserError
 from sculpt.frames import Realign, tool_frames
-from sculpt.tool import BLADE_INDEX, describe_tools, select_tool, tools_from_cell
+from sculpt.robot.tool import BLADE_INDEX, describe_tools, select_tool, tools_from_cell
 from stages._common import add_input, add_output
 
 NAME = "tool-directions"

@@ -14,7 +14,7 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 
 def grid_square(n: int = 20, size: float = 0.1):
     """Flat square [0, size]^2 at z = 0 split into 2 n^2 triangles: (V, 3), (F, 3)."""
-    from sculpt.mesh import height_field_mesh
+    from sculpt.geometry.mesh import height_field_mesh
 
     xs = np.linspace(0.0, size, n + 1)
     X, Y = np.meshgrid(xs, xs, indexing="xy")

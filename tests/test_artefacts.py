@@ -9,11 +9,11 @@ import zipfile
 import numpy as np
 import pytest
 
-from sculpt import artefacts
-from sculpt.artefacts import (Artefact, check_arrays, encode_npz, load_json, load_npz, make_meta,
-                              ragged, save_json, save_npz)
-from sculpt.config import load_cell, load_design, patch_settings
-from sculpt.errors import UserError
+from sculpt.core import artefacts
+from sculpt.core.artefacts import (Artefact, check_arrays, encode_npz, load_json, load_npz, make_meta,
+    ragged, save_json, save_npz)
+from sculpt.core.config import load_cell, load_design, patch_settings
+from sculpt.core.errors import UserError
 from tests.conftest import write_json
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sculpt.curvature import principal_curvatures
+from sculpt.geometry.curvature import principal_curvatures
 
 
 def cylinder_mesh(r: float = 0.02, length: float = 0.08, n_around: int = 96, n_along: int = 60):

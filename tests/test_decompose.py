@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.artefacts import fill_defaults, load_npz, load_schema, save_npz
+from sculpt.core.artefacts import fill_defaults, load_npz, load_schema, save_npz
 from sculpt.decompose import arrays_of, boundary_loops, decompose, patch_topology
-from sculpt.errors import UserError
+from sculpt.core.errors import UserError
 from tests.conftest import grid_square, write_json
 
 SIZE, N = 0.1, 20                 # flat square 100 mm, 20 x 20 cells of 5 mm
@@ -354,7 +354,7 @@ def test_truncated_or_wrong_version_patches_npz_is_refused(square_files, run_cli
     assert "cut.npz" in str(e.value)
     art = load_npz(tmp / "p.npz", "sculpt.patches")
     bad = dict(art.meta, version=2)
-    from sculpt.artefacts import encode_npz
+    from sculpt.core.artefacts import encode_npz
 
     (tmp / "v2.npz").write_bytes(encode_npz(bad, art.arrays))
     with pytest.raises(UserError, match="unknown version") as e:
@@ -372,7 +372,7 @@ def test_truncated_or_wrong_version_patches_npz_is_refused(square_files, run_cli
 def test_arrays_match_the_schema_without_strokes(tmp_path):
     V, F = grid_square(3, SIZE)
     r = decompose(V, F, design(units="m", placement="none"))
-    from sculpt.artefacts import make_meta, sha256_arrays
+    from sculpt.core.artefacts import make_meta, sha256_arrays
 
     meta = make_meta("sculpt.patches", 1, {}, {}, patch_names=r.patch_names,
                      mesh_sha256=sha256_arrays(r.vertices, r.faces), hygiene=r.hygiene, strokes=r.summary)
@@ -467,8 +467,8 @@ def test_labels_agree_with_a_priority_queue_growth_on_the_head():
     """The paper's growth, written out with heapq on the example head, as an oracle for grow_core_patches."""
     import heapq
 
-    from sculpt.config import load_design
-    from sculpt.mesh import load_mesh
+    from sculpt.core.config import load_design
+    from sculpt.geometry.mesh import load_mesh
     from tests.conftest import ROOT
 
     design = load_design(ROOT / "examples" / "head" / "design.json")

@@ -9,11 +9,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_curvature import cylinder_mesh, sphere_mesh
 
-from sculpt.curvature import principal_curvatures
-from sculpt.errors import UserError
+from sculpt.geometry.curvature import principal_curvatures
+from sculpt.core.errors import UserError
 from sculpt.frames import Realign, lead_tilt, path_tangents, tool_frames
-from sculpt.surface import SurfaceDistance
-from sculpt.tool import Tool
+from sculpt.geometry.surface import SurfaceDistance
+from sculpt.robot.tool import Tool
 
 
 _SPHERE = sphere_mesh(0.03, 3)
@@ -393,7 +393,7 @@ def test_turning_principal_field_is_followed_within_the_cap_without_flips():
     """A synthetic direction field turning by 170 deg along the path: the facing follows the
     nearest-signed axis up to the cap, tapers through 0 where the axis crosses perpendicular to the
     travel (no +-cap flip), and fades back to the tangent at no more than the cap per blend length."""
-    from sculpt.curvature import Curvature
+    from sculpt.geometry.curvature import Curvature
     from sculpt.frames import capped_turn
 
     V, F = grid_square(100, 0.1)
@@ -431,7 +431,7 @@ def test_orthogonal_or_isotropic_directions_are_not_coherent():
     """Coherence is the axial (doubled-angle) resultant length: two equal clusters at right angles
     (where k_max and k_min swap) and isotropic axes are incoherent and steer nothing; a spread of
     +-15 deg about one axis is coherent. (The sign-aligned mean is 0.71 and 2/pi there.)"""
-    from sculpt.curvature import Curvature
+    from sculpt.geometry.curvature import Curvature
 
     V, F = grid_square(60, 0.06)
     rng = np.random.default_rng(3)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.geodesic import (HeatGeodesic, dijkstra_distance, distance_fields, exact_distance,
-                             source_points)
-from sculpt.mesh import mean_edge_length
+from sculpt.geometry.geodesic import (HeatGeodesic, dijkstra_distance, distance_fields, exact_distance,
+    source_points)
+from sculpt.geometry.mesh import mean_edge_length
 from tests.conftest import grid_square
 
 R = 0.05   # 50 mm sphere
@@ -81,7 +81,7 @@ def test_dijkstra_is_an_upper_bound_and_seeds_corners_exactly(sphere):
 def test_flat_square_distance_from_a_line():
     V, F = grid_square(40, 0.1)
     # a source line x = 0.03 made of points inside faces
-    from sculpt.surface import SurfaceDistance
+    from sculpt.geometry.surface import SurfaceDistance
 
     ys = np.linspace(0.0, 0.1, 161)
     P = np.stack([np.full_like(ys, 0.03), ys, np.zeros_like(ys)], axis=1)
@@ -113,7 +113,7 @@ def test_spd_factor_in_nested_dissection_order_solves_exactly():
     import scipy.sparse as sp
     import scipy.sparse.linalg as sla
 
-    from sculpt.geodesic import SPDFactor, edge_graph, nested_dissection
+    from sculpt.geometry.geodesic import SPDFactor, edge_graph, nested_dissection
 
     s = trimesh.creation.icosphere(subdivisions=3)
     V, F = np.asarray(s.vertices), np.asarray(s.faces, dtype=np.int64)

@@ -11,7 +11,7 @@ import shutil
 import numpy as np
 import pytest
 
-from sculpt.artefacts import encode_npz
+from sculpt.core.artefacts import encode_npz
 from tests.golden.compare import ARTEFACTS, GEOMETRY, NUMERIC, compare, compare_file, read_npz
 from tests.golden.refresh import EXPECTED, run_case
 

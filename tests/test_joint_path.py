@@ -1,10 +1,10 @@
-"""The joint curve between waypoints (sculpt.joint_path): what retime follows and optimise checks."""
+"""The joint curve between waypoints (sculpt.core.joint_path): what retime follows and optimise checks."""
 
 import numpy as np
 import pytest
 from scipy.interpolate import PPoly
 
-from sculpt.joint_path import chord_steps, polynomial_coefficients, stencils
+from sculpt.core.joint_path import chord_steps, polynomial_coefficients, stencils
 from sculpt.retime import JointPath
 
 

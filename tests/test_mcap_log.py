@@ -16,7 +16,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from conftest import grid_square
 from sculpt import __version__
-from sculpt.mcap_log import FOXGLOVE_SCHEMA_DIR, TOPICS, foxglove_schema_bytes, mcap_bytes
+from sculpt.export.mcap import FOXGLOVE_SCHEMA_DIR, TOPICS, foxglove_schema_bytes, mcap_bytes
 from test_urscript import STEP, TOOL_NAMES, cell_setup, job, make_timed  # noqa: F401  (fixture)
 
 PROV = {"timed": "a" * 64, "cell": "b" * 64}

@@ -1,4 +1,4 @@
-"""Mesh loading, placement in the workpiece frame, and hygiene (sculpt.mesh)."""
+"""Mesh loading, placement in the workpiece frame, and hygiene (sculpt.geometry.mesh)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.errors import UserError
-from sculpt.mesh import (apply_transform, clean_mesh, close_base, load_mesh, mean_edge_length, up_rotation,
-                         workpiece_transform)
+from sculpt.core.errors import UserError
+from sculpt.geometry.mesh import (apply_transform, clean_mesh, close_base, load_mesh, mean_edge_length,
+    up_rotation, workpiece_transform)
 from tests.conftest import ROOT, grid_square
 
 
@@ -156,8 +156,8 @@ def test_head_mesh_of_the_example_is_clean():
 
 
 def test_height_field_mesh_faces_up_and_covers_the_grid():
-    from sculpt.mesh import height_field_mesh
-    from sculpt.surface import face_normals
+    from sculpt.geometry.mesh import height_field_mesh
+    from sculpt.geometry.surface import face_normals
 
     X, Y = np.meshgrid(np.linspace(0, 2, 5), np.linspace(0, 1, 3), indexing="xy")
     V, F = height_field_mesh(X, Y, 0.1 * X)
@@ -172,7 +172,7 @@ def test_inside_out_meshes_are_turned_outward():
     open relief either way up, and the same sphere with its winding kept pass unchanged."""
     import trimesh
 
-    from sculpt.mesh import clean_mesh, height_field_mesh, inside_out, winding_numbers
+    from sculpt.geometry.mesh import clean_mesh, height_field_mesh, inside_out, winding_numbers
 
     s = trimesh.creation.icosphere(2, 0.05)
     V, F = np.asarray(s.vertices), np.asarray(s.faces)
@@ -196,8 +196,8 @@ def test_small_holes_are_closed_and_large_ones_left_open():
     large as the mesh) and a relief keep their boundaries."""
     import trimesh
 
-    from sculpt.mesh import clean_mesh, fill_small_holes, height_field_mesh
-    from sculpt.surface import SurfaceDistance
+    from sculpt.geometry.mesh import clean_mesh, fill_small_holes, height_field_mesh
+    from sculpt.geometry.surface import SurfaceDistance
 
     s = trimesh.creation.icosphere(3, 0.05)
     V, F = np.asarray(s.vertices), np.asarray(s.faces)

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.artefacts import load_json, load_npz, make_meta, save_json, save_npz
-from sculpt.config import load_cell, public
-from sculpt.tool import describe_tools, tools_from_cell
+from sculpt.core.artefacts import load_json, load_npz, make_meta, save_json, save_npz
+from sculpt.core.config import load_cell, public
+from sculpt.robot.tool import describe_tools, tools_from_cell
 from stages.cli import main
 from tests.conftest import ROOT, write_json
 from tests.test_optimise_problem import FAST

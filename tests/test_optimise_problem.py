@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.artefacts import schema_defaults
-from sculpt.config import load_cell
-from sculpt.optimise.geometry import Clay, primitive_distance
+from sculpt.core.artefacts import schema_defaults
+from sculpt.core.config import load_cell
+from sculpt.geometry.clay import Clay
+from sculpt.robot.primitives import primitive_distance
 from sculpt.optimise.patch import optimise_patch, optimise_patches
-from sculpt.optimise.problem import PatchProblem, sphere_clearance
+from sculpt.optimise.problem import PatchProblem
+from sculpt.robot.clearance import sphere_clearance
 from sculpt.optimise.structure import CUT, FREE, INTER, build_layout, lead_poses, resample_path, seed
 from sculpt.robot import Cell
 from tests.conftest import ROOT
@@ -62,8 +64,8 @@ def test_primitive_distances_match_meshes():
     """Box, cylinder and sphere signed distances against their triangle meshes, gradients by FD."""
     from types import SimpleNamespace as NS
 
-    from sculpt.config import pose_matrix
-    from sculpt.surface import SurfaceDistance
+    from sculpt.core.config import pose_matrix
+    from sculpt.geometry.surface import SurfaceDistance
 
     obs = [NS(kind="box", size=np.array([0.3, 0.2, 0.1]), pose=pose_matrix({"xyz_m": [0.1, 0.2, 0.0], "rpy_deg": [10, 20, 30]})),
            NS(kind="cylinder", size=np.array([0.1, 0.3]), pose=pose_matrix({"xyz_m": [-0.1, 0.0, 0.1], "rpy_deg": [30, 0, 10]})),
@@ -137,7 +139,7 @@ def test_motion_between_points_rows(cell_and_params):
     """The rows at configurations between points (swept_samples): their gradient (through the
     stencil weights too) against central differences, and their least gouge against an
     independent oracle, retime's own joint curve sampled at the intervals' chord midpoints."""
-    from sculpt.joint_path import split_pieces
+    from sculpt.core.joint_path import split_pieces
     from sculpt.retime import JointPath
 
     cell, p = cell_and_params
@@ -189,7 +191,7 @@ def test_free_motion_is_checked_densely_between_points(cell_and_params):
     between_spacing_m the least wire clearance to the workpiece between points is within
     that spacing of the least along retime's joint curve sampled 200 times per interval (the
     oracle); with the midpoint alone it is more than a centimetre off here."""
-    from sculpt.joint_path import split_pieces
+    from sculpt.core.joint_path import split_pieces
     from sculpt.retime import JointPath
 
     cell, p = cell_and_params
@@ -800,7 +802,7 @@ def test_energy_is_the_same_when_every_clay_distance_is_exact(cell_and_params):
 def test_relief_clay_is_continuous_below_its_box():
     """An open relief sheet: under it is its block, so the signed distance stays negative and
     continuous as a point sinks through the box's bottom plane; beside the box it is outside."""
-    from sculpt.mesh import height_field_mesh
+    from sculpt.geometry.mesh import height_field_mesh
 
     x = np.linspace(-0.03, 0.03, 31)
     X, Y = np.meshgrid(x, x, indexing="ij")
@@ -1154,7 +1156,7 @@ def test_between_points_a_piece_ends_at_its_stop_on_the_old_table_angle(cell_and
     the stop on the old table angle (retime times it so), and the whole energy's gradient (every
     entry that is a variable: the arm joints, the table on inter and cut points) agrees with
     central differences there."""
-    from sculpt.joint_path import split_pieces
+    from sculpt.core.joint_path import split_pieces
     from sculpt.optimise.free_motion import hold_table, turn_stops
     from sculpt.retime import JointPath
 
@@ -1352,7 +1354,7 @@ def test_joint_limits_hold_on_the_joint_curve_between_points(cell_and_params):
     never above the final check's figure and within a tenth of it), a hard failure, and its rows' gradient
     matches central differences. Retime would interpolate such a joint monotonically instead,
     off the curve every other check saw."""
-    from sculpt.joint_path import split_pieces
+    from sculpt.core.joint_path import split_pieces
     from sculpt.optimise.patch import failures
     from sculpt.retime import JointPath
 
@@ -1441,7 +1443,7 @@ def test_a_plan_measures_its_ends_with_its_first_candidate(cell_and_params):
 def test_the_seed_scores_its_tries_in_batches_where_the_score_can(cell_and_params):
     """seed with a score that has ``many`` (several runs in one call, each as the score would)
     keeps the same runs, bit for bit, as one call per try, and scores every try through it."""
-    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.robot.clearance import sphere_clearance_arrays
 
     cell, p = cell_and_params
     tool = cell.tools["rect-10"]
@@ -1477,11 +1479,11 @@ def test_the_seed_scores_its_tries_in_batches_where_the_score_can(cell_and_param
 def test_the_table_turns_the_short_way_between_cuts_where_the_limits_allow(cell_and_params):
     """Cuts with the table at 48.6, -142.2 and 3.6 deg from a rest pose at 0 deg, limits +-360
     deg: the least travel alone turns 190.8 deg from the first cut to the second, which the export
-    (:func:`sculpt.urscript.turntable_steps`, the oracle) would turn 169.2 deg the other way; the
+    (:func:`sculpt.export.urscript.turntable_steps`, the oracle) would turn 169.2 deg the other way; the
     seed's turns are the export's: the second cut a turn on, at 217.8 deg (the third is then
     reached by the long way, the short one being past the +360 deg limit)."""
     from sculpt.optimise.structure import least_travel_turns
-    from sculpt.urscript import turntable_steps
+    from sculpt.export.urscript import turntable_steps
 
     cell, _ = cell_and_params
     assert cell.has_turntable and np.allclose([cell.lower[-1], cell.upper[-1]], [-2 * np.pi, 2 * np.pi])
@@ -1503,7 +1505,7 @@ def test_short_turns_moves_a_cut_a_whole_turn_only_where_its_turn_is_the_long_wa
     take their angles a turn lower (-135, -63 deg), which is what the export commands
     (turntable_steps as the oracle); runs whose turns are all short keep their angles."""
     from sculpt.optimise.structure import short_turns
-    from sculpt.urscript import turntable_steps
+    from sculpt.export.urscript import turntable_steps
 
     cell, p = cell_and_params
     rest = np.zeros(cell.nq)

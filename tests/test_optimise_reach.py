@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sculpt.config import load_cell
+from sculpt.core.config import load_cell
 from sculpt.optimise.reach import body_clearance, reachable_runs, tcp_body
 from sculpt.robot import Cell
-from sculpt.tool import tools_from_cell
+from sculpt.robot.tool import tools_from_cell
 from tests.conftest import ROOT
 
 
@@ -88,7 +88,7 @@ def post():
     """Clay: a vertical cylinder 10 cm in radius, 12 cm tall, on the turntable."""
     import trimesh
 
-    from sculpt.optimise.geometry import Clay
+    from sculpt.geometry.clay import Clay
 
     m = trimesh.creation.cylinder(radius=0.10, height=0.12, sections=64)
     m.apply_translation([0.0, 0.0, 0.06])
@@ -105,10 +105,10 @@ def test_a_ring_round_the_clay_is_cut_in_pieces_each_carried_clear(cell, post):
     behind the clay): the pieces cover the ring in order, and each one's hint, followed by the
     seed's branch_run, is a run whose robot clears obstacles, workpiece and itself (measured
     independently at every pose, not just the measured ones)."""
-    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.robot.clearance import sphere_clearance_arrays
     from sculpt.optimise.reach import configuration_pieces
     from sculpt.optimise.structure import branch_run
-    from sculpt.tool import pose_matrices
+    from sculpt.robot.tool import pose_matrices
 
     tool = cell.tool("rect-10")
     p = _params(cell)
@@ -130,10 +130,10 @@ def test_a_ring_round_the_clay_is_cut_in_pieces_each_carried_clear(cell, post):
 
 def test_a_short_arc_in_reach_stays_one_piece(cell, post):
     """An arc on the robot's side of the post: one piece, hint's run clear by the margin."""
-    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.robot.clearance import sphere_clearance_arrays
     from sculpt.optimise.reach import configuration_pieces
     from sculpt.optimise.structure import branch_run
-    from sculpt.tool import pose_matrices
+    from sculpt.robot.tool import pose_matrices
 
     tool = cell.tool("rect-10")
     p = _params(cell)
@@ -156,7 +156,7 @@ def test_a_short_arc_in_reach_stays_one_piece(cell, post):
 def test_floored_clearances_agree_where_they_are_measured(cell, post):
     """sphere_clearance_arrays with a floor: the same values where every class before is above
     it, -inf after the first class below it."""
-    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.robot.clearance import sphere_clearance_arrays
 
     tool = cell.tool("rect-10")
     rng = np.random.default_rng(5)
@@ -176,7 +176,7 @@ def test_the_seed_puts_every_piece_on_a_clear_configuration(cell, post):
     """split_by_configuration over a ring: pieces of path 7 with their starts; the seed, given the
     hints, puts every piece's approach, cut and retract on a configuration clear of the post,
     the table and the robot."""
-    from sculpt.optimise.problem import sphere_clearance
+    from sculpt.robot.clearance import sphere_clearance
     from sculpt.optimise.reach import split_by_configuration
     from sculpt.optimise.structure import build_layout, seed
 
@@ -205,9 +205,9 @@ def _clearances(cell, tool, clay, P, R, Rt, angle):
     """Every IK branch of the TCP poses (P (n, 3), R (n, 3, 3)) tilted by Rt, on one table angle,
     and its whole-robot clearance, measured all at once: (n, 8) clearances (-inf where the branch
     does not exist) and the configurations (n, 8, nq)."""
-    from sculpt.optimise.problem import sphere_clearance_arrays
+    from sculpt.robot.clearance import sphere_clearance_arrays
     from sculpt.robot.ik import ik_branches
-    from sculpt.tool import pose_matrices
+    from sculpt.robot.tool import pose_matrices
 
     Q, valid = ik_branches(cell, tool, pose_matrices(P, R @ Rt), angle)
     C = np.full(valid.shape, -np.inf)
@@ -255,7 +255,7 @@ def test_measured_on_demand_is_what_the_batched_clearances_give(cell, post):
 def test_body_clearance_is_the_best_over_every_angle_and_tilt(cell, post):
     """body_clearance skips the angles and tilts that cannot raise a point's best: the same values,
     bit for bit, as measuring every one."""
-    from sculpt.optimise.geometry import primitive_distance
+    from sculpt.robot.primitives import primitive_distance
     from sculpt.optimise.reach import _angles
     from sculpt.optimise.structure import tilt_rotations
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from sculpt.artefacts import schema_defaults
+from sculpt.core.artefacts import schema_defaults
 from sculpt.optimise.residuals import QUADRATIC, Assembly, Residual
 from sculpt.optimise.solver import newton
 

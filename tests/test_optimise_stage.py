@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from sculpt.artefacts import load_json, load_npz, make_meta, save_npz
-from sculpt.config import load_cell
-from sculpt.tool import describe_tools, tools_from_cell
+from sculpt.core.artefacts import load_json, load_npz, make_meta, save_npz
+from sculpt.core.config import load_cell
+from sculpt.robot.tool import describe_tools, tools_from_cell
 from tests.conftest import ROOT, decomposed_box, write_json
 from tests.test_optimise_problem import FAST
 

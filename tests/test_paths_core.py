@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sculpt.errors import UserError
+from sculpt.core.errors import UserError
 from sculpt.paths import boundary as bnd
 from sculpt.paths.harmonic import HarmonicSolver, boundary_distance, harmonic_field
 from sculpt.paths.isolines import Marcher, levels_even, levels_for_spacing, resample

@@ -14,7 +14,7 @@ import pytest
 from sculpt.paths import boundary as bnd
 from sculpt.paths import styles as st
 from sculpt.paths.job import PatchJob, init_paths
-from sculpt.surface import SurfaceDistance, vertex_normals
+from sculpt.geometry.surface import SurfaceDistance, vertex_normals
 from tests.conftest import grid_square
 from tests.test_paths_meshes import corrugated_sheet, folded_sheet, grid_mesh, hemisphere
 

@@ -48,7 +48,7 @@ def jittered_square(n: int = 16, size: float = 1.0, amount: float = 0.3, seed: i
 
 def test_meshes_are_disks_with_outward_normals():
     from sculpt.paths.boundary import boundary_loops
-    from sculpt.surface import face_normals
+    from sculpt.geometry.surface import face_normals
 
     V, F = hemisphere()
     n, _ = face_normals(V, F)
@@ -104,7 +104,7 @@ def folded_sheet(flat: float = 0.03, radius: float = 0.002, width: float = 0.04,
 
 def test_grid_meshes_are_disks_facing_out():
     from sculpt.paths.boundary import boundary_loops
-    from sculpt.surface import face_normals
+    from sculpt.geometry.surface import face_normals
 
     V, F = corrugated_sheet()
     assert len(boundary_loops(F)) == 1 and np.all(face_normals(V, F)[0][:, 2] > 0)

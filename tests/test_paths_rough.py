@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.mesh import height_field_mesh, load_mesh
+from sculpt.geometry.mesh import height_field_mesh, load_mesh
 from sculpt.paths import styles as st
 from sculpt.paths.job import PatchJob, init_paths
 from sculpt.paths.offset import layer_voxel, offset_layer
-from sculpt.surface import SurfaceDistance, face_normals, vertex_normals
+from sculpt.geometry.surface import SurfaceDistance, face_normals, vertex_normals
 from tests.conftest import ROOT
 
 W = 0.01       # tool width (m)
@@ -101,7 +101,7 @@ def test_concave_channel_does_not_fold_and_keeps_few_paths():
 
 def _head_chin():
     """The head example's decomposition: its mesh and the chin patch's faces (with overlap)."""
-    from sculpt.config import load_design
+    from sculpt.core.config import load_design
     from sculpt.decompose import decompose
 
     design = load_design(ROOT / "examples" / "head" / "design.json")

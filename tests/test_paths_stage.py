@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from sculpt.artefacts import load_json, load_npz
-from sculpt.surface import SurfaceDistance
+from sculpt.core.artefacts import load_json, load_npz
+from sculpt.geometry.surface import SurfaceDistance
 from tests.conftest import write_json
 from tests.test_paths_meshes import hemisphere
 
@@ -131,7 +131,7 @@ def test_other_styles_end_to_end(tmp_path, run_cli, kind):
         assert a["path_offset"].min() == pytest.approx(0.01) and rep["layers"] >= 2
         # rough points lie on the true offset of the target by path_offset: path_offset along the
         # (unit) layer normal from the closest target point that face/bary give
-        from sculpt.surface import SurfaceDistance
+        from sculpt.geometry.surface import SurfaceDistance
 
         k = np.repeat(np.arange(len(a["path_patch"])), np.diff(a["path_offsets"]))
         foot = np.einsum("ij,ijk->ik", a["bary"], a["vertices"][a["faces"][a["face"]]])

@@ -8,7 +8,7 @@ import pytest
 from sculpt.paths import boundary as bnd
 from sculpt.paths import styles as st
 from sculpt.paths.coverage import coverage
-from sculpt.surface import SurfaceDistance
+from sculpt.geometry.surface import SurfaceDistance
 from tests.conftest import grid_square
 from tests.test_paths_core import SQUARE_CORNERS
 from tests.test_paths_meshes import hemisphere

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sculpt import schemadoc
+from sculpt.core import schemadoc
 from tests.conftest import ROOT
 
 

@@ -15,10 +15,9 @@ import pytest
 from toppra.algorithm import TOPPRA
 from toppra.constraint import JointVelocityConstraint
 
-from sculpt.errors import InfeasibleError, UserError
+from sculpt.core.errors import InfeasibleError, UserError
 from sculpt.retime import (CUT, FREE, INTER, JointPath, Limits, ToolSpeedConstraint, baseline_duration,
-                           limit_usage, movej_time, retime, slow_cut_runs, split_pieces, summarise,
-                           tool_speed_gain, violations)
+    limit_usage, movej_time, retime, slow_cut_runs, split_pieces, summarise, tool_speed_gain, violations)
 from sculpt.retime.algorithm import toppra_profile
 from sculpt.retime.constraints import piece_constraints
 

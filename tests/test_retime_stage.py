@@ -13,10 +13,10 @@ import json
 import numpy as np
 import pytest
 
-from sculpt import artefacts
-from sculpt.artefacts import load_json, load_npz, make_meta, save_npz, sha256_file
-from sculpt.config import load_cell
-from sculpt.tool import tools_from_cell
+from sculpt.core import artefacts
+from sculpt.core.artefacts import load_json, load_npz, make_meta, save_npz, sha256_file
+from sculpt.core.config import load_cell
+from sculpt.robot.tool import tools_from_cell
 from tests.conftest import write_json
 
 CUT_LENGTH = 0.05

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.errors import UserError
+from sculpt.core.errors import UserError
 from sculpt.robot.collision import Primitive, coverage_report, fit_primitive, near_sphere_pairs
-from sculpt.surface import SurfaceDistance
+from sculpt.geometry.surface import SurfaceDistance
 from tests.test_robot_model import make_cell
 
 OBSTACLES = [

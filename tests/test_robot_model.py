@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from sculpt.config import load_cell, pose_matrix
-from sculpt.errors import UserError
+from sculpt.core.config import load_cell, pose_matrix
+from sculpt.core.errors import UserError
 from sculpt.robot import Cell
 from sculpt.robot.model import SHIPPED_ROBOTS
 

@@ -10,12 +10,12 @@ import trimesh
 from matplotlib.path import Path as MplPath
 
 from sculpt.simulate.fidelity import fidelity, seam_events, surface_samples, weighted_quantile
-from sculpt.simulate.mesh_out import encode_ply, extract_surface
-from sculpt.simulate.stock import build_stock
+from sculpt.geometry.mesh_out import encode_ply, extract_surface
+from sculpt.geometry.stock import build_stock
 from sculpt.simulate.sweep import LoopProfile, substeps, sweep
-from sculpt.tool import pose_matrices
-from sculpt.surface import SurfaceDistance
-from sculpt.tool import Tool
+from sculpt.robot.tool import pose_matrices
+from sculpt.geometry.surface import SurfaceDistance
+from sculpt.robot.tool import Tool
 
 MM = 1e-3
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.artefacts import load_json, load_npz, make_meta, save_npz
-from sculpt.config import load_cell
-from sculpt.tool import describe_tools, tools_from_cell
+from sculpt.core.artefacts import load_json, load_npz, make_meta, save_npz
+from sculpt.core.config import load_cell
+from sculpt.robot.tool import describe_tools, tools_from_cell
 from tests.conftest import decomposed_box, write_json
 
 CELL = {"schema": "sculpt.cell", "version": 1,
@@ -212,7 +212,7 @@ def test_stock_mesh_in_design_mesh_units(job, tmp_path, run_cli):
 def test_trajectory_without_tool_poses_uses_forward_kinematics(job):
     """trajectory/timed artefacts without tool_position/tool_rotation get their TCP poses from
     the cell's forward kinematics, per tool."""
-    from sculpt.artefacts import Artefact
+    from sculpt.core.artefacts import Artefact
     from sculpt.robot import Cell
     from stages.simulate import _motion
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.surface import SurfaceDistance, barycentric, morton_key
+from sculpt.geometry.surface import SurfaceDistance, barycentric, morton_key
 from tests.conftest import grid_square
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sculpt.errors import UserError
-from sculpt.tool import Tool
+from sculpt.core.errors import UserError
+from sculpt.robot.tool import Tool
 
 
 def _tool(**kw):
@@ -77,7 +77,7 @@ def test_fingerprint_changes_with_geometry():
 
 
 def test_select_tool_per_patch_and_provenance():
-    from sculpt.tool import check_tools, describe_tools, select_tool, tools_from_cell
+    from sculpt.robot.tool import check_tools, describe_tools, select_tool, tools_from_cell
 
     cell = {"tools": [{"name": "flat", "profile": "half"}, {"name": "round", "profile": "round"}]}
     tools = tools_from_cell(cell)
@@ -100,7 +100,7 @@ def test_select_tool_per_patch_and_provenance():
 
 
 def test_bad_tool_in_cell_names_its_index():
-    from sculpt.tool import tools_from_cell
+    from sculpt.robot.tool import tools_from_cell
 
     with pytest.raises(UserError) as e:
         tools_from_cell({"tools": [{"name": "a"}, {"name": "b", "width_mm": -1}], "_path": "cell.json"})
@@ -110,7 +110,7 @@ def test_bad_tool_in_cell_names_its_index():
 def test_pose_matrices_are_rigid_transforms():
     from scipy.spatial.transform import Rotation
 
-    from sculpt.tool import pose_matrices
+    from sculpt.robot.tool import pose_matrices
 
     R = Rotation.from_rotvec(np.random.default_rng(0).normal(size=(5, 3))).as_matrix()
     P = np.arange(15.0).reshape(5, 3)

@@ -8,9 +8,9 @@ import pytest
 from conftest import grid_square, write_json
 from test_curvature import cylinder_mesh
 
-from sculpt.artefacts import load_npz, make_meta, save_npz, sha256_arrays
-from sculpt.surface import SurfaceDistance, vertex_normals
-from sculpt.tool import tools_from_cell
+from sculpt.core.artefacts import load_npz, make_meta, save_npz, sha256_arrays
+from sculpt.geometry.surface import SurfaceDistance, vertex_normals
+from sculpt.robot.tool import tools_from_cell
 
 def _write_toolpaths(path, V, F, paths, path_patch, names, mesh_sha=None, tools=None, offsets=None):
     """A toolpaths.npz (schemas/toolpaths.v1, owner init-paths) with paths snapped onto (V, F);

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sculpt.config import load_cell
-from sculpt.errors import InfeasibleError
-from sculpt.tool import tools_from_cell
-from sculpt.urscript import Timed, export_urscript, rotation_vector, turntable_steps
+from sculpt.core.config import load_cell
+from sculpt.core.errors import InfeasibleError
+from sculpt.robot.tool import tools_from_cell
+from sculpt.export.urscript import Timed, export_urscript, rotation_vector, turntable_steps
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE_CELL = ROOT / "examples" / "eye" / "cell.json"
@@ -434,8 +434,8 @@ def test_refuses_table_off_grid_during_cut(cell_setup):
 
 def write_timed(path, cell, tools, arrays, cell_path=EXAMPLE_CELL, mesh_sha="2" * 64):
     """Save a synthetic timed.npz the way retime does (meta, FK tool poses)."""
-    from sculpt.artefacts import make_meta, save_npz, sha256_file
-    from sculpt.tool import describe_tools
+    from sculpt.core.artefacts import make_meta, save_npz, sha256_file
+    from sculpt.robot.tool import describe_tools
 
     arrays = dict(arrays)
     K = arrays["t"].size
@@ -560,7 +560,7 @@ def test_thinning_matches_the_analytic_deviation():
     """q = a t^2 on an arm of radius r: between targets h apart, linear interpolation is off by
     a h^2 / 4 rad at the middle, i.e. 2 r sin(a h^2 / 8) of tool position (eq. 8's chord error of
     the angle error); every interval must stay under the tolerance and be as long as allowed."""
-    from sculpt.urscript import thin_stretch
+    from sculpt.export.urscript import thin_stretch
 
     r, a, dt, tol = 0.8, 0.05, 0.008, 1e-4
     t = np.arange(0, 6.0 + dt / 2, dt)
@@ -594,7 +594,7 @@ def test_pauses_clear_the_target_while_the_table_turns(cell_setup):
     the pause of each gap is the rest sample with the largest smallest clearance over the turn."""
     import trimesh
 
-    from sculpt.surface import SurfaceDistance
+    from sculpt.geometry.surface import SurfaceDistance
 
     cfg, cell, tools = cell_setup
     R = 0.03
@@ -636,7 +636,7 @@ def test_stage_with_patches_mesh(stage_inputs, cell_setup, run_cli, tmp_path):
     import trimesh
     from mcap.reader import make_reader
 
-    from sculpt.artefacts import load_npz
+    from sculpt.core.artefacts import load_npz
 
     cfg, cell, tools = cell_setup
     d, cell_path, timed_path = stage_inputs
@@ -692,8 +692,8 @@ def test_refuses_motion_that_cuts_into_the_target(cell_setup):
     dips 2 mm into it at the lowest point, the export is refused."""
     import trimesh
 
-    from sculpt.optimise.geometry import Clay
-    from sculpt.urscript import check_target_clearance
+    from sculpt.geometry.clay import Clay
+    from sculpt.export.urscript import check_target_clearance
 
     cfg, cell, tools = cell_setup
     timed = make_timed(job(cell))
@@ -720,9 +720,9 @@ def test_refuses_motion_whose_robot_runs_into_an_obstacle(cell_setup):
     """The robot's spheres re-checked along the timed motion: the job passes in the example cell
     (its least obstacle clearance is the figure), and a post standing where the arm passes at
     one moment of the job makes the export refuse, naming the obstacle class."""
-    from sculpt.optimise.problem import sphere_clearances
+    from sculpt.robot.clearance import sphere_clearances
     from sculpt.robot import Cell
-    from sculpt.urscript import check_robot_clearance
+    from sculpt.export.urscript import check_robot_clearance
 
     cfg, cell, tools = cell_setup
     timed = make_timed(job(cell))
@@ -748,9 +748,9 @@ def test_refuses_a_table_turn_that_sweeps_the_target_into_the_robot(cell_setup):
     far from the robot it passes."""
     import trimesh
 
-    from sculpt.optimise.geometry import Clay
-    from sculpt.optimise.problem import sphere_clearance_arrays
-    from sculpt.urscript import check_turns, plan_export, turn_configurations
+    from sculpt.geometry.clay import Clay
+    from sculpt.robot.clearance import sphere_clearance_arrays
+    from sculpt.export.urscript import check_turns, plan_export, turn_configurations
 
     cfg, cell, tools = cell_setup
     timed = make_timed(job(cell, table_steps=(0, 60, 60)))
@@ -798,8 +798,8 @@ def test_the_export_checks_the_motion_the_table_really_makes(cell_setup):
     passes 9 mm nearer the ball than the planned one."""
     import trimesh
 
-    from sculpt.optimise.geometry import Clay
-    from sculpt.urscript import check_robot_clearance, plan_export
+    from sculpt.geometry.clay import Clay
+    from sculpt.export.urscript import check_robot_clearance, plan_export
 
     cfg, cell, tools = cell_setup
     timed = make_timed(job(cell, table_steps=(0, 60, 60)))
@@ -822,7 +822,7 @@ def test_a_pause_without_a_turn_need_not_clear_the_target(cell_setup):
     stays (its pause clearances are reported, negative)."""
     import trimesh
 
-    from sculpt.surface import SurfaceDistance
+    from sculpt.geometry.surface import SurfaceDistance
 
     cfg, cell, tools = cell_setup
     big = trimesh.creation.icosphere(subdivisions=2, radius=2.0)
@@ -861,8 +861,8 @@ def test_the_pause_is_where_the_trajectory_turns_the_table(cell_setup):
     timed one everywhere."""
     import trimesh
 
-    from sculpt.surface import SurfaceDistance
-    from sculpt.urscript import plan_export
+    from sculpt.geometry.surface import SurfaceDistance
+    from sculpt.export.urscript import plan_export
 
     cfg, cell, tools = cell_setup
     arrays, (k,) = _turns_between_cuts(cell, [0.5], [])
@@ -880,7 +880,7 @@ def test_every_turn_of_the_table_between_two_cuts_is_commanded(cell_setup):
     where the trajectory makes them, the commanded table is the timed one everywhere (the motion
     between the turns was planned at the angle between them, not at the next cut's), the pause
     is the last turn, and the turns the export checks are both."""
-    from sculpt.urscript import plan_export, turn_configurations
+    from sculpt.export.urscript import plan_export, turn_configurations
 
     cfg, cell, tools = cell_setup
     step = np.radians(cfg["turntable"]["step_deg"])

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from sculpt.mesh import height_field_mesh
+from sculpt.geometry.mesh import height_field_mesh
 
 SIZE_MM = 80.0
 GRID = 81

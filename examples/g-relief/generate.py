@@ -14,7 +14,7 @@ import numpy as np
 import trimesh
 from PIL import Image, ImageDraw, ImageFilter, ImageFont
 
-from sculpt.mesh import height_field_mesh
+from sculpt.geometry.mesh import height_field_mesh
 
 SIZE_MM = 100.0      # side of the square relief
 HEIGHT_MM = 8.0      # height of the letter above the ground

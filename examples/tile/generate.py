@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from sculpt.mesh import height_field_mesh
+from sculpt.geometry.mesh import height_field_mesh
 
 SIZE_MM = (60.0, 40.0)
 SPACING_MM = 1.0

@@ -28,8 +28,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..artefacts import canonical_json, sha256_arrays
-from ..errors import UserError
+from ..core.artefacts import canonical_json, sha256_arrays
+from ..core.errors import UserError
 
 #: Meta fields compared first, so that a part of another job is refused by the field that says why.
 _FIRST = ("schema", "version", "mesh_sha256", "poses_sha256", "cell_sha256", "inputs", "patch_names",

@@ -27,15 +27,16 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .. import log
-from ..tool import pose_matrices
+from ..core import log
+from ..robot.tool import pose_matrices
 from . import free_motion
-from .geometry import Clay
-from .problem import CONSTRAINT_TERMS, PatchProblem, sphere_clearance_arrays
+from ..geometry.clay import Clay
+from ..robot.clearance import sphere_clearance_arrays
+from .problem import CONSTRAINT_TERMS, PatchProblem
 from .reach import body_clearance, clean_runs, reachable_runs, split_by_configuration, split_paths
 from .solver import newton, single_blas_thread
-from .structure import (CUT, FREE, INTER, Layout, assemble, build_layout, continuous, lead_poses, resample_path, seed,
-                        short_turns)
+from .structure import (CUT, FREE, INTER, Layout, assemble, build_layout, continuous, lead_poses,
+    resample_path, seed, short_turns)
 
 KIND = {FREE: "free", INTER: "inter", CUT: "cut"}
 
@@ -738,7 +739,7 @@ def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray,
         ks = [k for k in range(len(pp)) if pp[k] == pid and off[k + 1] > off[k]]
         names = sorted({poses["path_tool_name"][k] for k in ks})
         if len(names) > 1:
-            from ..errors import UserError
+            from ..core.errors import UserError
             raise UserError(f"patch {patch_names[pid]!r} mixes tools {names}: one tool per patch", field="path_tool")
         tool = cell.tool(names[0])
         paths = [(k, poses["position"][off[k]:off[k + 1]], poses["rotation"][off[k]:off[k + 1]]) for k in ks]

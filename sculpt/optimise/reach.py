@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.trajectory import runs
 from ..robot.ik import ik_branches_many
 from ..robot.model import inverse_transform
-from ..tool import pose_matrices
-from .geometry import primitive_distance
-from .problem import sphere_clearance_arrays
+from ..robot.tool import pose_matrices
+from ..robot.primitives import primitive_distance
+from ..robot.clearance import sphere_clearance_arrays
 from .structure import lead_poses, tilt_rotations
 
 
@@ -400,20 +401,14 @@ def split_paths(runs: list, run_starts: list) -> list:
     return [{"path": k, "pieces": len(v), "starts": v} for k, v in sorted(starts.items()) if len(v) > 1]
 
 
-def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[first, end) index ranges of the runs of True in ``mask`` (n,) bool, in order."""
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask, bool).view(np.int8), [0]])))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
-
-
 def clean_runs(good: np.ndarray, min_points: int) -> tuple[list, list]:
     """The runs of True in ``good`` (n,) bool of at least ``min_points``, and the ranges left
     out (the False points and the shorter runs), each as [first, end) index ranges in order."""
-    keep = [(a, b) for a, b in true_runs(good) if b - a >= min_points]
+    keep = [(a, b) for a, b in runs(good) if b - a >= min_points]
     kept = np.zeros(len(good), bool)
     for a, b in keep:
         kept[a:b] = True
-    return keep, true_runs(~kept)
+    return keep, runs(~kept)
 
 
 def reachable_runs(paths: list, ok: list, min_points: int = 2) -> tuple[list, list]:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..jit import njit
+from ..core.jit import njit
 from . import activations as act
 
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import LinAlgError, solveh_banded
 
-from .. import log
+from ..core import log
 from .residuals import lower_banded
 
 

@@ -19,12 +19,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import log
+from ..core import log
+from ..core.trajectory import CUT, FREE, INTER
 from ..robot.model import TURN_TIE_DEG
-from ..tool import pose_matrices
+from ..robot.tool import pose_matrices
 from . import free_motion
 
-FREE, INTER, CUT = 0, 1, 2
 
 
 @dataclass
@@ -179,7 +179,7 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
     each run shifted from where it is.
 
     The table turns the short way round between two runs, as the export commands it
-    (:func:`sculpt.urscript.turntable_steps`): a turn more than TURN_TIE_DEG longer than the
+    (:func:`sculpt.export.urscript.turntable_steps`): a turn more than TURN_TIE_DEG longer than the
     shortest one the limits allow costs LONG_TURN_COST more. (On the bunny's left side, once the
     rebuild had left out the cuts at 180 deg, the trajectory turned 0 -> 225 deg; the export
     turned -135 deg and swept the tool 11 mm into the target.) From and to the rest pose the

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import fma, njit
+from ..core.jit import fma, njit
 from .residuals import Residual
 
 _EPS = 1e-12

@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import UserError
-from ..mesh import boundary_loops  # noqa: F401 - the loops a patch's corners lie on, walked in one place
+from ..core.errors import UserError
+from ..geometry.mesh import boundary_loops  # noqa: F401 - the loops a patch's corners lie on, walked in one place
 
 
 def loop_arclength(V: np.ndarray, loop: np.ndarray) -> np.ndarray:

@@ -6,7 +6,7 @@ patches.npz), the resolved settings of every patch (design.json's
 every patch, runs the patch's style generator (:mod:`.styles`), and gathers
 the paths in cutting order with their global faces, barycentric
 coordinates and normals, plus per-patch measures (coverage, overlap,
-ratios) and warnings. Bad input raises :class:`~sculpt.errors.UserError`
+ratios) and warnings. Bad input raises :class:`~sculpt.core.errors.UserError`
 naming ``patches.<name>.<field>`` before anything is computed.
 """
 
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import log
-from ..errors import UserError
-from ..surface import SurfaceDistance, vertex_normals
+from ..core import log
+from ..core.errors import UserError
+from ..geometry.surface import SurfaceDistance, vertex_normals
 from . import styles as st
 from .boundary import check_distribution
 from .coverage import coverage

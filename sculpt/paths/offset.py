@@ -9,8 +9,8 @@ intersects itself: it is the boundary of ``{d_T <= s}``, rounded (radius
 ``>= s``) over convex parts and creased where concave parts meet.
 
 The layer is built with the simulator's narrow-band machinery
-(:func:`sculpt.simulate.stock.build_stock`, a band of a few voxels about
-``d_T = s`` inside a given box; :func:`sculpt.simulate.mesh_out.extract_surface`,
+(:func:`sculpt.geometry.stock.build_stock`, a band of a few voxels about
+``d_T = s`` inside a given box; :func:`sculpt.geometry.mesh_out.extract_surface`,
 blocked marching cubes with welded vertices), then every vertex is moved onto
 the exact level set along the distance gradient, ``x <- C(x) + s (x - C(x)) / |x - C(x)|``
 with ``C`` the closest target point (the distance grows at unit rate along
@@ -42,9 +42,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..simulate.mesh_out import extract_surface
-from ..simulate.stock import build_stock
-from ..surface import SurfaceDistance
+from ..geometry.mesh_out import extract_surface
+from ..geometry.stock import build_stock
+from ..geometry.surface import SurfaceDistance
 
 
 @dataclass

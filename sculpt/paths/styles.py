@@ -44,8 +44,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import UserError
-from ..surface import SurfaceDistance, vertex_normals
+from ..core.errors import UserError
+from ..geometry.surface import SurfaceDistance, vertex_normals
 from . import boundary as bnd
 from .coverage import densify, sample_surface, smallest_overlap
 from .harmonic import HarmonicSolver, boundary_distance

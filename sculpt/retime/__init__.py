@@ -1,7 +1,7 @@
-"""Time-optimal timing of joint trajectories under joint and cut-speed limits (issue 7).
+"""Time-optimal timing of joint trajectories under joint and cut-speed limits.
 
 ``path`` cuts a labelled waypoint list into pieces, each on its joint curve
-(``sculpt.joint_path``),
+(``sculpt.core.joint_path``),
 ``constraints`` holds the limits and their toppra constraints (the tool-speed
 constraint from the tool Jacobian), ``algorithm`` runs toppra per piece,
 samples at the control period and checks every sample, ``baseline`` is the

@@ -24,7 +24,7 @@ and what still exceeds is mended by slowing the piece by the factor that
 brings it back inside. Joint position limits cannot be mended by timing: a
 joint whose curve would leave them between waypoints is interpolated
 monotonically instead (``JointPath``), and a sample outside them is an
-:class:`~sculpt.errors.InfeasibleError`.
+:class:`~sculpt.core.errors.InfeasibleError`.
 
 Speed: TOPPRA's two passes are run here (:func:`toppra_profile`, on toppra's own
 LP solver, the same profile bit for bit), and the pieces take each of these
@@ -44,8 +44,8 @@ from toppra.algorithm.algorithm import ParameterizationReturnCode
 from toppra.constants import MAX_TRIES, SMALL, TINY
 from toppra.solverwrapper import seidelWrapper
 
-from .. import log
-from ..errors import InfeasibleError, UserError
+from ..core import log
+from ..core.errors import InfeasibleError, UserError
 from .constraints import Kinematics, Limits, joint_constraints, piece_constraints, tool_speed_gain
 from .path import CUT, FREE, INTER, KIND_NAMES, JointPath, Piece, split_pieces
 

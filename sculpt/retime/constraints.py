@@ -30,7 +30,7 @@ from typing import Callable
 import numpy as np
 from toppra.constraint import JointAccelerationConstraint, JointVelocityConstraint, LinearConstraint
 
-from ..errors import UserError
+from ..core.errors import UserError
 from .path import CUT, FREE, INTER
 
 #: Largest bound on x = sd^2 handed to toppra where the tool does not move
@@ -99,7 +99,7 @@ class Limits:
         Parameters
         ----------
         cell_cfg : dict
-            ``sculpt.config.load_cell`` output (cut window, free cap, margin, baseline).
+            ``sculpt.core.config.load_cell`` output (cut window, free cap, margin, baseline).
         robot : Cell, or any object with ``joint_names``, ``lower``, ``upper``,
             ``velocity_limit``, ``acceleration_limit`` ((nq,) rad, rad/s, rad/s^2)
             and ``control_period`` (s). The Cell applies ``limits.joint_speed_rad_s``

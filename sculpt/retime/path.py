@@ -3,9 +3,9 @@
 A trajectory (``trajectory.npz``) is one list of joint waypoints ``q`` (T, nq)
 with a label per waypoint (segment kind 0 free / 1 inter / 2 cut, cut id,
 patch id, tool index). Runs of equal labels become **pieces**
-(:func:`sculpt.joint_path.split_pieces`); each piece is its own curve ``q(s)``
+(:func:`sculpt.core.joint_path.split_pieces`); each piece is its own curve ``q(s)``
 and is retimed rest to rest (zero speed at both ends). The curve is the
-C2 quintic interpolant of :mod:`sculpt.joint_path`, over the waypoint
+C2 quintic interpolant of :mod:`sculpt.core.joint_path`, over the waypoint
 chord length: the same curve the optimiser checks between its points, so the
 motion retimed here is the motion that was checked.
 
@@ -37,11 +37,10 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator, PPoly
 from toppra.interpolator import AbstractGeometricPath
 
-from ..joint_path import LIMIT_CHECK_POINTS, Piece, polynomial_coefficients, split_pieces
+from ..core.joint_path import LIMIT_CHECK_POINTS, Piece, polynomial_coefficients, split_pieces
+from ..core.trajectory import CUT, FREE, INTER, KIND_NAMES
 
 #: Segment kinds, as stored in ``segment`` arrays.
-FREE, INTER, CUT = 0, 1, 2
-KIND_NAMES = {FREE: "free", INTER: "inter", CUT: "cut"}
 
 #: Consecutive waypoints closer than this in joint space (rad) are one point.
 DUPLICATE_TOL = 1e-12
@@ -52,7 +51,7 @@ __all__ = ["CUT", "FREE", "INTER", "KIND_NAMES", "JointPath", "Piece", "split_pi
 
 
 class JointPath(AbstractGeometricPath):
-    """The piece's joint curve ``q(s)``: the local C2 quintic of :mod:`sculpt.joint_path`.
+    """The piece's joint curve ``q(s)``: the local C2 quintic of :mod:`sculpt.core.joint_path`.
 
     Parameters
     ----------

@@ -54,7 +54,7 @@ API (arrays in SI units; "workpiece" = the clay's frame, which turns with the ta
     cell.clamp_turntable(angle) -> angle on the stepper grid
 
 Sign convention: every distance is signed, NEGATIVE = penetration (as in
-``sculpt.surface``). Clay meshes are given in the workpiece frame. Obstacle and
+``sculpt.geometry.surface``). Clay meshes are given in the workpiece frame. Obstacle and
 self distances are exact for every pair; clay distances of points farther than
 ``cutoff`` from the mesh's (cluster) boxes are that box distance, a lower bound
 with its gradient, so use margins below ``cutoff``; self-distance Jacobians are

@@ -31,7 +31,7 @@ Distances (all signed, NEGATIVE = penetration, metres)
       spheres, ``coal.distance`` between the two links' primitives measures
       them (:func:`self_clearances`): a chain of spheres along a short
       cylinder overhangs its end caps by up to 0.85 of its radius;
-    - spheres and tool samples vs clay meshes: :class:`sculpt.surface.SurfaceDistance`
+    - spheres and tool samples vs clay meshes: :class:`sculpt.geometry.surface.SurfaceDistance`
       (libigl AABB, pseudonormal sign), only for points inside the mesh's
       bounding box grown by ``cutoff``.
 Every distance comes with its Jacobian with respect to q (the turntable column
@@ -44,9 +44,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import pose_matrix
-from ..errors import UserError
-from ..jit import njit, prange
+from ..core.config import pose_matrix
+from ..core.errors import UserError
+from ..core.jit import njit, prange
 
 
 # ------------------------------------------------------------------ sphere fitting
@@ -806,7 +806,7 @@ class CollisionModel:
     @staticmethod
     def surface_distances(sd, X: np.ndarray, JX: np.ndarray, cutoff: float = 0.05, offset=None):
         """Signed distances (T, N) of points X (T, N, 3) in the mesh's frame to the mesh ``sd``
-        (a :class:`sculpt.surface.SurfaceDistance`), minus ``offset`` (N,) (sphere radii), and their
+        (a :class:`sculpt.geometry.surface.SurfaceDistance`), minus ``offset`` (N,) (sphere radii), and their
         q-Jacobians (T, N, nq) from JX (T, N, 3, nq). Points farther than ``cutoff`` from the mesh's
         bounding box get the box distance (a lower bound) and its gradient instead."""
         T, N = X.shape[:2]

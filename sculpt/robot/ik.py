@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..jit import njit
+from ..core.jit import njit
 from .model import SHIPPED_ROBOTS, inverse_transform
 
 TWO_PI = 2.0 * np.pi

@@ -43,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import pose_matrix
-from ..errors import UserError
-from ..jit import fma, njit
+from ..core.config import pose_matrix
+from ..core.errors import UserError
+from ..core.jit import fma, njit
 
 URDF_DIR = Path(__file__).resolve().parent
 SHIPPED_ROBOTS = {"ur5": URDF_DIR / "ur5.urdf"}
@@ -367,9 +367,9 @@ class Cell:
 
     @classmethod
     def from_config(cls, cell: dict, tools: dict | None = None) -> "Cell":
-        """Build the cell from a loaded cell.json (``sculpt.config.load_cell``) and its tools
-        (``sculpt.tool.tools_from_cell``; built from ``cell`` when None)."""
-        from ..tool import tools_from_cell
+        """Build the cell from a loaded cell.json (``sculpt.core.config.load_cell``) and its tools
+        (``sculpt.robot.tool.tools_from_cell``; built from ``cell`` when None)."""
+        from .tool import tools_from_cell
 
         if tools is None:
             tools = tools_from_cell(cell)

@@ -9,6 +9,6 @@ target including the seam aggregation of tool entries and exits (Section
 3.2, :mod:`.fidelity`), and a picture (:mod:`.preview`).
 """
 
-from .grid import EMPTY, SOLID, BrickGrid
-from .stock import build_stock
+from ..geometry.grid import EMPTY, SOLID, BrickGrid
+from ..geometry.stock import build_stock
 from .simulation import DEFAULTS, Simulation, carve

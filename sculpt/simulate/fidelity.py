@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..surface import SurfaceDistance, face_normals
-from .grid import BrickGrid
+from ..geometry.surface import SurfaceDistance, face_normals
+from ..geometry.grid import BrickGrid
 from .sweep import SweepResult
 
 

@@ -15,7 +15,7 @@ import io
 
 import numpy as np
 
-from ..surface import vertex_normals
+from ..geometry.surface import vertex_normals
 
 CLAY = np.array([0.78, 0.60, 0.47])
 TARGET = np.array([0.66, 0.70, 0.76])

@@ -2,7 +2,7 @@
 
 :func:`carve` is what the ``simulate`` stage and the benchmark call. Settings
 are the ``simulate`` section of cell.json (millimetres and degrees, defaults
-filled in by :func:`sculpt.config.load_cell`).
+filled in by :func:`sculpt.core.config.load_cell`).
 """
 
 from __future__ import annotations
@@ -11,14 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import log
-from ..errors import UserError
-from ..surface import SurfaceDistance
-from ..tool import Tool
+from ..core import log
+from ..core.errors import UserError
+from ..geometry.surface import SurfaceDistance
+from ..robot.tool import Tool
 from .fidelity import carved_at, fidelity
-from .grid import BrickGrid
-from .mesh_out import extract_surface
-from .stock import build_stock
+from ..geometry.grid import BrickGrid
+from ..geometry.mesh_out import extract_surface
+from ..geometry.stock import build_stock
 from .sweep import LoopProfile, SweepResult, segments_near, substeps, sweep, thin_poses
 
 MM = 1e-3
@@ -74,7 +74,7 @@ MAX_BAND_VOXELS = 150_000_000
 
 def check_grid_size(V: np.ndarray, F: np.ndarray, settings: dict, cut_depth: float) -> None:
     """Refuse a voxel size whose band (target area times band thickness) would not fit in memory."""
-    from ..surface import face_normals
+    from ..geometry.surface import face_normals
 
     h = settings["voxel_mm"] * MM
     outer = cut_depth if settings["stock_mesh"] is not None else settings["stock_mm"] * MM

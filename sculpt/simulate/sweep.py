@@ -1,7 +1,7 @@
 """Material removal: the region enclosed by the wire loop, swept between tool poses.
 
 The loop lies in the tool's x = 0 plane and encloses the region of
-:meth:`sculpt.tool.Tool.loop_polygon` (y, z); the wire adds its radius all
+:meth:`sculpt.robot.tool.Tool.loop_polygon` (y, z); the wire adds its radius all
 round. Moving the tool along its facing direction x cuts off the clay that
 passes through that region (Section 3.1). Between two tool poses (a
 *sub-step*, short enough that the rotation is small) a voxel at p has tool
@@ -51,9 +51,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .. import log
-from ..tool import Tool, loop_region_sdf, pose_matrices
-from .grid import BrickGrid, local_offsets
+from ..core import log
+from ..robot.tool import Tool, loop_region_sdf, pose_matrices
+from ..geometry.grid import BrickGrid, local_offsets
 
 
 @dataclass(frozen=True)

@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import log
-from ..surface import SurfaceDistance
+from ..core import log
+from .surface import SurfaceDistance
 from .grid import EMPTY, SOLID, BrickGrid, local_offsets
 
 BRICK = 4  #: voxels per brick edge
@@ -65,7 +65,7 @@ def _interpolate(d: np.ndarray, g: np.ndarray, brick: int, voxel: float) -> np.n
 def build_stock(target: SurfaceDistance, voxel: float, stock: float, below: float,
                 stock_surface: SurfaceDistance | None = None, cut_depth: float | None = None,
                 brick: int = BRICK, clip: float | None = None, bounds=None) -> BrickGrid:
-    """The stock as a :class:`~sculpt.simulate.grid.BrickGrid`.
+    """The stock as a :class:`~sculpt.geometry.grid.BrickGrid`.
 
     Parameters
     ----------

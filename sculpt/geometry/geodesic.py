@@ -1,7 +1,7 @@
 """Distance fields over a triangle mesh from a set of source points on its surface.
 
 Sources are surface points given by a face index and barycentric coordinates
-(as :meth:`sculpt.surface.SurfaceDistance.snap` returns them), so a source may
+(as :meth:`sculpt.geometry.surface.SurfaceDistance.snap` returns them), so a source may
 lie anywhere inside a triangle. Three methods, all returning the distance of
 every vertex to the nearest source (same length unit as V):
 

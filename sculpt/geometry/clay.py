@@ -5,20 +5,16 @@
   thickness s where no earlier patch has carved, and the target itself where one has: the stock
   left by the roughing pass (Section 6.1) minus what earlier patches removed. Between the two the
   stock falls off over a ramp of width s, so that d_W is continuous (see :meth:`Clay.query`).
-- :func:`primitive_distance` -- exact signed distance and gradient of points to the obstacles'
-  boxes, cylinders and spheres (vectorised; coal is kept for the cell's own checks).
-- :class:`SweptSurface` -- the ruled tool surface S_cut between consecutive wire centre lines of
-  each cut, and the closest point on it of each target sample (eq. 4).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
-from ..mesh import close_base
-from ..surface import SurfaceDistance, barycentric
-from .activations import smooth_step
+from ..core.jit import njit
+from ..core.smooth import smooth_step
+from .mesh import close_base
+from .surface import SurfaceDistance
 
 
 class Clay:
@@ -29,10 +25,10 @@ class Clay:
     V, F : the target mesh in the workpiece frame (m)
     stock_m : stock thickness s left on faces not yet carved
 
-    The target is closed first by the clay block it stands on (:func:`sculpt.mesh.close_base`:
+    The target is closed first by the clay block it stands on (:func:`sculpt.geometry.mesh.close_base`:
     a bust's cut-off base or a relief's rim walled down to the turntable top z = 0 and capped),
     so that the signs are those of a solid there too. Signs come from the pseudonormals
-    (``sculpt.surface``), except that points beside or above the bounding box count as outside
+    (``sculpt.geometry.surface``), except that points beside or above the bounding box count as outside
     (a hole left open elsewhere); below it they keep theirs. The workpiece frame's z is up.
 
     The workpiece: d_W(x) = d_T(x) - s * phi(x), phi = 1 - H_1((d_U(x) - |d_T(x)|) / s), with d_U
@@ -183,167 +179,3 @@ def _lower_bounds(P, lo, hi, stock, P0, d0, cutoff):
         near[i] = b < cutoff[i]
         lb[i] = max(b, cutoff[i])
     return lb, near
-
-
-def primitive_distance(obstacles, P: np.ndarray, cutoff: float = np.inf, gradient: bool = True):
-    """Signed distance (N, O) and gradient (N, O, 3) of world points P (N, 3) to each obstacle.
-
-    ``obstacles``: objects with ``kind`` (box: ``size`` full sides; cylinder: [radius, height]
-    along local z, centred; sphere: [radius]) and ``pose`` (4, 4) of the centre in the world
-    (``sculpt.robot.collision.Obstacle``). Exact: outside, the Euclidean distance; inside, minus
-    the distance to the nearest face. Points farther than ``cutoff`` from an obstacle's bounding
-    sphere get that lower bound (and a zero gradient) without the exact computation. Without
-    ``gradient`` the second array is None.
-    """
-    P = np.ascontiguousarray(P, dtype=float).reshape(-1, 3)
-    N, O = len(P), len(obstacles)
-    D = np.empty((N, O))
-    G = np.zeros((N, O, 3)) if gradient else None
-    for o, ob in enumerate(obstacles):
-        size = np.zeros(3)
-        size[:len(ob.size)] = ob.size
-        R = np.ascontiguousarray(ob.pose[:3, :3], dtype=float)
-        c = np.ascontiguousarray(ob.pose[:3, 3], dtype=float)
-        d, g = _primitive_field(P, _KINDS[ob.kind], R, c, size, float(cutoff), gradient)
-        D[:, o] = d
-        if gradient:
-            G[:, o] = g
-    return D, G
-
-
-_KINDS = {"box": 0, "cylinder": 1, "sphere": 2}
-
-
-@njit(cache=True)
-def _primitive_field(P, kind, R, c, size, cutoff, gradient):
-    """Signed distance (N,) and its gradient (N, 3) (zeros without ``gradient``) of points P (N, 3)
-    to one primitive (``kind`` 0 box of full sides ``size``, 1 cylinder [radius, height] along
-    local z, 2 sphere [radius]) centred at c with rotation R: the rules of
-    :func:`primitive_distance`, one pass per point."""
-    N = len(P)
-    D = np.empty(N)
-    G = np.zeros((N if gradient else 0, 3))
-    if kind == 0:
-        bound = 0.5 * np.sqrt(size[0] ** 2 + size[1] ** 2 + size[2] ** 2)
-    else:
-        bound = np.hypot(size[0], 0.5 * size[1])
-    rel = np.empty(3)
-    p = np.empty(3)
-    q = np.empty(3)
-    qp = np.empty(3)
-    sgn = np.empty(3)
-    g = np.empty(3)
-    for n in range(N):
-        for k in range(3):
-            rel[k] = P[n, k] - c[k]
-        nr = np.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2])
-        if kind == 2:
-            D[n] = nr - size[0]
-            if gradient:
-                m = max(nr, 1e-12)
-                for k in range(3):
-                    G[n, k] = rel[k] / m
-            continue
-        lb = nr - bound
-        if not lb < cutoff:
-            D[n] = lb            # a lower bound, far from the primitive: no gradient
-            continue
-        for k in range(3):       # p = R^T rel: the point in the primitive's frame
-            p[k] = R[0, k] * rel[0] + R[1, k] * rel[1] + R[2, k] * rel[2]
-            sgn[k] = -1.0 if p[k] < 0 else 1.0
-        if kind == 0:
-            nk = 3
-            for k in range(3):
-                q[k] = abs(p[k]) - 0.5 * size[k]
-                qp[k] = max(q[k], 0.0)
-            out = np.sqrt(qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2])
-        else:
-            nk = 2
-            rad = np.hypot(p[0], p[1])
-            q[0], q[1] = rad - size[0], abs(p[2]) - 0.5 * size[1]
-            qp[0], qp[1] = max(q[0], 0.0), max(q[1], 0.0)
-            out = np.hypot(qp[0], qp[1])
-        kmax = 0
-        for k in range(1, nk):
-            if q[k] > q[kmax]:
-                kmax = k
-        inside = out <= 0
-        D[n] = q[kmax] if inside else out
-        if not gradient:
-            continue
-        if kind == 0:
-            for k in range(3):
-                g[k] = 0.0
-            if inside:
-                g[kmax] = sgn[kmax]
-            else:
-                m = max(out, 1e-12)
-                for k in range(3):
-                    g[k] = qp[k] * sgn[k] / m
-        else:
-            if rad <= 1e-12:
-                e0, e1 = 1.0, 0.0
-            else:
-                e0, e1 = p[0] / rad, p[1] / rad
-            if inside:
-                if kmax == 0:
-                    g[0], g[1], g[2] = e0, e1, 0.0
-                else:
-                    g[0], g[1], g[2] = 0.0, 0.0, sgn[2]
-            else:
-                m = max(out, 1e-12)
-                g[0], g[1], g[2] = qp[0] / m * e0, qp[0] / m * e1, qp[1] / m * sgn[2]
-        for k in range(3):      # back to the world: R g
-            G[n, k] = R[k, 0] * g[0] + R[k, 1] * g[1] + R[k, 2] * g[2]
-    return D, G
-
-
-class SweptSurface:
-    """The ruled surface S_cut swept by the wire between consecutive cut points (eq. 4).
-
-    Parameters
-    ----------
-    runs : list of index arrays, the trajectory points of each cut in order (segment == cut)
-    n_wire : number of wire centre-line points per trajectory point (the strip's columns)
-    """
-
-    def __init__(self, runs, n_wire: int):
-        self.n_wire = n_wire
-        tri, pts = [], []
-        offset = 0
-        for run in runs:
-            run = np.asarray(run, dtype=np.int64)
-            pts.append(run)
-            n = len(run)
-            if n >= 2:
-                i = np.arange(n - 1)[:, None]
-                j = np.arange(n_wire - 1)[None, :]
-                a = (offset + i) * n_wire + j
-                b, c, d = a + 1, a + n_wire, a + n_wire + 1
-                tri.append(np.stack([a, b, c], -1).reshape(-1, 3))
-                tri.append(np.stack([b, d, c], -1).reshape(-1, 3))
-            offset += n
-        self.points = np.concatenate(pts) if pts else np.zeros(0, np.int64)   # vertex row -> trajectory point
-        self.F = np.concatenate(tri) if tri else np.zeros((0, 3), np.int64)
-        self._tree = None      # SurfaceDistance over the strip, refitted at each call
-
-    def closest(self, Xw: np.ndarray, targets: np.ndarray):
-        """Closest point on S_cut of each target: distance (N,), triangle corners' trajectory points
-        (N, 3), corners' wire indices (N, 3), barycentric coordinates (N, 3).
-
-        ``Xw`` (T, n_wire, 3): wire points of every trajectory point. Exact point-triangle
-        distances in a box tree over the strip's triangles, built at the first call and refitted
-        to the new wire points at the next ones (the strip's triangles never change).
-        """
-        V = Xw[self.points].reshape(-1, 3)
-        if self._tree is None:
-            self._tree = SurfaceDistance(V, self.F)
-        else:
-            self._tree.refit(V)
-        dist, face, C = self._tree.closest(targets)
-        V = self._tree.V
-        tri = self.F[face]
-        bc = barycentric(C, V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]])
-        bc = np.clip(bc, 0.0, 1.0)
-        bc /= bc.sum(axis=1, keepdims=True)
-        return dist, self.points[tri // self.n_wire], tri % self.n_wire, bc

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..artefacts import atomic_write_bytes
+from ..core.artefacts import atomic_write_bytes
 from .grid import EMPTY, BrickGrid
 
 SUPER = 8  #: bricks per axis of one marching-cubes block

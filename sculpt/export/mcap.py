@@ -43,7 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from .. import __version__
+from ..core.trajectory import runs
 
 FOXGLOVE_SCHEMA_DIR = Path(__file__).resolve().parent / "foxglove_schemas"
 WORKPIECE_FRAME, WORLD_FRAME, TOOL_FRAME = "workpiece", "world", "tool"
@@ -157,7 +158,6 @@ def scene_update(ns: int, tool_position: np.ndarray, segment: np.ndarray, cut_id
 
     tool_position : (K, 3) TCP in the workpiece frame (m); mesh : (V (n,3), F (m,3)) or None.
     """
-    from .urscript import runs
 
     stamp = _stamp(ns)
     ident = {"position": _vec([0.0, 0.0, 0.0]), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
@@ -220,7 +220,7 @@ def mcap_bytes(timed, cell, tools: dict, provenance: dict, mesh: tuple | None = 
 
     Parameters
     ----------
-    timed : :class:`sculpt.urscript.Timed`
+    timed : :class:`sculpt.export.urscript.Timed`
     cell : the robot cell (FK: ``tool_poses``, ``world_to_workpiece``)
     tools : tool name -> Tool
     provenance : role -> sha256, written as metadata

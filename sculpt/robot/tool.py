@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import pose_matrix
-from .errors import UserError
+from ..core.config import pose_matrix
+from ..core.errors import UserError
 
 PROFILES = ("rect", "round", "half")
 BLADES = ("bottom", "side")
@@ -230,7 +230,7 @@ def select_tool(tools: dict[str, "Tool"], name: str | None, file=None, field: st
     """The tool called ``name`` (the first tool when ``name`` is None); an unknown name is a UserError.
 
     A design names one tool for the whole job (``tool``) or one per patch
-    (``patches.<name>.tool``, Section 7.3); :func:`sculpt.config.patch_settings`
+    (``patches.<name>.tool``, Section 7.3); :func:`sculpt.core.config.patch_settings`
     resolves that fallback, this picks the tool.
     """
     if not tools:

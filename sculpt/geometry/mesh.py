@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .errors import UserError
+from ..core.errors import UserError
 
 #: metres per design unit
 UNIT_METRES = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}

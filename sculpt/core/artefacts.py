@@ -45,11 +45,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from . import __version__
+from .. import __version__
 from .errors import UserError
 
 #: Where the JSON Schemas live (the repository's top-level ``schemas/``).
-SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
+SCHEMA_DIR = Path(__file__).resolve().parents[2] / "schemas"
 
 META_FIELDS = ("schema", "version", "inputs", "params", "sculpt_version")
 

@@ -39,7 +39,7 @@ AABB (libigl 2.6, 3.9 us of it in its ``squared_distance``), which this
 module used before. The cost grows with the distance from a round surface:
 more boxes are then about as near as the best face. The first call in a
 process compiles the kernels (~15 s) or loads them from numba's on-disk cache
-(~0.2 s). Numba's threading layer is a fork-safe one (:mod:`sculpt.jit`);
+(~0.2 s). Numba's threading layer is a fork-safe one (:mod:`sculpt.core.jit`);
 it must not be called from several Python threads at once.
 """
 
@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jit import njit, prange
+from ..core.jit import njit, prange
 
 LEAF_FACES = 4          # at most this many faces in a leaf of the tree
 SPLIT_BINS = 12         # candidate splits per axis and node of the tree (surface area heuristic)

@@ -4,7 +4,7 @@ The timed trajectory (``timed.npz``: samples at the controller period) becomes
 one or more URScript programs:
 
 - a header comment with provenance (input hashes, sculpt version, cell name);
-- ``set_tcp`` from :attr:`sculpt.tool.Tool.flange_to_tool` (pose as x, y, z
+- ``set_tcp`` from :attr:`sculpt.robot.tool.Tool.flange_to_tool` (pose as x, y, z
   and an axis-angle rotation vector, URScript's ``p[...]``);
 - a ``movej`` to the rest pose at the cell's safe joint speed;
 - the motion as ``servoj(q, t=dt, lookahead_time, gain)`` over the samples
@@ -50,7 +50,7 @@ them in order with their start and end poses.
 
 Before anything is written, :func:`check_limits` re-checks every timed sample
 against the joint position, speed and acceleration limits and the cut-speed
-window's upper bound; a violation is an :class:`~sculpt.errors.InfeasibleError`.
+window's upper bound; a violation is an :class:`~sculpt.core.errors.InfeasibleError`.
 """
 
 from __future__ import annotations
@@ -59,9 +59,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import __version__
-from .errors import InfeasibleError, UserError
-from .robot.model import TURN_TIE_DEG
+from .. import __version__
+from ..core.errors import InfeasibleError, UserError
+from ..core.trajectory import runs
+from ..robot.model import TURN_TIE_DEG
 
 SEGMENT_FREE, SEGMENT_INTER, SEGMENT_CUT = 0, 1, 2
 ARM_DOF = 6
@@ -112,23 +113,10 @@ def joint_accel_limit(cell, cell_cfg: dict) -> np.ndarray:
     return _as_joint_array(cell_cfg["limits"]["joint_accel_rad_s2"], cell.nq, "limits.joint_accel_rad_s2")
 
 
-def runs(mask: np.ndarray, key: np.ndarray | None = None) -> list[tuple[int, int]]:
-    """Maximal runs [start, stop) of True in ``mask`` (K,) over which ``key`` (K,) is constant."""
-    mask = np.asarray(mask, dtype=bool)
-    change = np.zeros(mask.size + 1, dtype=bool)
-    change[0] = True
-    change[-1] = True
-    change[1:-1] = mask[1:] != mask[:-1]
-    if key is not None:
-        change[1:-1] |= np.asarray(key)[1:] != np.asarray(key)[:-1]
-    edges = np.flatnonzero(change)
-    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if mask[a]]
-
-
 def turntable_settings(cell_cfg: dict) -> dict | None:
     """cell.json ``turntable`` with every default of the schema filled, its channel included
     (the loader does not descend into the ``oneOf`` of a nullable section)."""
-    from .artefacts import fill_defaults, load_schema
+    from ..core.artefacts import fill_defaults, load_schema
 
     tt = cell_cfg.get("turntable")
     if tt is None:
@@ -256,7 +244,7 @@ def check_target_clearance(timed: Timed, cell, tools: dict, clay, gouge_toleranc
     """Re-check the wire along the motion the robot will make (the timed samples, not the
     optimiser's points and between-point samples) against the target.
 
-    clay : :class:`sculpt.optimise.geometry.Clay` of the target (workpiece frame). At the
+    clay : :class:`sculpt.geometry.clay.Clay` of the target (workpiece frame). At the
     ``samples`` (default :func:`motion_samples`) the wire (centre-line samples, less its radius)
     may lie at most ``gouge_tolerance`` (m) inside the target (the handle is one of the robot's
     spheres: :func:`check_robot_clearance`). Raises :class:`InfeasibleError` naming the first
@@ -288,12 +276,12 @@ def check_target_clearance(timed: Timed, cell, tools: dict, clay, gouge_toleranc
 def check_robot_clearance(timed: Timed, cell, tools: dict, target=None, file=None,
                           samples: np.ndarray | None = None) -> dict:
     """Re-check the robot's spheres (arm and tool handle) along the timed motion: against the
-    cell's obstacles, each other and, with a ``target`` (:class:`sculpt.optimise.geometry.Clay`),
+    cell's obstacles, each other and, with a ``target`` (:class:`sculpt.geometry.clay.Clay`),
     the target itself. The optimiser checks its points only; this checks the motion the robot
     makes, at the ``samples`` (default :func:`motion_samples`). Raises :class:`InfeasibleError`
     naming the first class and sample below zero; returns the least clearance per class (m) and
     the number of samples checked."""
-    from .optimise.problem import sphere_clearances
+    from ..robot.clearance import sphere_clearances
 
     idx = motion_samples(timed, cell, tools) if samples is None else samples
     least: dict = {}
@@ -320,7 +308,7 @@ def turn_configurations(plan: "Plan", step_rad: float, max_turn: float = np.radi
     turntable action, the arm held at its pause sample and the table from the previous command to
     the new one, every ``max_turn`` rad and at both ends. Returns q (M, nq) and the pause sample of
     each (M,)."""
-    from .optimise.free_motion import turn_configurations as held_arm_turns
+    from ..optimise.free_motion import turn_configurations as held_arm_turns
 
     turns = [(k, (act.step - act.delta) * step_rad, act.step * step_rad)
              for k in sorted(plan.actions) for act in plan.actions[k] if act.kind == "turntable"]
@@ -331,7 +319,7 @@ def check_turns(commanded: Timed, plan: "Plan", cell, cell_cfg: dict, tools: dic
     """Re-check the robot's spheres against the target while the table turns at the pauses (the
     arm at rest, the clay moving past it; the wire is held clear there when the pause is placed).
     Raises :class:`InfeasibleError` naming the pause; returns {"least_turn_target_clearance_m"}."""
-    from .optimise.problem import sphere_clearance_arrays
+    from ..robot.clearance import sphere_clearance_arrays
 
     tt = turntable_settings(cell_cfg) if cell.nq > ARM_DOF else None
     if tt is None:
@@ -628,7 +616,7 @@ class Plan:
 def sweep_clearance(cell, q: np.ndarray, tool, clay, step_from: int, step_to: int, step_rad: float,
                     data=None, max_turn: float = np.radians(2.0)) -> np.ndarray:
     """(C,) smallest signed distance (m) from the tool's wire and handle to ``clay`` (a
-    :class:`sculpt.surface.SurfaceDistance` of the target in the workpiece frame), for each arm
+    :class:`sculpt.geometry.surface.SurfaceDistance` of the target in the workpiece frame), for each arm
     configuration q (C, nq) held while the table turns from ``step_from`` to ``step_to``
     (checked every ``max_turn`` rad and at both ends; the table column of q is replaced)."""
     P = np.vstack([tool.samples(), tool.handle_spheres()[:, :3]])
@@ -650,9 +638,9 @@ def sweep_clearance(cell, q: np.ndarray, tool, clay, step_from: int, step_to: in
 def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay=None) -> Plan:
     """Thin targets, place pauses, plan the turntable and tool changes, split into programs.
 
-    ``clay``: optional :class:`sculpt.surface.SurfaceDistance` of the target mesh (workpiece
+    ``clay``: optional :class:`sculpt.geometry.surface.SurfaceDistance` of the target mesh (workpiece
     frame), to place the pauses where the tool clears it most while the table turns."""
-    from . import log
+    from ..core import log
 
     ex = cell_cfg["export"]
     tol = float(ex["thin_tolerance_mm"]) * 1e-3
@@ -1221,10 +1209,10 @@ def export_urscript(timed: Timed, cell, cell_cfg: dict, tools: dict, provenance:
     cell : the robot cell (:class:`sculpt.robot.Cell` API: nq, lower, upper, velocity_limit, rest_q,
         tool_poses, tool_jacobians)
     cell_cfg : cell.json with defaults filled (``export``, ``limits``, ``turntable``)
-    tools : tool name -> :class:`sculpt.tool.Tool`
+    tools : tool name -> :class:`sculpt.robot.tool.Tool`
     provenance : role -> sha256 for the header comment
     clay : optional SurfaceDistance of the target mesh (workpiece frame) for placing the pauses
-    target : optional :class:`sculpt.optimise.geometry.Clay` of the target: the wire's motion is
+    target : optional :class:`sculpt.geometry.clay.Clay` of the target: the wire's motion is
         re-checked against it (:func:`check_target_clearance`) and refused where it gouges.
         The robot's spheres (arm and handle) are re-checked along the motion against the
         obstacles, each other and (with a target) the target (:func:`check_robot_clearance`),
