@@ -93,12 +93,10 @@ build/%/initial/carved.ply: build/%/poses.npz build/%/patches.npz examples/%/cel
 build/%/final/carved.ply: build/%/timed.npz build/%/patches.npz examples/%/cell.json $(STAMP)
 	$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --timed $< -o $@
 
+# ends with a table per patch and where the program, the MCAP log (open it in Foxglove), the
+# previews and the reports are
 pipeline: $(B)/program.script $(B)/initial/carved.ply $(B)/final/carved.ply
-	@echo
-	@echo "program:  $(B)/program.script  (and $(B)/program-index.json when split)"
-	@echo "mcap:     $(B)/trajectory.mcap  (open in Foxglove)"
-	@echo "preview:  $(B)/initial/preview.png  $(B)/final/preview.png"
-	@echo "reports:  $(B)/optimise-report.json  $(B)/retime-report.json  $(B)/final/fidelity.json"
+	@$(SCULPT) summary $(B)
 
 # --- benchmarks ---------------------------------------------------------------
 bench: $(STAMP)

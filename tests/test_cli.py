@@ -12,7 +12,7 @@ from sculpt import __version__
 from stages.cli import build_parser, stage_modules
 
 EXPECTED_STAGES = ["decompose", "init-paths", "tool-directions", "cell-check", "optimise", "retime",
-                   "export-urscript", "simulate"]
+                   "export-urscript", "simulate", "summary"]
 
 
 def _subparsers(parser):
@@ -54,7 +54,7 @@ def test_every_stage_help_shows_every_option_with_its_default():
                 if action.default not in (None, False, argparse.SUPPRESS) and action.dest != "help":
                     assert "(default:" in text, (name, action.dest)
         outputs = [a for a in p._actions if "--output" in a.option_strings]
-        assert outputs or name == "cell-check", f"{name} has no -o/--output"
+        assert outputs or name in ("cell-check", "summary"), f"{name} has no -o/--output"
 
 
 def test_no_stage_prints_help(run_cli):
@@ -96,7 +96,8 @@ def test_make_remakes_a_deleted_part_and_keeps_every_artefact(tmp_path):
     def planned():
         out = subprocess.run(["make", "-n", "pipeline", "EXAMPLE=x"], cwd=tmp_path, capture_output=True, text=True)
         assert out.returncode == 0, out.stderr
-        return [line for line in out.stdout.splitlines() if "sculpt" in line]
+        # the summary that ends the pipeline reads reports and makes nothing
+        return [line for line in out.stdout.splitlines() if "sculpt" in line and "sculpt summary" not in line]
 
     assert planned() == []
     (tmp_path / "build/x/optimise/1.npz").unlink()
