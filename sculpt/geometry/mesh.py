@@ -232,6 +232,74 @@ class CleanMesh:
     hygiene: dict
 
 
+#: merge pitch, as a fraction of the bounding-box diagonal: far above the rounding error of
+#: float64 coordinates (so one point written twice is one vertex), far below any modelled detail
+MERGE_FRACTION = 1e-9
+#: faces whose doubled area is below (this fraction of the diagonal)^2 have no usable normal
+DEGENERATE_FRACTION = 1e-12
+
+
+def _merge_vertices(V: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices on one grid cell of pitch ``tol`` become one, in first-occurrence order.
+
+    Returns the merged vertices (Vm, 3) and, per input vertex, its merged index (V,).
+    """
+    keys = np.round((V - V.min(axis=0)) / tol).astype(np.int64)
+    first, inv, _ = unique_rows(keys)
+    order = np.argsort(first, kind="stable")            # unique groups by first occurrence
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    merged_of = rank[inv]                               # input vertex -> merged vertex
+    return V[first[order]], merged_of
+
+
+def _drop_bad_faces(Vm: np.ndarray, Fm: np.ndarray, diag: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Faces (k, 3) without degenerate ones (repeated index or near-zero area) and without
+    duplicates (same vertex set, either orientation: the first is kept); the (F,) degenerate
+    mask and the number of duplicates removed."""
+    repeated = (Fm[:, 0] == Fm[:, 1]) | (Fm[:, 1] == Fm[:, 2]) | (Fm[:, 2] == Fm[:, 0])
+    area2 = np.linalg.norm(np.cross(Vm[Fm[:, 1]] - Vm[Fm[:, 0]], Vm[Fm[:, 2]] - Vm[Fm[:, 0]]), axis=1)
+    degenerate = repeated | (area2 <= (DEGENERATE_FRACTION * diag) ** 2)
+    Fm = Fm[~degenerate]
+    first_face, _, _ = unique_rows(np.sort(Fm, axis=1))
+    keep = np.zeros(len(Fm), dtype=bool)
+    keep[first_face] = True
+    return Fm[keep], degenerate, int(len(Fm) - keep.sum())
+
+
+def _drop_unreferenced(Vm: np.ndarray, Fm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertices used by a face (order kept), the faces re-indexed, and the (Vm,) new index of
+    every vertex (-1 when dropped)."""
+    used = np.zeros(len(Vm), dtype=bool)
+    used[Fm.ravel()] = True
+    new_index = np.full(len(Vm), -1, dtype=np.int64)
+    new_index[used] = np.arange(int(used.sum()))
+    return Vm[used], new_index[Fm], new_index
+
+
+def _topology(V: np.ndarray, F: np.ndarray) -> dict:
+    """What remains of the cleaned mesh: edges, non-manifold and inconsistently oriented edges,
+    components (faces connected through edges), boundary edges and loops, Euler characteristic."""
+    E, face_edge, count = edges_of(F)
+    he = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+    forward = he[:, 0] < he[:, 1]                       # direction of each half-edge along its edge
+    fwd_count = np.bincount(face_edge.ravel(), weights=forward, minlength=len(E))
+    inconsistent = int(np.sum((count == 2) & (fwd_count != 1)))
+    P = face_pairs(face_edge, count)
+    A = sp.csr_matrix((np.ones(len(P)), (P[:, 0], P[:, 1])), shape=(len(F), len(F)))
+    n_comp, _ = connected_components(A, directed=False)
+    n_bedges, n_loops = boundary_loop_count(F, len(V), edges=(E, count))
+    return {
+        "edges": int(len(E)),
+        "non_manifold_edges": int(np.sum(count > 2)),
+        "inconsistently_oriented_edges": inconsistent,
+        "components": int(n_comp),
+        "boundary_edges": n_bedges,
+        "boundary_loops": n_loops,
+        "euler_characteristic": int(len(V) - len(E) + len(F)),
+    }
+
+
 def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = None,
                hole_fraction: float = 0.25) -> CleanMesh:
     """Merge duplicate vertices, remove degenerate/duplicate faces and unreferenced vertices.
@@ -260,81 +328,39 @@ def clean_mesh(V: np.ndarray, F: np.ndarray, merge_tolerance: float | None = Non
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     if not diag > 0:
         raise UserError("mesh has zero extent: all vertices coincide")
-    tol = merge_tolerance if merge_tolerance is not None else 1e-9 * diag
+    tol = merge_tolerance if merge_tolerance is not None else MERGE_FRACTION * diag
     n_in_v, n_in_f = len(V), len(F)
 
-    # merge vertices on a grid of pitch tol; representatives in first-occurrence order
-    keys = np.round((V - V.min(axis=0)) / tol).astype(np.int64)
-    first, inv, _ = unique_rows(keys)
-    order = np.argsort(first, kind="stable")            # unique groups by first occurrence
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    merged_of = rank[inv]                               # input vertex -> merged vertex
-    Vm = V[first[order]]
-    n_merged = n_in_v - len(Vm)
-    Fm = merged_of[F]
-
-    # degenerate faces: repeated index or (near) zero area
-    repeated = (Fm[:, 0] == Fm[:, 1]) | (Fm[:, 1] == Fm[:, 2]) | (Fm[:, 2] == Fm[:, 0])
-    area2 = np.linalg.norm(np.cross(Vm[Fm[:, 1]] - Vm[Fm[:, 0]], Vm[Fm[:, 2]] - Vm[Fm[:, 0]]), axis=1)
-    degenerate = repeated | (area2 <= (1e-12 * diag) ** 2)
-    Fm = Fm[~degenerate]
-
-    # duplicate faces (same vertex set, either orientation): keep the first
-    first_face, _, _ = unique_rows(np.sort(Fm, axis=1))
-    keep = np.zeros(len(Fm), dtype=bool)
-    keep[first_face] = True
-    n_dup_faces = int(len(Fm) - keep.sum())
-    Fm = Fm[keep]
+    Vm, merged_of = _merge_vertices(V, tol)
+    Fm, degenerate, n_dup_faces = _drop_bad_faces(Vm, merged_of[F], diag)
     if len(Fm) == 0:
         raise UserError(f"mesh has no usable faces: all {n_in_f} faces are degenerate")
-
-    # drop unreferenced vertices, keeping order
-    used = np.zeros(len(Vm), dtype=bool)
-    used[Fm.ravel()] = True
-    new_index = np.full(len(Vm), -1, dtype=np.int64)
-    new_index[used] = np.arange(int(used.sum()))
-    Vc = Vm[used]
-    Fc = new_index[Fm]
+    Vc, Fc, new_index = _drop_unreferenced(Vm, Fm)
     vertex_map = new_index[merged_of]
     n_unreferenced = len(Vm) - len(Vc)
     Vc, Fc, n_holes = fill_small_holes(Vc, Fc, hole_fraction) if hole_fraction > 0 else (Vc, Fc, 0)
 
-    # faces wound inwards (the file's convention, or an inverted export): turn them outwards,
-    # since every later stage reads the outside of the target from the winding
+    # every later stage reads the outside of the target from the winding, so a mesh wound
+    # inwards throughout (the file's convention, or an inverted export) is turned outwards
     flipped = inside_out(Vc, Fc)
     if flipped:
         Fc = np.ascontiguousarray(Fc[:, ::-1])
 
-    # what remains
-    E, face_edge, count = edges_of(Fc)
-    he = np.stack([Fc, np.roll(Fc, -1, axis=1)], axis=2).reshape(-1, 2)
-    forward = he[:, 0] < he[:, 1]                       # direction of each half-edge along its edge
-    fwd_count = np.bincount(face_edge.ravel(), weights=forward, minlength=len(E))
-    inconsistent = int(np.sum((count == 2) & (fwd_count != 1)))
-    P = face_pairs(face_edge, count)
-    A = sp.csr_matrix((np.ones(len(P)), (P[:, 0], P[:, 1])), shape=(len(Fc), len(Fc)))
-    n_comp, _ = connected_components(A, directed=False)
-    n_bedges, n_loops = boundary_loop_count(Fc, len(Vc), edges=(E, count))
+    topology = _topology(Vc, Fc)
     hygiene = {
         "input_vertices": int(n_in_v),
         "input_faces": int(n_in_f),
         "vertices": int(len(Vc)),
         "faces": int(len(Fc)),
-        "edges": int(len(E)),
+        "edges": topology.pop("edges"),
         "merge_tolerance": float(tol),
-        "duplicate_vertices_merged": int(n_merged),
+        "duplicate_vertices_merged": int(n_in_v - len(Vm)),
         "unreferenced_vertices_removed": int(n_unreferenced),
         "degenerate_faces_removed": int(degenerate.sum()),
         "duplicate_faces_removed": n_dup_faces,
         "faces_turned_outward": flipped,
         "holes_filled": n_holes,
-        "non_manifold_edges": int(np.sum(count > 2)),
-        "inconsistently_oriented_edges": inconsistent,
-        "components": int(n_comp),
-        "boundary_edges": n_bedges,
-        "boundary_loops": n_loops,
-        "euler_characteristic": int(len(Vc) - len(E) + len(Fc)),
+        **topology,
     }
     return CleanMesh(vertices=np.ascontiguousarray(Vc), faces=np.ascontiguousarray(Fc),
                      vertex_map=vertex_map, hygiene=hygiene)

@@ -27,6 +27,10 @@ from .surface import SurfaceDistance
 from .grid import EMPTY, SOLID, BrickGrid, local_offsets
 
 BRICK = 4  #: voxels per brick edge
+#: margin (in bricks) of the initial tool field beyond the band: a band brick reaches at most
+#: one voxel plus its diagonal (sqrt(3) bricks) past the band's edge, so four bricks clear every
+#: stock value stored
+CLIP_BRICKS = 4
 
 
 def _corner_weights(brick: int) -> np.ndarray:
@@ -62,6 +66,64 @@ def _interpolate(d: np.ndarray, g: np.ndarray, brick: int, voxel: float) -> np.n
     return out
 
 
+def _grid_box(target: SurfaceDistance, outer: float, h: float, B: int, bounds) -> tuple[tuple, np.ndarray]:
+    """Brick-index shape (3 ints) and origin (3,) m of the grid: the given box, or the target's
+    bounding box grown by the band's outer side and two bricks."""
+    if bounds is None:
+        lo, hi = target.V.min(axis=0), target.V.max(axis=0)
+        margin = outer + 2 * B * h
+    else:
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        margin = 0.0
+    shape = tuple(int(s) for s in np.ceil((hi - lo + 2 * margin) / (B * h)).astype(np.int64) + 1)
+    return shape, lo - margin
+
+
+def _coarse_band(target: SurfaceDistance, index: np.ndarray, origin: np.ndarray, h: float, B: int,
+                 outer: float, below: float) -> tuple[np.ndarray, int]:
+    """Coarse-to-fine band search over cells of 2**level bricks per axis.
+
+    A cell whose centre distance is farther than its half diagonal from the band is all air
+    or all clay: its bricks are marked EMPTY or SOLID in ``index`` (in place). Returns the
+    (n, 3) brick coordinates left as band candidates and the number of distance queries.
+    """
+    shape = index.shape
+
+    def centres(cells: np.ndarray, level: int) -> np.ndarray:
+        n = 1 << level
+        return origin + h * (cells * n * B + 0.5 * (n * B - 1))
+
+    level = max(0, int(np.ceil(np.log2(max(shape)))) - 2)
+    n = 1 << level
+    cells = np.stack(np.meshgrid(*[np.arange(-(-s // n)) for s in shape], indexing="ij"), -1).reshape(-1, 3)
+    queried = 0
+    while level > 0:
+        n = 1 << level
+        d, *_ = target.signed(centres(cells, level))
+        queried += len(cells)
+        r = 0.5 * h * n * B * np.sqrt(3.0)
+        keep = (d - r <= outer + h) & (d + r >= -below - h)
+        for state, sel in ((EMPTY, ~keep & (d > outer)), (SOLID, ~keep & (d <= outer))):
+            b = (cells[sel][:, None, :] * n + local_offsets(n)[None]).reshape(-1, 3)
+            b = b[np.all(b < np.asarray(shape), axis=1)]
+            index[b[:, 0], b[:, 1], b[:, 2]] = state
+        kids = (cells[keep][:, None, :] * 2 + _corner_offsets()[None]).reshape(-1, 3)
+        cells = kids[np.all(kids * (1 << (level - 1)) < np.asarray(shape), axis=1)]
+        level -= 1
+    return cells, queried
+
+
+def _brick_corners(cells: np.ndarray, shape: tuple, origin: np.ndarray, h: float, B: int):
+    """The corners of the bricks ``cells`` (n, 3), shared corners once: their positions (k, 3) m
+    and, per brick, the (n, 8) indices of its corners among them."""
+    corner = (cells[:, None, :] + _corner_offsets()[None]).reshape(-1, 3)
+    key = (corner[:, 0] * (shape[1] + 1) + corner[:, 1]) * (shape[2] + 1) + corner[:, 2]
+    ukey, inv = np.unique(key, return_inverse=True)
+    nodes = np.stack([ukey // ((shape[1] + 1) * (shape[2] + 1)), (ukey // (shape[2] + 1)) % (shape[1] + 1),
+                      ukey % (shape[2] + 1)], axis=1)
+    return origin + h * B * nodes, inv.reshape(-1, 8)
+
+
 def build_stock(target: SurfaceDistance, voxel: float, stock: float, below: float,
                 stock_surface: SurfaceDistance | None = None, cut_depth: float | None = None,
                 brick: int = BRICK, clip: float | None = None, bounds=None) -> BrickGrid:
@@ -90,49 +152,14 @@ def build_stock(target: SurfaceDistance, voxel: float, stock: float, below: floa
     else:
         outer = float(stock)
     h, B = float(voxel), int(brick)
-    if bounds is None:
-        lo, hi = target.V.min(axis=0), target.V.max(axis=0)
-        margin = outer + 2 * B * h
-    else:
-        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
-        margin = 0.0
-    shape = tuple(int(s) for s in np.ceil((hi - lo + 2 * margin) / (B * h)).astype(np.int64) + 1)
-    origin = lo - margin
+    shape, origin = _grid_box(target, outer, h, B, bounds)
     index = np.full(shape, EMPTY, dtype=np.int32)
+    cells, queried = _coarse_band(target, index, origin, h, B, outer, below)
 
-    def centres(cells: np.ndarray, level: int) -> np.ndarray:
-        n = 1 << level
-        return origin + h * (cells * n * B + 0.5 * (n * B - 1))
-
-    # coarse-to-fine band search: cells of 2**level bricks per axis
-    level = max(0, int(np.ceil(np.log2(max(shape)))) - 2)
-    n = 1 << level
-    cells = np.stack(np.meshgrid(*[np.arange(-(-s // n)) for s in shape], indexing="ij"), -1).reshape(-1, 3)
-    queried = 0
-    while level > 0:
-        n = 1 << level
-        d, *_ = target.signed(centres(cells, level))
-        queried += len(cells)
-        r = 0.5 * h * n * B * np.sqrt(3.0)
-        keep = (d - r <= outer + h) & (d + r >= -below - h)
-        for state, sel in ((EMPTY, ~keep & (d > outer)), (SOLID, ~keep & (d <= outer))):
-            b = (cells[sel][:, None, :] * n + local_offsets(n)[None]).reshape(-1, 3)
-            b = b[np.all(b < np.asarray(shape), axis=1)]
-            index[b[:, 0], b[:, 1], b[:, 2]] = state
-        kids = (cells[keep][:, None, :] * 2 + _corner_offsets()[None]).reshape(-1, 3)
-        cells = kids[np.all(kids * (1 << (level - 1)) < np.asarray(shape), axis=1)]
-        level -= 1
-
-    # exact distances and gradients at the corners of the candidate bricks (shared corners once)
-    corner = (cells[:, None, :] + _corner_offsets()[None]).reshape(-1, 3)
-    key = (corner[:, 0] * (shape[1] + 1) + corner[:, 1]) * (shape[2] + 1) + corner[:, 2]
-    ukey, inv = np.unique(key, return_inverse=True)
-    nodes = np.stack([ukey // ((shape[1] + 1) * (shape[2] + 1)), (ukey // (shape[2] + 1)) % (shape[1] + 1),
-                      ukey % (shape[2] + 1)], axis=1)
-    node_pos = origin + h * B * nodes
+    # exact distances and gradients at the corners of the candidate bricks
+    node_pos, inv = _brick_corners(cells, shape, origin, h, B)
     dn, _, _, gn = target.signed(node_pos)
-    queried += len(nodes)
-    inv = inv.reshape(-1, 8)
+    queried += len(node_pos)
     d_vox = _interpolate(dn[inv], gn[inv], B, h)                  # (n, B**3) target distance
     vmin, vmax = d_vox.min(axis=1), d_vox.max(axis=1)
     # one voxel of slack on both sides: every grid edge that crosses the surface has both ends in the band
@@ -152,7 +179,7 @@ def build_stock(target: SurfaceDistance, voxel: float, stock: float, below: floa
     field = field[order]
     index[coords[:, 0], coords[:, 1], coords[:, 2]] = np.arange(len(coords), dtype=np.int32)
     # the tool field starts beyond every stock value, so that carved = stock where no tool came
-    clip = float(clip if clip is not None else outer + below + 4 * B * h)
+    clip = float(clip if clip is not None else outer + below + CLIP_BRICKS * B * h)
     log.info(f"stock: {len(coords)} band bricks ({len(coords) * B ** 3 / 1e6:.2f} M voxels of "
              f"{np.prod(shape) * B ** 3 / 1e6:.1f} M), {queried} distance queries")
     return BrickGrid(origin=origin, voxel=h, brick=B, shape=shape, index=index, coords=coords.astype(np.int64),

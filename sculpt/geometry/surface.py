@@ -35,8 +35,7 @@ evaluations), which prunes the tree sooner and never changes the answer;
 Speed (81,920-face sphere of radius 70 mm, 70,000 loop-tool samples 2 mm
 inside to 28 mm outside, 2 shared cores with one busy): ``signed`` 1.8 us
 per point of CPU time (the tree search 1.6) against 5.7 us with libigl's
-AABB (libigl 2.6, 3.9 us of it in its ``squared_distance``), which this
-module used before. The cost grows with the distance from a round surface:
+AABB (libigl 2.6, 3.9 us of it in its ``squared_distance``). The cost grows with the distance from a round surface:
 more boxes are then about as near as the best face. The first call in a
 process compiles the kernels (~15 s) or loads them from numba's on-disk cache
 (~0.2 s). Numba's threading layer is a fork-safe one (:mod:`sculpt.core.jit`);
@@ -112,6 +111,79 @@ def morton_key(P: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 10) ->
 
 
 @njit(cache=True)
+def _node_bounds(order, a, b, tri_lo, tri_hi, centroid, box, node, clo, chi):
+    """The box of the faces ``order[a:b]`` into ``box[node]`` [lo, hi], and the bounds of their
+    centroids into ``clo``, ``chi`` (3,)."""
+    for k in range(3):
+        lo, hi, clo[k], chi[k] = np.inf, -np.inf, np.inf, -np.inf
+        for i in range(a, b):
+            f = order[i]
+            lo = min(lo, tri_lo[f, k])
+            hi = max(hi, tri_hi[f, k])
+            clo[k] = min(clo[k], centroid[f, k])
+            chi[k] = max(chi[k], centroid[f, k])
+        box[node, k], box[node, 3 + k] = lo, hi
+
+
+@njit(cache=True)
+def _sah_split(order, a, b, k, clo, chi, tri_lo, tri_hi, centroid, bin_box, bin_count, left_area, left_count):
+    """The cheapest split of the faces ``order[a:b]`` across axis k at a boundary of
+    ``len(bin_count)`` centroid bins: (cost, split coordinate), cost inf when no split has
+    faces on both sides. Cost = area x faces, summed over both sides; the bin arrays are
+    scratch."""
+    n_bins = len(bin_count)
+    best_cost, best_split = np.inf, 0.0
+    extent = chi[k] - clo[k]
+    if not extent > 0.0:
+        return best_cost, best_split
+    bin_box[:, :3], bin_box[:, 3:], bin_count[:] = np.inf, -np.inf, 0
+    for i in range(a, b):
+        f = order[i]
+        j = min(n_bins - 1, int((centroid[f, k] - clo[k]) / extent * n_bins))
+        bin_count[j] += 1
+        for q in range(3):
+            bin_box[j, q] = min(bin_box[j, q], tri_lo[f, q])
+            bin_box[j, 3 + q] = max(bin_box[j, 3 + q], tri_hi[f, q])
+    # areas of the boxes left of each bin boundary (a sweep from the left) ...
+    l0, l1, l2, h0, h1, h2, c = np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf, 0
+    for j in range(n_bins - 1):
+        l0, l1, l2 = min(l0, bin_box[j, 0]), min(l1, bin_box[j, 1]), min(l2, bin_box[j, 2])
+        h0, h1, h2 = max(h0, bin_box[j, 3]), max(h1, bin_box[j, 4]), max(h2, bin_box[j, 5])
+        c += bin_count[j]
+        e0, e1, e2 = h0 - l0, h1 - l1, h2 - l2
+        left_area[j], left_count[j] = (e0 * e1 + e1 * e2 + e2 * e0) if c > 0 else 0.0, c
+    # ... and right of it (from the right)
+    l0, l1, l2, h0, h1, h2, c = np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf, 0
+    for j in range(n_bins - 1, 0, -1):
+        l0, l1, l2 = min(l0, bin_box[j, 0]), min(l1, bin_box[j, 1]), min(l2, bin_box[j, 2])
+        h0, h1, h2 = max(h0, bin_box[j, 3]), max(h1, bin_box[j, 4]), max(h2, bin_box[j, 5])
+        c += bin_count[j]
+        if c == 0 or left_count[j - 1] == 0:
+            continue
+        e0, e1, e2 = h0 - l0, h1 - l1, h2 - l2
+        cost = left_area[j - 1] * left_count[j - 1] + (e0 * e1 + e1 * e2 + e2 * e0) * c
+        if cost < best_cost:
+            best_cost, best_split = cost, clo[k] + extent * j / n_bins
+    return best_cost, best_split
+
+
+@njit(cache=True)
+def _partition(order, a, b, centroid, axis, has_split, split):
+    """Sort the faces ``order[a:b]`` by centroid along ``axis`` (in place, stable) and return
+    the first slot whose centroid is at or beyond ``split`` (without ``has_split``, or when one
+    side would be empty: the median slot)."""
+    part = order[a:b].copy()
+    order[a:b] = part[np.argsort(centroid[part, axis], kind="mergesort")]
+    m = a
+    if has_split:
+        while m < b and centroid[order[m], axis] < split:
+            m += 1
+    if m == a or m == b:
+        m = (a + b) // 2
+    return m
+
+
+@njit(cache=True)
 def _build_tree(tri_lo, tri_hi, centroid, leaf_faces, n_bins):
     """Box tree over faces, split by the surface area heuristic over ``n_bins`` bins of face
     centroids per axis (the median when that finds no split). Per node: its box (M, 6) [lo, hi],
@@ -138,60 +210,18 @@ def _build_tree(tri_lo, tri_hi, centroid, leaf_faces, n_bins):
     while sp > 0:
         sp -= 1
         node, a, b, depth = st_node[sp], st_a[sp], st_b[sp], st_depth[sp]
-        for k in range(3):
-            lo, hi, clo[k], chi[k] = np.inf, -np.inf, np.inf, -np.inf
-            for i in range(a, b):
-                f = order[i]
-                lo = min(lo, tri_lo[f, k])
-                hi = max(hi, tri_hi[f, k])
-                clo[k] = min(clo[k], centroid[f, k])
-                chi[k] = max(chi[k], centroid[f, k])
-            box[node, k], box[node, 3 + k] = lo, hi
+        _node_bounds(order, a, b, tri_lo, tri_hi, centroid, box, node, clo, chi)
         if b - a <= leaf_faces:
             first[node], count[node] = a, b - a
             continue
         best_cost, best_axis, best_split = np.inf, -1, 0.0
         for k in range(3 if depth < MAX_SAH_DEPTH else 0):   # deeper: median splits, depth stays bounded
-            extent = chi[k] - clo[k]
-            if not extent > 0.0:
-                continue
-            bin_box[:, :3], bin_box[:, 3:], bin_count[:] = np.inf, -np.inf, 0
-            for i in range(a, b):
-                f = order[i]
-                j = min(n_bins - 1, int((centroid[f, k] - clo[k]) / extent * n_bins))
-                bin_count[j] += 1
-                for q in range(3):
-                    bin_box[j, q] = min(bin_box[j, q], tri_lo[f, q])
-                    bin_box[j, 3 + q] = max(bin_box[j, 3 + q], tri_hi[f, q])
-            # areas of the boxes left of each bin boundary (a sweep from the left) ...
-            l0, l1, l2, h0, h1, h2, c = np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf, 0
-            for j in range(n_bins - 1):
-                l0, l1, l2 = min(l0, bin_box[j, 0]), min(l1, bin_box[j, 1]), min(l2, bin_box[j, 2])
-                h0, h1, h2 = max(h0, bin_box[j, 3]), max(h1, bin_box[j, 4]), max(h2, bin_box[j, 5])
-                c += bin_count[j]
-                e0, e1, e2 = h0 - l0, h1 - l1, h2 - l2
-                left_area[j], left_count[j] = (e0 * e1 + e1 * e2 + e2 * e0) if c > 0 else 0.0, c
-            # ... and right of it (from the right); cost = area x faces on both sides
-            l0, l1, l2, h0, h1, h2, c = np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf, 0
-            for j in range(n_bins - 1, 0, -1):
-                l0, l1, l2 = min(l0, bin_box[j, 0]), min(l1, bin_box[j, 1]), min(l2, bin_box[j, 2])
-                h0, h1, h2 = max(h0, bin_box[j, 3]), max(h1, bin_box[j, 4]), max(h2, bin_box[j, 5])
-                c += bin_count[j]
-                if c == 0 or left_count[j - 1] == 0:
-                    continue
-                e0, e1, e2 = h0 - l0, h1 - l1, h2 - l2
-                cost = left_area[j - 1] * left_count[j - 1] + (e0 * e1 + e1 * e2 + e2 * e0) * c
-                if cost < best_cost:
-                    best_cost, best_axis, best_split = cost, k, clo[k] + extent * j / n_bins
+            cost, split = _sah_split(order, a, b, k, clo, chi, tri_lo, tri_hi, centroid,
+                                     bin_box, bin_count, left_area, left_count)
+            if cost < best_cost:
+                best_cost, best_axis, best_split = cost, k, split
         axis = best_axis if best_axis >= 0 else int(np.argmax(chi - clo))
-        part = order[a:b].copy()
-        order[a:b] = part[np.argsort(centroid[part, axis], kind="mergesort")]
-        m = a
-        if best_axis >= 0:
-            while m < b and centroid[order[m], axis] < best_split:
-                m += 1
-        if m == a or m == b:
-            m = (a + b) // 2
+        m = _partition(order, a, b, centroid, axis, best_axis >= 0, best_split)
         first[node] = used
         st_node[sp], st_a[sp], st_b[sp], st_depth[sp] = used + 1, m, b, depth + 1
         st_node[sp + 1], st_a[sp + 1], st_b[sp + 1], st_depth[sp + 1] = used, a, m, depth + 1
