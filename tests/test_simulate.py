@@ -10,6 +10,7 @@ import trimesh
 from matplotlib.path import Path as MplPath
 
 from sculpt.simulate.fidelity import fidelity, seam_events, surface_samples, weighted_quantile
+from sculpt.simulate.simulation import DEFAULTS, fidelity_thresholds
 from sculpt.geometry.mesh_out import encode_ply, extract_surface
 from sculpt.geometry.stock import build_stock
 from sculpt.simulate.sweep import LoopProfile, substeps, sweep
@@ -98,7 +99,8 @@ def test_no_cuts_leave_stock_unchanged():
     d, *_ = target.signed(V)
     assert np.abs(d - 0.004).max() < h and np.abs(d - 0.004).mean() < 0.05 * h
     fid = fidelity(grid, target, np.zeros(len(target.F), np.int64), ["all"], res,
-                   np.r_[True, np.zeros(len(res.removed) - 1, bool)], below=3 * MM)
+                   np.r_[True, np.zeros(len(res.removed) - 1, bool)],
+                   **fidelity_thresholds({**DEFAULTS, "below_mm": 3.0}))
     o = fid["overall"]
     assert abs(o["leftover_mean_mm"] - 4.0) < 0.05 and o["gouge_max_mm"] == 0.0
     assert o["untouched_fraction"] == 1.0 and o["within_fraction"] == 0.0 and o["seam_events"] == 0

@@ -132,9 +132,8 @@ def carved_at(grid: BrickGrid, P: np.ndarray, stock_at=None) -> np.ndarray:
 
 
 def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, patch_names: list[str],
-             result: SweepResult, breaks_at_step: np.ndarray, *, below: float, within: float = 1e-3,
-             gouge: float = 0.5e-3, touch: float = 1e-3, sample: float = 1e-3,
-             seam_radius: float = 5.64e-3, stock_at=None) -> dict:
+             result: SweepResult, breaks_at_step: np.ndarray, *, below: float, within: float,
+             gouge: float, touch: float, sample: float, seam_radius: float, stock_at=None) -> dict:
     """Fidelity figures (lengths in mm, areas in cm^2), overall and per patch.
 
     Parameters
@@ -147,6 +146,7 @@ def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, p
     stock_at : callable, points (N, 3) -> exact stock value there (the band stores an
         interpolation of it, within a voxel at sharp edges of the target); default: the band's
     below, within, gouge, touch, sample, seam_radius : thresholds (m), see cell.json ``simulate``
+        (:func:`sculpt.simulate.simulation.fidelity_thresholds`)
 
     Returns
     -------

@@ -17,8 +17,43 @@ import numpy as np
 
 from ..geometry.surface import vertex_normals
 
-CLAY = np.array([0.78, 0.60, 0.47])
-TARGET = np.array([0.66, 0.70, 0.76])
+CLAY = np.array([0.78, 0.60, 0.47])     #: base colour of the predicted carving: terracotta clay
+TARGET = np.array([0.66, 0.70, 0.76])   #: base colour of the target: a cool grey, unlike clay
+
+#: the views look along the cutting poses' mean incline axis when it is at least this long
+#: (most poses lean one way); a shorter mean says the poses lean all round
+MIN_MEAN_INCLINE = 0.35
+#: elevation range of the views (deg): lower, the grooves hide behind the object's silhouette;
+#: higher, a view from above flattens the relief; and the elevation when poses lean all round
+ELEVATION_DEG = (20.0, 60.0)
+DEFAULT_ELEVATION_DEG = 25.0
+
+#: raking light: ambient, key and fill weights, specular weight and exponent (the grooves of
+#: the strokes stand out in the key light's shadows; the fill keeps shadowed sides readable)
+AMBIENT, KEY, FILL, SPECULAR, SHININESS = 0.28, 0.52, 0.25, 0.25, 40
+#: shading of the deviation map, ambient and facing weights: its colours stay readable, the
+#: shape still shows
+DEVIATION_AMBIENT, DEVIATION_FACING = 0.55, 0.45
+
+DPI = 100                 #: pixels per inch of the figure: sizes below are in pixels
+SCALE_BAR_PX = 140        #: room right of the panels for the colour bar and its label
+LEFT_PX = 10              #: margin left of the panels
+MIN_PANEL_PX = 40         #: smallest panel, so that a tiny preview_px still draws
+BOTTOM_PX = 40            #: margin below the last row
+TITLE_PX = 58             #: band of the title line above the caption
+CAPTION_GAP_PX = 25       #: gap between the caption and the panels
+CAPTION_LINE_PX = {False: 15, True: 12}    #: height of a caption line (normal, small)
+FIGURE_TEXT_PX = 330      #: width of one caption figure in 9 pt text
+MAX_CAPTION_LINES = 3
+#: a row is as tall as the object looks in its view, between these fractions of a panel
+ROW_ASPECT = (0.4, 1.0)
+SMALL_PX = 800            #: below this width the fonts are smaller
+#: font sizes (pt), normal and small
+FONT_PT = {"title": (12, 9), "caption": (9, 7), "panel": (11, 8), "view": (8, 6), "scale": (9, 7)}
+
+
+def _pt(kind: str, small: bool) -> int:
+    return FONT_PT[kind][1 if small else 0]
 
 
 def camera(direction: np.ndarray) -> np.ndarray:
@@ -39,12 +74,10 @@ def view_directions(incline: np.ndarray) -> list[np.ndarray]:
     elevation, and the same turned half-way round the vertical."""
     m = incline.mean(axis=0) if len(incline) else np.zeros(3)
     horiz = np.hypot(m[0], m[1])
-    if np.linalg.norm(m) < 0.35 or horiz < 1e-6:
-        az = np.arctan2(m[1], m[0]) if horiz > 1e-6 else -0.5 * np.pi
-    else:
-        az = np.arctan2(m[1], m[0])
-    el = np.arctan2(m[2], horiz) if np.linalg.norm(m) >= 0.35 else np.radians(25.0)
-    el = float(np.clip(el, np.radians(20.0), np.radians(60.0)))
+    # a vertical mean has no azimuth: the views then look from -y (the front) and +y
+    az = np.arctan2(m[1], m[0]) if horiz > 1e-6 else -0.5 * np.pi
+    el = np.arctan2(m[2], horiz) if np.linalg.norm(m) >= MIN_MEAN_INCLINE else np.radians(DEFAULT_ELEVATION_DEG)
+    el = float(np.clip(el, np.radians(ELEVATION_DEG[0]), np.radians(ELEVATION_DEG[1])))
     out = []
     for a in (az, az + np.pi):
         out.append(np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)]))
@@ -161,17 +194,87 @@ class View:
         nf = np.clip(N @ fill, 0.0, 1.0)
         half = key - fwd
         half /= np.linalg.norm(half)
-        spec = np.clip(N @ half, 0.0, 1.0) ** 40
-        lum = 0.28 + 0.52 * nd + 0.25 * nf
-        img = np.clip(lum[..., None] * base[None, None] + 0.25 * spec[..., None], 0.0, 1.0)
+        spec = np.clip(N @ half, 0.0, 1.0) ** SHININESS
+        lum = AMBIENT + KEY * nd + FILL * nf
+        img = np.clip(lum[..., None] * base[None, None] + SPECULAR * spec[..., None], 0.0, 1.0)
         img[~mask] = 1.0
         return img
 
 
+def caption_lines(figures: dict, within_mm: float, width_px: int) -> list[str]:
+    """The overall fidelity figures as at most :data:`MAX_CAPTION_LINES` lines of text."""
+    o = figures
+    if not o["area_cm2"] > 0:
+        return ["no target surface to compare"]
+    parts = [f"within {within_mm:g} mm: {100 * o['within_fraction']:.1f} % of {o['area_cm2']:.0f} cm^2",
+             f"leftover mean {o['leftover_mean_mm']:.2f} mm, p95 {o['leftover_p95_mm']:.2f} mm",
+             f"gouge max {o['gouge_max_mm']:.2f} mm",
+             f"untouched {100 * o['untouched_fraction']:.1f} %",
+             f"tool entries+exits {o['seam_events']} (most in one spot {o['seam_hotspot']})"]
+    per_line = max(-(-len(parts) // MAX_CAPTION_LINES), int(width_px // FIGURE_TEXT_PX))
+    return ["   ".join(parts[i:i + per_line]) for i in range(0, len(parts), per_line)]
+
+
+def row_heights(dirs: list[np.ndarray], points: np.ndarray, panel: int) -> list[int]:
+    """Pixel height of each view's row: the height the points (n, 3) span in that view for a
+    panel ``panel`` pixels wide, within :data:`ROW_ASPECT` of the panel."""
+    heights = []
+    for d in dirs:
+        uv = points @ camera(d)[:2].T
+        span = uv.max(axis=0) - uv.min(axis=0)
+        heights.append(int(round(panel * float(np.clip(span[1] / max(span[0], 1e-9), *ROW_ASPECT)))))
+    return heights
+
+
+def row_images(view: View, target_V, target_F, carved_V, carved_F, deviation, norm, cmap):
+    """The three (H, W, 3) images of one view: the target, the predicted carving, and the
+    deviation of the visible target points (warm = clay left above the target)."""
+    _, Pt, Nt, mt = view.render(target_V, target_F)
+    img_t = view.shade(Nt, mt, TARGET)
+    _, _, Nc, mc = view.render(carved_V, carved_F)
+    img_c = view.shade(Nc, mc, CLAY)
+    dev = np.zeros(mt.shape)
+    dev[mt] = -deviation(Pt[mt]) * 1e3
+    lum = DEVIATION_AMBIENT + DEVIATION_FACING * np.clip(Nt @ (-view.R[2]), 0.0, 1.0)
+    img_d = cmap(norm(dev))[..., :3] * lum[..., None]
+    img_d[~mt] = 1.0
+    return img_t, img_c, img_d
+
+
+def _draw_row(fig, images, d: np.ndarray, first_row: bool, y0: float, ph: int, panel: int,
+              width_px: int, fig_h: float, small: bool) -> None:
+    """One row of panels at figure height y0 (fraction), with its view's azimuth and elevation."""
+    for c, (img, name) in enumerate(zip(images, ("target", "predicted carving", "deviation"))):
+        ax = fig.add_axes([(LEFT_PX + c * panel) / width_px, y0, panel / width_px, ph / (fig_h * DPI)])
+        ax.imshow(img, interpolation="lanczos" if c < 2 else "nearest")
+        ax.set_axis_off()
+        if first_row:
+            ax.set_title(name, fontsize=_pt("panel", small))
+    az = np.degrees(np.arctan2(d[1], d[0]))
+    el = np.degrees(np.arcsin(np.clip(d[2], -1, 1)))
+    fig.text((LEFT_PX + 4) / width_px, y0 + 4 / (fig_h * DPI), f"view az {az:.0f} deg, el {el:.0f} deg",
+             fontsize=_pt("view", small), color="0.35")
+
+
+def _draw_header(fig, norm, cmap, title: str, lines: list[str], header: int, panel: int, width_px: int,
+                 fig_h: float, small: bool) -> None:
+    """The colour bar right of the panels, the title and the caption above them."""
+    from matplotlib import cm
+
+    top = 1.0 - header / (fig_h * DPI)
+    cax = fig.add_axes([(LEFT_PX + 3 * panel + 20) / width_px, 0.08, 16 / width_px, top - 0.1])
+    cb = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax)
+    cb.ax.tick_params(labelsize=_pt("scale", small))
+    cb.set_label("clay left above target (+) / cut below it (-), mm", fontsize=_pt("scale", small))
+    fig.text(0.5, 1.0 - 24 / (fig_h * DPI), title, ha="center", va="center", fontsize=_pt("title", small))
+    fig.text(0.5, 1.0 - 44 / (fig_h * DPI), "\n".join(lines), ha="center", va="top",
+             fontsize=_pt("caption", small), color="0.2", linespacing=1.3)
+
+
 def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndarray, carved_F: np.ndarray,
-                   deviation, incline: np.ndarray, figures: dict, title: str, width_px: int = 1500,
-                   scale_mm: float = 2.0, within_mm: float = 1.0) -> bytes:
-    """The preview picture as PNG bytes.
+                   deviation, incline: np.ndarray, figures: dict, title: str, width_px: int,
+                   scale_mm: float, within_mm: float) -> bytes:
+    """The preview picture as PNG bytes; the same arguments give the same bytes.
 
     Parameters
     ----------
@@ -179,8 +282,9 @@ def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndar
     deviation : callable, world points (N, 3) -> signed distance to the carved surface (m)
     incline : (M, 3) incline axes of the cutting tool poses (to choose the views)
     figures : the overall fidelity figures (shown under the title)
-    title : first line of the title
-    width_px : image width
+    title : first line of the picture (the design's name and what was simulated, no file path,
+        so that the picture does not depend on where it is written)
+    width_px : image width (cell.json ``simulate.preview_px``)
     scale_mm : half-range of the deviation colour scale (mm)
     within_mm : the fidelity threshold (for the caption)
     """
@@ -188,68 +292,26 @@ def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndar
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib import cm, colors
+    from matplotlib import colors
 
     dirs = view_directions(incline)
-    cols, rows = 3, len(dirs)
-    panel = max(40, (width_px - 140) // cols)                  # 140 px on the right for the scale bar
-    dpi = 100
-    o = figures
-    parts = [f"within {within_mm:g} mm: {100 * o.get('within_fraction', 0):.1f} % of {o.get('area_cm2', 0):.0f} cm^2",
-             f"leftover mean {o.get('leftover_mean_mm', 0):.2f} mm, p95 {o.get('leftover_p95_mm', 0):.2f} mm",
-             f"gouge max {o.get('gouge_max_mm', 0):.2f} mm",
-             f"untouched {100 * o.get('untouched_fraction', 0):.1f} %",
-             f"tool entries+exits {o.get('seam_events', 0)} (most in one spot {o.get('seam_hotspot', 0)})"]
-    per_line = max(-(-len(parts) // 3), int(width_px // 330))     # about 330 px of 9 pt text per figure, <= 3 lines
-    lines = ["   ".join(parts[i:i + per_line]) for i in range(0, len(parts), per_line)]
-    small = width_px < 800
-    header = 58 + (12 if small else 15) * len(lines) + 25
+    panel = max(MIN_PANEL_PX, (width_px - SCALE_BAR_PX) // 3)
+    lines = caption_lines(figures, within_mm, width_px)
+    small = width_px < SMALL_PX
+    header = TITLE_PX + CAPTION_LINE_PX[small] * len(lines) + CAPTION_GAP_PX
     both = np.vstack([target_V, carved_V]) if len(carved_V) else target_V
-    # each row as tall as the object looks in its view (between 0.4 and 1 panel)
-    heights = []
-    for d in dirs:
-        uv = both @ camera(d)[:2].T
-        span = uv.max(axis=0) - uv.min(axis=0)
-        heights.append(int(round(panel * float(np.clip(span[1] / max(span[0], 1e-9), 0.4, 1.0)))))
-    fig_w = width_px / dpi
-    fig_h = (sum(heights) + header + 40) / dpi
-    fig = plt.figure(figsize=(fig_w, fig_h), dpi=dpi)
+    heights = row_heights(dirs, both, panel)
+    fig_h = (sum(heights) + header + BOTTOM_PX) / DPI
+    fig = plt.figure(figsize=(width_px / DPI, fig_h), dpi=DPI)
     norm = colors.Normalize(vmin=-scale_mm, vmax=scale_mm)
     cmap = matplotlib.colormaps["RdBu_r"]
-    left_px = 10
     for r, d in enumerate(dirs):
-        ph = heights[r]
-        view = View(d, both, panel, ph)
-        y0 = 1.0 - (header + sum(heights[:r + 1])) / (fig_h * dpi)
-        _, Pt, Nt, mt = view.render(target_V, target_F)
-        img_t = view.shade(Nt, mt, TARGET)
-        _, _, Nc, mc = view.render(carved_V, carved_F)
-        img_c = view.shade(Nc, mc, CLAY)
-        # deviation of the visible target points, warm = clay left above the target
-        dev = np.zeros(mt.shape)
-        dev[mt] = -deviation(Pt[mt]) * 1e3
-        lum = 0.55 + 0.45 * np.clip(Nt @ (-view.R[2]), 0.0, 1.0)
-        img_d = cmap(norm(dev))[..., :3] * lum[..., None]
-        img_d[~mt] = 1.0
-        for c, (img, name) in enumerate([(img_t, "target"), (img_c, "predicted carving"), (img_d, "deviation")]):
-            ax = fig.add_axes([(left_px + c * panel) / width_px, y0, panel / width_px, ph / (fig_h * dpi)])
-            ax.imshow(img, interpolation="lanczos" if c < 2 else "nearest")
-            ax.set_axis_off()
-            if r == 0:
-                ax.set_title(name, fontsize=8 if small else 11)
-        az = np.degrees(np.arctan2(d[1], d[0]))
-        el = np.degrees(np.arcsin(np.clip(d[2], -1, 1)))
-        fig.text((left_px + 4) / width_px, y0 + 4 / (fig_h * dpi), f"view az {az:.0f} deg, el {el:.0f} deg",
-                 fontsize=6 if small else 8, color="0.35")
-    top = 1.0 - header / (fig_h * dpi)
-    cax = fig.add_axes([(left_px + 3 * panel + 20) / width_px, 0.08, 16 / width_px, top - 0.1])
-    cb = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax)
-    cb.ax.tick_params(labelsize=7 if small else 9)
-    cb.set_label("clay left above target (+) / cut below it (-), mm", fontsize=7 if small else 9)
-    fig.text(0.5, 1.0 - 24 / (fig_h * dpi), title, ha="center", va="center", fontsize=9 if small else 12)
-    fig.text(0.5, 1.0 - 44 / (fig_h * dpi), "\n".join(lines), ha="center", va="top", fontsize=7 if small else 9,
-             color="0.2", linespacing=1.3)
+        view = View(d, both, panel, heights[r])
+        images = row_images(view, target_V, target_F, carved_V, carved_F, deviation, norm, cmap)
+        y0 = 1.0 - (header + sum(heights[:r + 1])) / (fig_h * DPI)
+        _draw_row(fig, images, d, r == 0, y0, heights[r], panel, width_px, fig_h, small)
+    _draw_header(fig, norm, cmap, title, lines, header, panel, width_px, fig_h, small)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
+    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
     plt.close(fig)
     return buf.getvalue()

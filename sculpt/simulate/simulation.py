@@ -12,21 +12,37 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import log
+from ..core.artefacts import fill_defaults, load_schema
+from ..core.config import CELL
 from ..core.errors import UserError
-from ..geometry.surface import SurfaceDistance
-from ..robot.tool import Tool
-from .fidelity import carved_at, fidelity
 from ..geometry.grid import BrickGrid
 from ..geometry.mesh_out import extract_surface
-from ..geometry.stock import build_stock
+from ..geometry.stock import BRICK, build_stock
+from ..geometry.surface import SurfaceDistance, face_normals
+from ..robot.tool import Tool
+from .fidelity import carved_at, fidelity
 from .sweep import LoopProfile, SweepResult, segments_near, substeps, sweep, thin_poses
 
 MM = 1e-3
 
-#: the cell.json ``simulate`` defaults, for callers without a cell (tests, benchmarks)
-DEFAULTS = {"stock_mm": 5.0, "stock_mesh": None, "voxel_mm": 0.5, "below_mm": 3.0, "within_mm": 1.0,
-            "gouge_mm": 0.5, "touch_mm": 1.0, "sample_mm": 1.0, "max_step_mm": 10.0, "max_turn_deg": 15.0,
-            "seam_radius_mm": 5.64, "preview_px": 1500}
+
+def _schema_defaults() -> dict:
+    """cell.json's ``simulate`` section when nothing is given: every default, from the schema."""
+    root = load_schema(CELL, 1)
+    return fill_defaults({}, root["$defs"]["simulate"], root)
+
+
+#: the cell.json ``simulate`` defaults (read from the schema), for callers without a cell
+#: (tests, benchmarks)
+DEFAULTS = _schema_defaults()
+
+#: a timed trajectory samples the motion every control period, far closer than the sweep needs:
+#: it moves the loop along straight screw motions between the samples it keeps, which stay close
+#: to the sampled curve when they are at most this many voxels (but at least THIN_STEP_MIN_MM)
+#: and THIN_TURN_DEG apart
+THIN_STEP_VOXELS = 4
+THIN_STEP_MIN_MM = 2.0
+THIN_TURN_DEG = 2.0
 
 
 @dataclass
@@ -70,21 +86,31 @@ def check_stock(settings: dict, tools: list[Tool], used: np.ndarray) -> None:
 
 #: most band voxels a simulation may hold (two float32 fields: about 1.2 GiB)
 MAX_BAND_VOXELS = 150_000_000
+#: voxels the band's bricks add to its thickness: on each side up to a voxel and a brick's
+#: diagonal, 2 (1 + sqrt(3) BRICK) in all, about 4 BRICK
+BAND_SLACK_VOXELS = 4 * BRICK
+#: the voxel size suggested when the grid is too large leaves this factor of room below the limit
+SUGGESTION_HEADROOM = 1.1
 
 
 def check_grid_size(V: np.ndarray, F: np.ndarray, settings: dict, cut_depth: float) -> None:
     """Refuse a voxel size whose band (target area times band thickness) would not fit in memory."""
-    from ..geometry.surface import face_normals
-
     h = settings["voxel_mm"] * MM
     outer = cut_depth if settings["stock_mesh"] is not None else settings["stock_mm"] * MM
     area = float(face_normals(V, F)[1].sum())
-    est = area * (outer + settings["below_mm"] * MM + 4 * 4 * h) / h ** 3
+    est = area * (outer + settings["below_mm"] * MM + BAND_SLACK_VOXELS * h) / h ** 3
     if est > MAX_BAND_VOXELS:
         h_min = (area * (outer + settings["below_mm"] * MM) / MAX_BAND_VOXELS) ** (1 / 3)
         raise UserError(f"a {settings['voxel_mm']:g} mm grid needs about {est / 1e6:.0f} M voxels for this "
                         f"{area * 1e4:.0f} cm^2 target (limit {MAX_BAND_VOXELS / 1e6:.0f} M): use voxel_mm >= "
-                        f"{np.ceil(h_min * 1e4 * 1.1) / 10:g}", field="simulate.voxel_mm")
+                        f"{np.ceil(h_min * 1e4 * SUGGESTION_HEADROOM) / 10:g}", field="simulate.voxel_mm")
+
+
+def fidelity_thresholds(settings: dict) -> dict:
+    """The thresholds of :func:`sculpt.simulate.fidelity.fidelity` (m) from a ``simulate`` section (mm)."""
+    return dict(below=settings["below_mm"] * MM, within=settings["within_mm"] * MM, gouge=settings["gouge_mm"] * MM,
+                touch=settings["touch_mm"] * MM, sample=settings["sample_mm"] * MM,
+                seam_radius=settings["seam_radius_mm"] * MM)
 
 
 def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: list[str],
@@ -114,8 +140,9 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
     check_stock(cfg, tools, pose_tool)
     if dense and len(poses) > 2:
         change = breaks | np.r_[True, pose_tool[1:] != pose_tool[:-1]]
-        keep = thin_poses(poses, change, step=min(cfg["max_step_mm"] * MM, max(4 * h, 2 * MM)),
-                          turn=np.radians(min(cfg["max_turn_deg"], 2.0)))
+        keep = thin_poses(poses, change,
+                          step=min(cfg["max_step_mm"] * MM, max(THIN_STEP_VOXELS * h, THIN_STEP_MIN_MM * MM)),
+                          turn=np.radians(min(cfg["max_turn_deg"], THIN_TURN_DEG)))
         log.info(f"simulate: {len(keep)} of {len(poses)} trajectory samples kept")
         poses, pose_tool, breaks = poses[keep], pose_tool[keep], breaks[keep]     # breaks are always kept
     check_grid_size(V, F, cfg, min(t.depth for t in tools))
@@ -139,9 +166,7 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
     Vc, Fc = extract_surface(grid)
     brk = steps.breaks
     stock_at = _stock_function(target, cfg["stock_mm"] * MM, stock_surface, cut_depth)
-    figures = fidelity(grid, target, face_label, patch_names, result, brk, below=cfg["below_mm"] * MM,
-                       within=cfg["within_mm"] * MM, gouge=cfg["gouge_mm"] * MM, touch=cfg["touch_mm"] * MM,
-                       sample=cfg["sample_mm"] * MM, seam_radius=cfg["seam_radius_mm"] * MM,
+    figures = fidelity(grid, target, face_label, patch_names, result, brk, **fidelity_thresholds(cfg),
                        stock_at=lambda P: stock_at(P, on_target=True))
     return Simulation(grid=grid, result=result, step_tool=step_tool, breaks_at_step=brk, V=Vc, F=Fc,
                       figures=figures, poses_used=len(poses), stock_at=stock_at)

@@ -27,17 +27,16 @@ Limitation: a motion within the loop's own plane (a plunge along the
 incline axis, a sideways drag, a loop rocking against a surface) removes the
 slab it sweeps, wire-thick, over the whole loop region, where the wire itself
 would cut only a kerf along its path and let the clay inside the loop pass
-through: an overestimate of the slab's depth there, the one left.
+through: the model overestimates the slab's depth there.
 Where the motion along the facing axis starts, stops or turns back within
 one continuing motion (a plunge in the loop's plane, then the cut; a loop
-rocking against a surface), a point the plane crosses would read as deep as
-it lies inside the loop's outline (on g-relief's plunges up to 3 mm where the
-wire goes 0.13 mm deep); :func:`remeasure_depth` takes its depth along x
+rocking against a surface), the unbounded depth along x would read a point
+the plane crosses as deep as it lies inside the loop's outline, far deeper
+than the wire went; :func:`remeasure_depth` takes its depth along x
 instead as its extent along x over the motion before and after the sub-step
 while it stays inside the loop's outline, read at the sub-steps' ends (a
 neighbouring sub-step that moves it a voxel or more along x counts as a cut
-going on). On g-relief that reads 0.62 mm, on bunny 0.62 mm (from 3.0 and
-2.06 mm).
+going on).
 
 Every sub-step touches only the band bricks in its bounding box whose
 centre passes the same test with the brick radius as slack; a summed-volume
@@ -107,9 +106,9 @@ class LoopProfile:
         the points it deepens that read deeper than this sub-step's own extent along x, against
         the point's extent along x over the whole motion: exact along x, up to the sub-step ends
         it samples. That also covers a point the motion carries within the plane (a loop rocking
-        on a bunny's ear, its plane sliding by microns across the surface, read as a gouge of
-        2.8 mm, the depth of the surface inside the loop's outline, where the wire went 0.1 mm
-        deep; with the re-measure, 0.62 mm: that 0.1 mm plus the wire's radius).
+        against a surface, its plane sliding by microns across it): the unbounded reading would be
+        the depth of the surface inside the loop's outline, the re-measured one is how far the
+        wire went plus its radius.
         """
         dx = x0 - x1
         t = np.divide(x0, dx, out=np.full_like(x0, 0.5), where=np.abs(dx) > 1e-12)
