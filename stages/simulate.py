@@ -176,7 +176,7 @@ def run(args) -> int:
     incline = sim.result.steps.start[cutting, :3, 2] if cutting.any() else poses[:, :3, 2]
     grid = sim.grid
     log.progress("simulate: preview")
-    title = f"{Path(args.patches).parent.name or 'model'}: predicted carving from {kind} ({Path(src_path).name})"
+    title = f"{Path(patches.meta['params'].get('mesh') or 'model').stem}: predicted carving from {kind}"
     png = render_preview(V, F, sim.V, sim.F, lambda P: sim.deviation(P, on_target=True), incline, o, title, width_px=int(settings["preview_px"]),
                          scale_mm=_colour_scale(o, settings),
                          within_mm=settings["within_mm"])

@@ -89,6 +89,27 @@ def test_poses_to_carved_fidelity_preview(job, tmp_path, run_cli):
         assert _sha(out.parent / name) == _sha(out2.parent / name), name
 
 
+def test_preview_does_not_depend_on_the_folders(job, tmp_path, run_cli):
+    """The same input bytes in other folders, written to another folder: the same picture (its
+    title names the mesh, not a path)."""
+    import shutil
+
+    runs = []
+    for where in ("first", "elsewhere/other-name"):
+        d = tmp_path / where
+        d.mkdir(parents=True)
+        for name in ("patches.npz", "cell.json"):
+            shutil.copyfile(job / name, d / name)
+        poses = write_poses(d / "poses.npz", job, *_top_cuts())
+        out = d / "out" / "carved.ply"
+        rc, _, err = run_cli("simulate", "-q", "--patches", d / "patches.npz", "--cell", d / "cell.json",
+                             "--poses", poses, "-o", out)
+        assert rc == 0, err
+        runs.append(out.parent)
+    for name in ("carved.ply", "preview.png"):
+        assert _sha(runs[0] / name) == _sha(runs[1] / name), name
+
+
 def test_cut_at_target_gives_fidelity_on_top_face(job, tmp_path, run_cli):
     """Cuts with the blade 0.5 mm above the top face (the wire's radius) carve it exactly."""
     ys = np.arange(-0.021, 0.0211, 0.007)
