@@ -150,6 +150,14 @@ class SPDFactor:
         return x
 
 
+#: the band (in mean edge lengths from the sources) on which the heat field's shift matches the
+#: euclidean distance: near enough that the surface is nearly flat, far enough that the heat's
+#: smoothing at the sources has faded
+SHIFT_BAND_EDGES = (1.0, 3.0)
+#: weight of the source faces' corners in that match: they decide it only where the band is empty
+CORNER_WEIGHT = 1e-6
+
+
 class HeatGeodesic:
     """Heat-method distance fields on one mesh; factorisations built once.
 
@@ -216,13 +224,13 @@ class HeatGeodesic:
         # accurate right at the sources (smoothed by t), so match it on a band of 1..3 mean edge
         # lengths around them (the source faces' corners when the band is empty).
         P = source_points(self.V, self.F, face, bary)
-        eu, _ = cKDTree(P).query(self.V, distance_upper_bound=3.0 * self.h)
-        band = np.flatnonzero((eu >= self.h) & (eu <= 3.0 * self.h))
+        eu, _ = cKDTree(P).query(self.V, distance_upper_bound=SHIFT_BAND_EDGES[1] * self.h)
+        band = np.flatnonzero((eu >= SHIFT_BAND_EDGES[0] * self.h) & (eu <= SHIFT_BAND_EDGES[1] * self.h))
         corners = self.F[face].ravel()
         eu_c = np.linalg.norm(self.V[corners] - np.repeat(P, 3, axis=0), axis=1)
         where = np.concatenate([band, corners])
         target = np.concatenate([eu[band], eu_c])
-        weight = np.concatenate([np.ones(len(band)), np.full(len(corners), 1e-6)])
+        weight = np.concatenate([np.ones(len(band)), np.full(len(corners), CORNER_WEIGHT)])
         total = np.bincount(self.comp[where], weights=weight * (phi[where] - target), minlength=self.n_comp)
         count = np.bincount(self.comp[where], weights=weight, minlength=self.n_comp)
         has = np.bincount(self.comp[corners], minlength=self.n_comp) > 0
