@@ -23,6 +23,10 @@ import numpy as np
 EMPTY = -1  #: index value of a brick of air
 SOLID = -2  #: index value of a brick of clay below the tracked band
 
+#: (8, 3) int64 offsets (i, j, k) of the corners of a unit cube: corner c = (c >> 2, c >> 1, c) & 1
+CUBE_CORNERS = np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)], dtype=np.int64)
+CUBE_CORNERS.setflags(write=False)
+
 
 def local_offsets(brick: int) -> np.ndarray:
     """(brick**3, 3) int64 local voxel index (i, j, k) of each slot of a brick, C order."""
@@ -116,7 +120,7 @@ class BrickGrid:
         fr = g - i0
         out = np.zeros(len(P))
         for corner in range(8):
-            o = np.array([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
+            o = CUBE_CORNERS[corner]
             bid, slot = self.lookup(i0 + o)
             val = np.where(bid == EMPTY, empty, solid).astype(np.float64)
             band = bid >= 0

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.artefacts import atomic_write_bytes
-from .grid import EMPTY, BrickGrid
+from .grid import CUBE_CORNERS, EMPTY, BrickGrid
 
 SUPER = 8  #: bricks per axis of one marching-cubes block
 
@@ -55,8 +55,7 @@ def extract_surface(grid: BrickGrid, field: np.ndarray | None = None) -> tuple[n
     index_pad = np.full(tuple(nsup * S + 1), nb, dtype=np.int64)
     index_pad[:grid.shape[0], :grid.shape[1], :grid.shape[2]] = remap
     # a block holds cubes up to the first voxel of the next block: band bricks b touch blocks b // S and (b - 1) // S
-    cand = np.concatenate([(grid.coords - o) // S for o in
-                           np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)])])
+    cand = np.concatenate([(grid.coords - o) // S for o in CUBE_CORNERS])
     cand = cand[np.all(cand >= 0, axis=1)]
     ckey = np.unique((cand[:, 0] * nsup[1] + cand[:, 1]) * nsup[2] + cand[:, 2])
     cand = np.stack([ckey // (nsup[1] * nsup[2]), (ckey // nsup[2]) % nsup[1], ckey % nsup[2]], axis=1)

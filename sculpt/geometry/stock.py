@@ -24,7 +24,7 @@ import numpy as np
 
 from ..core import log
 from .surface import SurfaceDistance
-from .grid import EMPTY, SOLID, BrickGrid, local_offsets
+from .grid import CUBE_CORNERS, EMPTY, SOLID, BrickGrid, local_offsets
 
 BRICK = 4  #: voxels per brick edge
 #: margin (in bricks) of the initial tool field beyond the band: a band brick reaches at most
@@ -34,17 +34,13 @@ CLIP_BRICKS = 4
 
 
 def _corner_weights(brick: int) -> np.ndarray:
-    """(brick**3, 8) trilinear weights of the 8 brick corners at each voxel slot; corner c = (c>>2, c>>1, c) & 1."""
+    """(brick**3, 8) trilinear weights of the 8 brick corners (:data:`CUBE_CORNERS`) at each voxel slot."""
     f = local_offsets(brick) / brick
     w = np.empty((len(f), 8))
     for c in range(8):
-        o = np.array([(c >> 2) & 1, (c >> 1) & 1, c & 1])
+        o = CUBE_CORNERS[c]
         w[:, c] = np.prod(np.where(o == 1, f, 1.0 - f), axis=1)
     return w
-
-
-def _corner_offsets() -> np.ndarray:
-    return np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)], dtype=np.int64)
 
 
 def _interpolate(d: np.ndarray, g: np.ndarray, brick: int, voxel: float) -> np.ndarray:
@@ -58,7 +54,7 @@ def _interpolate(d: np.ndarray, g: np.ndarray, brick: int, voxel: float) -> np.n
     """
     W = _corner_weights(brick)                                       # (v, 8)
     L = voxel * local_offsets(brick).astype(np.float64)              # (v, 3) voxel offset in the brick
-    X = voxel * brick * _corner_offsets().astype(np.float64)         # (8, 3) corner offset
+    X = voxel * brick * CUBE_CORNERS.astype(np.float64)         # (8, 3) corner offset
     out = d.astype(np.float32) @ W.T.astype(np.float32)
     for k in range(3):
         M = (0.5 * W * (L[:, k:k + 1] - X[None, :, k])).T.astype(np.float32)
@@ -107,7 +103,7 @@ def _coarse_band(target: SurfaceDistance, index: np.ndarray, origin: np.ndarray,
             b = (cells[sel][:, None, :] * n + local_offsets(n)[None]).reshape(-1, 3)
             b = b[np.all(b < np.asarray(shape), axis=1)]
             index[b[:, 0], b[:, 1], b[:, 2]] = state
-        kids = (cells[keep][:, None, :] * 2 + _corner_offsets()[None]).reshape(-1, 3)
+        kids = (cells[keep][:, None, :] * 2 + CUBE_CORNERS[None]).reshape(-1, 3)
         cells = kids[np.all(kids * (1 << (level - 1)) < np.asarray(shape), axis=1)]
         level -= 1
     return cells, queried
@@ -116,7 +112,7 @@ def _coarse_band(target: SurfaceDistance, index: np.ndarray, origin: np.ndarray,
 def _brick_corners(cells: np.ndarray, shape: tuple, origin: np.ndarray, h: float, B: int):
     """The corners of the bricks ``cells`` (n, 3), shared corners once: their positions (k, 3) m
     and, per brick, the (n, 8) indices of its corners among them."""
-    corner = (cells[:, None, :] + _corner_offsets()[None]).reshape(-1, 3)
+    corner = (cells[:, None, :] + CUBE_CORNERS[None]).reshape(-1, 3)
     key = (corner[:, 0] * (shape[1] + 1) + corner[:, 1]) * (shape[2] + 1) + corner[:, 2]
     ukey, inv = np.unique(key, return_inverse=True)
     nodes = np.stack([ukey // ((shape[1] + 1) * (shape[2] + 1)), (ukey // (shape[2] + 1)) % (shape[1] + 1),

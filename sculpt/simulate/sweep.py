@@ -52,7 +52,7 @@ from scipy.spatial.transform import Rotation
 
 from ..core import log
 from ..robot.tool import Tool, loop_region_sdf, pose_matrices
-from ..geometry.grid import BrickGrid, local_offsets
+from ..geometry.grid import CUBE_CORNERS, BrickGrid, local_offsets
 
 
 @dataclass(frozen=True)
@@ -246,8 +246,7 @@ def _box_count(S: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Band bricks in the inclusive brick ranges [lo, hi] (K, 3) via the table S."""
     a, b = lo, hi + 1
     out = np.zeros(len(lo), dtype=np.int64)
-    for c in range(8):
-        o = [(c >> 2) & 1, (c >> 1) & 1, c & 1]
+    for o in CUBE_CORNERS:
         x = np.where(o[0], b[:, 0], a[:, 0])
         y = np.where(o[1], b[:, 1], a[:, 1])
         z = np.where(o[2], b[:, 2], a[:, 2])
