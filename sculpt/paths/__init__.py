@@ -8,7 +8,13 @@ int, face ids of a patch, boundary loop vertex ids):
 - :mod:`.boundary` cutting points, automatic corners, boundary values
 - :mod:`.isolines` marching triangles, chaining, arc-length resampling, level choice
 - :mod:`.order` cutting order and direction (zigzag / one-way)
-- :mod:`.styles` the generators: isoline, stipple, short-stroke, contour, rough
+- :mod:`.patch` one patch in its own numbering, and the paths a style makes on it
+- :mod:`.levels` long paths along the levels of a field, spaced by overlap
+- :mod:`.strokes` Poisson-disk centres and geodesic-straight short strokes
+- :mod:`.trace` straightest geodesics, walked face by face
+- :mod:`.offset` true offset layers of the target (roughing)
+- :mod:`.styles` one module per style, registered by name: isoline, contour, stipple, short-stroke, rough
+- :mod:`.job` all patches of a job: settings in, toolpath arrays and a report out
 - :mod:`.coverage` coverage and neighbour overlap measures
 """
 

@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.artefacts import fill_defaults, load_schema
+from ..core.config import DESIGN
 from ..core.errors import UserError
 from ..geometry.mesh import boundary_loops  # noqa: F401 - the loops a patch's corners lie on, walked in one place
 
@@ -109,13 +111,21 @@ def orient_corners(loop: np.ndarray, pos: np.ndarray, field: str = "corners") ->
                     "(c0, c1, c2, c3 in order, either way round)", field=field)
 
 
+def distribution_defaults(dist: dict) -> dict:
+    """``dist`` with the missing fields of its kind filled from design.v1's ``$defs.distribution``
+    (no kind: linear)."""
+    root = load_schema(DESIGN, 1)
+    return fill_defaults({"kind": "linear", **dist}, root["$defs"]["distribution"], root)
+
+
 def check_distribution(dist: dict, field: str = "distribution") -> None:
     """Refuse a distribution that is not a monotone map of [0, 1] into [0, 1] (:class:`UserError`)."""
-    kind = dist.get("kind", "linear")
+    dist = distribution_defaults(dist)
+    kind = dist["kind"]
     if kind == "linear":
         return
     if kind == "power":
-        e = dist.get("exponent", 1.0)
+        e = dist["exponent"]
         if not (isinstance(e, (int, float)) and np.isfinite(e) and e > 0):
             raise UserError(f"expected an exponent > 0, found {e!r}", field=f"{field}.exponent")
         return
@@ -144,11 +154,12 @@ def check_distribution(dist: dict, field: str = "distribution") -> None:
 def distribution_values(dist: dict, s: np.ndarray) -> np.ndarray:
     """The distribution ``d(s)`` at arc-length fractions s in [0, 1] (validated by :func:`check_distribution`)."""
     s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
-    kind = dist.get("kind", "linear")
+    dist = distribution_defaults(dist)
+    kind = dist["kind"]
     if kind == "linear":
         return s
     if kind == "power":
-        return s ** float(dist.get("exponent", 1.0))
+        return s ** float(dist["exponent"])
     pts = np.asarray(dist["points"], dtype=np.float64)
     return np.interp(s, pts[:, 0], pts[:, 1])
 

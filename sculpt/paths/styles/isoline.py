@@ -1,0 +1,33 @@
+"""The isoline style: isolines of the harmonic field of eq. (1) (Section 4.3).
+
+The field comes from the patch's boundary values (:mod:`..boundary`,
+:mod:`..harmonic`); ``n_paths`` even levels, or levels from a spacing with at
+least ``min_overlap`` of the tool width between neighbours (measured and
+tightened until it holds, :func:`..levels.field_paths`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..isolines import MAX_TURN_DEG
+from ..levels import field_paths, ordered_levels
+from ..patch import PatchMesh, PatchPaths
+from .style import Style, StyleInput
+
+
+def isoline(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_overlap=0.3, step=0.003,
+            path_order="zigzag", max_turn=np.radians(MAX_TURN_DEG)) -> PatchPaths:
+    """Isolines of the harmonic field (Section 4.3), in level order, directed per ``path_order``."""
+    z = patch.field
+    groups, levels, ov, dropped = field_paths(patch.V, patch.F, z, 0.0, 1.0, width, n_paths, spacing, min_overlap,
+                                              step, normals=(patch.F, patch.normals), max_turn=max_turn)
+    return ordered_levels(patch, groups, ov, width, path_order, {"levels": len(levels), "dropped_paths": dropped})
+
+
+def generate(job: StyleInput) -> PatchPaths:
+    return isoline(job.patch, job.width, job.n_paths, job.spacing, job.min_overlap, job.step, job.path_order,
+                   job.max_turn)
+
+
+STYLE = Style("isoline", generate, warn_coverage=True, warn_overlap=True)
