@@ -107,6 +107,21 @@ class Marcher:
         faces = np.flatnonzero((self.zmin < c) & (self.zmax >= c))
         if len(faces) == 0:
             return []
+        n1, n2, b1, b2, P, inc = self._crossings(c, faces)
+        out = []
+        for chain_nodes, cs, flip in _chains(n1, n2, inc):
+            closed = len(chain_nodes) > 2 and chain_nodes[-1] == chain_nodes[0]
+            bary = np.stack([b1[cs], b2[cs]], axis=1)
+            bary[flip] = bary[flip][:, ::-1]
+            curve = Curve(P[np.array(chain_nodes)], faces[cs], bary, closed, c)
+            if curve.length >= min_length:
+                out.append(curve)
+        return out
+
+    def _crossings(self, c: float, faces: np.ndarray):
+        """The level-``c`` segments of the crossed ``faces`` (k,): their two end nodes n1, n2 (k,)
+        (one node per crossed edge), the ends' bary in the face (k, 3) each, the node positions
+        P (nodes, 3) and the incidence (nodes, 2) of nodes to segments (-1: none)."""
         tri = self.F[faces]
         above = self.z[tri] >= c                                    # (k, 3)
         cross = above != np.roll(above, -1, axis=1)                 # slot j: edge (j, j+1)
@@ -134,8 +149,7 @@ class Marcher:
         t = (c - zt[:, 0]) / (zt[:, 1] - zt[:, 0])
         P = self.V[Ea[:, 0]] + t[:, None] * (self.V[Ea[:, 1]] - self.V[Ea[:, 0]])
         # incidence: each node has one or two segments
-        nn = len(nodes)
-        inc = np.full((nn, 2), -1, dtype=np.int64)
+        inc = np.full((len(nodes), 2), -1, dtype=np.int64)
         ends = np.concatenate([n1, n2])
         segs = np.concatenate([r, r])
         order = np.argsort(ends, kind="stable")
@@ -144,39 +158,37 @@ class Marcher:
         first[1:] = ends[1:] != ends[:-1]
         inc[ends[first], 0] = segs[first]
         inc[ends[~first], 1] = segs[~first]
-        deg = (inc >= 0).sum(axis=1)
-        out = []
-        used = np.zeros(len(faces), dtype=bool)
-        n1l, n2l, incl = n1.tolist(), n2.tolist(), inc.tolist()
-        starts = np.concatenate([np.flatnonzero(deg == 1), np.flatnonzero(deg == 2)]).tolist()
-        for start in starts:
-            seg0 = incl[start][0]
-            if used[seg0] and (incl[start][1] < 0 or used[incl[start][1]]):
-                continue
-            chain_nodes = [start]
-            chain_segs = []
-            chain_flip = []
-            cur = start
-            seg = seg0 if not used[seg0] else incl[start][1]
-            while seg >= 0 and not used[seg]:
-                used[seg] = True
-                forward = n1l[seg] == cur
-                nxt = n2l[seg] if forward else n1l[seg]
-                chain_segs.append(seg)
-                chain_flip.append(not forward)
-                chain_nodes.append(nxt)
-                cur = nxt
-                a, b = incl[cur]
-                seg = b if a == seg else a
-            closed = len(chain_nodes) > 2 and chain_nodes[-1] == chain_nodes[0]
-            cs = np.array(chain_segs, dtype=np.int64)
-            flip = np.array(chain_flip, dtype=bool)
-            bary = np.stack([b1[cs], b2[cs]], axis=1)
-            bary[flip] = bary[flip][:, ::-1]
-            curve = Curve(P[np.array(chain_nodes)], faces[cs], bary, closed, c)
-            if curve.length >= min_length:
-                out.append(curve)
-        return out
+        return n1, n2, b1, b2, P, inc
+
+
+def _chains(n1: np.ndarray, n2: np.ndarray, inc: np.ndarray):
+    """Segments chained through their shared nodes: per chain its nodes (list), its segments (s,)
+    in walk order and whether each is walked from n2 to n1 (s,) bool. Open chains first, each
+    from its end with the smaller node id, then loops from their smallest node id."""
+    deg = (inc >= 0).sum(axis=1)
+    used = np.zeros(len(n1), dtype=bool)
+    n1l, n2l, incl = n1.tolist(), n2.tolist(), inc.tolist()
+    starts = np.concatenate([np.flatnonzero(deg == 1), np.flatnonzero(deg == 2)]).tolist()
+    for start in starts:
+        seg0 = incl[start][0]
+        if used[seg0] and (incl[start][1] < 0 or used[incl[start][1]]):
+            continue
+        chain_nodes = [start]
+        chain_segs = []
+        chain_flip = []
+        cur = start
+        seg = seg0 if not used[seg0] else incl[start][1]
+        while seg >= 0 and not used[seg]:
+            used[seg] = True
+            forward = n1l[seg] == cur
+            nxt = n2l[seg] if forward else n1l[seg]
+            chain_segs.append(seg)
+            chain_flip.append(not forward)
+            chain_nodes.append(nxt)
+            cur = nxt
+            a, b = incl[cur]
+            seg = b if a == seg else a
+        yield chain_nodes, np.array(chain_segs, dtype=np.int64), np.array(chain_flip, dtype=bool)
 
 
 MAX_TURN_DEG = 30.0
@@ -218,19 +230,38 @@ def resample(curve: Curve, step: float, normals: tuple[np.ndarray, np.ndarray] |
     seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
     m = len(seg)
     min_step = 0.25 * step if min_step is None else min_step
-    if normals is not None and m:
-        F, VN = normals
-        NV = VN[F[curve.seg_face]]                                        # (m, 3, 3)
-        n0 = np.einsum("ij,ijk->ik", curve.seg_bary[:, 0], NV)
-        n1 = np.einsum("ij,ijk->ik", curve.seg_bary[:, 1], NV)
-        n0 /= np.maximum(np.linalg.norm(n0, axis=1), 1e-300)[:, None]
-        n1 /= np.maximum(np.linalg.norm(n1, axis=1), 1e-300)[:, None]
-        theta = _normal_angle(n0, n1)
-        pieces = np.maximum(1, np.ceil(theta / (max_turn / 8.0) - 1e-9)).astype(np.int64)
-    else:
-        theta = np.zeros(m)
-        pieces = np.ones(m, dtype=np.int64)
-    # piece nodes: segment j, parameter t in [0, 1] of it; the first node of every segment, then the end
+    theta, pieces = _normal_turns(curve, normals, max_turn, m)
+    j_node, t_node, s_node, phi_node = _piece_nodes(seg, theta, pieces, m)
+    j, u, pts, n = _even_in_tau(P, j_node, t_node, s_node, phi_node, step, max_turn, min_step)
+    bary = (1.0 - u)[:, None] * curve.seg_bary[j, 0] + u[:, None] * curve.seg_bary[j, 1]
+    if curve.closed:       # the seam: the last point is the first, exactly
+        pts[-1], bary[-1], j[-1] = pts[0], bary[0], j[0]
+    return Path(pts, curve.seg_face[j].copy(), bary, np.full(n, curve.level), curve.closed)
+
+
+#: Each raw segment is split into pieces turning the normal by at most this fraction of ``max_turn``.
+PIECE_TURN_FRACTION = 8.0
+
+
+def _normal_turns(curve: Curve, normals, max_turn: float, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Turn (m,) rad of the interpolated normal along each of the curve's m segments, and the number
+    of pieces (m,) each is split into (0 turn and one piece each without ``normals``)."""
+    if normals is None or not m:
+        return np.zeros(m), np.ones(m, dtype=np.int64)
+    F, VN = normals
+    NV = VN[F[curve.seg_face]]                                        # (m, 3, 3)
+    n0 = np.einsum("ij,ijk->ik", curve.seg_bary[:, 0], NV)
+    n1 = np.einsum("ij,ijk->ik", curve.seg_bary[:, 1], NV)
+    n0 /= np.maximum(np.linalg.norm(n0, axis=1), 1e-300)[:, None]
+    n1 /= np.maximum(np.linalg.norm(n1, axis=1), 1e-300)[:, None]
+    theta = _normal_angle(n0, n1)
+    pieces = np.maximum(1, np.ceil(theta / (max_turn / PIECE_TURN_FRACTION) - 1e-9)).astype(np.int64)
+    return theta, pieces
+
+
+def _piece_nodes(seg: np.ndarray, theta: np.ndarray, pieces: np.ndarray, m: int):
+    """The nodes of the pieces: segment (p + 1,), parameter t in it (p + 1,), arc length (p + 1,) and
+    cumulative normal turn (p + 1,); the first node of every piece, then the curve's end."""
     j_of = np.repeat(np.arange(m), pieces)
     i_in = np.arange(len(j_of)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
     phi = theta[j_of] * i_in / pieces[j_of]
@@ -242,6 +273,12 @@ def resample(curve: Curve, step: float, normals: tuple[np.ndarray, np.ndarray] |
     s_node = np.concatenate([[0.0], np.cumsum(seg)])[np.minimum(j_node, m)] if m else np.zeros(1)
     s_node = s_node + t_node * (seg[j_node] if m else 0.0)
     phi_node = np.concatenate([[0.0], np.cumsum(theta[j_of] / pieces[j_of])])
+    return j_node, t_node, s_node, phi_node
+
+
+def _even_in_tau(P, j_node, t_node, s_node, phi_node, step: float, max_turn: float, min_step: float):
+    """Points at equal steps of tau = s / step + phi / max_turn (density capped at 1 / min_step):
+    their segment j (n,), parameter u in it (n,), positions (n, 3) and count n."""
     ds, dphi = np.diff(s_node), np.diff(phi_node)
     s_cum = s_node
     straight = np.ones(len(ds))          # chord / arc of the output step each piece falls in
@@ -269,10 +306,7 @@ def resample(curve: Curve, step: float, normals: tuple[np.ndarray, np.ndarray] |
             straight[q[k]:q[k + 1] + 1] = np.minimum(straight[q[k]:q[k + 1] + 1], ratio[k])
         if not len(bent):
             break
-    bary = (1.0 - u)[:, None] * curve.seg_bary[j, 0] + u[:, None] * curve.seg_bary[j, 1]
-    if curve.closed:       # the seam: the last point is the first, exactly
-        pts[-1], bary[-1], j[-1] = pts[0], bary[0], j[0]
-    return Path(pts, curve.seg_face[j].copy(), bary, np.full(n, curve.level), curve.closed)
+    return j, u, pts, n
 
 
 def levels_even(n: int, lo: float = 0.0, hi: float = 1.0) -> np.ndarray:
