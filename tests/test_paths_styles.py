@@ -191,3 +191,20 @@ def test_rough_layers_offset_and_block():
     # direction 0 deg: paths run along x, i.e. each lies in a plane y = const (to the grid's rounding)
     assert max(np.ptp(p.points[:, 1]) for p in res.paths) < 1e-4
     assert res.min_overlap >= 0.3 - 1e-9
+
+def test_styles_registry_matches_the_schema_and_names_the_known_styles():
+    import json
+    from pathlib import Path
+
+    import pytest
+
+    from sculpt.core.errors import UserError
+    from sculpt.paths.styles import STYLES, style_named
+
+    schema = json.loads((Path(__file__).parents[1] / "schemas" / "design.v1.schema.json").read_text())
+    assert sorted(STYLES) == sorted(schema["$defs"]["style"]["properties"]["kind"]["enum"])
+    assert style_named("rough", field="x").needs_boundary is False
+    with pytest.raises(UserError) as e:
+        style_named("zigzag", field="patches.a.style.kind")
+    assert e.value.field == "patches.a.style.kind"
+    assert all(name in str(e.value) for name in STYLES)

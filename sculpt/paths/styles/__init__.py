@@ -1,7 +1,8 @@
 """The toolpath styles of a patch (Section 4.3, Section 7.1 Table 2; roughing, Section 6.1).
 
-One module per style; each defines ``STYLE`` (:class:`.style.Style`: its
-name and generator) and is collected here by name into :data:`STYLES`.
+One module per style; each declares its name and generator with
+:func:`.style.style`, and every module of this package is imported here, so
+:data:`STYLES` holds them all by name.
 Adding a style is adding a module (and its ``style`` branch in
 schemas/design.v1.schema.json, which holds its fields and their defaults).
 
@@ -26,22 +27,18 @@ from ..strokes import poisson_disk, strokes  # noqa: F401
 from .contour import contour  # noqa: F401
 from .isoline import isoline  # noqa: F401
 from .rough import rough  # noqa: F401
-from .style import Style, StyleInput, Target  # noqa: F401
+from .style import REGISTRY, Style, StyleInput, Target  # noqa: F401
 
 
-def _collect() -> dict[str, Style]:
-    """Every module of this package that defines ``STYLE``, by style name (module names sorted)."""
-    found = {}
+def _import_all() -> None:
+    """Import every module of this package (module names sorted), declaring its style."""
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
-        style = getattr(importlib.import_module(f"{__name__}.{info.name}"), "STYLE", None)
-        if style is not None:
-            found[style.name] = style
-    return found
+        importlib.import_module(f"{__name__}.{info.name}")
 
 
+_import_all()
 #: The styles by name.
-STYLES: dict[str, Style] = _collect()
-KINDS = tuple(STYLES)
+STYLES: dict[str, Style] = dict(sorted(REGISTRY.items()))
 
 
 def style_named(kind: str, field: str) -> Style:

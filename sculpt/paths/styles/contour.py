@@ -13,7 +13,7 @@ from ...core.errors import UserError
 from ..isolines import MAX_TURN_DEG
 from ..levels import field_paths, ordered_levels
 from ..patch import PatchMesh, PatchPaths
-from .style import Style, StyleInput
+from .style import StyleInput, style
 
 
 def contour(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_overlap=0.3, step=0.003,
@@ -30,9 +30,7 @@ def contour(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_over
                           {"levels": len(levels), "max_distance_m": dmax, "dropped_paths": dropped})
 
 
-def generate(job: StyleInput) -> PatchPaths:
+@style("contour", warn_coverage=True, warn_overlap=True)
+def contour_paths(job: StyleInput) -> PatchPaths:
     return contour(job.patch, job.width, job.n_paths, job.spacing, job.min_overlap, job.step, job.path_order,
                    job.max_turn)
-
-
-STYLE = Style("contour", generate, warn_coverage=True, warn_overlap=True)

@@ -13,7 +13,7 @@ import numpy as np
 from ..isolines import MAX_TURN_DEG
 from ..levels import field_paths, ordered_levels
 from ..patch import PatchMesh, PatchPaths
-from .style import Style, StyleInput
+from .style import StyleInput, style
 
 
 def isoline(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_overlap=0.3, step=0.003,
@@ -25,9 +25,7 @@ def isoline(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_over
     return ordered_levels(patch, groups, ov, width, path_order, {"levels": len(levels), "dropped_paths": dropped})
 
 
-def generate(job: StyleInput) -> PatchPaths:
+@style("isoline", warn_coverage=True, warn_overlap=True)
+def isoline_paths(job: StyleInput) -> PatchPaths:
     return isoline(job.patch, job.width, job.n_paths, job.spacing, job.min_overlap, job.step, job.path_order,
                    job.max_turn)
-
-
-STYLE = Style("isoline", generate, warn_coverage=True, warn_overlap=True)

@@ -21,7 +21,7 @@ from ..levels import MIN_LENGTH_WIDTHS, field_paths
 from ..offset import in_block, layer_voxel, offset_layer, onto_level
 from ..order import order_paths
 from ..patch import PatchMesh, PatchPaths
-from .style import Style, StyleInput
+from .style import StyleInput, style
 
 #: The clay above a patch is sampled on a lattice of the block at most this many layers apart.
 CLAY_LATTICE_LAYERS = 0.25
@@ -257,7 +257,8 @@ def stock_coverage_surface(res: PatchPaths, V: np.ndarray, F: np.ndarray, core: 
     return Vc, Fc, [p.points for p, li in zip(res.paths, res.path_layer) if li == li_stock]
 
 
-def generate(job: StyleInput) -> PatchPaths:
+@style("rough", needs_boundary=False, warn_overlap=True, coverage_surface=stock_coverage_surface)
+def rough_paths(job: StyleInput) -> PatchPaths:
     s = job.style
     stock = s["stock_mm"] * 1e-3
     layer = None if s["layer_mm"] is None else s["layer_mm"] * 1e-3
@@ -265,6 +266,3 @@ def generate(job: StyleInput) -> PatchPaths:
     block_hi = job.target.hi + stock
     return rough(job.patch, job.width, job.tool_depth, block_lo, block_hi, stock, layer, s["direction_deg"],
                  job.spacing, job.min_overlap, job.step, job.path_order, job.max_turn, target=job.target.distance)
-
-
-STYLE = Style("rough", generate, needs_boundary=False, warn_overlap=True, coverage_surface=stock_coverage_surface)

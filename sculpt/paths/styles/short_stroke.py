@@ -6,14 +6,12 @@ from __future__ import annotations
 
 from ..patch import PatchPaths
 from ..strokes import centre_spacing, strokes, workpiece_centre
-from .style import Style, StyleInput
+from .style import StyleInput, style
 
 
-def generate(job: StyleInput) -> PatchPaths:
+@style("short-stroke")
+def short_stroke_paths(job: StyleInput) -> PatchPaths:
     s = job.style
     return strokes(job.patch, job.width, s["ratio"], centre_spacing(s["spacing_mm"], job.width, job.min_overlap),
                    "aligned", s["alignment"], workpiece_centre(s.get("center"), job.mesh_to_workpiece), s["seed"],
                    job.step, job.max_turn)
-
-
-STYLE = Style("short-stroke", generate)

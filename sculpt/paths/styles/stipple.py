@@ -5,14 +5,12 @@ from __future__ import annotations
 
 from ..patch import PatchPaths
 from ..strokes import centre_spacing, strokes, workpiece_centre
-from .style import Style, StyleInput
+from .style import StyleInput, style
 
 
-def generate(job: StyleInput) -> PatchPaths:
+@style("stipple")
+def stipple_paths(job: StyleInput) -> PatchPaths:
     s = job.style
     return strokes(job.patch, job.width, s["ratio"], centre_spacing(s["spacing_mm"], job.width, job.min_overlap),
                    s["direction"], s["align"], workpiece_centre(s.get("center"), job.mesh_to_workpiece), s["seed"],
                    job.step, job.max_turn)
-
-
-STYLE = Style("stipple", generate)

@@ -1,9 +1,9 @@
 """What a style is: its name, its generator, and what init-paths checks of the paths it makes.
 
-A style module (one per style in this package) defines ``STYLE``, a
-:class:`Style`; the package collects them by name. Its generator takes a
-:class:`StyleInput` (the patch and its resolved settings, SI units) and
-returns a :class:`~sculpt.paths.patch.PatchPaths`.
+A style module (one per style in this package) declares its generator with
+:func:`style`, which registers it by name in :data:`REGISTRY`. A generator
+takes a :class:`StyleInput` (the patch and its resolved settings, SI units)
+and returns a :class:`~sculpt.paths.patch.PatchPaths`.
 """
 
 from __future__ import annotations
@@ -84,3 +84,18 @@ class Style:
     warn_coverage: bool = False
     warn_overlap: bool = False
     coverage_surface: Callable = core_coverage_surface
+
+
+#: Every declared style, by name (filled as the style modules are imported).
+REGISTRY: dict[str, Style] = {}
+
+
+def style(name: str, **checks):
+    """Declare the decorated function the generator of style ``name`` (``checks``: the other
+    fields of :class:`Style`) and register it in :data:`REGISTRY`."""
+    def declare(generate: Callable[[StyleInput], PatchPaths]) -> Callable[[StyleInput], PatchPaths]:
+        if name in REGISTRY:
+            raise ValueError(f"style {name!r} is declared twice")
+        REGISTRY[name] = Style(name, generate, **checks)
+        return generate
+    return declare
