@@ -120,9 +120,7 @@ class MeshGraph:
         n_v = int(np.count_nonzero(np.bincount(self.F[inside].ravel(), minlength=self.n_vertices)))
         chi = int(n_v - np.count_nonzero(count) + int(inside.sum()))
         loops = walk_loops(self.half_edges[inside][count[fe] == 1])
-        simple = all(len(np.unique(l)) == len(l) for l in loops)     # no pinch vertex on the boundary
-        is_disk = len(loops) == 1 and simple and chi == 1 and not np.any(count > 2)
-        return loops, chi, bool(is_disk)
+        return loops, chi, is_disk(loops, chi, count)
 
 
 def patch_topology(F: np.ndarray, faces: np.ndarray) -> tuple[list[np.ndarray], int, bool]:
@@ -137,6 +135,11 @@ def patch_topology(F: np.ndarray, faces: np.ndarray) -> tuple[list[np.ndarray], 
     E, _, count = edges_of(sub)
     chi = int(len(np.unique(sub)) - len(E) + len(sub))
     loops = boundary_loops(sub)
-    simple = all(len(np.unique(l)) == len(l) for l in loops)     # no pinch vertex on the boundary
-    is_disk = len(loops) == 1 and simple and chi == 1 and not np.any(count > 2)
-    return loops, chi, bool(is_disk)
+    return loops, chi, is_disk(loops, chi, count)
+
+
+def is_disk(loops: list[np.ndarray], chi: int, edge_use: np.ndarray) -> bool:
+    """A face set is a disk: one boundary loop that visits no vertex twice (no pinch vertex),
+    Euler characteristic 1 and no edge used by more than two of its faces (``edge_use`` per edge)."""
+    simple = all(len(np.unique(l)) == len(l) for l in loops)
+    return bool(len(loops) == 1 and simple and chi == 1 and not np.any(edge_use > 2))

@@ -21,8 +21,8 @@ patch's faces, inside the clay block) is the *core* that is cut; the layer
 keeps a rim of a given width around it, so that the spacing of neighbouring
 paths can be measured up to the edge of the core (the edges of the core are
 no edges of the surface: measured on a layer cut there, paths that end at
-different places along an oblique edge look far apart and the spacing was
-tightened without end).
+different places along an oblique edge look far apart and the spacing would
+be tightened without end).
 
 The voxel edge: :func:`layer_voxel` (``min(step, width / 4) / 2``). The
 level set must resolve the path spacing (at most ``(1 - overlap) * width``,
