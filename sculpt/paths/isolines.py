@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .defaults import DEFAULT_MAX_TURN
 from .laplacian import face_gradient
 
 
@@ -191,16 +192,13 @@ def _chains(n1: np.ndarray, n2: np.ndarray, inc: np.ndarray):
         yield chain_nodes, np.array(chain_segs, dtype=np.int64), np.array(chain_flip, dtype=bool)
 
 
-MAX_TURN_DEG = 30.0
-
-
 def _normal_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles (k,) (rad) between the rows of two (k, 3) arrays of unit vectors (stable near 0 and pi)."""
     return np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
 
 
 def resample(curve: Curve, step: float, normals: tuple[np.ndarray, np.ndarray] | None = None,
-             max_turn: float = np.radians(MAX_TURN_DEG), min_step: float | None = None) -> Path:
+             max_turn: float = DEFAULT_MAX_TURN, min_step: float | None = None) -> Path:
     """Points evenly spaced by arc length, at most ``step`` (m) apart, both ends kept.
 
     Without ``normals`` the points divide the curve into equal arc lengths.

@@ -15,7 +15,8 @@ from scipy.spatial import cKDTree
 
 from ..core.trajectory import runs
 from .coverage import densify, smallest_overlap
-from .isolines import MAX_TURN_DEG, Marcher, Path, levels_even, levels_for_spacing, resample
+from .defaults import DEFAULT_MAX_TURN
+from .isolines import Marcher, Path, levels_even, levels_for_spacing, resample
 from .order import order_paths
 from .patch import PatchMesh, PatchPaths
 
@@ -31,7 +32,7 @@ SPACING_SHRINK = 0.98
 OVERLAP_SAMPLES_PER_WIDTH = 50.0
 
 
-def _level_paths(V, F, z, levels, step, min_length, normals=None, max_turn=np.radians(MAX_TURN_DEG)):
+def _level_paths(V, F, z, levels, step, min_length, normals=None, max_turn=DEFAULT_MAX_TURN):
     """Resampled isolines per level, and how many chains were shorter than ``min_length`` (dropped)."""
     marcher = Marcher(V, F, z)
     groups, dropped = [], 0
@@ -46,7 +47,7 @@ def _level_paths(V, F, z, levels, step, min_length, normals=None, max_turn=np.ra
 def field_paths(V: np.ndarray, F: np.ndarray, z: np.ndarray, lo: float, hi: float, width: float,
                 n_paths: int | None, spacing: float | None, min_overlap: float, step: float,
                 min_length: float | None = None, max_rounds: int = SPACING_ROUNDS, normals=None,
-                max_turn: float = np.radians(MAX_TURN_DEG), inward_only: bool = False, keep=None):
+                max_turn: float = DEFAULT_MAX_TURN, inward_only: bool = False, keep=None):
     """Isolines of z between lo and hi, with levels from ``n_paths`` or a spacing; ``(groups, levels, overlap, dropped)``.
 
     With a spacing, the largest allowed gap is ``min(spacing, (1 - min_overlap) * width)``;

@@ -17,6 +17,7 @@ import numpy as np
 from ..core.errors import UserError
 from ..geometry.surface import vertex_normals
 from . import boundary as bnd
+from .defaults import DEFAULT_CORNER_TOLERANCE
 from .harmonic import HarmonicSolver, boundary_distance
 from .laplacian import cotangent_laplacian, submesh
 from .trace import face_adjacency
@@ -44,7 +45,7 @@ class PatchMesh:
 
     @classmethod
     def from_arrays(cls, V: np.ndarray, F: np.ndarray, face_ids: np.ndarray, loop: np.ndarray | None,
-                    corner_points: np.ndarray | None = None, tolerance: float = 0.01,
+                    corner_points: np.ndarray | None = None, tolerance: float = DEFAULT_CORNER_TOLERANCE,
                     distribution: dict | None = None, field_prefix: str = "",
                     normals: np.ndarray | None = None) -> "PatchMesh":
         """Build from the whole mesh (V, F), the patch's global face ids and its boundary loop (global ids).

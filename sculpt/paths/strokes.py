@@ -16,7 +16,8 @@ from scipy.spatial import cKDTree
 
 from ..geometry.mesh import apply_transform
 from .coverage import sample_surface
-from .isolines import MAX_TURN_DEG, Curve, Path, resample
+from .defaults import DEFAULT_MAX_TURN, DEFAULT_STEP
+from .isolines import Curve, Path, resample
 from .laplacian import face_gradient
 from .patch import PatchMesh, PatchPaths
 from .trace import Walk, trace
@@ -107,7 +108,7 @@ def random_directions(normals: np.ndarray, rng: np.random.Generator) -> np.ndarr
 
 def straight_strokes(patch: PatchMesh, centres_face: np.ndarray, centres_bary: np.ndarray,
                      directions: np.ndarray, length: float, step: float,
-                     max_turn: float = np.radians(MAX_TURN_DEG)) -> tuple[list[Path], np.ndarray]:
+                     max_turn: float = DEFAULT_MAX_TURN) -> tuple[list[Path], np.ndarray]:
     """Geodesic-straight strokes of arc length ``length`` (m) through surface points along ``directions``.
 
     From each centre (face (k,), bary (k, 3)) a straightest geodesic
@@ -186,8 +187,8 @@ def tour(centres: np.ndarray, start_value: np.ndarray) -> np.ndarray:
 
 
 def strokes(patch: PatchMesh, width: float, ratio: float, spacing: float | None, direction: str,
-            align: str, center=None, seed: int = 0, step: float = 0.003,
-            max_turn: float = np.radians(MAX_TURN_DEG),
+            align: str, center=None, seed: int = 0, step: float = DEFAULT_STEP,
+            max_turn: float = DEFAULT_MAX_TURN,
             min_fraction: float = MIN_STROKE_FRACTION) -> PatchPaths:
     """Stipple or short strokes: Poisson-disk centres, geodesic-straight strokes of ``ratio * width``.
 

@@ -7,17 +7,15 @@ to the one before only (the distance increases inward).
 
 from __future__ import annotations
 
-import numpy as np
-
 from ...core.errors import UserError
-from ..isolines import MAX_TURN_DEG
+from ..defaults import DEFAULT_MAX_TURN, DEFAULT_MIN_OVERLAP, DEFAULT_PATH_ORDER, DEFAULT_STEP
 from ..levels import field_paths, ordered_levels
 from ..patch import PatchMesh, PatchPaths
 from .style import StyleInput, style
 
 
-def contour(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_overlap=0.3, step=0.003,
-            path_order="zigzag", max_turn=np.radians(MAX_TURN_DEG)) -> PatchPaths:
+def contour(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_overlap=DEFAULT_MIN_OVERLAP, step=DEFAULT_STEP,
+            path_order=DEFAULT_PATH_ORDER, max_turn=DEFAULT_MAX_TURN) -> PatchPaths:
     """Lines of equal geodesic distance from the boundary (Fig. 22), outermost first."""
     d = patch.boundary_distance
     dmax = float(d.max())

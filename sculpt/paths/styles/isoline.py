@@ -8,16 +8,14 @@ tightened until it holds, :func:`..levels.field_paths`).
 
 from __future__ import annotations
 
-import numpy as np
-
-from ..isolines import MAX_TURN_DEG
+from ..defaults import DEFAULT_MAX_TURN, DEFAULT_MIN_OVERLAP, DEFAULT_PATH_ORDER, DEFAULT_STEP
 from ..levels import field_paths, ordered_levels
 from ..patch import PatchMesh, PatchPaths
 from .style import StyleInput, style
 
 
-def isoline(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_overlap=0.3, step=0.003,
-            path_order="zigzag", max_turn=np.radians(MAX_TURN_DEG)) -> PatchPaths:
+def isoline(patch: PatchMesh, width: float, n_paths=None, spacing=None, min_overlap=DEFAULT_MIN_OVERLAP, step=DEFAULT_STEP,
+            path_order=DEFAULT_PATH_ORDER, max_turn=DEFAULT_MAX_TURN) -> PatchPaths:
     """Isolines of the harmonic field (Section 4.3), in level order, directed per ``path_order``."""
     z = patch.field
     groups, levels, ov, dropped = field_paths(patch.V, patch.F, z, 0.0, 1.0, width, n_paths, spacing, min_overlap,

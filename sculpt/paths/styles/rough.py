@@ -16,7 +16,8 @@ import numpy as np
 
 from ...core.trajectory import runs
 from ...geometry.surface import SurfaceDistance
-from ..isolines import MAX_TURN_DEG, Path
+from ..defaults import DEFAULT_MAX_TURN, DEFAULT_MIN_OVERLAP, DEFAULT_PATH_ORDER, DEFAULT_STEP
+from ..isolines import Path
 from ..levels import MIN_LENGTH_WIDTHS, field_paths
 from ..offset import in_block, layer_voxel, offset_layer, onto_level
 from ..order import order_paths
@@ -36,7 +37,7 @@ SAME_OFFSET = 1e-12
 
 def rough(patch: PatchMesh, width: float, tool_depth: float, block_lo: np.ndarray, block_hi: np.ndarray,
           stock: float, layer: float | None = None, direction_deg: float = 0.0, spacing=None,
-          min_overlap=0.3, step=0.003, path_order="zigzag", max_turn=np.radians(MAX_TURN_DEG),
+          min_overlap=DEFAULT_MIN_OVERLAP, step=DEFAULT_STEP, path_order=DEFAULT_PATH_ORDER, max_turn=DEFAULT_MAX_TURN,
           target: SurfaceDistance | None = None, voxel: float | None = None) -> PatchPaths:
     """Roughing (Section 6.1): parallel paths on true offsets of the target, layer by layer.
 
