@@ -87,9 +87,9 @@ def ik_dls(cell, tool, T, q0, iters=200):
     return q
 
 
-def job(cell, n_cuts=3, tools=(0, 0, 1), patches=(0, 0, 1), table_steps=(0, 10, 10)):
-    """rest -> per cut: above, down (inter), straight cut 8 cm along x (cut), up (inter) -> rest;
-    the table turns during the free moves."""
+def job(cell, n_cuts=3, tools=(0, 0, 1), patches=(0, 0, 1), table_steps=(0, 10, 10), cut_s=2.0):
+    """rest -> per cut: above, down (inter), straight cut 8 cm along x in ``cut_s`` seconds (cut),
+    up (inter) -> rest; the table turns during the free moves."""
     rest = cell.rest_q.copy()
     seed = np.radians([180.0, -90.0, 90.0, -90.0, -90.0, 0.0, 0.0])
     R = cell.tool_poses(seed[None], "rect-10")[0, :3, :3]
@@ -112,7 +112,7 @@ def job(cell, n_cuts=3, tools=(0, 0, 1), patches=(0, 0, 1), table_steps=(0, 10, 
         end = ik_dls(cell, tool, pose(0.04, y, 0.06), down)
         up = ik_dls(cell, tool, pose(0.04, y, 0.10), end)
         wps += [above, down, end, up]
-        dur += [9.0 if c == 0 else 5.0, 1.0, 2.0, 1.0]
+        dur += [9.0 if c == 0 else 5.0, 1.0, cut_s, 1.0]
         kinds += [0, 1, 2, 1]
         cuts += [-1, -1, c, -1]
         pats += [patches[c]] * 4
@@ -398,23 +398,12 @@ def test_movej_blends_within_forty_percent(cell_setup):
 
 
 def test_refuses_out_of_limit(cell_setup):
+    """The commanded motion is re-checked (tests/test_export_checks.py has one test per limit)."""
     cfg, cell, tools = cell_setup
     arrays = job(cell)
-    arrays["qd"] = arrays["qd"].copy()
-    arrays["qd"][500, 2] = 4.0  # above pi rad/s
-    with pytest.raises(InfeasibleError, match="joint speed"):
-        export_urscript(make_timed(arrays), cell, cfg, tools, PROV)
-    arrays = job(cell)
     arrays["q"] = arrays["q"].copy()
-    arrays["q"][700, 6] = np.radians(400.0)
-    with pytest.raises(InfeasibleError, match="joint position"):
-        export_urscript(make_timed(arrays), cell, cfg, tools, PROV)
-    # a cut 4x faster than planned leaves the cut-speed window (peak of the planned cut: ~75 mm/s)
-    arrays = job(cell)
-    arrays["qd"] = arrays["qd"].copy()
-    cut = arrays["segment"] == 2
-    arrays["qd"][cut] *= 4.0
-    with pytest.raises(InfeasibleError, match="tool speed in cut"):
+    arrays["q"][700, 2] = float(cell.upper[2]) + 0.1  # beyond the elbow's limit
+    with pytest.raises(InfeasibleError, match="joint position of joint elbow_joint"):
         export_urscript(make_timed(arrays), cell, cfg, tools, PROV)
 
 
@@ -498,8 +487,8 @@ def test_stage_refuses_out_of_limit_and_writes_nothing(stage_inputs, cell_setup,
     cfg, cell, tools = cell_setup
     d, cell_path, _ = stage_inputs
     arrays = job(cell)
-    arrays["qdd"] = arrays["qdd"].copy()
-    arrays["qdd"][900, 1] = 1.2 * float(cell.acceleration_limit[1])  # over the cell's limit
+    arrays["q"] = arrays["q"].copy()
+    arrays["q"][900, 1] += 0.002  # the shoulder pulled 2 mrad for one 8 ms sample: 60 rad/s^2 there
     bad = write_timed(tmp_path / "bad.npz", cell, tools, arrays, cell_path=cell_path)
     out = tmp_path / "out" / "program.script"
     rc, _, err = run_cli("export-urscript", "--timed", bad, "--cell", cell_path, "-o", out)

@@ -48,9 +48,11 @@ a job is split into several programs (one per patch and at most
 ``movej`` to the pose the previous one ended at, and an index document lists
 them in order with their start and end poses.
 
-Before anything is written, :func:`check_limits` re-checks every timed sample
-against the joint position, speed and acceleration limits and the cut-speed
-window's upper bound; a violation is an :class:`~sculpt.core.errors.InfeasibleError`.
+Before anything is written, :func:`sculpt.export.checks.check_commanded` re-derives from the
+programs' targets (as the controller interpolates them) the joint positions, speeds and
+accelerations, the tool speed relative to the workpiece and where the table turns, and refuses
+(:class:`~sculpt.core.errors.InfeasibleError`) programs that break the cell's limits; the timed
+trajectory's own velocities only help to place the pauses.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ import numpy as np
 from .. import __version__
 from ..core.errors import InfeasibleError, UserError
 from ..core.trajectory import runs
+from .checks import check_commanded, commanded_motion
 from ..robot.model import TURN_TIE_DEG
 
 SEGMENT_FREE, SEGMENT_INTER, SEGMENT_CUT = 0, 1, 2
@@ -347,64 +350,19 @@ def check_turns(commanded: Timed, plan: "Plan", cell, cell_cfg: dict, tools: dic
 # limits
 
 
-def check_limits(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None) -> dict:
-    """Re-check every sample against the hard limits; return the figures (SI units).
-
-    Joint positions inside [lower, upper]; |qd| <= velocity limit; |qdd| <=
-    acceleration limit; on cut samples the tool speed relative to the
-    workpiece at most ``limits.cut_speed_max_mm_s``; elsewhere at most
-    ``limits.free_tool_speed_mm_s``. Speeds and accelerations get the relative
-    slack ``export.limit_tolerance``. The cut window's lower bound is not a
-    hard limit (the tool starts and stops inside cuts); the fraction of cut
-    time inside the window is reported instead.
-
-    Raises
-    ------
-    InfeasibleError
-        Naming the sample, its time, the joint and value and limit.
-    """
+def timed_figures(timed: Timed, cell, cell_cfg: dict, tools: dict) -> dict:
+    """The timed trajectory's own figures for the report (SI units): largest |qd| and |qdd| per
+    joint, the limits, peak tool speeds relative to the workpiece on and off cut, cut time and
+    the fraction of it inside the cut-speed window (whose lower bound is not a hard limit: the
+    tool starts and stops inside cuts). They describe what the export was given; what it
+    commands is re-checked by :func:`sculpt.export.checks.check_commanded`."""
     tol = float(cell_cfg["export"]["limit_tolerance"])
     lim = cell_cfg["limits"]
-    lower, upper = np.asarray(cell.lower, float), np.asarray(cell.upper, float)
     vmax = np.asarray(cell.velocity_limit, float)
     amax = joint_accel_limit(cell, cell_cfg)
-    names = list(cell.joint_names)
-
-    def refuse(what: str, k: int, j: int | None, value: float, limit: float, unit: str):
-        joint = f" joint {names[j]}" if j is not None else ""
-        raise InfeasibleError(
-            f"{what} breaks its limit at sample {k} (t = {timed.t[k]:.3f} s){joint}: "
-            f"{value:.6g} {unit}, limit {limit:.6g} {unit}; refusing to write a program", file=file)
-
-    eps = 1e-9
-    below = timed.q < lower - eps
-    above = timed.q > upper + eps
-    if below.any() or above.any():
-        k, j = np.argwhere(below | above)[0]
-        refuse("joint position", int(k), int(j), timed.q[k, j], lower[j] if below[k, j] else upper[j], "rad")
-    over = np.abs(timed.qd) > vmax * (1 + tol) + eps
-    if over.any():
-        k, j = np.argwhere(over)[0]
-        refuse("joint speed", int(k), int(j), abs(timed.qd[k, j]), vmax[j], "rad/s")
-    over = np.abs(timed.qdd) > amax * (1 + tol) + eps
-    if over.any():
-        k, j = np.argwhere(over)[0]
-        refuse("joint acceleration", int(k), int(j), abs(timed.qdd[k, j]), amax[j], "rad/s^2")
-
     speed = tool_speed(timed, cell, tools)
     cut = timed.segment == SEGMENT_CUT
-    vcut_max = lim["cut_speed_max_mm_s"] * 1e-3
     vcut_min = lim["cut_speed_min_mm_s"] * 1e-3
-    vfree = lim["free_tool_speed_mm_s"] * 1e-3
-    over = cut & (speed > vcut_max * (1 + tol) + eps)
-    if over.any():
-        k = int(np.flatnonzero(over)[0])
-        refuse(f"tool speed in cut {int(timed.cut_id[k])}", k, None, speed[k] * 1e3, vcut_max * 1e3, "mm/s")
-    over = ~cut & (speed > vfree * (1 + tol) + eps)
-    if over.any():
-        k = int(np.flatnonzero(over)[0])
-        refuse("tool speed off cut", k, None, speed[k] * 1e3, vfree * 1e3, "mm/s")
-
     dt = np.gradient(timed.t)
     cut_time = float(dt[cut].sum())
     inside = cut & (speed >= vcut_min * (1 - tol))
@@ -898,6 +856,8 @@ class Program:
     start_q: list
     end_q: list
     tools: list
+    targets: np.ndarray = None  #: (n,) samples of its targets, the first its start pose
+    actions: dict = None        #: sample -> [Action] the program performs there, in order
 
 
 def _split_programs(plan: Plan, max_targets: int, at_rest: np.ndarray) -> list[tuple[int, int]]:
@@ -985,6 +945,7 @@ def build_programs(timed: Timed, plan: Plan, cell, cell_cfg: dict, tools: dict,
         body.append(f"movej({_vector(q_start, dec)}, a={_num(a_safe, 3)}, v={_num(v_safe, 3)})")
         n_motion += 1
         mounted = tool_name
+        done: dict = {}
         for j in range(i0, i1 + 1):
             s = int(plan.targets[j])
             if j > i0:
@@ -1004,8 +965,10 @@ def build_programs(timed: Timed, plan: Plan, cell, cell_cfg: dict, tools: dict,
                                          ex["motion"] == "servoj")
                     mounted = act.tool
                     n_motion += 2
+                    done.setdefault(s, []).append(act)
                 elif act.kind == "turntable":
                     body += _turntable_call(act, channel, cell_cfg, ex["motion"] == "servoj")
+                    done.setdefault(s, []).append(act)
         if ex["motion"] == "servoj":
             body.append("stopj(" + _num(a_safe, 3) + ")")
         if n_motion > int(ex["max_targets_per_program"]):  # the split above counts the same commands
@@ -1017,7 +980,7 @@ def build_programs(timed: Timed, plan: Plan, cell, cell_cfg: dict, tools: dict,
         programs.append(Program(name=name, text=text, first_sample=first, last_sample=last,
                                 n_targets=n_motion, patches=patches,
                                 start_q=q_start.tolist(), end_q=plan.q_cmd[last, :ARM_DOF].tolist(),
-                                tools=tools_used))
+                                tools=tools_used, targets=samples.copy(), actions=done))
     return programs
 
 
@@ -1222,8 +1185,12 @@ def export_urscript(timed: Timed, cell, cell_cfg: dict, tools: dict, provenance:
     for name in sorted(set(timed.tool_names[i] for i in np.unique(timed.tool_index))):
         if name not in tools:
             raise UserError(f"tool {name!r} of the trajectory is not defined in cell.json", file=file, field="tools")
-    limits = check_limits(timed, cell, cell_cfg, tools, file=file)
     plan = plan_export(timed, cell, cell_cfg, tools, file=file, clay=clay)
+    programs = build_programs(timed, plan, cell, cell_cfg, tools, provenance)
+    tt = turntable_settings(cell_cfg) if cell.nq > ARM_DOF else None
+    motion = commanded_motion(programs, plan, timed, cell_cfg, np.radians(tt["step_deg"]) if tt else None)
+    check_commanded(motion, programs, plan.q_cmd, timed, cell, cell_cfg, tools, file=file)
+    limits = timed_figures(timed, cell, cell_cfg, tools)
     # what runs is the commanded motion: off cut the table holds its last command until the next
     # pause and turns there with the arm at rest, not the angle the optimiser interpolated
     commanded = replace(timed, q=plan.q_cmd)
@@ -1234,5 +1201,4 @@ def export_urscript(timed: Timed, cell, cell_cfg: dict, tools: dict, provenance:
         limits["target"] = check_target_clearance(commanded, cell, tools, target,
                                                   cell_cfg["export"]["target_gouge_mm"] * 1e-3, file=file,
                                                   samples=samples)
-    programs = build_programs(timed, plan, cell, cell_cfg, tools, provenance)
     return Export(programs=programs, plan=plan, limits=limits)

@@ -1,0 +1,124 @@
+"""export-urscript's own re-check of what its programs command: joint speed and acceleration,
+tool speed relative to the workpiece on cut and free motion, the turntable turned only with the
+arm at rest; derived from the commanded targets, never from the timed trajectory's velocities."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sculpt.core.errors import InfeasibleError
+from sculpt.export.urscript import export_urscript
+
+from test_urscript import PROV, STEP, cell_setup, job, make_timed, stage_inputs, write_timed  # noqa: F401 (fixtures)
+
+ROOT = Path(__file__).resolve().parent.parent
+GOLDEN = ROOT / "tests" / "golden"
+
+#: segments of :func:`test_urscript.job` (8 ms samples): free 9 s, inter 1 s, cut 2 s, inter 1 s, free 5 s ...
+FIRST_FREE_MID = 500
+SECOND_FREE = (1625, 2250)
+
+
+def refusal(cfg, cell, tools, arrays) -> str:
+    with pytest.raises(InfeasibleError) as e:
+        export_urscript(make_timed(arrays), cell, cfg, tools, PROV)
+    return str(e.value)
+
+
+def displaced(cell, k: int, j: int, by: float) -> dict:
+    """The synthetic job with sample k of joint j moved by ``by`` rad, its qd and qdd left as they were."""
+    arrays = job(cell)
+    arrays["q"] = arrays["q"].copy()
+    arrays["q"][k, j] += by
+    return arrays
+
+
+def test_a_timed_file_with_one_displaced_sample_is_refused(stage_inputs, cell_setup, run_cli, tmp_path):
+    cfg, cell, tools = cell_setup
+    d, cell_path, _ = stage_inputs
+    arrays = displaced(cell, FIRST_FREE_MID, 0, 0.5)        # inside the limits; qd says nothing moved
+    bad = write_timed(tmp_path / "bad.npz", cell, tools, arrays, cell_path=cell_path)
+    out = tmp_path / "out" / "program.script"
+    rc, _, err = run_cli("export-urscript", "--timed", bad, "--cell", cell_path, "-o", out)
+    print(err)
+    assert rc == 3 and "Traceback" not in err
+    assert "commanded joint speed of joint shoulder_pan_joint" in err and ": 62.4453 rad/s, limit 3.14159 rad/s" in err
+    assert "of program sculpt_job_01 (sample 500" in err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_joint_speed(cell_setup):
+    cfg, cell, tools = cell_setup
+    msg = refusal(cfg, cell, tools, displaced(cell, FIRST_FREE_MID, 2, 0.05))
+    print(msg)
+    assert msg.startswith("the commanded joint speed of joint elbow_joint breaks its limit at target")
+    assert "(sample 500, t = 4.000 s)" in msg and "limit 3.14159 rad/s" in msg
+
+
+def test_joint_acceleration(cell_setup):
+    cfg, cell, tools = cell_setup
+    msg = refusal(cfg, cell, tools, displaced(cell, FIRST_FREE_MID, 3, 0.004))   # 0.5 rad/s for 8 ms
+    print(msg)
+    assert msg.startswith("the commanded joint acceleration of joint wrist_1_joint breaks its limit at target")
+    assert "rad/s^2, limit 8 rad/s^2" in msg
+
+
+def test_cut_tool_speed(cell_setup):
+    cfg, cell, tools = cell_setup
+    msg = refusal(cfg, cell, tools, job(cell, cut_s=0.5))          # 8 cm in 0.5 s: ~300 mm/s at the peak
+    print(msg)
+    assert msg.startswith("the commanded tool speed in cut 0 breaks its limit at target")
+    assert "mm/s, limit 80 mm/s" in msg
+
+
+def test_free_tool_speed(cell_setup):
+    cfg, cell, tools = cell_setup
+    slow = copy.deepcopy(cfg)
+    slow["limits"]["free_tool_speed_mm_s"] = 25.0   # the job's free moves reach ~32 mm/s
+    msg = refusal(slow, cell, tools, job(cell))
+    print(msg)
+    assert msg.startswith("the commanded tool speed on free motion breaks its limit at target")
+    assert "limit 25 mm/s" in msg
+
+
+def test_turntable_turned_while_the_arm_moves(cell_setup):
+    """The table jumps in the middle of a free move, where the qd of the file claims the arm is at
+    rest: the pause goes there, and the commanded arm runs into it at full speed."""
+    cfg, cell, tools = cell_setup
+    arrays = job(cell)
+    a, b = SECOND_FREE
+    m = (a + b) // 2
+    for name in ("q", "qd"):
+        arrays[name] = arrays[name].copy()
+    arrays["q"][a:m, 6] = 0.0
+    arrays["q"][m:b, 6] = 10 * STEP
+    arrays["qd"][a:b, 6] = 0.0
+    arrays["qd"][m] = 0.0
+    assert np.abs(job(cell)["qd"][m, :6]).max() > 0.1
+    msg = refusal(cfg, cell, tools, arrays)
+    print(msg)
+    assert msg.startswith("the turntable turns at target ")
+    assert f"(sample {m}, t = {m * 0.008:.3f} s) while the arm moves: the arm arrives on joint" in msg
+
+
+def test_the_velocities_of_the_timed_file_are_only_a_hint(cell_setup):
+    """qd and qdd far over the limits, the positions as planned: the same program."""
+    cfg, cell, tools = cell_setup
+    arrays = job(cell)
+    text = [p.text for p in export_urscript(make_timed(arrays), cell, cfg, tools, PROV).programs]
+    arrays["qd"] = arrays["qd"] * 4.0
+    arrays["qdd"] = arrays["qdd"] * 20.0
+    assert [p.text for p in export_urscript(make_timed(arrays), cell, cfg, tools, PROV).programs] == text
+
+
+def test_the_golden_case_exports_the_same_bytes(run_cli, tmp_path):
+    out = tmp_path / "program.script"
+    rc, _, err = run_cli("export-urscript", "--timed", GOLDEN / "expected" / "timed.npz",
+                         "--cell", GOLDEN / "case" / "cell.json", "-o", out)
+    assert rc == 0, err
+    assert out.read_bytes() == (GOLDEN / "expected" / "program.script").read_bytes()
+    assert (tmp_path / "program-index.json").read_bytes() == (GOLDEN / "expected" / "program-index.json").read_bytes()
