@@ -55,7 +55,10 @@ def part_files(out: Path, n: int) -> list[Path]:
 def run(args) -> int:
     from sculpt.export.mcap import mcap_bytes, message_counts
     from sculpt.robot import Cell
-    from sculpt.export.urscript import Timed, check_tool_poses, export_urscript, turntable_settings
+    from sculpt.core.trajectory import Timed
+    from sculpt.export.checks import check_tool_poses
+    from sculpt.export.plan import turntable_settings
+    from sculpt.export.urscript import export_urscript
 
     timed_path, cell_path, out = Path(args.timed), Path(args.cell), Path(args.output)
     cell_cfg = load_cell(cell_path)

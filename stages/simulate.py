@@ -30,7 +30,7 @@ from sculpt.geometry.mesh_out import encode_ply
 from sculpt.simulate.preview import render_preview
 from sculpt.robot.tool import pose_matrices
 from sculpt.robot.tool import check_tools, tools_from_cell
-from sculpt.export.urscript import turntable_settings
+from sculpt.export.plan import turntable_settings
 
 from stages._common import add_input, add_output, beside
 

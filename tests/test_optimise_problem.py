@@ -1483,7 +1483,7 @@ def test_the_table_turns_the_short_way_between_cuts_where_the_limits_allow(cell_
     seed's turns are the export's: the second cut a turn on, at 217.8 deg (the third is then
     reached by the long way, the short one being past the +360 deg limit)."""
     from sculpt.optimise.structure import least_travel_turns
-    from sculpt.export.urscript import turntable_steps
+    from sculpt.export.plan import turntable_steps
 
     cell, _ = cell_and_params
     assert cell.has_turntable and np.allclose([cell.lower[-1], cell.upper[-1]], [-2 * np.pi, 2 * np.pi])
@@ -1505,7 +1505,7 @@ def test_short_turns_moves_a_cut_a_whole_turn_only_where_its_turn_is_the_long_wa
     take their angles a turn lower (-135, -63 deg), which is what the export commands
     (turntable_steps as the oracle); runs whose turns are all short keep their angles."""
     from sculpt.optimise.structure import short_turns
-    from sculpt.export.urscript import turntable_steps
+    from sculpt.export.plan import turntable_steps
 
     cell, p = cell_and_params
     rest = np.zeros(cell.nq)

@@ -16,7 +16,10 @@ import pytest
 from sculpt.core.config import load_cell
 from sculpt.core.errors import InfeasibleError
 from sculpt.robot.tool import tools_from_cell
-from sculpt.export.urscript import Timed, export_urscript, rotation_vector, turntable_steps
+from sculpt.core.trajectory import Timed
+from sculpt.export.plan import turntable_steps
+from sculpt.export.program import rotation_vector
+from sculpt.export.urscript import export_urscript
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE_CELL = ROOT / "examples" / "eye" / "cell.json"
@@ -549,7 +552,7 @@ def test_thinning_matches_the_analytic_deviation():
     """q = a t^2 on an arm of radius r: between targets h apart, linear interpolation is off by
     a h^2 / 4 rad at the middle, i.e. 2 r sin(a h^2 / 8) of tool position (eq. 8's chord error of
     the angle error); every interval must stay under the tolerance and be as long as allowed."""
-    from sculpt.export.urscript import thin_stretch
+    from sculpt.export.plan import thin_stretch
 
     r, a, dt, tol = 0.8, 0.05, 0.008, 1e-4
     t = np.arange(0, 6.0 + dt / 2, dt)
@@ -682,7 +685,7 @@ def test_refuses_motion_that_cuts_into_the_target(cell_setup):
     import trimesh
 
     from sculpt.geometry.clay import Clay
-    from sculpt.export.urscript import check_target_clearance
+    from sculpt.export.checks import check_target_clearance
 
     cfg, cell, tools = cell_setup
     timed = make_timed(job(cell))
@@ -711,7 +714,7 @@ def test_refuses_motion_whose_robot_runs_into_an_obstacle(cell_setup):
     one moment of the job makes the export refuse, naming the obstacle class."""
     from sculpt.robot.clearance import sphere_clearances
     from sculpt.robot import Cell
-    from sculpt.export.urscript import check_robot_clearance
+    from sculpt.export.checks import check_robot_clearance
 
     cfg, cell, tools = cell_setup
     timed = make_timed(job(cell))
@@ -739,7 +742,8 @@ def test_refuses_a_table_turn_that_sweeps_the_target_into_the_robot(cell_setup):
 
     from sculpt.geometry.clay import Clay
     from sculpt.robot.clearance import sphere_clearance_arrays
-    from sculpt.export.urscript import check_turns, plan_export, turn_configurations
+    from sculpt.export.checks import check_turns, turn_configurations
+    from sculpt.export.plan import plan_export
 
     cfg, cell, tools = cell_setup
     timed = make_timed(job(cell, table_steps=(0, 60, 60)))
@@ -788,7 +792,8 @@ def test_the_export_checks_the_motion_the_table_really_makes(cell_setup):
     import trimesh
 
     from sculpt.geometry.clay import Clay
-    from sculpt.export.urscript import check_robot_clearance, plan_export
+    from sculpt.export.checks import check_robot_clearance
+    from sculpt.export.plan import plan_export
 
     cfg, cell, tools = cell_setup
     timed = make_timed(job(cell, table_steps=(0, 60, 60)))
@@ -851,7 +856,7 @@ def test_the_pause_is_where_the_trajectory_turns_the_table(cell_setup):
     import trimesh
 
     from sculpt.geometry.surface import SurfaceDistance
-    from sculpt.export.urscript import plan_export
+    from sculpt.export.plan import plan_export
 
     cfg, cell, tools = cell_setup
     arrays, (k,) = _turns_between_cuts(cell, [0.5], [])
@@ -869,7 +874,8 @@ def test_every_turn_of_the_table_between_two_cuts_is_commanded(cell_setup):
     where the trajectory makes them, the commanded table is the timed one everywhere (the motion
     between the turns was planned at the angle between them, not at the next cut's), the pause
     is the last turn, and the turns the export checks are both."""
-    from sculpt.export.urscript import plan_export, turn_configurations
+    from sculpt.export.checks import turn_configurations
+    from sculpt.export.plan import plan_export
 
     cfg, cell, tools = cell_setup
     step = np.radians(cfg["turntable"]["step_deg"])

@@ -1,9 +1,13 @@
-"""The export's own re-check of the motion its programs command, against the cell's limits.
+"""The export's safety re-checks: what its programs command, against the cell.
 
 Whatever trajectory the export is given (retime's, a hand-edited file, another tool's), the
-programs it writes must satisfy the cell. So the figures are derived from the commanded targets
-alone (the joint values as the programs write them, the durations between them, where the
-programs stop), never from the timed trajectory's own velocities or accelerations.
+programs it writes must satisfy the cell. :func:`check_commanded` derives its figures from the
+commanded targets alone (the joint values as the programs write them, the durations between
+them, where the programs stop), never from the timed trajectory's own velocities or
+accelerations. :func:`check_robot_clearance`, :func:`check_target_clearance` and
+:func:`check_turns` re-check the robot's spheres and the wire along the commanded motion and the
+table's turns; :func:`check_tool_poses` that the trajectory was planned for this cell;
+:func:`timed_figures` are the report's figures of the timed trajectory itself.
 
 The controller model
 --------------------
@@ -45,10 +49,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.errors import InfeasibleError
-from ..core.trajectory import CUT, FREE, INTER
+from ..core.errors import InfeasibleError, UserError
+from ..core.trajectory import CUT, FREE, INTER, Timed
+from .plan import ARM_DOF, Plan, joint_accel_limit, turntable_settings
 
-ARM_DOF = 6
 #: absolute slack of the position and angle comparisons (rad): float noise, not a tolerance
 ANGLE_EPS = 1e-9
 
@@ -308,3 +312,187 @@ def _check_tool_speed(motion: CommandedMotion, v: np.ndarray, timed, cell, cell_
         what = "tool speed on free motion"
     refuse.raise_(what, int(m[i]), None, worst[i] * 1e3, cap[i] * 1e3, "mm/s",
                   " (relative to the workpiece, since the target before)")
+
+
+def check_tool_poses(timed: Timed, arrays: dict, cell, tools: dict, file=None, tol: float = 1e-5) -> None:
+    """The timed trajectory's recorded tool positions (``tool_position`` (K, 3), when present) must
+    be this cell's forward kinematics of its q (same robot, base, turntable, workpiece, tools):
+    checked on up to 200 evenly spread samples; UserError otherwise."""
+    if "tool_position" not in arrays:
+        return
+    K = timed.K
+    k = np.unique(np.linspace(0, K - 1, min(K, 200)).astype(int))
+    worst = 0.0
+    for ti in np.unique(timed.tool_index[k]):
+        sel = k[timed.tool_index[k] == ti]
+        P = cell.tool_poses(timed.q[sel], tools[timed.tool_names[ti]])[:, :3, 3]
+        worst = max(worst, float(np.abs(P - np.asarray(arrays["tool_position"])[sel]).max()))
+    if worst > tol:
+        raise UserError(f"the trajectory's tool positions differ by {worst * 1e3:.3f} mm from this cell's forward "
+                        "kinematics: it was planned for another cell (robot, base, turntable or workpiece pose)",
+                        file=file, field="tool_position")
+
+
+def motion_samples(timed: Timed, cell, tools: dict, spacing: float = 5e-4, step_rad: float = 0.01) -> np.ndarray:
+    """Indices of the timed samples the export re-checks the motion at: every run's ends, and
+    wherever the TCP has moved ``spacing`` (m, relative to the workpiece) or a joint ``step_rad``
+    since the last one (the arm's far links move more than the tool does when the wrist turns)."""
+    breaks = np.r_[True, (timed.segment[1:] != timed.segment[:-1]) | (timed.tool_index[1:] != timed.tool_index[:-1])]
+    keep = breaks | np.r_[breaks[1:], True]
+    travel = np.r_[0.0, np.cumsum(np.abs(np.diff(timed.q, axis=0)).max(axis=1))]
+    keep[1:] |= np.floor(travel[1:] / step_rad) != np.floor(travel[:-1] / step_rad)
+    for ti in np.unique(timed.tool_index):
+        sel = np.flatnonzero(timed.tool_index == ti)
+        P = cell.tool_poses(timed.q[sel], tools[timed.tool_names[ti]])[:, :3, 3]
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
+        keep[sel[1:][np.floor(s[1:] / spacing) != np.floor(s[:-1] / spacing)]] = True
+    return np.flatnonzero(keep)
+
+
+def _kind(timed: Timed, k: int) -> str:
+    return {0: "free motion", 1: "approach/retract", 2: "cut"}.get(int(timed.segment[k]), "?")
+
+
+def check_target_clearance(timed: Timed, cell, tools: dict, clay, gouge_tolerance: float, file=None,
+                           samples: np.ndarray | None = None) -> dict:
+    """Re-check the wire along the motion the robot will make (the timed samples, not the
+    optimiser's points and between-point samples) against the target.
+
+    clay : :class:`sculpt.geometry.clay.Clay` of the target (workpiece frame). At the
+    ``samples`` (default :func:`motion_samples`) the wire (centre-line samples, less its radius)
+    may lie at most ``gouge_tolerance`` (m) inside the target (the handle is one of the robot's
+    spheres: :func:`check_robot_clearance`). Raises :class:`InfeasibleError` naming the first
+    sample that breaks it; returns the figures (least wire clearance, m, and the number of samples
+    checked).
+    """
+    idx = motion_samples(timed, cell, tools) if samples is None else samples
+    least = (np.inf, -1)
+    for ti in np.unique(timed.tool_index[idx]):
+        tool = tools[timed.tool_names[ti]]
+        sel = idx[timed.tool_index[idx] == ti]
+        r = 0.5 * tool.wire_diameter
+        for a in range(0, len(sel), 4096):
+            chunk = sel[a:a + 4096]
+            X = cell.tool_positions(timed.q[chunk], tool, tool.samples())
+            dT = clay.query(X.reshape(-1, 3), 0.01 + r)[0].reshape(len(chunk), -1) - r
+            k = np.unravel_index(np.argmin(dT), dT.shape)
+            if dT[k] < least[0]:
+                least = (float(dT[k]), int(chunk[k[0]]))
+    d, k = least
+    if d < -gouge_tolerance - 1e-12:
+        raise InfeasibleError(
+            f"the robot's motion between the optimised waypoints cuts {-d * 1e3:.2f} mm into the target "
+            f"with the tool's wire at t = {timed.t[k]:.3f} s ({_kind(timed, k)}, cut {int(timed.cut_id[k])}; "
+            f"allowed {gouge_tolerance * 1e3:.2f} mm); no program written", file=file)
+    return {"checked_samples": int(len(idx)), "least_wire_clearance_m": d}
+
+
+def check_robot_clearance(timed: Timed, cell, tools: dict, target=None, file=None,
+                          samples: np.ndarray | None = None) -> dict:
+    """Re-check the robot's spheres (arm and tool handle) along the timed motion: against the
+    cell's obstacles, each other and, with a ``target`` (:class:`sculpt.geometry.clay.Clay`),
+    the target itself. The optimiser checks its points only; this checks the motion the robot
+    makes, at the ``samples`` (default :func:`motion_samples`). Raises :class:`InfeasibleError`
+    naming the first class and sample below zero; returns the least clearance per class (m) and
+    the number of samples checked."""
+    from ..robot.clearance import sphere_clearances
+
+    idx = motion_samples(timed, cell, tools) if samples is None else samples
+    least: dict = {}
+    for ti in np.unique(timed.tool_index[idx]):
+        tool = tools[timed.tool_names[ti]]
+        sel = idx[timed.tool_index[idx] == ti]
+        for a in range(0, len(sel), 2048):
+            chunk = sel[a:a + 2048]
+            for name, (d, k) in sphere_clearances(cell, tool, target, timed.q[chunk], against="target").items():
+                if d < least.get(name, (np.inf, -1))[0]:
+                    least[name] = (d, int(chunk[k]))
+    what = {"obstacles": "an obstacle of the cell", "self": "itself", "target": "the target"}
+    for name, (d, k) in least.items():
+        if d < -1e-12:
+            raise InfeasibleError(
+                f"the robot's motion between the optimised waypoints runs {-d * 1e3:.2f} mm into {what[name]} "
+                f"at t = {timed.t[k]:.3f} s ({_kind(timed, k)}, cut {int(timed.cut_id[k])}); no program written",
+                file=file)
+    return {"checked_samples": int(len(idx)), **{f"least_{n}_clearance_m": v[0] for n, v in sorted(least.items())}}
+
+
+def turn_configurations(plan: Plan, step_rad: float, max_turn: float = np.radians(2.0)):
+    """The configurations the cell passes through while the table turns at the pauses: per
+    turntable action, the arm held at its pause sample and the table from the previous command to
+    the new one, every ``max_turn`` rad and at both ends. Returns q (M, nq) and the pause sample of
+    each (M,)."""
+    from ..optimise.free_motion import turn_configurations as held_arm_turns
+
+    turns = [(k, (act.step - act.delta) * step_rad, act.step * step_rad)
+             for k in sorted(plan.actions) for act in plan.actions[k] if act.kind == "turntable"]
+    return held_arm_turns(plan.q_cmd, turns, max_turn)
+
+
+def check_turns(commanded: Timed, plan: Plan, cell, cell_cfg: dict, tools: dict, target, file=None) -> dict:
+    """Re-check the robot's spheres against the target while the table turns at the pauses (the
+    arm at rest, the clay moving past it; the wire is held clear there when the pause is placed).
+    Raises :class:`InfeasibleError` naming the pause; returns {"least_turn_target_clearance_m"}."""
+    from ..robot.clearance import sphere_clearance_arrays
+
+    tt = turntable_settings(cell_cfg) if cell.nq > ARM_DOF else None
+    if tt is None:
+        return {}
+    Q, at = turn_configurations(plan, np.radians(tt["step_deg"]))
+    if not len(Q):
+        return {}
+    least = np.full(len(Q), np.inf)
+    for ti in np.unique(plan.tool_at[at]):
+        sel = np.flatnonzero(plan.tool_at[at] == ti)
+        d = sphere_clearance_arrays(cell, tools[commanded.tool_names[ti]], target, Q[sel], against="target")
+        least[sel] = d["target"]
+    j = int(np.argmin(least))
+    if least[j] < -1e-12:
+        k = int(at[j])
+        nxt = k + int(np.argmax(commanded.segment[k:] == CUT))
+        raise InfeasibleError(
+            f"the robot runs {-least[j] * 1e3:.2f} mm into the target while the table turns at t = "
+            f"{commanded.t[k]:.3f} s (before cut {int(commanded.cut_id[nxt])}; "
+            f"table at {np.degrees(Q[j, ARM_DOF]):.1f} deg); no program written", file=file)
+    return {"least_turn_target_clearance_m": float(least[j])}
+
+
+def timed_figures(timed: Timed, cell, cell_cfg: dict, tools: dict) -> dict:
+    """The timed trajectory's own figures for the report (SI units): largest |qd| and |qdd| per
+    joint, the limits, peak tool speeds relative to the workpiece on and off cut, cut time and
+    the fraction of it inside the cut-speed window (whose lower bound is not a hard limit: the
+    tool starts and stops inside cuts). They describe what the export was given; what it
+    commands is re-checked by :func:`sculpt.export.checks.check_commanded`."""
+    tol = float(cell_cfg["export"]["limit_tolerance"])
+    lim = cell_cfg["limits"]
+    vmax = np.asarray(cell.velocity_limit, float)
+    amax = joint_accel_limit(cell, cell_cfg)
+    speed = tool_speed(timed, cell, tools)
+    cut = timed.segment == CUT
+    vcut_min = lim["cut_speed_min_mm_s"] * 1e-3
+    dt = np.gradient(timed.t)
+    cut_time = float(dt[cut].sum())
+    inside = cut & (speed >= vcut_min * (1 - tol))
+    return {
+        "max_abs_qd_rad_s": np.abs(timed.qd).max(axis=0).tolist(),
+        "max_abs_qdd_rad_s2": np.abs(timed.qdd).max(axis=0).tolist(),
+        "velocity_limit_rad_s": vmax.tolist(),
+        "accel_limit_rad_s2": amax.tolist(),
+        "peak_cut_speed_mm_s": float(speed[cut].max() * 1e3) if cut.any() else 0.0,
+        "peak_free_speed_mm_s": float(speed[~cut].max() * 1e3) if (~cut).any() else 0.0,
+        "cut_time_s": cut_time,
+        "cut_time_in_window_fraction": float(dt[inside].sum() / cut_time) if cut_time > 0 else 1.0,
+    }
+
+
+def tool_speed(timed: Timed, cell, tools: dict) -> np.ndarray:
+    """(K,) speed of the TCP relative to the workpiece (m/s), from the tool Jacobian: |J_lin qd|."""
+    speed = np.zeros(timed.K)
+    data = cell.make_data() if hasattr(cell, "make_data") else None
+    for ti in np.unique(timed.tool_index):
+        idx = np.flatnonzero(timed.tool_index == ti)
+        tool = tools[timed.tool_names[ti]]
+        _, J = cell.tool_jacobians(timed.q[idx], tool, data=data)
+        v = np.einsum("kij,kj->ki", J[:, :3, :], timed.qd[idx])
+        speed[idx] = np.linalg.norm(v, axis=1)
+    return speed

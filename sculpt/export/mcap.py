@@ -24,7 +24,7 @@ topic                         schema                     content
 ============================  =========================  ==================================================
 
 The Foxglove schemas are the ones Foxglove publishes, stored byte for byte
-in ``sculpt/foxglove_schemas/``. Log and publish times are the retimed
+in ``sculpt/export/foxglove_schemas/``. Log and publish times are the retimed
 sample times (ns), messages every ``1 / rate_hz`` seconds of trajectory time
 (and the last sample). A metadata record ``sculpt`` carries the provenance.
 
@@ -44,11 +44,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..core.trajectory import runs
+from ..core.trajectory import CUT, KIND_NAMES, runs
 
 FOXGLOVE_SCHEMA_DIR = Path(__file__).resolve().parent / "foxglove_schemas"
 WORKPIECE_FRAME, WORLD_FRAME, TOOL_FRAME = "workpiece", "world", "tool"
-SEGMENT_NAMES = {0: "free", 1: "inter", 2: "cut"}
 
 _TIME = {"type": "object", "title": "time", "properties": {
     "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
@@ -172,7 +171,7 @@ def scene_update(ns: int, tool_position: np.ndarray, segment: np.ndarray, cut_id
                            "color": {"r": 0.80, "g": 0.62, "b": 0.48, "a": 0.85}, "colors": []}],
         })
     lines = []
-    for a, b in runs(segment == 2, cut_id):
+    for a, b in runs(segment == CUT, cut_id):
         pid = int(patch_id[a])
         r, g, bl = _PALETTE[pid % len(_PALETTE)]
         lines.append({"type": 0, "pose": ident, "thickness": 2.0, "scale_invariant": True,
@@ -213,6 +212,29 @@ def tool_update(ns: int, tool) -> dict:
 # the file
 
 
+class _Log:
+    """An MCAP writer with one JSON channel per topic of :data:`TOPICS` and per-topic sequence numbers."""
+
+    def __init__(self, buf):
+        from mcap.writer import CompressionType, Writer
+
+        self.w = Writer(buf, chunk_size=1 << 20, compression=CompressionType.ZSTD, enable_crcs=True,
+                        enable_data_crcs=True)
+        self.w.start(profile="", library=f"sculpt {__version__}")
+        self.channels = {}
+        for topic in sorted(TOPICS):
+            name, data_fn = TOPICS[topic]
+            sid = self.w.register_schema(name=name, encoding="jsonschema", data=data_fn())
+            self.channels[topic] = self.w.register_channel(topic=topic, message_encoding="json", schema_id=sid,
+                                                           metadata={})
+        self.seq = {topic: 0 for topic in TOPICS}
+
+    def put(self, topic: str, t_ns: int, msg: dict) -> None:
+        self.w.add_message(channel_id=self.channels[topic], log_time=int(t_ns), publish_time=int(t_ns),
+                           data=_encode(msg), sequence=self.seq[topic])
+        self.seq[topic] += 1
+
+
 def mcap_bytes(timed, cell, tools: dict, provenance: dict, mesh: tuple | None = None,
                commanded_step: np.ndarray | None = None, step_deg: float | None = None,
                rate_hz: float = 50.0, cell_name: str = "cell", program: tuple | None = None) -> bytes:
@@ -220,7 +242,7 @@ def mcap_bytes(timed, cell, tools: dict, provenance: dict, mesh: tuple | None = 
 
     Parameters
     ----------
-    timed : :class:`sculpt.export.urscript.Timed`
+    timed : :class:`sculpt.core.trajectory.Timed`
     cell : the robot cell (FK: ``tool_poses``, ``world_to_workpiece``)
     tools : tool name -> Tool
     provenance : role -> sha256, written as metadata
@@ -231,87 +253,84 @@ def mcap_bytes(timed, cell, tools: dict, provenance: dict, mesh: tuple | None = 
         the programs command at each motion target (table held at its commanded angle) goes to
         ``/program/tool_pose``, to compare with ``/tool_pose``
     """
-    from mcap.writer import CompressionType, Writer
-
     K = timed.K
     period = float(np.median(np.diff(timed.t))) if K > 1 else 1.0
     stride = max(1, int(round(1.0 / (rate_hz * period))))
     idx = np.unique(np.concatenate([np.arange(0, K, stride), [K - 1]]))
     ns = np.rint((timed.t - timed.t[0]) * 1e9).astype(np.int64)
-
+    data = cell.make_data() if hasattr(cell, "make_data") else None
     # forward kinematics of every sample (for the cut strips) with the tool each sample uses
     T_tool = np.zeros((K, 4, 4))
-    data = cell.make_data() if hasattr(cell, "make_data") else None
     for ti in np.unique(timed.tool_index):
         sel = np.flatnonzero(timed.tool_index == ti)
         T_tool[sel] = cell.tool_poses(timed.q[sel], tools[timed.tool_names[ti]], data=data)
-    T_wp = cell.world_to_workpiece(timed.q[idx]) if hasattr(cell, "world_to_workpiece") else None
-    Q_tool = quaternions(T_tool[idx, :3, :3])
-    Q_wp = quaternions(T_wp[:, :3, :3]) if T_wp is not None else None
 
     buf = io.BytesIO()
-    w = Writer(buf, chunk_size=1 << 20, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
-    w.start(profile="", library=f"sculpt {__version__}")
-    channels = {}
-    for topic in sorted(TOPICS):
-        name, data_fn = TOPICS[topic]
-        sid = w.register_schema(name=name, encoding="jsonschema", data=data_fn())
-        channels[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid, metadata={})
-    seq = {topic: 0 for topic in TOPICS}
-
-    def put(topic: str, t_ns: int, msg: dict):
-        w.add_message(channel_id=channels[topic], log_time=int(t_ns), publish_time=int(t_ns),
-                      data=_encode(msg), sequence=seq[topic])
-        seq[topic] += 1
-
+    log = _Log(buf)
     names = [str(n) for n in cell.joint_names]
-    has_table = bool(getattr(cell, "has_turntable", timed.q.shape[1] > 6))
     patch_names = list(timed.patch_names)
-    put("/scene", int(ns[0]), scene_update(int(ns[0]), T_tool[:, :3, 3], timed.segment, timed.cut_id,
-                                           timed.patch_id, mesh, patch_names))
+    log.put("/scene", int(ns[0]), scene_update(int(ns[0]), T_tool[:, :3, 3], timed.segment, timed.cut_id,
+                                               timed.patch_id, mesh, patch_names))
     # the mounted tool, shown in the tool frame: at the start and wherever the tool index changes
     changes = np.concatenate([[0], np.flatnonzero(np.diff(timed.tool_index) != 0) + 1])
     for k in changes:
-        put("/scene", int(ns[k]), tool_update(int(ns[k]), tools[timed.tool_names[timed.tool_index[k]]]))
+        log.put("/scene", int(ns[k]), tool_update(int(ns[k]), tools[timed.tool_names[timed.tool_index[k]]]))
+    _put_samples(log, timed, cell, idx, ns, T_tool, names, patch_names, commanded_step, step_deg)
+    if program is not None:
+        _put_program_poses(log, timed, cell, tools, ns, program, data)
+    meta = {"sculpt_version": __version__, "cell": str(cell_name), "joint_names": json.dumps(names),
+            "patch_names": json.dumps(patch_names), "samples": str(K), "logged_samples": str(idx.size),
+            "rate_hz": repr(float(rate_hz))}
+    meta.update({f"sha256.{role}": str(sha) for role, sha in sorted(provenance.items())})
+    log.w.add_metadata(name="sculpt", data=dict(sorted(meta.items())))
+    log.w.finish()
+    return buf.getvalue()
+
+
+def _put_samples(log: _Log, timed, cell, idx: np.ndarray, ns: np.ndarray, T_tool: np.ndarray, names: list,
+                 patch_names: list, commanded_step, step_deg) -> None:
+    """The logged samples ``idx``: joint states, tool pose, frames and the turntable's angle."""
+    T_wp = cell.world_to_workpiece(timed.q[idx]) if hasattr(cell, "world_to_workpiece") else None
+    Q_tool = quaternions(T_tool[idx, :3, :3])
+    Q_wp = quaternions(T_wp[:, :3, :3]) if T_wp is not None else None
+    has_table = bool(getattr(cell, "has_turntable", timed.q.shape[1] > 6))
     for n, k in enumerate(idx):
         t_ns = int(ns[k])
         stamp = _stamp(t_ns)
         pid = int(timed.patch_id[k])
-        put("/joint_states", t_ns, {
+        log.put("/joint_states", t_ns, {
             "timestamp": stamp, "name": names, "position": timed.q[k].tolist(), "velocity": timed.qd[k].tolist(),
-            "acceleration": timed.qdd[k].tolist(), "segment": SEGMENT_NAMES.get(int(timed.segment[k]), "free"),
+            "acceleration": timed.qdd[k].tolist(), "segment": KIND_NAMES.get(int(timed.segment[k]), "free"),
             "cut_id": int(timed.cut_id[k]),
             "patch": patch_names[pid] if 0 <= pid < len(patch_names) else str(pid)})
-        put("/tool_pose", t_ns, {"timestamp": stamp, "frame_id": WORKPIECE_FRAME, "pose": _pose(T_tool[k], Q_tool[n])})
+        log.put("/tool_pose", t_ns, {"timestamp": stamp, "frame_id": WORKPIECE_FRAME,
+                                     "pose": _pose(T_tool[k], Q_tool[n])})
         if T_wp is not None:
-            put("/tf", t_ns, {"timestamp": stamp, "parent_frame_id": WORLD_FRAME, "child_frame_id": WORKPIECE_FRAME,
-                              "translation": _vec(T_wp[n, :3, 3]), "rotation": _q(Q_wp[n])})
-        put("/tf", t_ns, {"timestamp": stamp, "parent_frame_id": WORKPIECE_FRAME, "child_frame_id": TOOL_FRAME,
-                          "translation": _vec(T_tool[k, :3, 3]), "rotation": _q(Q_tool[n])})
+            log.put("/tf", t_ns, {"timestamp": stamp, "parent_frame_id": WORLD_FRAME,
+                                  "child_frame_id": WORKPIECE_FRAME, "translation": _vec(T_wp[n, :3, 3]),
+                                  "rotation": _q(Q_wp[n])})
+        log.put("/tf", t_ns, {"timestamp": stamp, "parent_frame_id": WORKPIECE_FRAME, "child_frame_id": TOOL_FRAME,
+                              "translation": _vec(T_tool[k, :3, 3]), "rotation": _q(Q_tool[n])})
         if has_table:
             msg = {"timestamp": stamp, "angle_deg": float(np.degrees(timed.q[k, 6]))}
             if commanded_step is not None and step_deg is not None:
                 msg["commanded_step"] = int(commanded_step[k])
                 msg["commanded_deg"] = float(commanded_step[k] * step_deg)
-            put("/turntable", t_ns, msg)
-    if program is not None:
-        targets, q_cmd, tool_at = program
-        targets = np.asarray(targets)
-        T_cmd = np.zeros((targets.size, 4, 4))
-        for ti in np.unique(tool_at[targets]):
-            sel = np.flatnonzero(tool_at[targets] == ti)
-            T_cmd[sel] = cell.tool_poses(q_cmd[targets[sel]], tools[timed.tool_names[ti]], data=data)
-        Q_cmd = quaternions(T_cmd[:, :3, :3])
-        for n, k in enumerate(targets):
-            put("/program/tool_pose", int(ns[k]), {"timestamp": _stamp(int(ns[k])), "frame_id": WORKPIECE_FRAME,
+            log.put("/turntable", t_ns, msg)
+
+
+def _put_program_poses(log: _Log, timed, cell, tools: dict, ns: np.ndarray, program: tuple, data) -> None:
+    """``/program/tool_pose``: the TCP at every motion target as the programs command it."""
+    targets, q_cmd, tool_at = program
+    targets = np.asarray(targets)
+    T_cmd = np.zeros((targets.size, 4, 4))
+    for ti in np.unique(tool_at[targets]):
+        sel = np.flatnonzero(tool_at[targets] == ti)
+        T_cmd[sel] = cell.tool_poses(q_cmd[targets[sel]], tools[timed.tool_names[ti]], data=data)
+    Q_cmd = quaternions(T_cmd[:, :3, :3])
+    for n, k in enumerate(targets):
+        log.put("/program/tool_pose", int(ns[k]), {"timestamp": _stamp(int(ns[k])), "frame_id": WORKPIECE_FRAME,
                                                    "pose": _pose(T_cmd[n], Q_cmd[n])})
-    meta = {"sculpt_version": __version__, "cell": str(cell_name), "joint_names": json.dumps(names),
-            "patch_names": json.dumps(patch_names), "samples": str(K), "logged_samples": str(idx.size),
-            "rate_hz": repr(float(rate_hz))}
-    meta.update({f"sha256.{role}": str(sha) for role, sha in sorted(provenance.items())})
-    w.add_metadata(name="sculpt", data=dict(sorted(meta.items())))
-    w.finish()
-    return buf.getvalue()
 
 
 def message_counts(data: bytes) -> dict:
