@@ -122,3 +122,24 @@ def test_the_golden_case_exports_the_same_bytes(run_cli, tmp_path):
     assert rc == 0, err
     assert out.read_bytes() == (GOLDEN / "expected" / "program.script").read_bytes()
     assert (tmp_path / "program-index.json").read_bytes() == (GOLDEN / "expected" / "program-index.json").read_bytes()
+
+
+def test_the_plan_must_hold_the_table_where_the_programs_do(cell_setup):
+    """The clearance re-checks read the plan's configurations: a plan whose table moves between
+    two turntable commands (what no program can do) is refused."""
+    from sculpt.export.checks import check_commanded, commanded_motion
+    from sculpt.export.plan import plan_export
+    from sculpt.export.program import build_programs
+
+    cfg, cell, tools = cell_setup
+    timed = make_timed(job(cell))
+    plan = plan_export(timed, cell, cfg, tools)
+    programs = build_programs(timed, plan, cell, cfg, tools, PROV)
+    motion = commanded_motion(programs, plan, timed, cfg, STEP)
+    check_commanded(motion, programs, plan.q_cmd, timed, cell, cfg, tools)
+    plan.q_cmd[FIRST_FREE_MID, 6] += STEP
+    with pytest.raises(InfeasibleError) as e:
+        check_commanded(motion, programs, plan.q_cmd, timed, cell, cfg, tools)
+    print(e.value)
+    assert str(e.value).startswith("the turntable would turn while the arm moves: at target")
+    assert f"(sample {FIRST_FREE_MID})" in str(e.value)
