@@ -143,7 +143,8 @@ def poses_of(name: str, tmp: Path):
 
 def seeded_trajectory(cfg, cell, poses):
     """optimise's seed for every patch, joined as optimise joins patches (shared rest points)."""
-    from sculpt.optimise.structure import build_layout, resample_path, seed
+    from sculpt.optimise.layout import build_layout, resample_path
+    from sculpt.optimise.seed import seed
 
     p = cfg["optimise"]
     off, pp, pt = poses["path_offsets"], poses["path_patch"], poses["path_tool"]

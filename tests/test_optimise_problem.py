@@ -16,7 +16,9 @@ from sculpt.robot.primitives import primitive_distance
 from sculpt.optimise.patch import optimise_patch, optimise_patches
 from sculpt.optimise.problem import PatchProblem
 from sculpt.robot.clearance import sphere_clearance
-from sculpt.optimise.structure import CUT, FREE, INTER, build_layout, lead_poses, resample_path, seed
+from sculpt.core.trajectory import CUT, FREE, INTER
+from sculpt.optimise.layout import build_layout, lead_poses, resample_path
+from sculpt.optimise.seed import seed
 from sculpt.robot import Cell
 from tests.conftest import ROOT
 
@@ -1278,7 +1280,7 @@ def test_each_joint_takes_the_turn_of_least_travel_over_the_job(cell_and_params)
     leaves the wrist near -2 pi, 5.6 rad from the rest pose it must return to; the least travel
     over the job takes both runs a turn higher (3.28 + 0.2 + 0.68 rad against 3 + 0.2 + 5.6).
     A run already on its best turn, and every other joint, stay as they are."""
-    from sculpt.optimise.structure import least_travel_turns
+    from sculpt.optimise.turns import least_travel_turns
 
     cell, _ = cell_and_params
     rest = np.zeros(cell.nq)
@@ -1307,7 +1309,7 @@ def test_the_turntable_takes_the_turn_that_keeps_its_limits_margin(cell_and_para
     -180 deg: the least travel alone keeps -360 (180 + 45 + 135 deg, against 180 + 45 + 225 deg a
     turn higher), where the limits' margin cannot be had; with the margin the first cut takes the
     table at 0 deg and the second at 45 deg, the least travel of the turns that keep it."""
-    from sculpt.optimise.structure import least_travel_turns
+    from sculpt.optimise.turns import least_travel_turns
 
     cell, p = cell_and_params
     assert cell.has_turntable and np.isclose(cell.lower[-1], -2 * np.pi)
@@ -1482,7 +1484,7 @@ def test_the_table_turns_the_short_way_between_cuts_where_the_limits_allow(cell_
     (:func:`sculpt.export.urscript.turntable_steps`, the oracle) would turn 169.2 deg the other way; the
     seed's turns are the export's: the second cut a turn on, at 217.8 deg (the third is then
     reached by the long way, the short one being past the +360 deg limit)."""
-    from sculpt.optimise.structure import least_travel_turns
+    from sculpt.optimise.turns import least_travel_turns
     from sculpt.export.plan import turntable_steps
 
     cell, _ = cell_and_params
@@ -1504,7 +1506,7 @@ def test_short_turns_moves_a_cut_a_whole_turn_only_where_its_turn_is_the_long_wa
     turn to 225 deg is the long way (135 deg the other way), so that run and the one after it
     take their angles a turn lower (-135, -63 deg), which is what the export commands
     (turntable_steps as the oracle); runs whose turns are all short keep their angles."""
-    from sculpt.optimise.structure import short_turns
+    from sculpt.optimise.turns import short_turns
     from sculpt.export.plan import turntable_steps
 
     cell, p = cell_and_params
@@ -1562,7 +1564,7 @@ def test_a_job_that_winds_the_table_unwinds_it_at_the_rest_pose(cell_and_params)
     the long turn stays at the rest pose, where the export follows the trajectory. Moving the
     last cut to 45 deg would travel 90 deg less but put the long turn between two cuts, where
     the export would turn the other way. short_turns moves nothing."""
-    from sculpt.optimise.structure import least_travel_turns, short_turns
+    from sculpt.optimise.turns import least_travel_turns, short_turns
 
     cell, p = cell_and_params
     rest = np.zeros(cell.nq)

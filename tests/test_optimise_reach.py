@@ -107,7 +107,7 @@ def test_a_ring_round_the_clay_is_cut_in_pieces_each_carried_clear(cell, post):
     independently at every pose, not just the measured ones)."""
     from sculpt.robot.clearance import sphere_clearance_arrays
     from sculpt.optimise.reach import configuration_pieces
-    from sculpt.optimise.structure import branch_run
+    from sculpt.optimise.seed import branch_run
     from sculpt.robot.tool import pose_matrices
 
     tool = cell.tool("rect-10")
@@ -132,7 +132,7 @@ def test_a_short_arc_in_reach_stays_one_piece(cell, post):
     """An arc on the robot's side of the post: one piece, hint's run clear by the margin."""
     from sculpt.robot.clearance import sphere_clearance_arrays
     from sculpt.optimise.reach import configuration_pieces
-    from sculpt.optimise.structure import branch_run
+    from sculpt.optimise.seed import branch_run
     from sculpt.robot.tool import pose_matrices
 
     tool = cell.tool("rect-10")
@@ -178,7 +178,8 @@ def test_the_seed_puts_every_piece_on_a_clear_configuration(cell, post):
     the table and the robot."""
     from sculpt.robot.clearance import sphere_clearance
     from sculpt.optimise.reach import split_by_configuration
-    from sculpt.optimise.structure import build_layout, seed
+    from sculpt.optimise.layout import build_layout
+    from sculpt.optimise.seed import seed
 
     tool = cell.tool("rect-10")
     p = _params(cell)
@@ -222,7 +223,7 @@ def test_measured_on_demand_is_what_the_batched_clearances_give(cell, post):
     values it has are those of measuring every branch of the same poses at once, the cut's per
     pose and branch, the approach's and retract's the least over their poses."""
     from sculpt.optimise.reach import _Measures
-    from sculpt.optimise.structure import lead_poses, tilt_rotations
+    from sculpt.optimise.layout import lead_poses, tilt_rotations
 
     tool = cell.tool("rect-10")
     p = _params(cell)
@@ -257,7 +258,7 @@ def test_body_clearance_is_the_best_over_every_angle_and_tilt(cell, post):
     bit for bit, as measuring every one."""
     from sculpt.robot.primitives import primitive_distance
     from sculpt.optimise.reach import _angles
-    from sculpt.optimise.structure import tilt_rotations
+    from sculpt.optimise.layout import tilt_rotations
 
     tool = cell.tool("rect-10")
     P, R = _ring(0.1005, 0.06, 48)

@@ -11,7 +11,12 @@ Modules by topic:
 - :mod:`.terms` -- every energy term of eqs. 4-11 on plain arrays of points and
   their Jacobians with respect to q.
 - :mod:`.sweep` -- the swept tool surface S_cut and closest points on it.
-- :mod:`.structure` -- the trajectory layout of Fig. 12 and its IK seed.
+- :mod:`.layout` -- the trajectory layout of Fig. 12: segment kinds, reference poses, leads.
+- :mod:`.reach` -- what the cell reaches clear: unreachable cut points, cuts split by configuration.
+- :mod:`.seed` -- the initial joint trajectory: IK per cut, branch and table angle choice.
+- :mod:`.turns` -- whole turns of the revolute joints in joint runs (least travel, short table turns).
+- :mod:`.free_motion` -- the free runs between cuts and the table's stops.
+- :mod:`.merge` -- per-patch trajectories joined into the job's.
 - :mod:`.problem` -- the energy of one patch on a robot cell.
 - :mod:`.solver` -- damped Newton with backtracking line search on banded systems.
 """

@@ -17,37 +17,52 @@ non-negative:
 If none is clear, a bidirectional rapidly-exploring random tree (RRT-connect, Kuffner and LaValle
 2000) searches joint space between the two ends (:func:`connect`), its path shortened greedily;
 only if that finds nothing either is the candidate with the largest least clearance kept, and the
-optimiser has to finish the job. (On the head's left cheek 8 of its 98 free runs had no clear
-candidate, the next cut mostly on another IK branch or turntable angle: a reconfiguration of
-several radians beside the clay that no lift or rest detour clears; the search clears 6.)
+optimiser has to finish the job. (A run to a cut on another IK branch or turntable angle is a
+reconfiguration of several radians beside the clay, which no lift or rest detour may clear.)
 
 The table turns as the cell turns it: only between cuts, with the arm at rest. A run whose ends
 lie on different table angles is planned with the table held on the first end's angle up to a
 *stop* and on the second's from there (:func:`held_clearance` checks the candidates so, the turn
 at the stop included, and puts the stop where the run is clearest); retime brings the arm to
-rest there and the exported program turns the table there. (Interpolating the table along the
-run instead, as the plan once did, differed from what the cell does by up to the whole turn.)
+rest there and the exported program turns the table there. (A table interpolated along the run
+would differ from what the cell does by up to the whole turn.)
 
 Each segment then gets as many points (its end corner included; the whole run at least
 ``free_points_min``) as the largest step of the arm's three positioning joints
 (``free_step_rad``), of its three wrist joints (``free_wrist_step_rad``) and the tool's travel
-relative to the workpiece (0.7 ``free_tool_step_max_m``, at three wire points, so turntable
-turns count by what they move the tool) need.
+relative to the workpiece (:data:`TOOL_STEP_SHARE` ``free_tool_step_max_m``, at three wire
+points, so turntable turns count by what they move the tool) need.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .turns import MAX_BRANCH_STEP_RAD, continuous
+
 #: joint-space samples per segment for the clearance check of a candidate
 CHECK_SAMPLES = 17
+#: rad: table angles closer than this are one angle (the run's ends share it: no turn)
+SAME_ANGLE_RAD = 1e-9
+#: m: the clearance a candidate may lose to rounding against its ends and still count as clear
+CLEAR_TOL_M = 1e-9
+#: rad: how far the search box reaches beyond the span of a run's two ends, per joint: room to go
+#: round what blocks the straight line, small enough that the tree stays near it
+SEARCH_MARGIN_RAD = 1.0
+#: the share of ``free_tool_step_max_m`` a free point's step plans for: the optimiser moves the
+#: points afterwards, and the bound must still hold
+TOOL_STEP_SHARE = 0.7
+#: rad: the table turn between the configurations :func:`turn_stops` checks while the table turns
+STOP_TURN_STEP_RAD = np.radians(6.0)
+#: m: distances past this are not resolved by :func:`turn_stops` (only the clearest place counts)
+STOP_CUTOFF_M = 0.5
+#: wire points of :func:`wire_probe`
+WIRE_PROBE_POINTS = 15
 
 
 def lifted(cell, tool, q: np.ndarray, lift_m: float):
     """The joint vector (nq,) that lifts the TCP at q by ``lift_m`` along its incline axis (tool z),
     on q's branch and turntable angle; None when the IK cannot reach it."""
-    from .structure import continuous
-
     pose = cell.tool_poses(q[None], tool)[0]
     up = pose.copy()
     up[:3, 3] = pose[:3, 3] + lift_m * pose[:3, 2]
@@ -57,7 +72,7 @@ def lifted(cell, tool, q: np.ndarray, lift_m: float):
     if not bool(np.asarray(ok).all()):
         return None
     q_up = continuous(cell, np.asarray(q_up, float), q)[0]
-    if np.abs(q_up - q).max() > 1.0:          # the IK jumped to another branch: not a lift
+    if np.abs(q_up - q).max() > MAX_BRANCH_STEP_RAD:          # the IK jumped to another branch: not a lift
         return None
     return q_up
 
@@ -94,7 +109,7 @@ def held(way: list, stop: int | None) -> list:
 
 
 def _turns(cell, a0: float, a1: float) -> bool:
-    return bool(cell.has_turntable) and abs(float(a1) - float(a0)) > 1e-9
+    return bool(cell.has_turntable) and abs(float(a1) - float(a0)) > SAME_ANGLE_RAD
 
 
 #: the stop samples (clearest on their two sides) whose table turn a plan measures
@@ -127,7 +142,7 @@ def _held_clearance(cell, clearance, way: list, stop: int | None = None, extra=N
     a0, a1 = W[0, -1], W[-1, -1]
     K = len(W) - 1
     # CHECK_SAMPLES per segment at least, and no joint turning more than EDGE_STEP_RAD between two
-    # (a wrist swing of 3 rad on 17 samples passed the forearm through the wrist unseen)
+    # (17 samples of a 3 rad wrist swing can miss the forearm passing through the wrist)
     n = np.maximum(CHECK_SAMPLES, np.ceil(np.abs(np.diff(W, axis=0)).max(axis=1) / EDGE_STEP_RAD) + 1)
     s = [np.linspace(0.0, 1.0, int(m))[:-1] for m in n]
     D = np.concatenate([W[k] + s[k][:, None] * (W[k + 1] - W[k]) for k in range(K)] + [W[-1:]])
@@ -191,14 +206,14 @@ def plan(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarray, cle
         if base is None:
             base = min(0.0, float(at_ends.min()))
         way, stop = split_at(way, where)
-        if c >= base - 1e-9:
+        if c >= base - CLEAR_TOL_M:
             return held(way, stop), c, stop
         if best is None or c > best[1]:
             best = (held(way, stop), c, stop)
     rounds = int(params["free_search_rounds"])
     if rounds > 0:
         def clear_edges(A, B):
-            return edge_clearances(clearance, A, B, EDGE_STEP_RAD) >= base - 1e-9
+            return edge_clearances(clearance, A, B, EDGE_STEP_RAD) >= base - CLEAR_TOL_M
 
         turning = _turns(cell, q_from[-1], q_to[-1])
 
@@ -213,13 +228,13 @@ def plan(cell, tool, q_from: np.ndarray, q_to: np.ndarray, rest: np.ndarray, cle
                                                     for i in range(int(ok.sum()))])
                 ct = np.full(int(ok.sum()), np.inf)
                 np.minimum.at(ct, at, np.asarray(clearance_per_config(clearance, Q)))
-                ok[np.flatnonzero(ok)] = ct >= base - 1e-9
+                ok[np.flatnonzero(ok)] = ct >= base - CLEAR_TOL_M
             return ok
 
-        # the box the search samples: the ends' span widened by a radian per arm joint; each
-        # tree keeps the table at its own end's angle
-        lo = np.minimum(q_from, q_to) - 1.0
-        hi = np.maximum(q_from, q_to) + 1.0
+        # the box the search samples: the ends' span widened per arm joint; each tree keeps the
+        # table at its own end's angle
+        lo = np.minimum(q_from, q_to) - SEARCH_MARGIN_RAD
+        hi = np.maximum(q_from, q_to) + SEARCH_MARGIN_RAD
         lo, hi = np.maximum(lo, cell.lower), np.minimum(hi, cell.upper)
         # seeded by the ends themselves: the same run gets the same path
         rng = np.random.default_rng(np.frombuffer(np.concatenate([q_from, q_to]).tobytes(), np.uint32))
@@ -344,7 +359,7 @@ def points(cell, tool, waypoints: list, params: dict, stop: int | None = None):
     turns it only there, with the arm at rest)."""
     step = float(params["free_step_rad"])
     wrist = float(params["free_wrist_step_rad"])
-    delta = 0.7 * float(params["free_tool_step_max_m"])
+    delta = TOOL_STEP_SHARE * float(params["free_tool_step_max_m"])
     probe = tool.samples()[[0, len(tool.samples()) // 2, -1]]     # wire ends and middle
     segs = []
     for k, (a, b) in enumerate(zip(waypoints[:-1], waypoints[1:])):
@@ -358,7 +373,7 @@ def points(cell, tool, waypoints: list, params: dict, stop: int | None = None):
         X = cell.tool_positions(line, tool, probe)
         travel = float(np.linalg.norm(np.diff(X, axis=0), axis=2).max(axis=1).sum())
         # the three positioning joints swing the arm's big links, the wrist's turns its own links
-        # past the forearm (a 0.95 rad wrist step between two points went through it); what the
+        # past the forearm (a wrist step of about a radian between two points can pass through it); what the
         # turntable does shows in the tool's own travel (relative to the workpiece)
         counts.append(int(max(np.ceil(np.abs(b - a)[:3].max() / step), np.ceil(np.abs(b - a)[3:6].max() / wrist),
                               np.ceil(travel / delta), 1.0)))
@@ -396,7 +411,7 @@ def free_gaps(layout) -> list:
     return list(zip(firsts, ends))
 
 
-def wire_probe(tool, n: int = 15) -> np.ndarray:
+def wire_probe(tool, n: int = WIRE_PROBE_POINTS) -> np.ndarray:
     """n points (n, 3) spread evenly along the tool's wire samples (tool frame): the free-motion
     tests of the wire against the workpiece."""
     wire = tool.samples()
@@ -429,7 +444,7 @@ def turn_configurations(q: np.ndarray, turns: list, step: float = TURN_STEP_RAD)
     return np.concatenate(Q), np.array(at, np.int64)
 
 
-def turn_stops(cell, tool, clay, q: np.ndarray, layout, cutoff: float = 0.5) -> np.ndarray:
+def turn_stops(cell, tool, clay, q: np.ndarray, layout, cutoff: float = STOP_CUTOFF_M) -> np.ndarray:
     """(T,) bool: the layout's stops, and one more in each free run whose ends have different
     turntable angles in q (T, nq) but no stop: its free point where the wire stays clearest of
     the workpiece W while the table turns from the one angle to the other with the arm held
@@ -449,10 +464,10 @@ def turn_stops(cell, tool, clay, q: np.ndarray, layout, cutoff: float = 0.5) -> 
         return np.zeros(T, bool)
     probe = wire_probe(tool)
     for a, b in free_gaps(layout):
-        if b <= a or abs(float(q[b, -1] - q[a - 1, -1])) <= 1e-9 or stop[a:b].any():
+        if b <= a or abs(float(q[b, -1] - q[a - 1, -1])) <= SAME_ANGLE_RAD or stop[a:b].any():
             continue
         Q, at = turn_configurations(q, [(t, float(q[a - 1, -1]), float(q[b, -1])) for t in range(a, b)],
-                                    np.radians(6.0))
+                                    STOP_TURN_STEP_RAD)
         X = cell.tool_positions(Q, tool, probe).reshape(-1, 3)
         d = np.full(b - a, np.inf)
         np.minimum.at(d, np.repeat(at - a, len(probe)), clay.query(X, cutoff)[1])

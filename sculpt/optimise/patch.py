@@ -35,8 +35,10 @@ from ..robot.clearance import sphere_clearance_arrays
 from .problem import CONSTRAINT_TERMS, PatchProblem
 from .reach import body_clearance, clean_runs, reachable_runs, split_by_configuration, split_paths
 from .solver import newton, single_blas_thread
-from .structure import (CUT, FREE, INTER, Layout, assemble, build_layout, continuous, lead_poses,
-    resample_path, seed, short_turns)
+from ..core.trajectory import CUT, FREE, INTER
+from .layout import Layout, build_layout, lead_poses, resample_path
+from .seed import assemble, seed
+from .turns import continuous, short_turns
 
 KIND = {FREE: "free", INTER: "inter", CUT: "cut"}
 

@@ -54,7 +54,8 @@ from ..robot.clearance import _wire_points
 from ..robot.primitives import primitive_distance
 from .swept_surface import SweptSurface
 from .residuals import QUADRATIC, Activation, Assembly, Residual
-from .structure import CUT, FREE, INTER, Layout
+from ..core.trajectory import CUT, FREE, INTER
+from .layout import Layout
 
 #: most configurations checked inside one interval between points (plan_between), and in the final check
 MAX_BETWEEN = 24
