@@ -32,13 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from sculpt import __version__
 from sculpt.core import log
-from sculpt.core.artefacts import load_json, load_npz, make_meta, save_json, save_npz, sha256_arrays, sha256_file
-from sculpt.core.config import load_cell, public
+from sculpt.core.artefacts import load_json, load_npz, save_json, save_npz, sha256_arrays, sha256_file
+from sculpt.core.config import load_cell
 from sculpt.core.errors import InfeasibleError, UserError
-from sculpt.optimise.merge import Part, merge_parts, meta_difference, patch_inputs_sha256, patches_with_paths
-from sculpt.optimise.patch import WORKPIECE_MODEL, optimise_patches
+from sculpt.optimise.merge import Part, merge_parts, patches_with_paths, reuse_difference
+from sculpt.optimise.output import (JobInputs, empty_trajectory_arrays, failure_summary, job_poses,
+                                    trajectory_arrays)
+from sculpt.optimise.patch import optimise_patches
 from sculpt.robot import Cell
 from sculpt.robot.tool import check_tools, describe_tools, tools_from_cell
 from stages._common import add_input, beside
@@ -88,8 +89,7 @@ def run(args) -> int:
     if args.list_patches:
         if args.poses is None:
             raise UserError("--list-patches needs --poses", field="--poses")
-        poses = load_npz(args.poses, "sculpt.poses")
-        for pid in patches_with_paths(poses["path_patch"]):
+        for pid in patches_with_paths(load_npz(args.poses, "sculpt.poses")["path_patch"]):
             print(pid)
         return 0
     for flag, value in (("--patches", args.patches), ("--poses", args.poses), ("--cell", args.cell),
@@ -97,6 +97,28 @@ def run(args) -> int:
         if value is None:
             raise UserError(f"{flag} is required", field=flag)
     out = Path(args.output)
+    patches, poses, cell_cfg, tools = _load(args)
+    names = list(patches.meta["patch_names"])
+    patch = _selected_patch(args, names, poses)
+    cell = Cell.from_config(cell_cfg, tools)
+    job_in = JobInputs({"patches": args.patches, "poses": args.poses, "cell": args.cell}, cell_cfg["optimise"],
+                       cell_cfg, list(cell.joint_names), describe_tools(tools), names,
+                       patches.meta["mesh_sha256"], sha256_file(args.cell), sha256_file(args.poses),
+                       np.asarray(patches["vertices"], np.float64), np.asarray(patches["faces"], np.int64),
+                       np.asarray(patches["face_label"]), patches.ragged("patch_faces"),
+                       job_poses(poses, [poses.meta["tools"][int(i)]["name"] for i in poses["path_tool"]]))
+    if args.merge is not None:
+        return _merge(args, out, job_in, patches_with_paths(poses["path_patch"]), cell.nq)
+    if args.reuse and patch is not None and _reuse(out, patch, job_in):
+        return 0
+    job = optimise_patches(cell, job_in.V, job_in.F, job_in.face_label, job_in.patch_faces, names, job_in.poses,
+                           job_in.params, None if patch is None else [names.index(patch)])
+    return _write(args, out, patch, job_in, job, trajectory_arrays(cell, list(tools), job))
+
+
+def _load(args):
+    """The patches, poses and cell of the job, checked to belong together: (patches, poses,
+    cell.json with defaults, tools by name)."""
     patches = load_npz(args.patches, "sculpt.patches")
     poses = load_npz(args.poses, "sculpt.poses")
     cell_cfg = load_cell(args.cell)
@@ -111,7 +133,14 @@ def run(args) -> int:
         raise UserError(f"patch names {qm['patch_names']} differ from those of {args.patches} {pm['patch_names']}",
                         file=args.poses, field="patch_names")
     check_tools(qm["tools"], tools, file=args.poses, other=args.cell)
-    names = list(pm["patch_names"])
+    path_tool = poses["path_tool"]
+    if len(path_tool) and (path_tool.min() < 0 or path_tool.max() >= len(qm["tools"])):
+        raise UserError("path_tool must index meta tools", file=args.poses, field="path_tool")
+    return patches, poses, cell_cfg, tools
+
+
+def _selected_patch(args, names: list, poses) -> str | None:
+    """The name of the one patch to optimise (--patch or --patch-id), None for the whole job."""
     patch = args.patch
     if args.patch_id is not None:
         if not 0 <= args.patch_id < len(names):
@@ -120,71 +149,20 @@ def run(args) -> int:
         patch = names[args.patch_id]
     if args.reuse and patch is None:
         raise UserError("--reuse keeps a per-patch trajectory: it needs --patch or --patch-id", field="--reuse")
-    only = None
     if patch is not None:
         if patch not in names:
             raise UserError(f"unknown patch {patch!r}: {args.patches} has {', '.join(names)}", field="--patch")
-        only = [names.index(patch)]
-        if not np.any(poses["path_patch"] == only[0]):
+        if not np.any(poses["path_patch"] == names.index(patch)):
             raise UserError(f"patch {patch!r} has no paths in {args.poses}",
                             field="--patch" if args.patch_id is None else "--patch-id")
-    off = poses["path_offsets"]
-    path_tool = poses["path_tool"]
-    if len(path_tool) and (path_tool.min() < 0 or path_tool.max() >= len(qm["tools"])):
-        raise UserError("path_tool must index meta tools", file=args.poses, field="path_tool")
-    params = cell_cfg["optimise"]
-    cell = Cell.from_config(cell_cfg, tools)
-    inputs = {"patches": args.patches, "poses": args.poses, "cell": args.cell}
-    tool_names = [qm["tools"][int(i)]["name"] for i in path_tool]
-    pf = patches.ragged("patch_faces")
-    V = np.asarray(patches["vertices"], np.float64)
-    F = np.asarray(patches["faces"], np.int64)
-    face_label = np.asarray(patches["face_label"])
-    job_poses = {"position": poses["position"], "rotation": poses["rotation"], "path_offsets": off,
-                 "path_patch": poses["path_patch"], "path_tool_name": tool_names,
-                 "path_offset": (np.asarray(poses["path_offset"], np.float64) if "path_offset" in poses
-                                 else np.zeros(len(poses["path_patch"])))}
-    cell_sha = sha256_file(args.cell)
+    return patch
 
-    def trajectory_meta(patch_name, feasible, patches_optimised):
-        """The meta of a trajectory of these inputs (the whole job when patch_name is None)."""
-        part = {} if patch_name is None else {"patch_inputs_sha256": patch_inputs_sha256(
-            V, F, face_label, pf[names.index(patch_name)], names.index(patch_name), patch_name, job_poses,
-            public(cell_cfg), __version__)}
-        return make_meta("sculpt.trajectory", 1, inputs, {"optimise": params, "patch": patch_name},
-                         joint_names=list(cell.joint_names), tools=describe_tools(tools), patch_names=names,
-                         mesh_sha256=pm["mesh_sha256"], cell_sha256=cell_sha,
-                         poses_sha256=sha256_file(args.poses), feasible=feasible,
-                         patches_optimised=patches_optimised, **part)
 
-    def report_doc(patch_name, feasible, target, seconds, points, patch_docs):
-        return make_meta("sculpt.optimise-report", 1, inputs, {"optimise": public(params), "patch": patch_name},
-                         mesh_sha256=pm["mesh_sha256"], feasible=feasible,
-                         written=None if target is None else str(target), seconds=round(seconds, 3),
-                         trajectory_points=int(points), workpiece_model=WORKPIECE_MODEL, patches=patch_docs)
-
-    if args.merge is not None:
-        return _merge(args, out, names, patches_with_paths(poses["path_patch"]), cell.nq, trajectory_meta,
-                      report_doc)
-
-    if args.reuse and patch is not None and _reuse(out, patch, trajectory_meta(patch, True, [patch]), report_doc):
-        return 0
-    job = optimise_patches(cell, V, F, face_label, pf, names, job_poses, params, only)
-
-    cell_names = list(tools)
-    tool_index = np.array([cell_names.index(n) for n in job.tool_name], np.int64)
-    pos = np.zeros((len(job.q), 3))
-    rot = np.zeros((len(job.q), 3, 3))
-    for i, n in enumerate(cell_names):
-        sel = tool_index == i
-        if sel.any():
-            P = cell.tool_poses(job.q[sel], n)
-            pos[sel], rot[sel] = P[:, :3, 3], P[:, :3, :3]
-    meta = trajectory_meta(patch, job.feasible, [r["name"] for r in job.patches])
-    arrays = {"q": job.q, "segment": job.segment, "cut_id": job.cut_id, "patch_id": job.patch_id,
-              "tool_index": tool_index, "tool_position": pos, "tool_rotation": rot, "stop": job.stop}
+def _write(args, out: Path, patch: str | None, job_in: JobInputs, job, arrays: dict) -> int:
+    """Write the trajectory (under the output name only when feasible) and its report."""
+    meta = job_in.trajectory_meta(patch, job.feasible, [r["name"] for r in job.patches])
     target = out if job.feasible else (out.with_name(out.stem + ".infeasible.npz") if args.allow_infeasible else None)
-    report = report_doc(patch, job.feasible, target, job.seconds, len(job.q), job.patches)
+    report = job_in.report(patch, job.feasible, target, job.seconds, len(job.q), job.patches)
     report_path = beside(out, "optimise-report.json") if patch is None else part_report_path(out)
     if target is not None:
         save_npz(target, meta, arrays)
@@ -192,10 +170,7 @@ def run(args) -> int:
     for r in job.patches:
         log.progress(f"{NAME}: {r['name']}: {r['status']}, {r['trajectory_points']} points, {r['seconds']:.1f} s")
     if not job.feasible:
-        first = next(f for r in job.patches for f in r["failures"])
-        where = (f"{first['what']} at trajectory point {first['point']} ({first['segment']}, cut {first['cut_id']}): "
-                 f"{first['value']:.4g} < {first['limit']:.4g}")
-        n = sum(len(r["failures"]) for r in job.patches)
+        n, where = failure_summary(job.patches)
         if args.allow_infeasible:
             log.warn(f"{n} hard constraints fail, first {where}; wrote {target} for inspection (see {report_path})")
             return 0
@@ -205,7 +180,7 @@ def run(args) -> int:
     return 0
 
 
-def _merge(args, out: Path, names: list, required: list, nq: int, trajectory_meta, report_doc) -> int:
+def _merge(args, out: Path, job_in: JobInputs, required: list, nq: int) -> int:
     """--merge: load, check and join the parts; write the trajectory and report of the whole job."""
     parts = []
     for src in args.merge:
@@ -215,25 +190,22 @@ def _merge(args, out: Path, names: list, required: list, nq: int, trajectory_met
         tr = load_npz(src, "sculpt.trajectory")
         report = load_json(rsrc, "sculpt.optimise-report") if rsrc.is_file() else None
         parts.append(Part(str(src), tr.meta, {k: tr[k] for k in tr.arrays}, report, str(rsrc)))
-    merged = merge_parts(parts, names, required,
-                         lambda name: trajectory_meta(name, True, [name]))
+    names = job_in.patch_names
+    merged = merge_parts(parts, names, required, lambda name: job_in.trajectory_meta(name, True, [name]))
     done = [names[p] for p in merged.patch_ids]
     # no patch with paths: the empty trajectory the whole run writes too
-    arrays = merged.arrays or {"q": np.zeros((0, nq)), "segment": np.zeros(0, np.int8),
-                               "cut_id": np.zeros(0, np.int64), "patch_id": np.zeros(0, np.int64),
-                               "tool_index": np.zeros(0, np.int64), "tool_position": np.zeros((0, 3)),
-                               "tool_rotation": np.zeros((0, 3, 3))}
-    report = report_doc(None, True, out, merged.seconds, len(arrays["q"]), merged.patches)
+    arrays = merged.arrays or empty_trajectory_arrays(nq)
+    report = job_in.report(None, True, out, merged.seconds, len(arrays["q"]), merged.patches)
     report_path = beside(out, "optimise-report.json")
-    save_npz(out, trajectory_meta(None, True, done), arrays)
+    save_npz(out, job_in.trajectory_meta(None, True, done), arrays)
     save_json(report_path, report)
     log.info(f"merged {len(parts)} parts ({', '.join(done)}) into {out} and {report_path}")
     return 0
 
 
-def _reuse(out: Path, patch: str, meta: dict, report_doc) -> bool:
+def _reuse(out: Path, patch: str, job_in: JobInputs) -> bool:
     """--reuse: keep the part ``out`` when it was optimised from the same patch inputs (its
-    patch_inputs_sha256 is that of ``meta``), rewriting it and its report with this run's meta."""
+    patch_inputs_sha256 is this run's), rewriting it and its report with this run's meta."""
     report_path = part_report_path(out)
     if not (out.is_file() and report_path.is_file()):
         return False
@@ -244,15 +216,13 @@ def _reuse(out: Path, patch: str, meta: dict, report_doc) -> bool:
         log.info(f"{NAME}: {out} is not reusable ({e}): optimising {patch!r}")
         return False
     arrays = {k: old[k] for k in old.arrays}
-    # the files of the job may differ (other patches' paths), what this patch's optimisation reads not
-    changed = meta_difference(old.meta, meta, ignore=("inputs", "poses_sha256", "cell_sha256"))
-    if changed is None and not ([p.get("name") for p in report["patches"]] == [patch]
-                                and report["trajectory_points"] == len(arrays["q"])):
-        changed = ("report", f"{report_path} is not the report of {out}")
+    meta = job_in.trajectory_meta(patch, True, [patch])
+    changed = reuse_difference(old.meta, meta, report, patch, len(arrays["q"]),
+                               f"{report_path} is not the report of {out}")
     if changed is not None:
         log.info(f"{NAME}: {changed[1]} of patch {patch!r} changed since {out} was written: optimising it")
         return False
-    fresh = report_doc(patch, True, out, report["seconds"], len(arrays["q"]), report["patches"])
+    fresh = job_in.report(patch, True, out, report["seconds"], len(arrays["q"]), report["patches"])
     save_npz(out, meta, arrays)
     save_json(report_path, fresh)
     log.progress(f"{NAME}: {patch}: its inputs are those {out} was optimised from; kept it (--reuse)")

@@ -138,6 +138,19 @@ def meta_difference(have: dict, want: dict, ignore=()) -> tuple | None:
     return None
 
 
+def reuse_difference(old_meta: dict, meta: dict, report: dict, patch: str, points: int, mismatch: str):
+    """Why a part written before (its meta ``old_meta``, its report ``report``, ``points``
+    trajectory points) is not the one this run of patch ``patch`` would write (``meta``): as
+    :func:`meta_difference` gives it, or ("report", ``mismatch``) when the report is not of that
+    part; None when it can be kept. The files of the job may differ (other patches' paths),
+    what this patch's optimisation reads not."""
+    changed = meta_difference(old_meta, meta, ignore=("inputs", "poses_sha256", "cell_sha256"))
+    if changed is None and not ([p.get("name") for p in report["patches"]] == [patch]
+                                and report["trajectory_points"] == points):
+        changed = ("report", mismatch)
+    return changed
+
+
 def _check_meta(part: Part, expected: dict) -> None:
     d = meta_difference(part.meta, expected)
     if d:
@@ -191,7 +204,7 @@ def merge_parts(parts: list[Part], patch_names: list[str], required: list[int],
         raise UserError(f"no part for patch{'es' if len(missing) > 1 else ''} {', '.join(map(repr, missing))} "
                         f"(every patch with paths needs one)", field="--merge")
     order = sorted(by_patch)
-    # a part written before trajectories had ``stop`` (kept by --reuse) has no stops
+    # a part of a trajectory without ``stop`` (an older part kept by --reuse) has no stops
     if any("stop" in by_patch[p].arrays for p in order):
         for p in order:
             a = by_patch[p].arrays
