@@ -12,7 +12,7 @@ Part 2 retimes every ``build/<example>/trajectory.npz`` that exists (made by ``m
 pipeline EXAMPLE=<example>``) with ``examples/<example>/cell.json``.
 
 Part 3 ("seeded") does the same for every example on optimise's SEED trajectory (its own
-layout and IK seed, ``sculpt.optimise.structure``, not optimised): the poses come from
+layout and IK seed, ``sculpt.optimise.layout`` and ``.seed``, not optimised): the poses come from
 ``build/<example>/poses.npz`` or from running decompose, init-paths and tool-directions
 into a temporary folder. Same cut paths, leads and free runs as the optimised job, so the
 ratio against the baseline is representative while optimised trajectories are missing.
