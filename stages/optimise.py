@@ -50,12 +50,11 @@ ORDER = 40
 
 
 def configure(parser) -> None:
-    add_input(parser, "--patches", "patches.npz from decompose (the scaled target mesh and its patches); required except with "
-              "--list-patches",
-              required=False)
+    add_input(parser, "--patches", "patches.npz from decompose (the scaled target mesh and its patches); required "
+              "except with --list-patches", required=False)
     add_input(parser, "--poses", "poses.npz from tool-directions (TCP poses of every path)", required=False)
-    add_input(parser, "--cell", "cell.json (robot, tools, turntable, obstacles, the 'optimise' settings); required except with "
-              "--list-patches",
+    add_input(parser, "--cell", "cell.json (robot, tools, turntable, obstacles, the 'optimise' settings); required "
+              "except with --list-patches",
               required=False)
     parser.add_argument("-o", "--output", metavar="FILE", default=None,
                         help="trajectory.npz to write (optimise-report.json is written beside it; with "

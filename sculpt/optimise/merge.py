@@ -74,19 +74,21 @@ def patch_inputs_sha256(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, pa
     F (F, 3)); ``face_label`` (F,), which says what the patches cut before this one removed; which
     patches those are (the ids with paths below ``patch_id``); the patch's overlapped faces
     ``patch_faces`` (its row of the patches.npz CSR); the indices, TCP poses, roughing offsets and
-    tool names of its paths (``poses`` as for ``optimise_patches``); ``cell``, the loaded cell.json with its defaults
-    filled (robot, tools, obstacles, settings; without the loader's private keys); the sculpt version. Two runs with the same value write the same trajectory, whatever else in the
-    poses (the other patches' paths) changed.
+    tool names of its paths (``poses`` as for ``optimise_patches``); ``cell``, the loaded cell.json
+    with its defaults filled (robot, tools, obstacles, settings; without the loader's private keys);
+    the sculpt version. Two runs with the same value write the same trajectory, whatever else in
+    the poses (the other patches' paths) changed.
     """
     off, pp = np.asarray(poses["path_offsets"]), np.asarray(poses["path_patch"])
     ks = [k for k in range(len(pp)) if pp[k] == patch_id and off[k + 1] > off[k]]
     rows = np.concatenate([np.arange(off[k], off[k + 1]) for k in ks]) if ks else np.zeros(0, np.int64)
+    roughing = np.asarray(poses.get("path_offset", np.zeros(len(pp))), np.float64)
     arrays = sha256_arrays(np.asarray(V, np.float64), np.asarray(F, np.int64), np.asarray(face_label, np.int64),
                            np.asarray(patch_faces, np.int64), np.asarray(ks, np.int64),
                            np.asarray([off[k + 1] - off[k] for k in ks], np.int64),
                            np.asarray(poses["position"], np.float64)[rows],
                            np.asarray(poses["rotation"], np.float64)[rows],
-                           np.asarray(poses.get("path_offset", np.zeros(len(pp))), np.float64)[np.asarray(ks, np.int64)])
+                           roughing[np.asarray(ks, np.int64)])
     doc = {"arrays": arrays, "patch_id": int(patch_id), "patch_name": patch_name,
            "cut_before": [p for p in patches_with_paths(pp) if p < patch_id],
            "tools": [poses["path_tool_name"][k] for k in ks], "cell": cell,

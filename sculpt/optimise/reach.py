@@ -108,7 +108,8 @@ def _angles(cell) -> list:
     if not cell.has_turntable:
         return [0.0]
     lo, hi = cell.lower[-1], cell.upper[-1]
-    return [a for a in np.arange(TABLE_TRY_ANGLES) * TABLE_TRY_STEP_RAD if lo <= a <= hi] or [float(np.clip(0.0, lo, hi))]
+    every = np.arange(TABLE_TRY_ANGLES) * TABLE_TRY_STEP_RAD
+    return [a for a in every if lo <= a <= hi] or [float(np.clip(0.0, lo, hi))]
 
 
 def _branches(cell, tool, jobs: list):

@@ -97,7 +97,7 @@ def least_travel_turns(cell, runs: list, rest: np.ndarray, margin: float = 0.0, 
             continue
         table = cell.has_turntable and j == cell.nq - 1
         options, penalty, reach = _turn_options(cell, out, j, margin, table)
-        moved = [(move_cost * (np.array(options[c]) != 0) if move_cost else 0.0) + penalty[c] for c in range(len(out))]
+        moved = [(move_cost * (np.array(opt) != 0) if move_cost else 0.0) + pen for opt, pen in zip(options, penalty)]
         for c, m in enumerate(_least_travel_choice(out, j, rest, options, moved, reach, table)):
             out[c][:, j] += 2 * np.pi * m
     return out
