@@ -346,7 +346,7 @@ def test_point_kernels_equal_the_numpy_code(cell, T):
         X1 = cell.tool_positions(q, "rect", P, poses=pose)
         assert_close(X1, P @ np.swapaxes(pose[:, :3, :3], 1, 2) + pose[:, None, :3, 3])
         np.testing.assert_array_equal(cell.tool_positions(q, "rect", P), X1)
-    from sculpt.robot.model import point_map
+    from sculpt.robot.kinematics import point_map
     for B in (None, pose[:, :3, :3]):
         assert_close(point_map(kin.J[:, :3], kin.J[:, 3:], B), numpy_point_map(kin.J[:, :3], kin.J[:, 3:], B))
     nj = cell.model.njoints

@@ -47,7 +47,7 @@ API (arrays in SI units; "workpiece" = the clay's frame, which turns with the ta
         .obstacle_distances(C, radii, link, JC, cutoff) / .sphere_pair_distances(C, radii, JC, pairs, cutoff)
         .surface_distances(sd, X, JX, cutoff, offset=None)   # any points (T,N,3) in the mesh's frame
         .link_spheres {joint: (n,4)}, .primitives {joint: [Primitive]}, .fitted
-    sculpt.robot.collision.coverage_report(prims, spheres) -> {"covered", "overshoot", "spheres"}
+    sculpt.robot.spheres.coverage_report(prims, spheres) -> {"covered", "overshoot", "spheres"}
     sculpt.robot.ik.solve_paths(cell, poses (N,4,4), path_offsets, path_tool names, q_seed=None)
         -> q (N,nq), ok (N,), turntable angle per path (P,), unreachable [{"path", "index", ...}]
     sculpt.robot.report.describe(cell) -> dict; render_png(cell, q=None) -> PNG bytes
@@ -65,6 +65,7 @@ turntable turns about its top's +z; TCP = ``Tool.flange_to_tool`` on the flange
 frame (``robot.flange_frame``, ``tool0`` on the UR5, = UR's DH frame 6).
 """
 
-from .model import Cell, CellData, Kinematics, inverse_transform
+from .kinematics import Kinematics, inverse_transform
+from .model import Cell, CellData
 
 __all__ = ["Cell", "CellData", "Kinematics", "inverse_transform"]
