@@ -32,10 +32,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.jit import njit
-from .model import SHIPPED_ROBOTS, inverse_transform
+from .kinematics import inverse_transform
 
 TWO_PI = 2.0 * np.pi
 UR5_D6 = 0.0823      #: m, the UR5's wrist centre to flange along the flange's z (its DH d6)
+#: The flange keeps this fraction of the arm's reach from the first joint's axis in the reach
+#: margin: near the axis the shoulder turn of the base singularity is unbounded
+BASE_SINGULARITY_FRACTION = 0.1
+#: m per rad: how a rotation error weighs against a position error when damped least squares
+#: keeps its best iterate
+DLS_ROTATION_WEIGHT_M = 0.1
+#: Residuals (m, rad) at which damped least squares stops: at the floating-point floor of the pose
+DLS_DONE_M, DLS_DONE_RAD = 1e-9, 1e-8
+#: rad: the largest joint change of one damped least-squares step (its linearisation's trust region)
+DLS_MAX_STEP_RAD = 0.3
+#: rad: slack of the joint limits in IK's checks (a solution on a limit rounds either way)
+LIMIT_SLACK_RAD = 1e-9
 
 
 @dataclass
@@ -183,8 +195,6 @@ def _least_travel_kernel(S, count, seed, max_step, lo, hi, q):
             prev[k] = v
 
 
-#: whether a (URDF path, flange frame) is the shipped UR5's (resolving the paths costs half a millisecond)
-_ANALYTIC_ARM: dict = {}
 #: ur_analytic_ik's finite solutions (k, 6) by flange target (its 128 bytes): the seed solves the
 #: same poses on the same table angle from several posture seeds, and the reach tests again. At
 #: most _SOLUTIONS_MAX (under 1 kB each; the head's chin solves 46 000), the oldest half dropped
@@ -213,12 +223,8 @@ def _recent(cache: OrderedDict, key, make):
 
 
 def _is_analytic(cell) -> bool:
-    key = (str(cell.urdf_path), cell.flange_name)
-    out = _ANALYTIC_ARM.get(key)
-    if out is None:
-        out = _ANALYTIC_ARM[key] = bool(cell.urdf_path.resolve() == SHIPPED_ROBOTS["ur5"].resolve()
-                                        and cell.flange_name == "tool0")
-    return out
+    """Whether ur_analytic_ik solves the cell's arm: the shipped UR5 with its flange frame tool0."""
+    return cell.shipped_robot == "ur5" and cell.flange_name == "tool0"
 
 
 class _Solver:
@@ -272,7 +278,7 @@ class _Solver:
         r = np.linalg.norm(v, axis=2)
         axis = self.cell.base_pose[:3, 2]
         rho = np.linalg.norm(v - (v @ axis)[..., None] * axis, axis=2)       # off the first joint's axis
-        return np.minimum(np.min(self.reach - r, axis=1), np.min(rho - 0.1 * self.reach, axis=1))
+        return np.minimum(np.min(self.reach - r, axis=1), np.min(rho - BASE_SINGULARITY_FRACTION * self.reach, axis=1))
 
     # ------------------------------------------------------------ analytic
     def analytic_solutions(self, F: np.ndarray) -> list[np.ndarray]:
@@ -342,16 +348,16 @@ class _Solver:
             P, J = cell.tool_jacobians(q[None], self.tool)
             e = np.concatenate([target_wp[:3, 3] - P[0, :3, 3], rotation_error(target_wp[:3, :3], P[0, :3, :3])])
             res = np.array([np.linalg.norm(e[:3]), np.linalg.norm(e[3:])])
-            score = res[0] + 0.1 * res[1]
+            score = res[0] + DLS_ROTATION_WEIGHT_M * res[1]
             if score < best[0]:
                 best = (score, q.copy(), res)
-            if res[0] < 1e-9 and res[1] < 1e-8:
+            if res[0] < DLS_DONE_M and res[1] < DLS_DONE_RAD:
                 break
             A = J[0, :, :na]
             dq = A.T @ np.linalg.solve(A @ A.T + damping ** 2 * np.eye(6), e)
             n = np.abs(dq).max()
-            if n > 0.3:
-                dq *= 0.3 / n
+            if n > DLS_MAX_STEP_RAD:
+                dq *= DLS_MAX_STEP_RAD / n
             q[:na] = np.clip(q[:na] + dq, lo, hi)
         return best[1], best[2]
 
@@ -387,7 +393,7 @@ class _Solver:
                 have[i] = True
         res = self.residual(q, poses_wp)
         ok = (res[:, 0] <= tol_m) & (res[:, 1] <= tol_rad)
-        ok &= np.all((q >= cell.lower - 1e-9) & (q <= cell.upper + 1e-9), axis=1)
+        ok &= np.all((q >= cell.lower - LIMIT_SLACK_RAD) & (q <= cell.upper + LIMIT_SLACK_RAD), axis=1)
         margin = float(self.margins(poses_wp, np.array([angle]))[0]) if N else 0.0
         return IKResult(q, ok, res, angle, margin, method)
 
@@ -504,7 +510,7 @@ def ik_branches_many(cell, tool, jobs: list):
     fit = np.full_like(arm, np.nan)
     for m in (0, -1, 1, -2, 2):
         v = arm + m * TWO_PI
-        fits = np.isnan(fit) & (v >= lo - 1e-9) & (v <= hi + 1e-9)
+        fits = np.isnan(fit) & (v >= lo - LIMIT_SLACK_RAD) & (v <= hi + LIMIT_SLACK_RAD)
         fit[fits] = v[fits]
     q[..., :na] = fit
     valid = np.all(np.isfinite(q), axis=2)
