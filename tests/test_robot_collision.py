@@ -8,7 +8,8 @@ import pytest
 import trimesh
 
 from sculpt.core.errors import UserError
-from sculpt.robot.collision import Primitive, coverage_report, fit_primitive, near_sphere_pairs
+from sculpt.robot.sphere_pairs import near_sphere_pairs
+from sculpt.robot.spheres import Primitive, coverage_report, fit_primitive
 from sculpt.geometry.surface import SurfaceDistance
 from tests.test_robot_model import make_cell
 
@@ -277,7 +278,7 @@ def test_self_clearances_measure_the_links_primitives(cell):
     wrist 2 angle, the cylinders do not."""
     from sculpt.optimise import terms
     from sculpt.robot.collision import self_clearances
-    from sculpt.robot.model import Kinematics
+    from sculpt.robot.kinematics import Kinematics
 
     col = cell.collision
     pairs, prim = col.self_pairs("rect"), col.sphere_primitives("rect")

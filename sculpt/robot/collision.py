@@ -2,14 +2,8 @@
 (Section 5, "Physical limits").
 
 Robot
-    About ``robot.spheres_per_link`` (8) spheres per link, given in cell.json
-    (``robot.collision_spheres``: link name -> [[x, y, z, r], ...] in the link
-    frame) or fitted to the link's URDF collision geometry by
-    :func:`fit_spheres`: a cylinder or box is cut into n equal slabs along its
-    longest axis and each slab gets its circumscribed sphere, so the spheres
-    cover the primitive exactly and overshoot it by at most the slab's
-    half-diagonal; meshes get k-means clusters of surface samples.
-    :func:`coverage_report` measures how tightly (Monte Carlo).
+    Spheres on each link (:mod:`sculpt.robot.spheres`: given in cell.json or fitted to the
+    link's URDF collision geometry).
 Tool
     The handle's spheres (``Tool.handle_spheres``) ride on the flange link.
 Obstacles
@@ -46,300 +40,18 @@ import numpy as np
 
 from ..core.config import pose_matrix
 from ..core.errors import UserError
-from ..core.jit import njit, prange
+from .sphere_pairs import near_sphere_pairs
+from .spheres import fit_spheres, primitive_shape, urdf_primitives
 
-
-# ------------------------------------------------------------------ sphere fitting
-
-@dataclass
-class Primitive:
-    """A collision primitive in its link (joint) frame: kind 'cylinder' (dims r, length; axis z),
-    'box' (dims full sides), 'sphere' (dims r) or 'mesh' (points on its surface)."""
-
-    kind: str
-    placement: np.ndarray            # (4, 4) in the joint frame
-    dims: np.ndarray
-    points: np.ndarray | None = None  # mesh surface samples, primitive frame
-
-    @property
-    def volume(self) -> float:
-        if self.kind == "cylinder":
-            return float(np.pi * self.dims[0] ** 2 * self.dims[1])
-        if self.kind == "box":
-            return float(np.prod(self.dims))
-        if self.kind == "sphere":
-            return float(4.0 / 3.0 * np.pi * self.dims[0] ** 3)
-        lo, hi = self.points.min(0), self.points.max(0)
-        return float(np.prod(hi - lo))
-
-    @property
-    def length(self) -> float:
-        if self.kind == "cylinder":
-            return float(max(self.dims[1], 2 * self.dims[0]))
-        if self.kind == "box":
-            return float(self.dims.max())
-        if self.kind == "sphere":
-            return float(2 * self.dims[0])
-        return float(np.ptp(self.points, axis=0).max())
-
-    def contains(self, P: np.ndarray) -> np.ndarray:
-        """(N,) bool: points P (N, 3) (joint frame) inside the primitive (a mesh: its box)."""
-        Q = (P - self.placement[:3, 3]) @ self.placement[:3, :3]
-        if self.kind == "cylinder":
-            return (np.hypot(Q[:, 0], Q[:, 1]) <= self.dims[0]) & (np.abs(Q[:, 2]) <= 0.5 * self.dims[1])
-        if self.kind == "box":
-            return (np.abs(Q) <= 0.5 * self.dims).all(1)
-        if self.kind == "sphere":
-            return np.linalg.norm(Q, axis=1) <= self.dims[0]
-        lo, hi = self.points.min(0), self.points.max(0)
-        return ((Q >= lo) & (Q <= hi)).all(1)
-
-    def sample_inside(self, n: int, rng) -> np.ndarray:
-        """(n, 3) uniform points inside the primitive, joint frame."""
-        if self.kind == "cylinder":
-            r = self.dims[0] * np.sqrt(rng.uniform(size=n))
-            a = rng.uniform(0, 2 * np.pi, size=n)
-            P = np.stack([r * np.cos(a), r * np.sin(a), rng.uniform(-0.5, 0.5, n) * self.dims[1]], 1)
-        elif self.kind == "box":
-            P = rng.uniform(-0.5, 0.5, size=(n, 3)) * self.dims
-        elif self.kind == "sphere":
-            u = rng.normal(size=(n, 3))
-            u /= np.linalg.norm(u, axis=1)[:, None]
-            P = u * (self.dims[0] * rng.uniform(size=n) ** (1 / 3))[:, None]
-        else:
-            P = self.points[rng.integers(0, len(self.points), n)]
-        return P @ self.placement[:3, :3].T + self.placement[:3, 3]
-
-
-def _slab_spheres(half_extent_cross: float, length: float, n: int) -> np.ndarray:
-    """n spheres (n, 4) along z covering a prism of cross-section circumradius ``half_extent_cross``."""
-    s = length / n
-    z = -0.5 * length + s * (np.arange(n) + 0.5)
-    r = np.hypot(half_extent_cross, 0.5 * s)
-    return np.stack([np.zeros(n), np.zeros(n), z, np.full(n, r)], 1)
-
-
-def fit_primitive(prim: Primitive, n: int, seed: int = 0) -> np.ndarray:
-    """n spheres (n, 4) [x, y, z, r] in the joint frame that cover ``prim``."""
-    if prim.kind == "sphere":
-        S = np.array([[0.0, 0.0, 0.0, prim.dims[0]]])
-    elif prim.kind == "cylinder":
-        r, L = prim.dims
-        S = _slab_spheres(r, L, n)
-    elif prim.kind == "box":
-        ax = int(np.argmax(prim.dims))
-        other = [k for k in range(3) if k != ax]
-        S = _slab_spheres(0.5 * np.hypot(*prim.dims[other]), prim.dims[ax], n)
-        perm = np.eye(3)[:, [other[0], other[1], ax]]          # maps slab z to the long axis
-        S[:, :3] = S[:, :3] @ perm.T
-    else:
-        from scipy.cluster.vq import kmeans2
-
-        P = prim.points
-        cent, lab = kmeans2(P, min(n, len(P)), seed=seed, minit="++")
-        r = np.array([np.linalg.norm(P[lab == k] - cent[k], axis=1).max(initial=0.0) for k in range(len(cent))])
-        S = np.concatenate([cent, r[:, None]], 1)
-    S[:, :3] = S[:, :3] @ prim.placement[:3, :3].T + prim.placement[:3, 3]
-    return S
-
-
-def fit_spheres(prims: list[Primitive], n: int) -> np.ndarray:
-    """About n spheres (m, 4) covering a link's primitives, shared out by their lengths (>= 1 each)."""
-    return _fit_spheres(prims, n)[0]
-
-
-def _fit_spheres(prims: list[Primitive], n: int):
-    """:func:`fit_spheres` and the index (m,) of the primitive each sphere covers."""
-    if not prims:
-        return np.zeros((0, 4)), np.zeros(0, np.int64)
-    L = np.array([p.length for p in prims])
-    share = np.maximum(1, np.round(n * L / L.sum()).astype(int))
-    S = np.concatenate([fit_primitive(p, int(k)) for p, k in zip(prims, share)])
-    return S, np.repeat(np.arange(len(prims)), share)
-
-
-def coverage_report(prims: list[Primitive], spheres: np.ndarray, n: int = 4000, seed: int = 0) -> dict:
-    """How well spheres (m, 4) cover primitives (joint frame), by Monte Carlo.
-
-    ``covered``: fraction of points inside the geometry that some sphere holds (1 = full cover);
-    ``overshoot``: volume of the union of spheres outside the geometry over the geometry's volume
-    (0 = tight).
-    """
-    rng = np.random.default_rng(seed)
-    if not prims or not len(spheres):
-        return {"covered": 1.0 if not prims else 0.0, "overshoot": 0.0, "spheres": int(len(spheres))}
-    vol = np.array([p.volume for p in prims])
-    inside = np.concatenate([p.sample_inside(max(50, int(n * v / vol.sum())), rng) for p, v in zip(prims, vol)])
-    C, r = spheres[:, :3], spheres[:, 3]
-
-    def in_spheres(P):
-        return (np.linalg.norm(P[:, None] - C[None], axis=2) <= r[None] + 1e-12).any(1)
-
-    def in_geometry(P):
-        hit = np.zeros(len(P), bool)
-        for p in prims:
-            hit |= p.contains(P)
-        return hit
-
-    lo, hi = (C - r[:, None]).min(0), (C + r[:, None]).max(0)
-    box = rng.uniform(lo, hi, size=(n, 3))
-    union = in_spheres(box)
-    outside = union & ~in_geometry(box)
-    return {"covered": float(in_spheres(inside).mean()),
-            "overshoot": float(outside.mean() * np.prod(hi - lo) / vol.sum()),
-            "spheres": int(len(spheres))}
-
-
-def near_sphere_pairs(C: np.ndarray, radii: np.ndarray, pairs: np.ndarray, below: float, least: bool = False):
-    """The sphere pairs whose surfaces are closer than ``below`` (m) at each configuration.
-
-    C (T, K, 3) centres, radii (K,), pairs (P, 2) sphere indices. Returns t (M,), p (M,) (row-major
-    order) and their gaps |c_i - c_j| - r_i - r_j (M,); with ``least`` also the least gap of each
-    configuration (T,) (else None).
-
-    A compiled kernel (:func:`_pair_gaps`) measures every pair of every configuration once and
-    keeps the near ones: the head's free motion checks ~10^4 configurations of ~1200 pairs per
-    evaluation, which the Gram-matrix cull in numpy this replaced spent a third of the
-    optimiser's time on. The pairs are taken as runs of one sphere against consecutive ones
-    (:func:`_pair_runs`; ``self_pairs`` has ~15 per run), whose gaps the kernel computes as
-    vector operations.
-    """
-    T = C.shape[0]
-    if not len(pairs):
-        e = np.zeros(0, np.int64)
-        return e, e, np.zeros(0), (np.full(T, np.inf) if least else None)
-    pi = np.ascontiguousarray(pairs[:, 0], dtype=np.int64)
-    pj = np.ascontiguousarray(pairs[:, 1], dtype=np.int64)
-    t, p, gap, low = _pair_gaps(np.ascontiguousarray(C, dtype=np.float64), np.asarray(radii, dtype=np.float64),
-                                pi, pj, _pair_runs(pi, pj), float(below), bool(least))
-    return t, p, gap, (low if least else None)
-
-
-def _pair_runs(pi: np.ndarray, pj: np.ndarray) -> np.ndarray:
-    """(R + 1,) starts of the runs of pairs (pi, pj) with one pi and consecutive pj, and P."""
-    new = np.ones(len(pi), bool)
-    new[1:] = (pi[1:] != pi[:-1]) | (pj[1:] != pj[:-1] + 1)
-    return np.append(np.flatnonzero(new), len(pi)).astype(np.int64)
-
-
-@njit(cache=True, inline="always")
-def _run_gaps(x, y, z, radii, pi, pj, runs, g):
-    """Gaps g (P,) of every pair at one configuration, centres x, y, z (K,): per run, sphere
-    pi[a] against the consecutive spheres pj[a]..pj[b - 1], on slices (contiguous loads, indices
-    known to be non-negative: a vector loop). The operations of |c_a - c_b| - r_a - r_b in its
-    order (no fused multiply-add)."""
-    for r in range(len(runs) - 1):
-        a, b = runs[r], runs[r + 1]
-        i, j = pi[a], pj[a]
-        xi, yi, zi, ri = x[i], y[i], z[i], radii[i]
-        xs, ys, zs, rs, gs = x[j:j + b - a], y[j:j + b - a], z[j:j + b - a], radii[j:j + b - a], g[a:b]
-        for m in range(b - a):
-            dx = xi - xs[m]
-            dy = yi - ys[m]
-            dz = zi - zs[m]
-            gs[m] = np.sqrt(dx * dx + dy * dy + dz * dz) - ri - rs[m]
-
-
-@njit(cache=True, parallel=True)
-def _pair_gaps(C, radii, pi, pj, runs, below, least):
-    """(t, p, gap) of the pairs closer than ``below`` in row-major order, and when ``least`` the
-    least gap of each configuration (else ``low`` is left unset). The configurations are
-    measured in blocks (one scratch each): every pair once, counting the near ones; the few
-    configurations that have some are measured again to write them out."""
-    T, K, P = C.shape[0], C.shape[1], len(pi)
-    count = np.zeros(T, np.int64)
-    low = np.empty(T)
-    B = 64
-    for blk in prange((T + B - 1) // B):
-        x, y, z, g = np.empty(K), np.empty(K), np.empty(K), np.empty(P)
-        for t in range(blk * B, min(T, blk * B + B)):
-            for k in range(K):
-                x[k] = C[t, k, 0]
-                y[k] = C[t, k, 1]
-                z[k] = C[t, k, 2]
-            _run_gaps(x, y, z, radii, pi, pj, runs, g)
-            n = 0
-            for p in range(P):
-                if g[p] < below:
-                    n += 1
-            count[t] = n
-            if least:
-                lo = np.inf
-                for p in range(P):
-                    if g[p] < lo:
-                        lo = g[p]
-                low[t] = lo
-    start = np.zeros(T + 1, np.int64)
-    for t in range(T):
-        start[t + 1] = start[t] + count[t]
-    hit = np.flatnonzero(count)
-    ot = np.empty(start[T], np.int64)
-    op = np.empty(start[T], np.int64)
-    og = np.empty(start[T])
-    nh = len(hit)
-    for blk in prange((nh + B - 1) // B):
-        x, y, z, g = np.empty(K), np.empty(K), np.empty(K), np.empty(P)
-        for h in range(blk * B, min(nh, blk * B + B)):
-            t = hit[h]
-            for k in range(K):
-                x[k] = C[t, k, 0]
-                y[k] = C[t, k, 1]
-                z[k] = C[t, k, 2]
-            _run_gaps(x, y, z, radii, pi, pj, runs, g)
-            k = start[t]
-            for p in range(P):
-                if g[p] < below:
-                    ot[k] = t
-                    op[k] = p
-                    og[k] = g[p]
-                    k += 1
-    return ot, op, og, low
-
-
-def urdf_primitives(urdf_path, arm_model) -> dict[int, list[Primitive]]:
-    """Collision primitives of each joint's body from the URDF (joint id -> list), joint frames."""
-    import coal
-    import pinocchio as pin
-
-    try:
-        geom = pin.buildGeomFromUrdf(arm_model, str(urdf_path), pin.COLLISION)
-    except Exception:  # meshes that cannot be found: no geometry, spheres must come from cell.json
-        geom = None
-    out: dict[int, list[Primitive]] = {}
-    if geom is None:
-        return out
-    for o in geom.geometryObjects:
-        g = o.geometry
-        M = np.array(o.placement.homogeneous)
-        if isinstance(g, coal.Cylinder):
-            p = Primitive("cylinder", M, np.array([g.radius, 2 * g.halfLength]))
-        elif isinstance(g, coal.Box):
-            p = Primitive("box", M, 2 * np.asarray(g.halfSide, float))
-        elif isinstance(g, coal.Sphere):
-            p = Primitive("sphere", M, np.array([g.radius]))
-        elif isinstance(g, coal.Capsule):
-            p = Primitive("cylinder", M, np.array([g.radius, 2 * g.halfLength + 2 * g.radius]))
-        else:
-            try:
-                V = np.asarray(g.vertices(), float) * np.asarray(o.meshScale, float)
-            except Exception:
-                continue
-            p = Primitive("mesh", M, np.zeros(0), points=V)
-        out.setdefault(int(o.parentJoint), []).append(p)
-    return out
-
-
-# ------------------------------------------------------------------ obstacles
-
-def _primitive_shape(p: Primitive):
-    """The coal shape of a robot primitive (not a mesh), centred in its own frame."""
-    import coal
-
-    if p.kind == "cylinder":
-        return coal.Cylinder(float(p.dims[0]), float(p.dims[1]))
-    if p.kind == "box":
-        return coal.Box(*(float(x) for x in p.dims))
-    return coal.Sphere(float(p.dims[0]))
+#: m: clearance queries skip the exact measurement of pairs whose cheap lower bound exceeds this
+#: unless told otherwise (well beyond the millimetre margins of cell.json)
+CLEARANCE_CUTOFF_M = 0.05
+#: m: an obstacle nearer than this to the robot base (the table it stands on) is not checked against
+#: the links that turn on the base, which cannot avoid it
+BASE_CONTACT_M = 5e-3
+#: turns of the last arm joint over a full turn at which a tool's handle is checked against the
+#: flange's links (:meth:`CollisionModel._check_tools_fit`)
+TOOL_FIT_TURNS = 12
 
 
 def self_clearances(model, oMi: np.ndarray, C: np.ndarray, radii: np.ndarray, link: np.ndarray,
@@ -356,8 +68,8 @@ def self_clearances(model, oMi: np.ndarray, C: np.ndarray, radii: np.ndarray, li
     configuration's candidates are measured once per primitive pair (:meth:`CollisionModel.
     link_distances`). A chain of spheres along a short cylinder overhangs its end caps by up to
     0.85 of its radius: at wrist 1 = pi/2 the UR5's fitted spheres of wrist 2 and the forearm
-    overlapped by 1.8 mm at every wrist 2 angle where the cylinders are 8 mm apart, a wall no
-    path of wrist 1 crossed.
+    overlap by 1.8 mm at every wrist 2 angle where the cylinders are 8 mm apart, a wall no path
+    of wrist 1 could cross if the spheres were the geometry.
 
     Returns spheres (t, p, gap) of the pairs nearer than ``below`` kept as spheres (handle and
     given spheres), links (t, la, lb, d, pa, pb, n) of the primitive pairs nearer than ``below``
@@ -479,7 +191,7 @@ class CollisionModel:
         import pinocchio as pin
 
         self.cell = cell
-        cfg = cell.config.get("robot", {}) or {}
+        cfg = cell.config["robot"]
         file = cell.file
         arm = pin.buildModelFromUrdf(str(cell.urdf_path))
         self.primitives = urdf_primitives(cell.urdf_path, arm)
@@ -487,8 +199,8 @@ class CollisionModel:
         if 0 in self.primitives:   # geometry on the universe (the robot's base link) moves with base_pose
             for p in self.primitives[0]:
                 p.placement = base @ p.placement
-        n = int(cfg.get("spheres_per_link", 8))
-        given = cfg.get("collision_spheres")
+        n = int(cfg["spheres_per_link"])
+        given = cfg["collision_spheres"]
         link_of = {name: j for j, name in enumerate(cell.link_names) if j > 0}
         self.link_spheres: dict[int, np.ndarray] = {}
         self.sphere_primitive: dict[int, np.ndarray] = {}    #: fitted spheres: the primitive each covers
@@ -507,7 +219,7 @@ class CollisionModel:
                 self.link_spheres[link_of[name]] = S
         else:
             for j in range(1, arm.njoints):
-                S, of = _fit_spheres(self.primitives.get(j, []), n)
+                S, of = fit_spheres(self.primitives.get(j, []), n)
                 if len(S):
                     self.link_spheres[j], self.sphere_primitive[j] = S, of
         if not self.link_spheres:
@@ -516,7 +228,7 @@ class CollisionModel:
         self.obstacles = self._obstacles(cell)
         # the links whose self-collision coal measures on their primitives (the spheres fitted to
         # them find the candidates); spheres given in cell.json are the geometry themselves
-        self.link_shapes = {j: [(_primitive_shape(p), p.placement) for p in prims]
+        self.link_shapes = {j: [(primitive_shape(p), p.placement) for p in prims]
                             for j, prims in self.primitives.items()
                             if j in self.link_spheres and prims and all(p.kind != "mesh" for p in prims)} \
             if self.fitted else {}
@@ -625,8 +337,8 @@ class CollisionModel:
         fj = cell.flange_joint
         pj = int(cell.model.parents[fj])
         col = (fj, pj) if pj > 0 else (fj,)
-        q = np.tile(cell.rest_q, (12, 1))
-        q[:, cell.model.idx_qs[fj]] = np.linspace(-np.pi, np.pi, 12, endpoint=False)
+        q = np.tile(cell.rest_q, (TOOL_FIT_TURNS, 1))
+        q[:, cell.model.idx_qs[fj]] = np.linspace(-np.pi, np.pi, TOOL_FIT_TURNS, endpoint=False)
         kin = cell.forward(q, jacobians=False)
         for i, (name, tool) in enumerate(cell.tools.items()):
             H = tool.handle_spheres()
@@ -652,14 +364,14 @@ class CollisionModel:
 
     def _obstacles(self, cell) -> list[Obstacle]:
         out = []
-        for k, ob in enumerate(cell.config.get("obstacles", []) or []):
+        for k, ob in enumerate(cell.config["obstacles"]):
             try:
-                shape, R = _coal_shape(ob["kind"], ob["size_m"], ob.get("name", str(k)), cell.file)
+                shape, R = _coal_shape(ob["kind"], ob["size_m"], ob["name"], cell.file)
             except UserError as e:
                 e.field = f"obstacles[{k}].size_m"
                 raise
-            out.append(Obstacle(ob.get("name", f"obstacle-{k}"), ob["kind"], np.asarray(ob["size_m"], float),
-                                pose_matrix(ob.get("pose")), shape, R))
+            out.append(Obstacle(ob["name"], ob["kind"], np.asarray(ob["size_m"], float),
+                                pose_matrix(ob["pose"]), shape, R))
         # the robot base: its URDF geometry, not checked against the links that sit on it
         first = [j for j in range(1, cell.model.njoints) if cell.model.parents[j] == 0 and j != cell.turntable_joint]
         sits = tuple(first + [j for j in range(1, cell.model.njoints) if cell.model.parents[j] in first])
@@ -677,11 +389,11 @@ class CollisionModel:
                 continue
             for b in bases:
                 req, res = coal.DistanceRequest(), coal.DistanceResult()
-                if coal.distance(b.shape, b.transform, ob.shape, ob.transform, req, res) < 5e-3:
+                if coal.distance(b.shape, b.transform, ob.shape, ob.transform, req, res) < BASE_CONTACT_M:
                     ob.exclude_links = tuple(sorted(set(ob.exclude_links) | set(first)))
         if cell.turntable is not None:
             tt = cell.turntable
-            r, h = tt.get("radius_mm", 150.0) * 1e-3, tt.get("height_mm", 60.0) * 1e-3
+            r, h = tt["radius_mm"] * 1e-3, tt["height_mm"] * 1e-3
             pose = cell.turntable_pose.copy()
             pose[:3, 3] -= 0.5 * h * pose[:3, 2]
             shape, R = _coal_shape("cylinder", [r, h], "turntable")
@@ -725,13 +437,13 @@ class CollisionModel:
         return np.maximum(radial, axial), g @ R.T
 
     def obstacle_distances(self, C: np.ndarray, radii: np.ndarray, link: np.ndarray, JC: np.ndarray,
-                           cutoff: float = 0.05):
+                           cutoff: float = CLEARANCE_CUTOFF_M):
         """Signed distances (T, K, O) of spheres (centres C (T, K, 3) world) to the obstacles,
         and their q-Jacobians (T, K, O, nq) from the centre Jacobians JC (T, K, 3, nq)."""
         D, G = self.obstacle_fields(C, radii, link, cutoff)
         return D, np.matmul(G, JC)
 
-    def obstacle_fields(self, C: np.ndarray, radii: np.ndarray, link: np.ndarray, cutoff: float = 0.05):
+    def obstacle_fields(self, C: np.ndarray, radii: np.ndarray, link: np.ndarray, cutoff: float = CLEARANCE_CUTOFF_M):
         """Signed distances D (T, K, O) of spheres (centres C (T, K, 3) world, radii (K,), carried by
         joints ``link`` (K,)) to the obstacles, and their gradients G (T, K, O, 3) w.r.t. the centres.
 
@@ -804,7 +516,7 @@ class CollisionModel:
     # ----------------------------------------------------------------- clay
 
     @staticmethod
-    def surface_distances(sd, X: np.ndarray, JX: np.ndarray, cutoff: float = 0.05, offset=None):
+    def surface_distances(sd, X: np.ndarray, JX: np.ndarray, cutoff: float = CLEARANCE_CUTOFF_M, offset=None):
         """Signed distances (T, N) of points X (T, N, 3) in the mesh's frame to the mesh ``sd``
         (a :class:`sculpt.geometry.surface.SurfaceDistance`), minus ``offset`` (N,) (sphere radii), and their
         q-Jacobians (T, N, nq) from JX (T, N, 3, nq). Points farther than ``cutoff`` from the mesh's
@@ -819,7 +531,7 @@ class CollisionModel:
         dq = np.einsum("tni,tnij->tnj", g.reshape(T, N, 3), JX)
         return d, dq
 
-    def distances(self, q, tool=None, clay: dict | None = None, cutoff: float = 0.05, self_collision: bool = True,
+    def distances(self, q, tool=None, clay: dict | None = None, cutoff: float = CLEARANCE_CUTOFF_M, self_collision: bool = True,
                   data=None) -> Clearance:
         """Every clearance of the cell at q (T, nq).
 

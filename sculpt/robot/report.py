@@ -6,7 +6,7 @@ import io
 
 import numpy as np
 
-from .collision import coverage_report
+from .spheres import coverage_report
 
 
 def probe_poses(radius: float = 0.05, height: float = 0.05) -> tuple[list[str], np.ndarray]:
@@ -115,7 +115,7 @@ def render_png(cell, q=None, dpi: int = 110) -> bytes:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    ax.set_title(f"{cell.config.get('name', 'cell')}: rest pose, {len(radii)} collision spheres")
+    ax.set_title(f"{cell.config['name']}: rest pose, {len(radii)} collision spheres")
     pts = np.concatenate([chain, Xw, W[None, :3, 3]])
     lo, hi = pts.min(0) - 0.15, pts.max(0) + 0.15
     span = (hi - lo).max() / 2
