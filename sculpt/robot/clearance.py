@@ -6,17 +6,16 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.clay import Clay
-from .collision import self_clearances
+from .collision import CLEARANCE_CUTOFF_M, self_clearances
 from .primitives import primitive_distance
-from .tool import _arc_resample
 
 
 def _wire_points(tool, n: int) -> np.ndarray:
-    """n points evenly spaced along the wire centre line (tool frame)."""
-    return _arc_resample(tool.centreline(64), n)[0]
+    """(n, 3) points evenly spaced along the wire centre line (tool frame): :meth:`Tool.wire_points`."""
+    return tool.wire_points(n)
 
 
-def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = 0.05,
+def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = CLEARANCE_CUTOFF_M,
                             against: str = "workpiece", floor: float | None = None) -> dict:
     """Per class (``obstacles``, ``self`` and, with a ``clay``, ``workpiece`` (the current
     workpiece W, ``against="workpiece"``) or ``target`` (the target T itself)): the least clearance
@@ -69,7 +68,7 @@ def sphere_clearance_arrays(cell, tool, clay: Clay | None, q: np.ndarray, cutoff
     return out
 
 
-def sphere_clearances(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = 0.05,
+def sphere_clearances(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: float = CLEARANCE_CUTOFF_M,
                       against: str = "workpiece") -> dict:
     """Least clearance (m) of the robot's spheres (handle included) over the configurations
     q (N, nq), per class of :func:`sphere_clearance_arrays`: (least, index of the configuration)."""
@@ -77,7 +76,7 @@ def sphere_clearances(cell, tool, clay: Clay | None, q: np.ndarray, cutoff: floa
             for k, v in sphere_clearance_arrays(cell, tool, clay, q, cutoff, against).items()}
 
 
-def sphere_clearance(cell, tool, clay: Clay, q: np.ndarray, cutoff: float = 0.05) -> float:
+def sphere_clearance(cell, tool, clay: Clay, q: np.ndarray, cutoff: float = CLEARANCE_CUTOFF_M) -> float:
     """Least clearance (m) of the robot's spheres (handle included) to the obstacles, the workpiece
     and each other over the configurations q (N, nq): the seed's branch choice uses it."""
     return min(v for v, _ in sphere_clearances(cell, tool, clay, q, cutoff).values())

@@ -41,13 +41,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.config import pose_matrix
+from ..core.artefacts import fill_defaults, load_schema
+from ..core.config import CELL, pose_matrix
 from ..core.errors import UserError
 
 PROFILES = ("rect", "round", "half")
 BLADES = ("bottom", "side")
 #: Blade codes stored in artefacts (``path_blade`` of poses.npz).
 BLADE_INDEX = {"bottom": 0, "side": 1}
+#: Segments of the round profile's arc in the centre line that wire points are spaced along: the
+#: polyline then lies within 1.5 um of the arc of a 10 mm loop
+WIRE_ARC_SEGMENTS = 64
+#: m: a sample this close above the straight legs' end still counts as on the bottom blade
+#: (rounding of the arc's end point)
+BLADE_SPLIT_SLACK_M = 1e-12
 
 
 def _arc_resample(poly: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -72,31 +79,35 @@ class Tool:
     handle_section: float   #: side of the square handle section (m)
     handle_length: float    #: flange to loop (m)
     mount: np.ndarray = field(repr=False)  #: (4, 4) handle frame in the flange frame
-    n_samples: int = 140
+    n_samples: int          #: sample points on the wire (``samples``)
 
     @classmethod
     def from_config(cls, cfg: dict, field_prefix: str = "tools") -> "Tool":
-        profile = cfg.get("profile", "rect")
+        """The tool of a cell.json ``tools`` entry; what it leaves out is filled from the schema's
+        defaults. ``field_prefix`` locates the entry in errors."""
+        root = load_schema(CELL, 1)
+        cfg = fill_defaults(cfg, root["$defs"]["tool"], root)
+        profile = cfg["profile"]
         if profile not in PROFILES:
             raise UserError(f"unknown tool profile: expected one of {list(PROFILES)}, found {profile!r}",
                             field=f"{field_prefix}.profile")
         for key in ("width_mm", "depth_mm", "wire_diameter_mm", "handle_section_mm", "handle_length_mm"):
-            if key in cfg and not (cfg[key] > 0):
+            if not (cfg[key] > 0):
                 raise UserError(f"expected a positive length, found {cfg[key]!r}", field=f"{field_prefix}.{key}")
-        width = cfg.get("width_mm", 10.0) * 1e-3
+        width = cfg["width_mm"] * 1e-3
         if profile == "half":
             width *= 0.5
-        depth = cfg.get("depth_mm", 30.0) * 1e-3
+        depth = cfg["depth_mm"] * 1e-3
         if profile == "round" and depth < 0.5 * width:
             raise UserError(f"a round loop needs depth_mm >= width_mm / 2, found depth {depth * 1e3:g} mm "
                             f"for width {width * 1e3:g} mm", field=f"{field_prefix}.depth_mm")
         return cls(
             name=cfg["name"], profile=profile, width=width, depth=depth,
-            wire_diameter=cfg.get("wire_diameter_mm", 1.0) * 1e-3,
-            handle_section=cfg.get("handle_section_mm", 10.0) * 1e-3,
-            handle_length=cfg.get("handle_length_mm", 120.0) * 1e-3,
-            mount=pose_matrix(cfg.get("mount")),
-            n_samples=int(cfg.get("samples", 140)),
+            wire_diameter=cfg["wire_diameter_mm"] * 1e-3,
+            handle_section=cfg["handle_section_mm"] * 1e-3,
+            handle_length=cfg["handle_length_mm"] * 1e-3,
+            mount=pose_matrix(cfg["mount"]),
+            n_samples=int(cfg["samples"]),
         )
 
     # ------------------------------------------------------------------ frames
@@ -152,17 +163,20 @@ class Tool:
 
     @property
     def wire_length(self) -> float:
-        return float(np.linalg.norm(np.diff(self.centreline(64), axis=0), axis=1).sum())
+        return float(np.linalg.norm(np.diff(self.centreline(WIRE_ARC_SEGMENTS), axis=0), axis=1).sum())
+
+    def wire_points(self, n: int) -> np.ndarray:
+        """(n, 3) points evenly spaced along the wire's centre line, tool frame (m)."""
+        return _arc_resample(self.centreline(WIRE_ARC_SEGMENTS), n)[0]
 
     def samples(self) -> np.ndarray:
-        """(S, 3) sample points evenly spaced along the wire's centre line, tool frame (m)."""
-        pts, _ = _arc_resample(self.centreline(64), self.n_samples)
-        return pts
+        """(S, 3) the tool's sample points (``samples`` of them) along the wire (:meth:`wire_points`)."""
+        return self.wire_points(self.n_samples)
 
     def sample_blades(self) -> np.ndarray:
         """(S,) per sample: 0 on the bottom blade (z below the straight legs' end), 1 on a side leg."""
         z = self.samples()[:, 2]
-        return np.where(z <= self.straight_leg_bottom + 1e-12, 0, 1).astype(np.int64)
+        return np.where(z <= self.straight_leg_bottom + BLADE_SPLIT_SLACK_M, 0, 1).astype(np.int64)
 
     def loop_interior(self, spacing: float) -> np.ndarray:
         """(M, 3) points of the plane region the loop encloses (tool frame, x = 0), on a square
