@@ -74,6 +74,7 @@ def _primitive_field(P, kind, R, c, size, cutoff, gradient):
         for k in range(3):       # p = R^T rel: the point in the primitive's frame
             p[k] = R[0, k] * rel[0] + R[1, k] * rel[1] + R[2, k] * rel[2]
             sgn[k] = -1.0 if p[k] < 0 else 1.0
+        rad = 0.0
         if kind == 0:
             nk = 3
             for k in range(3):
@@ -94,28 +95,37 @@ def _primitive_field(P, kind, R, c, size, cutoff, gradient):
         D[n] = q[kmax] if inside else out
         if not gradient:
             continue
-        if kind == 0:
-            for k in range(3):
-                g[k] = 0.0
-            if inside:
-                g[kmax] = sgn[kmax]
-            else:
-                m = max(out, 1e-12)
-                for k in range(3):
-                    g[k] = qp[k] * sgn[k] / m
-        else:
-            if rad <= 1e-12:
-                e0, e1 = 1.0, 0.0
-            else:
-                e0, e1 = p[0] / rad, p[1] / rad
-            if inside:
-                if kmax == 0:
-                    g[0], g[1], g[2] = e0, e1, 0.0
-                else:
-                    g[0], g[1], g[2] = 0.0, 0.0, sgn[2]
-            else:
-                m = max(out, 1e-12)
-                g[0], g[1], g[2] = qp[0] / m * e0, qp[0] / m * e1, qp[1] / m * sgn[2]
+        _local_gradient(kind, inside, kmax, out, rad, p, qp, sgn, g)
         for k in range(3):      # back to the world: R g
             G[n, k] = R[k, 0] * g[0] + R[k, 1] * g[1] + R[k, 2] * g[2]
     return D, G
+
+
+@njit(cache=True, inline="always")
+def _local_gradient(kind, inside, kmax, out, rad, p, qp, sgn, g):
+    """The gradient g (3,) in the primitive's frame of :func:`_primitive_field`'s distance at the
+    point p (3,) of a box (``kind`` 0) or cylinder (1): towards the nearest face ``kmax`` inside,
+    along the excess ``qp`` (with signs ``sgn``) over the distance ``out`` outside; ``rad`` is the
+    cylinder's radial coordinate of p."""
+    if kind == 0:
+        for k in range(3):
+            g[k] = 0.0
+        if inside:
+            g[kmax] = sgn[kmax]
+        else:
+            m = max(out, 1e-12)
+            for k in range(3):
+                g[k] = qp[k] * sgn[k] / m
+        return
+    if rad <= 1e-12:
+        e0, e1 = 1.0, 0.0
+    else:
+        e0, e1 = p[0] / rad, p[1] / rad
+    if inside:
+        if kmax == 0:
+            g[0], g[1], g[2] = e0, e1, 0.0
+        else:
+            g[0], g[1], g[2] = 0.0, 0.0, sgn[2]
+    else:
+        m = max(out, 1e-12)
+        g[0], g[1], g[2] = qp[0] / m * e0, qp[0] / m * e1, qp[1] / m * sgn[2]
