@@ -4,16 +4,18 @@
 (``sculpt.core.joint_path``),
 ``constraints`` holds the limits and their toppra constraints (the tool-speed
 constraint from the tool Jacobian), ``algorithm`` runs toppra per piece,
-samples at the control period and checks every sample, ``baseline`` is the
+samples at the control period and makes every sample respect the limits,
+``checks`` measures the samples' use of each limit, ``baseline`` is the
 paper's movej-at-1-rad/s timing, ``report`` sums it all up.
 """
 
-from .algorithm import Timed, limit_usage, retime, slow_cut_runs, violations
+from .algorithm import Retimed, retime
 from .baseline import baseline_duration, movej_time
-from .constraints import Limits, ToolSpeedConstraint, tool_speed_gain
+from .checks import limit_usage, slow_cut_runs, violations
+from .constraints import Limits, ToolJacobians, ToolSpeedConstraint, tool_speed_gain
 from .path import CUT, FREE, INTER, JointPath, Piece, split_pieces
 from .report import summarise
 
-__all__ = ["CUT", "FREE", "INTER", "JointPath", "Limits", "Piece", "Timed",
+__all__ = ["CUT", "FREE", "INTER", "JointPath", "Limits", "Piece", "Retimed", "ToolJacobians",
            "ToolSpeedConstraint", "baseline_duration", "limit_usage", "movej_time", "retime",
            "slow_cut_runs", "split_pieces", "summarise", "tool_speed_gain", "violations"]

@@ -4,8 +4,8 @@ For each piece of the trajectory (``path.split_pieces``; rest at every join,
 see :mod:`sculpt.retime.path` for why) toppra's TOPPRA finds the fastest
 path-speed profile ``sd(s)`` under joint speed, joint acceleration and tool
 speed limits (:mod:`sculpt.retime.constraints`) on EXPLICIT gridpoints (the
-waypoints, each interval subdivided; toppra's automatic grid was measured to
-overshoot limits by 0.4-4 %).
+waypoints, each interval subdivided: on toppra's automatic grid the samples
+overshoot the limits by 0.4-4 %).
 
 toppra's discretisation has a constant path acceleration ``u_i`` on each grid
 interval, so ``sd^2`` is linear in ``s`` there; the profile is evaluated
@@ -30,9 +30,9 @@ Speed: TOPPRA's two passes are run here (:func:`toppra_profile`, on toppra's own
 LP solver, the same profile bit for bit), and the pieces take each of these
 steps together, so that their gridpoints and samples reach the kinematics in a
 few large calls (:func:`_time_pieces`); each piece is still timed and checked
-as if alone. On the 5000-waypoint synthetic of bench/bench_retime.py, TOPPRA's
-per-stage Python and one kinematics call per piece and round were most of the
-time.
+as if alone: on the 5000-waypoint synthetic of bench/bench_retime.py, TOPPRA's
+per-stage Python and one kinematics call per piece and round would take most of
+the time.
 """
 
 from __future__ import annotations
@@ -46,15 +46,13 @@ from toppra.solverwrapper import seidelWrapper
 
 from ..core import log
 from ..core.errors import InfeasibleError, UserError
-from .constraints import Kinematics, Limits, joint_constraints, piece_constraints, tool_speed_gain
-from .path import CUT, FREE, INTER, KIND_NAMES, JointPath, Piece, split_pieces
+from .constraints import Limits, ToolJacobians, joint_constraints, piece_constraints, tool_speed_gain
+from .path import KIND_NAMES, JointPath, Piece, split_pieces
 
 #: Relative slack of the sample check (floating point only; the plan keeps ``margin``).
 CHECK_RTOL = 1e-9
 #: Slack of the joint position check, rad.
 POSITION_TOL = 1e-9
-#: A limit "binds" at a sample when it is used to at least this fraction of (1 - margin).
-BINDING_FRACTION = 0.9
 #: Time-scaling iterations before a piece is declared impossible to sample within its limits.
 MAX_SCALINGS = 8
 #: Grid refinements where samples exceed a limit by more than REFINE_ABOVE (relative), before scaling.
@@ -62,6 +60,15 @@ MAX_REFINES = 3
 REFINE_ABOVE = 0.002
 #: Most configurations handed to the kinematics in one call (the pieces' blocks are batched up to it).
 KINEMATICS_BATCH = 20000
+#: toppra's retry grid, where its forward pass fails numerically on the first: this many times finer
+RETRY_GRID_FACTOR = 4
+#: Relative slack of rounding a duration up to whole control periods: a duration a rounding error
+#: above n periods is n periods
+PERIOD_ROUNDING_SLACK = 1e-9
+#: Relative overshoot of each slow-down, so that the slowed samples land inside the limits, not on them
+SLOWDOWN_SLACK = 1e-6
+#: Pieces between two progress lines of the first timing round
+PROGRESS_EVERY = 50
 
 
 @dataclass
@@ -106,7 +113,7 @@ class PieceTiming:
         return s, sd, self.u[i] / f ** 2
 
 
-def time_piece(piece: Piece, path: JointPath, limits: Limits, kinematics: Kinematics,
+def time_piece(piece: Piece, path: JointPath, limits: Limits, kinematics: ToolJacobians,
                joint: list | None = None, grid: np.ndarray | None = None,
                gain_values: np.ndarray | None = None) -> PieceTiming:
     """toppra's time-optimal rest-to-rest profile of one piece.
@@ -127,7 +134,7 @@ def time_piece(piece: Piece, path: JointPath, limits: Limits, kinematics: Kinema
     constraints = piece_constraints(piece.segment, limits, gain, joint)
     for grid in (first, None):  # a finer grid once if toppra's forward pass fails numerically
         if grid is None:
-            grid = path.gridpoints(4 * limits.grid_subdivisions)
+            grid = path.gridpoints(RETRY_GRID_FACTOR * limits.grid_subdivisions)
         sd, code = toppra_profile(constraints, path, grid)
         if sd is not None:
             break
@@ -214,7 +221,7 @@ def toppra_profile(constraints: list, path, grid: np.ndarray):
 
 
 @dataclass
-class Timed:
+class Retimed:
     """A retimed trajectory sampled at the control period.
 
     Arrays (K samples): ``t`` (K,) s; ``q``, ``qd``, ``qdd`` (K, nq) rad, rad/s,
@@ -251,7 +258,7 @@ def _path_samples(pt: PieceTiming, limits: Limits):
     return s, q, qd, qdd
 
 
-def _sample_pieces(pts: list, limits: Limits, kinematics: Kinematics) -> list:
+def _sample_pieces(pts: list, limits: Limits, kinematics: ToolJacobians) -> list:
     """:func:`_path_samples` of pieces with the tool's pose and velocity at every sample:
     ``[(s, q, qd, qdd, poses, v)]``, the kinematics of all pieces in a few calls."""
     path = [_path_samples(pt, limits) for pt in pts]
@@ -260,7 +267,7 @@ def _sample_pieces(pts: list, limits: Limits, kinematics: Kinematics) -> list:
             for (s, q, qd, qdd), (poses, J) in zip(path, kin)]
 
 
-def _grid_gains(jobs: list, kinematics: Kinematics) -> list:
+def _grid_gains(jobs: list, kinematics: ToolJacobians) -> list:
     """:func:`.constraints.tool_speed_gain` of paths at their gridpoints, ``jobs`` [(path,
     tool_index, s)], the kinematics of all of them in a few calls."""
     kin = _batched_kinematics(kinematics, [(ti, path(s)) for path, ti, s in jobs])
@@ -269,7 +276,7 @@ def _grid_gains(jobs: list, kinematics: Kinematics) -> list:
 
 
 def _refined_gains(moving: list, grid_of: dict, known: dict, paths: list, pieces: list,
-                   kinematics: Kinematics) -> dict:
+                   kinematics: ToolJacobians) -> dict:
     """The tool-speed gains of pieces ``moving`` at their gridpoints ``grid_of``: {piece: (M,)}.
 
     A refined grid keeps every gridpoint of the one before (:func:`_refined`), whose gains
@@ -297,7 +304,7 @@ def _refined_gains(moving: list, grid_of: dict, known: dict, paths: list, pieces
     return out
 
 
-def _batched_kinematics(kinematics: Kinematics, jobs: list) -> list:
+def _batched_kinematics(kinematics: ToolJacobians, jobs: list) -> list:
     """``kinematics`` of blocks of configurations, ``jobs`` [(tool_index, q (M, nq))] -> [(poses,
     J)]: the blocks of one tool concatenated, up to ``KINEMATICS_BATCH`` configurations a call.
     The kinematics is per configuration, so every block gets the numbers a call of its own gives;
@@ -335,7 +342,7 @@ def _refined(grid: np.ndarray, s_bad: np.ndarray) -> np.ndarray:
     return np.unique(np.r_[grid, new.ravel()])
 
 
-def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: Kinematics, joint, file) -> list:
+def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: ToolJacobians, joint, file) -> list:
     """Time every piece, sample it at the control period, and make every sample respect the limits.
 
     Returns ``[(PieceTiming, s_k, (q, qd, qdd, poses, v))]``, one per piece. Where samples
@@ -366,12 +373,12 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: Kinemati
                 errors[k] = e.located(file=file)
                 continue
             pt.refinements = refine
-            pt.n_periods = int(np.ceil(pt.duration_toppra / dt - 1e-9))
+            pt.n_periods = int(np.ceil(pt.duration_toppra / dt - PERIOD_ROUNDING_SLACK))
             pt.scale = pt.n_periods * dt / pt.duration_toppra if pt.duration_toppra > 0 else 1.0
             timed[k] = pt
             if k in grid_of and pt.s is grid_of[k]:   # not toppra's finer retry grid
                 known_gains[k] = (pt.s, gain_of[k])
-            if refine == 0 and ((k + 1) % 50 == 0 or k + 1 == len(pieces)):
+            if refine == 0 and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == len(pieces)):
                 log.progress(f"retime: {k + 1}/{len(pieces)} pieces timed")
         active = []
         for k, (pt, s_k, samples, need) in _sampled(timed, limits, kinematics).items():
@@ -396,7 +403,7 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: Kinemati
                     f"limit by {100 * (worst - 1):.3g} % after {MAX_SCALINGS} slow-downs", file=file, field="q")
             else:
                 pt.fix_scalings += 1
-                pt.n_periods = int(np.ceil(pt.n_periods * worst * (1.0 + 1e-6)))
+                pt.n_periods = int(np.ceil(pt.n_periods * worst * (1.0 + SLOWDOWN_SLACK)))
                 pt.scale = pt.n_periods * dt / pt.duration_toppra
                 again[k] = pt
         mend = _sampled(again, limits, kinematics)
@@ -405,7 +412,7 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: Kinemati
     return done
 
 
-def _sampled(timings: dict, limits: Limits, kinematics: Kinematics) -> dict:
+def _sampled(timings: dict, limits: Limits, kinematics: ToolJacobians) -> dict:
     """{piece: (timing, s_k, (q, qd, qdd, poses, v), need)}: the samples of the pieces' timings
     {piece: PieceTiming} and the time scaling each sample needs (:func:`_needed_scale`)."""
     out = {}
@@ -415,8 +422,8 @@ def _sampled(timings: dict, limits: Limits, kinematics: Kinematics) -> dict:
     return out
 
 
-def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics: Kinematics,
-           file=None, stops=None) -> Timed:
+def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics: ToolJacobians,
+           file=None, stops=None) -> Retimed:
     """Time-optimal timing of a labelled joint trajectory, sampled at ``limits.control_period_s``.
 
     Parameters
@@ -439,7 +446,7 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
 
     Returns
     -------
-    Timed
+    Retimed
         Samples at t = k * period; consecutive pieces share their join
         sample (kept once, labelled with the later piece).
 
@@ -492,7 +499,7 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
         "patch_id": np.array([p.patch_id for p in pieces], dtype=np.int64)[piece_of],
         "tool_index": np.array([p.tool_index for p in pieces], dtype=np.int64)[piece_of],
     }
-    timed = Timed(arrays=arrays, pieces=timings, limits=limits, path_s=np.concatenate([c[6] for c in chunks]))
+    timed = Retimed(arrays=arrays, pieces=timings, limits=limits, path_s=np.concatenate([c[6] for c in chunks]))
     _check_positions(timed, limits, file)
     return timed
 
@@ -523,7 +530,7 @@ def _check_input(q, labels, limits: Limits, file) -> None:
                         file=file, field="q")
 
 
-def _check_positions(timed: Timed, limits: Limits, file) -> None:
+def _check_positions(timed: Retimed, limits: Limits, file) -> None:
     q = timed["q"]
     out = (q < limits.lower - POSITION_TOL) | (q > limits.upper + POSITION_TOL)
     if out.any():
@@ -532,140 +539,3 @@ def _check_positions(timed: Timed, limits: Limits, file) -> None:
             f"the joint curve through the waypoints leaves the limits of joint {limits.joint_names[j]} at "
             f"t = {timed['t'][k]:.3f} s ({q[k, j]:.6g} rad not in [{limits.lower[j]:.6g}, "
             f"{limits.upper[j]:.6g}]); add waypoints there", file=file, field="q")
-
-
-# --------------------------------------------------------------------------
-# checks and reports of the samples
-
-
-def limit_usage(timed: Timed, limits: Limits) -> dict:
-    """Largest use of every limit over all samples (1.0 = at the limit).
-
-    Returns a dict with ``joint_speed``, ``joint_accel`` (per joint lists and
-    max), ``cut_tool_speed``, ``inter_tool_speed`` and ``free_tool_speed``
-    (fractions of their caps), ``position_margin_rad`` (smallest distance to
-    a position limit).
-    """
-    seg = timed["segment"]
-    speed = np.linalg.norm(timed["tool_velocity"], axis=1)
-    r_v = np.max(np.abs(timed["qd"]) / limits.joint_speed, axis=0, initial=0.0)
-    r_a = np.max(np.abs(timed["qdd"]) / limits.joint_accel, axis=0, initial=0.0)
-    cut = seg == CUT
-    q = timed["q"]
-    return {
-        "joint_speed": {"max": float(r_v.max(initial=0.0)), "per_joint": r_v.tolist()},
-        "joint_accel": {"max": float(r_a.max(initial=0.0)), "per_joint": r_a.tolist()},
-        "cut_tool_speed": float(np.max(speed[cut], initial=0.0) / limits.cut_speed_max),
-        "inter_tool_speed": float(np.max(speed[seg == INTER], initial=0.0) / limits.tool_speed_cap(INTER)),
-        "free_tool_speed": float(np.max(speed[seg == FREE], initial=0.0) / limits.free_tool_speed),
-        "position_margin_rad": float(np.min(np.minimum(q - limits.lower, limits.upper - q), initial=np.inf)),
-    }
-
-
-def violations(timed: Timed, limits: Limits, rtol: float = CHECK_RTOL) -> list[dict]:
-    """Every (limit, joint) that some sample breaks, with the first sample and the worst value."""
-    out = []
-    q, qd, qdd = timed["q"], timed["qd"], timed["qdd"]
-    speed = np.linalg.norm(timed["tool_velocity"], axis=1)
-    checks = [("position_low", limits.lower[None, :] - POSITION_TOL - q),
-              ("position_high", q - limits.upper[None, :] - POSITION_TOL),
-              ("joint_speed", np.abs(qd) - limits.joint_speed * (1 + rtol)),
-              ("joint_accel", np.abs(qdd) - limits.joint_accel * (1 + rtol))]
-    for name, excess in checks:
-        for j in np.flatnonzero(np.any(excess > 0, axis=0)):
-            k = np.flatnonzero(excess[:, j] > 0)
-            out.append({"limit": name, "joint": limits.joint_names[j], "first_sample": int(k[0]),
-                        "samples": int(len(k)), "worst_excess": float(excess[k, j].max())})
-    for name, kind in (("cut_tool_speed", CUT), ("inter_tool_speed", INTER), ("free_tool_speed", FREE)):
-        mask, cap = timed["segment"] == kind, limits.tool_speed_cap(kind)
-        k = np.flatnonzero(mask & (speed > cap * (1 + rtol)))
-        if len(k):
-            out.append({"limit": name, "joint": None, "first_sample": int(k[0]), "samples": int(len(k)),
-                        "worst_excess": float(speed[k].max() - cap)})
-    return out
-
-
-def grid_use(pt: PieceTiming, limits: Limits, s: np.ndarray) -> np.ndarray:
-    """Use of every joint limit at the toppra gridpoints around path positions ``s`` (M,).
-
-    toppra makes some constraint active at every gridpoint of a time-optimal
-    profile; between gridpoints the sampled use can be lower. Returns (M, 2 nq):
-    speed uses then acceleration uses (1 = at the limit), the larger of the
-    interval's two ends, with the piece's time scaling applied.
-    """
-    i = np.clip(np.searchsorted(pt.s, s, side="right") - 1, 0, len(pt.u) - 1)
-    f = pt.scale
-    out = []
-    for g in (i, i + 1):
-        sg = pt.s[g]
-        d1, d2 = pt.path(sg, 1), pt.path(sg, 2)
-        sd, u = pt.sd[g][:, None] / f, pt.u[i][:, None] / f ** 2
-        out.append(np.concatenate([np.abs(d1 * sd) / limits.joint_speed,
-                                   np.abs(d2 * sd ** 2 + d1 * u) / limits.joint_accel], axis=1))
-    return np.maximum(out[0], out[1])
-
-
-def slow_cut_runs(timed: Timed, limits: Limits) -> list[dict]:
-    """Stretches of consecutive cut samples slower than the cut window's lower bound, and why.
-
-    A stretch is a run of consecutive slow samples of one piece. Each slow
-    sample gets the limit that binds there: the joint speed or acceleration
-    limit with the highest use at the toppra gridpoints around it
-    (:func:`grid_use`), when that use is at least ``BINDING_FRACTION * (1 -
-    margin)``. For each stretch: the cut/patch, sample and time range, the
-    slowest speed, where in its piece it lies (``start``: the ramp from rest,
-    ``end``: the ramp to rest, ``interior``, or the ``whole`` piece), the
-    limit binding at most of its samples, the count of samples per binding
-    limit, and a sentence saying why.
-    """
-    seg, piece = timed["segment"], timed["piece"]
-    speed = np.linalg.norm(timed["tool_velocity"], axis=1)
-    idx = np.flatnonzero((seg == CUT) & (speed < limits.cut_speed_min))
-    if len(idx) == 0:
-        return []
-    nq = limits.nq
-    new_stretch = np.r_[True, (np.diff(idx) > 1) | (np.diff(piece[idx]) != 0)]
-    first_of_piece = np.r_[0, np.flatnonzero(np.diff(piece)) + 1]
-    last_of_piece = np.r_[first_of_piece[1:] - 1, len(piece) - 1]
-    runs = []
-    for run in np.split(idx, np.flatnonzero(new_stretch)[1:]):
-        p = int(piece[run[0]])
-        pt = timed.pieces[p]
-        at_start, at_end = run[0] == first_of_piece[p], run[-1] == last_of_piece[p]
-        where = "whole" if at_start and at_end else "start" if at_start else "end" if at_end else "interior"
-        use = grid_use(pt, limits, timed.path_s[run])
-        best = np.argmax(use, axis=1)
-        best_use = use[np.arange(len(run)), best]
-        binding = np.where(best_use >= BINDING_FRACTION * (1.0 - limits.margin), best, -1)
-
-        def name(b):
-            if b < 0:
-                return "none"
-            return f"{'joint_speed' if b < nq else 'joint_accel'} {limits.joint_names[b % nq]}"
-
-        counts = {name(int(b)): int(c) for b, c in zip(*np.unique(binding, return_counts=True))}
-        b = int(max(np.unique(binding), key=lambda x: (np.count_nonzero(binding == x), x >= 0)))
-        if b >= 0:
-            kind, j = ("joint_speed", b) if b < nq else ("joint_accel", b - nq)
-            u = float(best_use[binding == b].max())
-            why = f"the {kind.replace('_', ' ')} limit of {limits.joint_names[j]} binds ({100 * u:.1f} % used)"
-            if where in ("start", "end") and kind == "joint_accel":
-                why = f"{'accelerating from' if where == 'start' else 'braking to'} rest at the cut's {where}: " + why
-            bind = {"limit": kind, "joint": limits.joint_names[j], "use": u}
-        else:
-            free = np.flatnonzero(binding < 0)
-            m = free[np.argmax(best_use[free])]
-            k = int(best[m])
-            kind, j = ("joint speed", k) if k < nq else ("joint acceleration", k - nq)
-            why = (f"no joint limit binds (highest: {kind} of {limits.joint_names[j]} at "
-                   f"{100 * best_use[m]:.1f} %); the piece was slowed by {100 * (pt.scale - 1):.2f} % "
-                   f"to whole control periods and the sample check")
-            bind = None
-        runs.append({
-            "cut_id": pt.piece.cut_id, "patch_id": pt.piece.patch_id,
-            "samples": [int(run[0]), int(run[-1])],
-            "t_s": [float(timed["t"][run[0]]), float(timed["t"][run[-1]])],
-            "n_samples": int(len(run)), "min_speed_mm_s": float(speed[run].min() * 1000.0),
-            "where": where, "binding": bind, "bindings": dict(sorted(counts.items())), "why": why,
-        })
-    return runs

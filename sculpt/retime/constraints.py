@@ -143,13 +143,13 @@ class Limits:
         }
 
 
-#: ``kinematics(q (T,nq), tool_index) -> (poses (T,4,4), J (T,6,nq))``: the TCP
-#: of tool ``tool_index`` relative to the workpiece and its Jacobian
-#: ([linear; angular], workpiece coordinates), as ``Cell.tool_jacobians``.
-Kinematics = Callable[[np.ndarray, int], tuple]
+#: The function timing asks for the tool's motion, ``kinematics(q (T,nq), tool_index) -> (poses
+#: (T,4,4), J (T,6,nq))``: the TCP of tool ``tool_index`` relative to the workpiece and its
+#: Jacobian ([linear; angular], workpiece coordinates), as ``Cell.tool_jacobians``.
+ToolJacobians = Callable[[np.ndarray, int], tuple]
 
 
-def tool_speed_gain(path, kinematics: Kinematics, tool_index: int) -> Callable[[np.ndarray], np.ndarray]:
+def tool_speed_gain(path, kinematics: ToolJacobians, tool_index: int) -> Callable[[np.ndarray], np.ndarray]:
     """``s (N,) -> ||J_v(q(s)) q'(s)|| (N,)``: tool speed (m/s) per unit path speed."""
 
     def gain(s):

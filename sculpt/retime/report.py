@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 
-from .algorithm import Timed, limit_usage, slow_cut_runs, violations
+from .algorithm import Retimed
+from .checks import limit_usage, slow_cut_runs, violations
 from .constraints import Limits
 from .path import CUT, FREE, INTER, KIND_NAMES
 
 
-def summarise(timed: Timed, limits: Limits, baseline: dict, patch_names=()) -> dict:
+def summarise(timed: Retimed, limits: Limits, baseline: dict, patch_names=()) -> dict:
     """Report body of ``retime-report.json`` (without the meta fields).
 
     Every sample stands for one control period of motion (the last one for
@@ -25,11 +28,10 @@ def summarise(timed: Timed, limits: Limits, baseline: dict, patch_names=()) -> d
     cut_time = float(weight[cut].sum())
     inside = cut & (speed >= limits.cut_speed_min) & (speed <= limits.cut_speed_max * (1 + 1e-9))
     runs = slow_cut_runs(timed, limits)
-    reasons: dict[str, int] = {}
+    reasons: Counter[str] = Counter()
     for r in runs:
         for name, n in r["bindings"].items():
-            key = f"{r['where']}: {name}"
-            reasons[key] = reasons.get(key, 0) + n
+            reasons[f"{r['where']}: {name}"] += n
     patches = []
     for p in sorted(set(int(x) for x in patch)):
         m = patch == p
