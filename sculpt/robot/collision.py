@@ -531,8 +531,8 @@ class CollisionModel:
         dq = np.einsum("tni,tnij->tnj", g.reshape(T, N, 3), JX)
         return d, dq
 
-    def distances(self, q, tool=None, clay: dict | None = None, cutoff: float = CLEARANCE_CUTOFF_M, self_collision: bool = True,
-                  data=None) -> Clearance:
+    def distances(self, q, tool=None, clay: dict | None = None, cutoff: float = CLEARANCE_CUTOFF_M,
+                  self_collision: bool = True, data=None) -> Clearance:
         """Every clearance of the cell at q (T, nq).
 
         Parameters

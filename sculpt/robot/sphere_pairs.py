@@ -20,9 +20,9 @@ def near_sphere_pairs(C: np.ndarray, radii: np.ndarray, pairs: np.ndarray, below
 
     A compiled kernel (:func:`_pair_gaps`) measures every pair of every configuration once and
     keeps the near ones, without temporaries: the head's free motion checks ~10^4 configurations
-    of ~1200 pairs per evaluation, so this is one of the optimiser's hot loops. The pairs are taken as runs of one sphere against consecutive ones
-    (:func:`_pair_runs`; ``self_pairs`` has ~15 per run), whose gaps the kernel computes as
-    vector operations.
+    of ~1200 pairs per evaluation, so this is one of the optimiser's hot loops. The pairs are
+    taken as runs of one sphere against consecutive ones (:func:`_pair_runs`; ``self_pairs`` has
+    ~15 per run), whose gaps the kernel computes as vector operations.
     """
     T = C.shape[0]
     if not len(pairs):

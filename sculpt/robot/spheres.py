@@ -134,7 +134,8 @@ def coverage_report(prims: list[Primitive], spheres: np.ndarray, n: int = 4000, 
     if not prims or not len(spheres):
         return {"covered": 1.0 if not prims else 0.0, "overshoot": 0.0, "spheres": int(len(spheres))}
     vol = np.array([p.volume for p in prims])
-    inside = np.concatenate([p.sample_inside(max(COVERAGE_MIN_SAMPLES, int(n * v / vol.sum())), rng) for p, v in zip(prims, vol)])
+    inside = np.concatenate([p.sample_inside(max(COVERAGE_MIN_SAMPLES, int(n * v / vol.sum())), rng)
+                             for p, v in zip(prims, vol)])
     C, r = spheres[:, :3], spheres[:, 3]
 
     def in_spheres(P):
