@@ -482,10 +482,18 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
             keep = slice(0, 1) if k == len(pieces) - 1 else slice(0, 0)
         chunks.append((k, q_k[keep], qd_k[keep], qdd_k[keep], poses[keep], v[keep], s_k[keep]))
         timings.append(pt)
+    timed = Retimed(arrays=_joined_samples(pieces, chunks, dt), pieces=timings, limits=limits, path_s=np.concatenate([c[6] for c in chunks]))
+    _check_positions(timed, limits, file)
+    return timed
+
+
+def _joined_samples(pieces: list, chunks: list, dt: float) -> dict:
+    """The arrays of :class:`Retimed` from the pieces' samples ``chunks`` [(piece, q, qd, qdd,
+    poses, v, s)] in order, labelled by their pieces, at t = k * dt."""
     n = [len(c[1]) for c in chunks]
     piece_of = np.repeat(np.arange(len(chunks), dtype=np.int64), n)
     K = int(sum(n))
-    arrays = {
+    return {
         "t": np.arange(K, dtype=np.float64) * dt,
         "q": np.concatenate([c[1] for c in chunks]),
         "qd": np.concatenate([c[2] for c in chunks]),
@@ -499,9 +507,6 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
         "patch_id": np.array([p.patch_id for p in pieces], dtype=np.int64)[piece_of],
         "tool_index": np.array([p.tool_index for p in pieces], dtype=np.int64)[piece_of],
     }
-    timed = Retimed(arrays=arrays, pieces=timings, limits=limits, path_s=np.concatenate([c[6] for c in chunks]))
-    _check_positions(timed, limits, file)
-    return timed
 
 
 def _check_input(q, labels, limits: Limits, file) -> None:
