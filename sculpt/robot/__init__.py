@@ -5,6 +5,13 @@ Universal Robots' DH parameters, or any 6-axis URDF), the turntable as a 7th
 revolute joint appended LAST in q, the workpiece frame on the turntable, and a
 TCP frame per tool. Everything is batched over T configurations.
 
+Modules: ``model`` (the cell: what it is and its queries), ``kinematics`` (the compiled batched
+forward kinematics and point Jacobians), ``ik``, ``tool`` (the loop tool's geometry),
+``spheres`` (URDF collision primitives and the spheres fitted to them), ``sphere_pairs``
+(compiled gaps of sphere pairs), ``collision`` (the collision model and its distances),
+``primitives`` (compiled distances to obstacle primitives), ``clearance`` (the least clearances
+every stage asks), ``report`` (cell-check's description and picture).
+
 API (arrays in SI units; "workpiece" = the clay's frame, which turns with the table)::
 
     from sculpt.robot import Cell
