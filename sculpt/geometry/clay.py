@@ -1,10 +1,10 @@
-"""Distances the energy needs, in batch: clay (target and workpiece), obstacle primitives, S_cut.
+"""The clay as signed distances, in batch: the target T and the current workpiece W.
 
-- :class:`Clay` -- signed distances to the target T and to the current workpiece W. The
-  workpiece model (Section 5, "Model description"): W is the target offset outward by the stock
-  thickness s where no earlier patch has carved, and the target itself where one has: the stock
-  left by the roughing pass (Section 6.1) minus what earlier patches removed. Between the two the
-  stock falls off over a ramp of width s, so that d_W is continuous (see :meth:`Clay.query`).
+The workpiece model (Section 5, "Model description"): W is the target offset outward by the stock
+thickness s where no earlier patch has carved, and the target itself where one has: the stock
+left by the roughing pass (Section 6.1) minus what earlier patches removed. Between the two the
+stock falls off over a ramp of width s, so that d_W is continuous (see :meth:`Clay.query`). The
+optimiser, the reach search and the export's re-checks all ask this one model.
 """
 
 from __future__ import annotations
