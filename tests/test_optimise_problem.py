@@ -14,7 +14,7 @@ from sculpt.core.config import load_cell
 from sculpt.geometry.clay import Clay
 from sculpt.robot.primitives import primitive_distance
 from sculpt.optimise.patch import optimise_patch, optimise_patches
-from sculpt.optimise.problem import PatchProblem
+from sculpt.optimise.energy import EnergyModel, Weights, densify, plan_between
 from sculpt.robot.clearance import sphere_clearance
 from sculpt.core.trajectory import CUT, FREE, INTER
 from sculpt.optimise.layout import build_layout, lead_poses, resample_path
@@ -97,7 +97,7 @@ def _tiny_problem(cell, p, dip=0.0):
     lay0 = build_layout([(0, P, R)], p)
     q, lay, _ = seed(cell, cell.tools["rect-10"], lay0, p)
     tg = np.random.default_rng(0).uniform([-0.02, -0.006, 0.03], [0.02, 0.006, 0.03], (60, 3))
-    prob = PatchProblem(cell, cell.tools["rect-10"], lay, clay, tg, np.full(60, 1 / 60), p)
+    prob = EnergyModel(cell, cell.tools["rect-10"], lay, clay, tg, np.full(60, 1 / 60), p)
     return prob, q, lay
 
 
@@ -108,10 +108,11 @@ def test_whole_energy_gradient_with_turntable(cell_and_params):
     assert cell.has_turntable and cell.joint_names[-1] == "turntable"
     p = {**p, "gouge_tolerance_m": 0.0, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.01}
     prob, q, lay = _tiny_problem(cell, p, dip=0.005)
-    prob.pose_weight, prob.match_weight = 0.3, 1.0
+    prob = prob.with_weights(Weights(0.3, 1.0))
     rng = np.random.default_rng(1)
     q = q + 0.01 * rng.standard_normal(q.shape)
     q[:, -1] += 0.2                                      # turn the table: the workpiece frame moves
+    prob = prob.planned(q)
     asm, fig = prob.evaluate(q, True, figures=True)
     active = [k for k, v in asm.energy.items() if v > 0]
     assert {"pose", "match", "gouge", "regularisation", "smooth", "turntable_hold"} <= set(active), active
@@ -149,6 +150,7 @@ def test_motion_between_points_rows(cell_and_params):
     with_b, q, lay = _tiny_problem(cell, {**p, "swept_samples": 1, "between_spacing_m": 0.0}, dip=0.005)
     without, _, _ = _tiny_problem(cell, {**p, "swept_samples": 0}, dip=0.005)
     q = q + 0.01 * np.random.default_rng(2).standard_normal(q.shape)
+    with_b, without = with_b.planned(q), without.planned(q)
     a1, f1 = with_b.evaluate(q, True, figures=True)
     a0, f0 = without.evaluate(q, True, figures=True)
     g = a1.grad - a0.grad
@@ -201,7 +203,7 @@ def test_free_motion_is_checked_densely_between_points(cell_and_params):
     least = {}
     for spacing in (0.0, 0.004, 0.001):
         prob, q, lay = _tiny_problem(cell, {**p, "between_spacing_m": spacing})
-        least[spacing] = prob.figures(q).values["free_tool_workpiece_between_m"][0]
+        least[spacing] = prob.planned(q).figures(q).values["free_tool_workpiece_between_m"][0]
     seg, zeros = lay.segment, np.zeros(lay.T, np.int64)
     dense = np.inf
     for pc in split_pieces(seg, lay.cut_id, zeros, zeros):
@@ -223,15 +225,20 @@ def test_between_plan_is_dense_only_near_the_clay_and_where_the_check_failed(cel
     the arm's largest joint turn), the others one per between_spacing_m of travel; the final
     check's plan is denser still, and densify makes the next plan as dense as the check on the
     intervals it names, and on those only."""
-    from sculpt.optimise.problem import BETWEEN_JOINT_STEP_RAD, MAX_BETWEEN
+    from sculpt.optimise.energy import BETWEEN_JOINT_STEP_RAD, MAX_BETWEEN
 
     cell, p = cell_and_params
     prob, q, lay = _tiny_problem(cell, p)
+    plans = {"floor": {}}
 
     def counts(verdict=False):
-        prob.plan_between(q, verdict=verdict)
-        s_, n_ = np.unique(prob.plan[0], return_counts=True)
+        plans[verdict] = plan_between(prob, q, plans["floor"], verdict=verdict)
+        s_, n_ = np.unique(plans[verdict].start, return_counts=True)
         return dict(zip(s_.tolist(), n_.tolist()))
+
+    def densify_(starts):
+        plans["floor"], raised = densify(plans["floor"], plans[True], starts)
+        return raised
 
     base = counts()
     starts = np.array(sorted(base))
@@ -253,7 +260,7 @@ def test_between_plan_is_dense_only_near_the_clay_and_where_the_check_failed(cel
     assert all(check[s_] >= base[s_] for s_ in base)
     s_big = max(base, key=lambda s_: check[s_] - base[s_])
     assert check[s_big] >= 3 * base[s_big] > 3 * n_sw
-    assert prob.densify([s_big]) == 1 and prob.densify([s_big]) == 0      # news once, then known
+    assert densify_([s_big]) == 1 and densify_([s_big]) == 0      # news once, then known
     again = counts()
     assert again[s_big] == check[s_big]
     assert {k: v for k, v in again.items() if k != s_big} == {k: v for k, v in base.items() if k != s_big}
@@ -298,8 +305,8 @@ def test_free_motion_through_an_obstacle_ends_clear(tmp_path):
     centre = cell0.tool_world_poses(q[t:t + 1], tool)[0, :3, 3]
     ob = {"name": "ball", "kind": "sphere", "size_m": [0.03], "pose": {"xyz_m": centre.tolist()}}
     cell, p = make_cell(tmp_path, obstacles=[ob])
-    before = optimise_patch.__globals__["PatchProblem"](cell, tool, lay, Clay(V, F, 0.003), np.zeros((1, 3)),
-                                                         np.ones(1), p).figures(q).values
+    before = EnergyModel(cell, tool, lay, Clay(V, F, 0.003), np.zeros((1, 3)),
+                         np.ones(1), p).planned(q).figures(q).values
     assert before["tool_obstacle_m"][0] < 0                # the seed passes through the ball
     rest_clear = sphere_clearance(cell, tool, Clay(V, F, 0.003), cell.rest_q[None])
     assert rest_clear > p["clearance_margin_m"]            # but the rest pose is clear of it
@@ -326,7 +333,7 @@ def test_gouging_cut_stops_gouging(cell_and_params):
 def test_the_repair_raises_only_the_penalties_that_work():
     """penalties_to_raise: a failing term not raised yet is raised; one raised before is raised
     again only if its violation shrank by more than a quarter since."""
-    from sculpt.optimise.patch import penalties_to_raise
+    from sculpt.optimise.repair import penalties_to_raise
 
     assert penalties_to_raise({"self": 1.8e-3, "gouge": 2e-4}, {}) == ["gouge", "self"]
     assert penalties_to_raise({"self": 1.83e-3}, {"self": 1.84e-3}) == []            # stuck: left to the rebuild
@@ -490,16 +497,16 @@ def test_loop_interior_sees_what_the_wire_misses(cell_and_params):
     tg = np.zeros((1, 3))
     figs = {}
     for spacing in (0.0, 0.0025):
-        prob = PatchProblem(cell, tool, lay, Clay(V, F, 0.003), tg, np.ones(1), {**p, "gouge_interior_spacing_m": spacing})
-        figs[spacing] = prob.figures(q).values["gouge_m"][0]
+        prob = EnergyModel(cell, tool, lay, Clay(V, F, 0.003), tg, np.ones(1), {**p, "gouge_interior_spacing_m": spacing})
+        figs[spacing] = prob.planned(q).figures(q).values["gouge_m"][0]
     assert figs[0.0] > 0.0                     # the wire alone never touches the finger
     assert figs[0.0025] < -0.0005              # the enclosed region does
     # the penalties alone (the secondary terms hold their weights fixed within a step, eqs. 6-7)
     quiet = {k: 0.0 for k in ("orthogonal_weight_per_m", "smooth_weight_per_m", "joint_step_weight_per_m2",
                               "tool_step_weight_per_m2", "regularisation_weight_per_m2",
                               "turntable_hold_weight_per_rad2")}
-    prob = PatchProblem(cell, tool, lay, Clay(V, F, 0.003), tg, np.ones(1), {**p, **quiet})
-    prob.pose_weight = 0.0
+    prob = EnergyModel(cell, tool, lay, Clay(V, F, 0.003), tg, np.ones(1), {**p, **quiet},
+                       weights=Weights(0.0, 0.0)).planned(q)
     asm = prob.evaluate(q, True)[0]
     assert asm.energy["gouge"] > 0
     g = asm.grad
@@ -556,8 +563,9 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
     free run before the first cut is kept as it was, the two runs that changed are planned anew
     (a clearance that holds everywhere gives straight runs), and the rest poses stay. A failing
     free run that no plan clears takes the cut it leads to out."""
-    from sculpt.optimise.patch import failing_points, rebuild
-    from sculpt.optimise.problem import Figures
+    from sculpt.optimise.hard import failing_points
+    from sculpt.optimise.rebuild import rebuild
+    from sculpt.optimise.energy import Figures
 
     cell, p = cell_and_params
     tool = cell.tools["rect-10"]
@@ -617,7 +625,7 @@ def test_rebuild_leaves_out_failing_cuts_and_plans_failing_free_runs(cell_and_pa
 def test_failing_cut_points_drop_both_ends_of_a_failing_interval_and_the_end_of_a_failing_lead():
     """A failing cut point goes with the point after it (a between row counts at its interval's
     start); a failing approach takes the first cut point, a failing retract the last."""
-    from sculpt.optimise.patch import failing_cut_points
+    from sculpt.optimise.rebuild import failing_cut_points
 
     seg = np.array([INTER] * 2 + [CUT] * 6 + [INTER] * 2)
     bad = np.zeros(10, bool)
@@ -643,8 +651,9 @@ def test_a_cut_failing_between_two_of_its_points_is_cut_in_two_pieces(cell_and_p
     them; the free run between the pieces is planned (straight, under a clearance that holds
     everywhere); the other cuts and free runs keep their points, and the masks follow them (a
     failing point of the run home stays failing in the new numbering)."""
-    from sculpt.optimise.patch import failing_points, rebuild, split_failing_cuts
-    from sculpt.optimise.problem import Figures
+    from sculpt.optimise.hard import failing_points
+    from sculpt.optimise.rebuild import rebuild, split_failing_cuts
+    from sculpt.optimise.energy import Figures
 
     cell, p = cell_and_params
     tool = cell.tools["rect-10"]
@@ -704,8 +713,8 @@ def test_a_run_across_a_left_out_cut_that_finds_no_clear_way_leaves_out_the_next
     the third's start, wider than the planner's edge step), which no path can; the third cut goes too (named by the planner's
     verdict: no figure failed on the free points it bridges), and the run from the first cut to
     the rest pose, clear of the wall, is planned instead (straight) and clear."""
-    from sculpt.optimise.patch import NO_CLEAR_RUN, rebuild
-    from sculpt.optimise.problem import Figures
+    from sculpt.optimise.rebuild import NO_CLEAR_RUN, rebuild
+    from sculpt.optimise.energy import Figures
 
     cell, p = cell_and_params
     tool = cell.tools["rect-10"]
@@ -751,18 +760,19 @@ def test_interpolation_error_is_a_constraint_on_engaged_steps(cell_and_params):
     t = int(cut[len(cut) // 2])
     q = q.copy()
     q[t, 0] += 0.1                              # base joint: 0.9 (1 - cos 0.05) = 1.1 mm > 0.5 mm
+    prob = prob.planned(q)
     asm, fig = prob.evaluate(q, True, figures=True)
     assert asm.energy["interpolation"] > 0
     beta = np.abs(q[[t, t + 1], 0] - q[[t - 1, t], 0])
     assert -fig.values["neg_largest_interpolation_error_m"][0] == pytest.approx(
         prob.radius[0] * (1 - np.cos(0.5 * beta.max())), rel=1e-9)
     h = 1e-6
-    only = PatchProblem(cell, cell.tools["rect-10"], lay, prob.clay, prob.targets, prob.target_w,
+    only = EnergyModel(cell, cell.tools["rect-10"], lay, prob.clay, prob.targets, prob.target_w,
                         {**p, "constraint_weight_per_m2": 1.0, "joint_step_weight_per_m2": 0.0,
                          "tool_step_weight_per_m2": 0.0, "regularisation_weight_per_m2": 0.0,
                          "orthogonal_weight_per_m": 0.0, "smooth_weight_per_m": 0.0,
-                         "turntable_hold_weight_per_rad2": 0.0, "joint_limit_weight_per_rad2": 0.0})
-    only.pose_weight = 0.0
+                         "turntable_hold_weight_per_rad2": 0.0, "joint_limit_weight_per_rad2": 0.0},
+                       weights=Weights(0.0, 0.0)).planned(q)
     g = only.evaluate(q, True)[0].grad
     for tt in (t - 1, t):
         e = np.zeros_like(q)
@@ -786,14 +796,15 @@ def test_energy_is_the_same_when_every_clay_distance_is_exact(cell_and_params):
     prob, q, lay = _tiny_problem(cell, p, dip=0.004)
     ref, _, _ = _tiny_problem(cell, p, dip=0.004)
     for pr in (prob, ref):
-        pr.pose_weight, pr.match_weight = 0.3, 1.0
         pr.clay.carve(np.arange(len(pr.clay.carved)))      # W = T: no stock to hide the target's rows
     query = ref.clay.query
     ref.clay.query = lambda P, cutoff, key=None: query(P, np.maximum(np.asarray(cutoff, float), 0.05), key)
     rng = np.random.default_rng(3)
     q = q + 0.003 * rng.standard_normal(q.shape)
-    for _ in range(4):
+    for i in range(4):
         q = q + 2e-5 * rng.standard_normal(q.shape)       # small steps: the caches' bounds hold
+        if i == 0:                                         # one plan for the steps, from the first
+            prob, ref = (pr.with_weights(Weights(0.3, 1.0)).planned(q) for pr in (prob, ref))
         a, b = prob.evaluate(q, True)[0], ref.evaluate(q, True)[0]
         assert {k for k, v in a.energy.items() if v > 0} >= {"gouge", "free_workpiece", "match"}
         assert a.energy == pytest.approx(b.energy, rel=1e-12, abs=1e-15)
@@ -900,7 +911,7 @@ def test_quantised_turntable_keeps_the_tool_on_the_workpiece(cell_and_params):
     correction the tool would be off by millimetres."""
     from scipy.spatial.transform import Rotation
 
-    from sculpt.optimise.patch import quantise_turntable
+    from sculpt.optimise.turntable import quantise_turntable
 
     cell, p = cell_and_params
     tool = cell.tools["rect-10"]
@@ -1049,8 +1060,8 @@ def test_the_turn_at_a_stop_is_kept_clear_and_its_gradient_is_exact(cell_and_par
     lay.stop = turn_stops(cell, tool, clay, q, lay)
     t = int(np.flatnonzero(lay.stop[:lay.cuts[1][1]])[-1])      # the stop between the cuts
     tg = np.zeros((1, 3))
-    with_turns = PatchProblem(cell, tool, lay, clay, tg, np.ones(1), p, q_turns=q)
-    without = PatchProblem(cell, tool, lay, clay, tg, np.ones(1), p)
+    with_turns = EnergyModel(cell, tool, lay, clay, tg, np.ones(1), p, q_turns=q).planned(q)
+    without = EnergyModel(cell, tool, lay, clay, tg, np.ones(1), p).planned(q)
     assert with_turns.turns and not without.turns
 
     def turn_energy(x, D=False):
@@ -1088,7 +1099,7 @@ def test_the_tables_turn_at_a_stop_is_no_joint_step(cell_and_params):
     lay.stop = turn_stops(cell, tool, clay, q, lay)
     q = hold_table(q, lay)
     t = int(np.flatnonzero(lay.stop[:lay.cuts[1][1]])[-1])
-    prob = PatchProblem(cell, tool, lay, clay, np.zeros((1, 3)), np.ones(1), p, q_turns=q)
+    prob = EnergyModel(cell, tool, lay, clay, np.zeros((1, 3)), np.ones(1), p, q_turns=q).planned(q)
     assert abs(q[t, -1] - q[t - 1, -1]) > 0.1                    # the table turns there
 
     def joint_step(x):
@@ -1170,9 +1181,8 @@ def test_between_points_a_piece_ends_at_its_stop_on_the_old_table_angle(cell_and
     t = int(np.flatnonzero(lay.stop[:lay.cuts[1][1]])[-1])
     assert q[t, -1] != q[t - 1, -1]
     tg = np.random.default_rng(0).uniform([-0.02, -0.006, 0.03], [0.02, 0.006, 0.03], (60, 3))
-    prob = PatchProblem(cell, tool, lay, clay, tg, np.full(60, 1 / 60), p, q_turns=q)
-    prob.pose_weight, prob.match_weight = 0.3, 1.0
-    prob.plan_between(q)
+    prob = EnergyModel(cell, tool, lay, clay, tg, np.full(60, 1 / 60), p, q_turns=q,
+                       weights=Weights(0.3, 1.0)).planned(q)
     start, idx, coef, _, values = prob.stencils(q, derivatives=False)
     qb = np.einsum("mk,mkj->mj", coef, values)
     zeros = np.zeros(lay.T, np.int64)
@@ -1214,7 +1224,7 @@ def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path, kind):
     between-point configurations off the cuts and on the cut steps that turn a joint more than
     BETWEEN_JOINT_STEP_RAD), and the rows' gradient agrees with central differences at the
     step's stencil points."""
-    from sculpt.optimise.problem import BETWEEN_JOINT_STEP_RAD
+    from sculpt.optimise.energy import BETWEEN_JOINT_STEP_RAD
 
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
@@ -1232,7 +1242,7 @@ def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path, kind):
         assert lay.segment[t - 1] == lay.segment[t] == lay.segment[t + 1] == 2
     q = q.copy()
     q[t, 0] += 0.4                                         # a free point swung round the base
-    prob.plan_between(q)
+    prob = prob.planned(q)
     start, idx, coef, _, values = prob.stencils(q, derivatives=False)
     qb = np.einsum("mk,mkj->mj", coef, values)
     best = None
@@ -1249,7 +1259,7 @@ def test_the_robot_is_checked_between_points_off_the_cuts(tmp_path, kind):
     cell_b, p_b = make_cell(tmp_path / "b", obstacles=[ball])
     p_b = {**p_b, "swept_samples": 1}
     prob_b, _, _ = _tiny_problem(cell_b, p_b)
-    prob_b.plan_between(q)
+    prob_b = prob_b.planned(q)
     fig = prob_b.figures(q)
     at_points = fig.values["robot_obstacle_m"][0]
     between = fig.values["robot_obstacle_between_m"][0]
@@ -1357,7 +1367,7 @@ def test_joint_limits_hold_on_the_joint_curve_between_points(cell_and_params):
     matches central differences. Retime would interpolate such a joint monotonically instead,
     off the curve every other check saw."""
     from sculpt.core.joint_path import split_pieces
-    from sculpt.optimise.patch import failures
+    from sculpt.optimise.hard import failures
     from sculpt.retime import JointPath
 
     cell, p = cell_and_params
@@ -1369,8 +1379,7 @@ def test_joint_limits_hold_on_the_joint_curve_between_points(cell_and_params):
     q0, q = q, q.copy()
     q[t:t + 4, j] = [up - 0.6, up - 0.3, up - 0.001, up - 0.0005]
     assert np.all(q <= cell.upper) and np.all(q >= cell.lower)
-    prob.plan_between(q, verdict=True)        # the final check's plan (the energy's is sparser)
-    asm, fig = prob.evaluate(q, True, figures=True)
+    asm, fig = prob.planned(q, verdict=True).evaluate(q, True, figures=True)   # the final check's plan
     value, at = fig.values["joint_limit_margin_between_rad"]
     zeros = np.zeros(lay.T, np.int64)
     least = np.inf
@@ -1386,7 +1395,7 @@ def test_joint_limits_hold_on_the_joint_curve_between_points(cell_and_params):
     assert any(f["constraint"] == "joint_limit_margin_between_rad" for f in failures(fig, lay, p))
     # checked where retime checks it, whatever the between plan: the sparse plan of a Newton run
     # finds the same figure, and retime (with the limits) falls back for joint j exactly there
-    prob.plan_between(q)
+    prob = prob.planned(q)
     assert prob.evaluate(q, False, figures=True)[1].values["joint_limit_margin_between_rad"] == (value, at)
     piece = next(pc for pc in split_pieces(lay.segment, lay.cut_id, zeros, zeros, lay.stop)
                  if pc.first <= t < pc.last)
@@ -1409,7 +1418,7 @@ def test_a_plan_measures_its_ends_with_its_first_candidate(cell_and_params):
     measured one configuration at a time (the values are each configuration's own), bit for bit,
     in fewer calls."""
     from sculpt.optimise import free_motion
-    from sculpt.optimise.patch import free_clearance
+    from sculpt.optimise.clearances import free_clearance
 
     cell, p = cell_and_params
     tool, clay, q, lay = _two_cuts_on_two_table_angles(cell, p)
@@ -1530,8 +1539,8 @@ def test_the_rebuild_turns_the_table_the_short_way_across_a_left_out_cut(cell_an
     would turn 225 deg, so the third cut takes its angle a turn lower (-135 deg, what the export
     commands), its arm joints as they were, and the runs to it and from it home are planned at
     that angle; the first cut and the run to it stay as they were."""
-    from sculpt.optimise.patch import rebuild
-    from sculpt.optimise.problem import Figures
+    from sculpt.optimise.rebuild import rebuild
+    from sculpt.optimise.energy import Figures
 
     cell, p = cell_and_params
     tool = cell.tools["rect-10"]

@@ -2,6 +2,10 @@
 
 Levels: -1 quiet (errors only), 0 default (progress of long stages),
 1 verbose (``info``), 2 debug. The command line sets the level once.
+
+A long task (a patch's solve) shows one live line (:class:`Progress`): on a terminal a bar
+redrawn in place; elsewhere (a log file, make's output piped) a line now and then, at
+intervals that grow with the task, so that a long stage's log stays short.
 """
 
 from __future__ import annotations
@@ -11,6 +15,15 @@ import time
 
 _level = 0
 _t0 = time.perf_counter()
+
+#: the live line is redrawn at most this often (s) on a terminal
+REDRAW_INTERVAL_S = 0.2
+#: off a terminal, the first progress line of a task after this long (s); each next one after
+#: twice the wait before, up to PROGRESS_LINE_MAX_S: a task of duration t prints about log2(t) lines
+PROGRESS_LINE_FIRST_S = 10.0
+PROGRESS_LINE_MAX_S = 120.0
+#: characters of the bar itself
+BAR_WIDTH = 24
 
 
 def set_level(level: int) -> None:
@@ -28,7 +41,7 @@ def _emit(msg: str) -> None:
 
 
 def progress(msg: str) -> None:
-    """Progress of a long stage (iterations, patches): shown unless -q."""
+    """Progress of a long stage (patches): shown unless -q."""
     if _level >= 0:
         _emit(msg)
 
@@ -47,3 +60,69 @@ def debug(msg: str) -> None:
 def warn(msg: str) -> None:
     """Something the user should act on (low coverage, a binding limit): always shown."""
     print(f"warning: {msg}", file=sys.stderr, flush=True)
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f}s" if s < 100 else f"{s / 60:.1f}min"
+
+
+class Progress:
+    """One live progress line of a long task of about ``total`` steps (e.g. the iteration caps of a
+    patch's Newton runs; :meth:`extend` when more runs join).
+
+    Shown at the default level only: with -v every step has its own line (``info``) and the
+    live line would interleave with them; -q shows nothing. ``stream`` (default stderr) decides
+    by ``isatty()`` between the redrawn bar and the occasional line."""
+
+    def __init__(self, label: str, total: int, stream=None):
+        self.label, self.total, self.done = label, max(int(total), 0), 0
+        self.stream = sys.stderr if stream is None else stream
+        self.shown = _level == 0
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = time.perf_counter()
+        self._drawn, self._wait, self._next = 0.0, PROGRESS_LINE_FIRST_S, self.t0 + PROGRESS_LINE_FIRST_S
+        self._width = 0
+        self.text = ""
+
+    def extend(self, steps: int) -> None:
+        """``steps`` more steps to come (another run started)."""
+        self.total += max(int(steps), 0)
+
+    def _line(self, now: float) -> str:
+        frac = min(self.done / self.total, 1.0) if self.total else 0.0
+        elapsed = now - self.t0
+        left = elapsed * (self.total - self.done) / self.done if self.done else 0.0
+        bar = "#" * int(round(frac * BAR_WIDTH))
+        eta = f", at most ~{_duration(left)} left" if self.done and self.done < self.total else ""
+        return (f"{self.label} [{bar:<{BAR_WIDTH}}] {self.done}/{self.total} {self.text} "
+                f"({_duration(elapsed)}{eta})")
+
+    def update(self, steps: int = 1, text: str | None = None) -> None:
+        """``steps`` more done; ``text``: what the line says of the current state (run, energy)."""
+        self.done += steps
+        if text is not None:
+            self.text = text
+        if not self.shown:
+            return
+        now = time.perf_counter()
+        if self.tty:
+            if now - self._drawn >= REDRAW_INTERVAL_S:
+                self._draw(self._line(now))
+                self._drawn = now
+        elif now >= self._next:
+            _emit(self._line(now))
+            self._wait = min(2.0 * self._wait, PROGRESS_LINE_MAX_S)
+            self._next = now + self._wait
+
+    def _draw(self, line: str) -> None:
+        pad = " " * max(self._width - len(line), 0)
+        self.stream.write("\r" + line + pad)
+        self.stream.flush()
+        self._width = len(line)
+
+    def close(self) -> None:
+        """Clear the live line (the caller prints the task's summary)."""
+        if self.shown and self.tty and self._width:
+            self.stream.write("\r" + " " * self._width + "\r")
+            self.stream.flush()
+            self._width = 0

@@ -20,6 +20,7 @@ the bands are few and the Newton system is solved in O(T) (:mod:`.solver`).
 
 from __future__ import annotations
 
+from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,13 +159,14 @@ class Assembly:
     ----------
     T, nq : number of trajectory points and joints
     bands : number of block bands below the diagonal to keep (2 for 3-point stencils)
-    scale : term name -> factor on the weight of every ``add`` of that term (default none)
+    scale : term name -> factor on the weight of every ``add`` of that term (the terms not named: none)
     """
 
     def __init__(self, T: int, nq: int, bands: int = 2, scale: dict | None = None):
         self.T, self.nq, self.bands = T, nq, bands
         self.scale = scale or {}
-        self.energy: dict[str, float] = {}
+        # term name -> its energy, in the order the terms first add (the order of the total's sum)
+        self.energy: dict[str, float] = defaultdict(float)
         self.grad = np.zeros((T, nq))
         self.HB = np.zeros((bands + 1, T, nq, nq))
 
@@ -172,13 +174,14 @@ class Assembly:
             derivatives: bool = True) -> float:
         """Add ``weight * sum w a(r)``; with ``derivatives`` also its gradient and GN Hessian."""
         w = np.ones(res.rows) if res.w is None else res.w
-        weight = weight * self.scale.get(name, 1.0)
+        if name in self.scale:
+            weight = weight * self.scale[name]
         if res.rows == 0 or weight == 0.0:
-            self.energy[name] = self.energy.get(name, 0.0) + 0.0
+            self.energy[name] += 0.0
             return 0.0
         v, g, A = activation(res.r)
         e = float(weight * np.dot(w, v))
-        self.energy[name] = self.energy.get(name, 0.0) + e
+        self.energy[name] += e
         if not derivatives:
             return e
         ww = weight * w
@@ -200,6 +203,10 @@ class Assembly:
                     np.ascontiguousarray(wg, dtype=float), np.ascontiguousarray(WA, dtype=float),
                     self.grad, self.HB)
         return e
+
+    def add_constant(self, name: str, e: float) -> None:
+        """Add energy ``e`` to term ``name`` with no derivatives (a part of the term q does not change)."""
+        self.energy[name] += e
 
     @property
     def total(self) -> float:

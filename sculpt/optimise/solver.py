@@ -109,10 +109,10 @@ def _trust_step(A: np.ndarray, g: np.ndarray, free: np.ndarray, max_step: float)
     at most ``max_step`` (rad), lam >= 0 as small as a few solves find.
 
     A trust region on the joints (no joint jumps a turn). Scaling the whole step down to it
-    would let one badly conditioned variable throttle all the others: on the head's right
-    cheek the Newton step asked 40-120 rad of the last wrist joint and the table at a few
-    free points, where the energy is nearly flat in them, and every other point then moved by
-    a hundredth of its own step. An additive (Levenberg) term lam shortens the steps of the
+    would let one badly conditioned variable throttle all the others: where the energy is
+    nearly flat in a joint (the last wrist joint, the table, at a few free points) the Newton
+    step asks tens of radians of it, and every other point would move by a hundredth of its
+    own step. An additive (Levenberg) term lam shortens the steps of the
     variables whose curvature is small against lam and leaves the well-conditioned ones nearly
     at their Newton step. lam starts at |g|_max / max_step (grown tenfold until the step is
     bounded), then is bisected in log scale towards the least that bounds it; a step still too
@@ -156,9 +156,8 @@ def next_radius(radius: float, taken: float, full: bool, max_step: float) -> flo
 
     A penalty a step runs into (a tool sample entering the clay, active only once it is in)
     is outside the Gauss-Newton model: the step it stops is shortened by the line search, and
-    with a fixed radius the next one asks as much again and is shortened again. Measured on
-    the head's forehead, keeping the radius at the accepted length cut the evaluations of a
-    patch from 246 to 175 and its final energy from 323 to 9."""
+    with a fixed radius the next one asks as much again and is shortened again: keeping the
+    radius at the accepted length saves those evaluations and lets the run go further."""
     if full:
         return min(max_step, max(radius, 2.0 * taken))
     return max(taken, MIN_RADIUS_FRACTION * max_step)
@@ -174,8 +173,103 @@ def active_bounds(x: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.nda
     return ((x <= lower + BOUND_TOL) & (g > 0.0)) | ((x >= upper - BOUND_TOL) & (g < 0.0))
 
 
+#: the Armijo condition's fraction of the first-order decrease a step must achieve
+ARMIJO = 1e-4
+#: the damping never shrinks below this
+MIN_DAMPING = 1e-9
+#: the damping grows by DAMPING_UP after a failed solve or line search and by DAMPING_SHORT after a
+#: shortened step, and shrinks by DAMPING_DOWN (a divisor) after a full one
+DAMPING_UP, DAMPING_SHORT, DAMPING_DOWN = 10.0, 2.0, 3.0
+#: a line search's next step lies within these fractions of the last (a big overshoot shrinks at once);
+#: a trial with a non-finite energy is cut by NONFINITE_CUT
+BACKTRACK_LOW, BACKTRACK_HIGH, NONFINITE_CUT = 0.25, 0.5, 0.1
+#: two accepted steps in a row with a relative decrease below rel_tol converge
+SMALL_STEPS_TO_CONVERGE = 2
+
+
+def _held_system(HB: np.ndarray, moving: np.ndarray) -> np.ndarray:
+    """The Hessian's lower banded storage with the rows and columns of the held variables zeroed
+    and 1 on their diagonal (entry ab[d, j] is H[j + d, j])."""
+    ab = lower_banded(HB)
+    ab[:, ~moving] = 0.0
+    for d in range(1, ab.shape[0]):
+        rows = np.arange(ab.shape[1] - d) + d
+        ab[d, :ab.shape[1] - d] *= moving[rows]
+    ab[0, ~moving] = 1.0
+    return ab
+
+
+def _line_search(evaluate, x, dx, g, E, project, shape, steps: int):
+    """Backtrack along dx from x (energy E, gradient g) until the Armijo condition holds:
+    (accepted, alpha)."""
+    slope = float(g @ dx)
+    alpha = 1.0
+    for _ in range(steps):
+        trial = project(x + alpha * dx)
+        E_new = evaluate(trial.reshape(shape), False).total
+        # Armijo along the projected step: its first-order decrease g . (trial - x). A step
+        # that changes nothing passes it when its predicted decrease is below the energy's
+        # round-off: taken whole, the point is a minimum to round-off; shortened, the line
+        # search would run into round-off on a direction that does not descend
+        if np.isfinite(E_new) and E_new <= E + ARMIJO * float(g @ (trial - x)) and (E_new < E or alpha >= 1.0):
+            return True, alpha
+        # backtrack to the minimiser of the quadratic through E, the slope and E(alpha)
+        if np.isfinite(E_new):
+            curv = E_new - E - slope * alpha
+            a_q = -slope * alpha * alpha / (2.0 * curv) if curv > 0 else 0.5 * alpha
+            alpha = float(np.clip(a_q, BACKTRACK_LOW * alpha, BACKTRACK_HIGH * alpha))
+        else:
+            alpha *= NONFINITE_CUT
+    return False, alpha
+
+
+def _damped_step(ab, g, moving, mu: float, mu_max: float, radius: float, search):
+    """A step the line search ``search(dx) -> (accepted, alpha)`` accepts, the damping mu raised
+    until one is found (or past mu_max): (accepted, alpha, dx, mu after it)."""
+    while True:
+        A = ab.copy()
+        A[0, moving] += mu * (1.0 + A[0, moving])
+        try:
+            dx = _trust_step(A, g, moving, radius)
+        except (LinAlgError, ValueError):
+            mu *= DAMPING_UP
+            if mu > mu_max:
+                return False, 0.0, None, mu
+            continue
+        accepted, alpha = search(dx)
+        if accepted:
+            mu = max(mu / DAMPING_DOWN, MIN_DAMPING) if alpha >= 1.0 else min(mu * DAMPING_SHORT, mu_max)
+            return True, alpha, dx, mu
+        mu *= DAMPING_UP
+        if mu > mu_max:
+            return False, alpha, dx, mu
+
+
+class _Counted:
+    """The caller's energy function, its calls counted."""
+
+    def __init__(self, evaluate):
+        self.inner, self.calls = evaluate, 0
+
+    def __call__(self, x, derivatives):
+        self.calls += 1
+        return self.inner(x, derivatives)
+
+
+def _box(q: np.ndarray, free: np.ndarray, bounds):
+    """(lower, upper) (T nq,) of ``bounds`` broadcast to q, or None; the free entries of q clipped
+    into them in place."""
+    if bounds is None:
+        return None
+    lower = np.broadcast_to(np.asarray(bounds[0], float), q.shape).reshape(-1)
+    upper = np.broadcast_to(np.asarray(bounds[1], float), q.shape).reshape(-1)
+    x = q.reshape(-1)
+    x[free] = np.clip(x[free], lower[free], upper[free])
+    return lower, upper
+
+
 def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str = "",
-           max_iterations: int | None = None, settled=None, bounds=None) -> SolveResult:
+           max_iterations: int | None = None, settled=None, bounds=None, progress=None) -> SolveResult:
     """Minimise the energy from q0 (T, nq).
 
     evaluate(q, derivatives) -> Assembly; ``fixed`` (T, nq) bool mask of variables held.
@@ -183,104 +277,49 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     holds (e.g. the penalties are all but zero: a run that slows down while a constraint is still
     violated goes on to its cap, where the caller's repair can take over).
     params: the optimise section (``rel_tol``, ``grad_tol``, ``lm_damping_initial``,
-    ``lm_damping_max``, ``line_search_steps``, ``max_iterations``).
+    ``lm_damping_max``, ``line_search_steps``, ``max_iterations``, ``max_step_rad``).
     ``bounds``: (lower, upper), each broadcastable to (T, nq), kept by projection; the free
     variables of q0 outside them start clipped into them (the joint limits: a penalty on them
-    competes with the others, and the repair's raised weights once traded a joint 0.7 rad
-    past its limit against a self-contact).
+    competes with the others, and raised penalty weights could trade a joint past its limit
+    against a contact).
+    ``progress``: a :class:`sculpt.core.log.Progress` told of every iteration (each iteration's
+    figures go to ``log.info``).
     """
     t0 = time.perf_counter()
-    calls = [0]
-    inner = evaluate
-
-    def evaluate(x, derivatives):  # noqa: F811 - the caller's function, counted
-        calls[0] += 1
-        return inner(x, derivatives)
-
+    evaluate = _Counted(evaluate)
     q = np.array(q0, dtype=float)
     T, nq = q.shape
     free = ~fixed.reshape(-1)
-    if bounds is not None:
-        lower = np.broadcast_to(np.asarray(bounds[0], float), q.shape).reshape(-1)
-        upper = np.broadcast_to(np.asarray(bounds[1], float), q.shape).reshape(-1)
-        x = q.reshape(-1)
-        x[free] = np.clip(x[free], lower[free], upper[free])
+    box = _box(q, free, bounds)
 
     def project(x):
-        return x if bounds is None else np.clip(x, lower, upper)
-    mu = float(params["lm_damping_initial"])
-    mu_max = float(params["lm_damping_max"])
+        return x if box is None else np.clip(x, *box)
+
+    def search(dx):
+        return _line_search(evaluate, x, dx, g, E, project, (T, nq), int(params["line_search_steps"]))
+
+    mu, mu_max = float(params["lm_damping_initial"]), float(params["lm_damping_max"])
     cap = int(max_iterations if max_iterations is not None else params["max_iterations"])
     rel_tol, grad_tol = float(params["rel_tol"]), float(params["grad_tol"])
     asm = evaluate(q, True)
     E = asm.total
-    history = []
-    status = "capped"
-    it = 0
-    small = 0
+    history, status, it, small = [], "capped", 0, 0
     max_step = float(params["max_step_rad"])
     radius = max_step
     while it < cap:
         x = q.reshape(-1)
         g = asm.grad.reshape(-1) * free
-        moving = free if bounds is None else free & ~active_bounds(x, g, lower, upper)
+        moving = free if box is None else free & ~active_bounds(x, g, *box)
         g = g * moving
-        gmax = float(np.abs(g).max()) if g.size else 0.0
-        if gmax < grad_tol:
+        if (float(np.abs(g).max()) if g.size else 0.0) < grad_tol:
             status = "converged"
             break
-        ab = lower_banded(asm.HB)
-        ab[:, ~moving] = 0.0
-        # zero the held rows too: entry ab[d, j] is H[j + d, j]
-        for d in range(1, ab.shape[0]):
-            rows = np.arange(ab.shape[1] - d) + d
-            ab[d, :ab.shape[1] - d] *= moving[rows]
-        ab[0, ~moving] = 1.0
-        accepted = False
-        while not accepted:
-            A = ab.copy()
-            A[0, moving] += mu * (1.0 + A[0, moving])
-            try:
-                dx = _trust_step(A, g, moving, radius)
-            except (LinAlgError, ValueError):
-                mu *= 10.0
-                if mu > mu_max:
-                    break
-                continue
-            slope = float(g @ dx)
-            alpha, E_new = 1.0, np.inf
-            alpha0 = alpha
-            for _ in range(int(params["line_search_steps"])):
-                trial = project(x + alpha * dx)
-                E_new = evaluate(trial.reshape(T, nq), False).total
-                # Armijo along the projected step: its first-order decrease g . (trial - x). A step
-                # that changes nothing passes it when its predicted decrease is below the energy's
-                # round-off: taken whole, the point is a minimum to round-off; shortened, the line
-                # search ran into round-off on a direction that does not descend (it passed, and two
-                # such steps counted as converged, on an uphill direction)
-                if np.isfinite(E_new) and E_new <= E + 1e-4 * float(g @ (trial - x)) and \
-                        (E_new < E or alpha >= alpha0):
-                    accepted = True
-                    break
-                # backtrack to the minimiser of the quadratic through E, the slope and E(alpha),
-                # kept within [alpha / 4, alpha / 2] (a big overshoot shrinks the step at once)
-                if np.isfinite(E_new):
-                    curv = E_new - E - slope * alpha
-                    a_q = -slope * alpha * alpha / (2.0 * curv) if curv > 0 else 0.5 * alpha
-                    alpha = float(np.clip(a_q, 0.25 * alpha, 0.5 * alpha))
-                else:
-                    alpha *= 0.1
-            if accepted:
-                mu = max(mu / 3.0, 1e-9) if alpha >= alpha0 else min(mu * 2.0, mu_max)
-            else:
-                mu *= 10.0
-                if mu > mu_max:
-                    break
+        accepted, alpha, dx, mu = _damped_step(_held_system(asm.HB, moving), g, moving, mu, mu_max, radius, search)
         it += 1
         if not accepted:
             status = "stalled"
             history.append({"iteration": it, "energy": E, "step": 0.0, "damping": mu})
-            log.progress(f"{label} it {it:3d} stalled: no decrease (damping {mu:.2g})")
+            log.info(f"{label} it {it:3d} stalled: no decrease (damping {mu:.2g})")
             break
         step_x = project(x + alpha * dx) - x
         q = (x + step_x).reshape(T, nq)
@@ -289,12 +328,14 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         step = float(np.abs(step_x).max())
         history.append({"iteration": it, "energy": E, "step": step, "damping": mu, "alpha": alpha,
                         "radius": radius})
-        log.progress(f"{label} it {it:3d} E={E:.6g} [{_fmt(asm.energy)}] step={step:.3g} rad alpha={alpha:.3g} "
-                     f"radius={radius:.3g} damping={mu:.2g} {time.perf_counter() - t0:.2f}s")
+        log.info(f"{label} it {it:3d} E={E:.6g} [{_fmt(asm.energy)}] step={step:.3g} rad alpha={alpha:.3g} "
+                 f"radius={radius:.3g} damping={mu:.2g} {time.perf_counter() - t0:.2f}s")
+        if progress is not None:
+            progress.update(1, f"{label} E={E:.4g}")
         radius = next_radius(radius, step, alpha >= 1.0, max_step)
         rel = (E_old - E) / max(abs(E_old), 1e-30)
         small = small + 1 if rel < rel_tol and (settled is None or settled(asm)) else 0
-        if small >= 2:
+        if small >= SMALL_STEPS_TO_CONVERGE:
             status = "converged"
             break
-    return SolveResult(q, status, it, time.perf_counter() - t0, dict(asm.energy), history, calls[0])
+    return SolveResult(q, status, it, time.perf_counter() - t0, dict(asm.energy), history, evaluate.calls)

@@ -3,7 +3,7 @@
 Every function here takes positions of points and their Jacobians with
 respect to the joint vector of the trajectory point they belong to, and
 returns a residual whose rows depend on at most three neighbouring trajectory
-points. No robot model is needed: :mod:`.problem` feeds them from the cell's
+points. No robot model is needed: :mod:`.energy` feeds them from the cell's
 kinematics, and the tests feed them from a small analytic chain.
 
 Shapes: T trajectory points, S samples per point, nq joints. ``X`` (T, S, 3)

@@ -1,0 +1,67 @@
+"""Joint limits (P_lambda of eq. 5 on q): at the points, and on the joint curve between them where
+retime checks it. The limits themselves are box bounds the solver keeps by projection
+(:func:`..solver.newton`); these penalties keep the margin inside them, and the curve between
+the points."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import terms
+from ..residuals import Activation
+from .between import stencil_residual, stencils
+from .between_rows import figure_points
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """``limits`` at every point: each joint's distance to its nearer limit, below ``margin`` (rad)."""
+
+    weight: float
+    margin: float
+
+    def add(self, model, data, asm, fig):
+        res = terms.joint_limits(data.q, model.cell.lower, model.cell.upper)
+        asm.add("limits", self.weight, res.select(res.r[:, 0] < self.margin), Activation("one_sided", self.margin),
+                data.derivatives)
+        if fig is not None:
+            fig.put("joint_limit_margin_rad", res.r[:, 0], res.idx[:, 0])
+
+
+@dataclass(frozen=True)
+class LimitsBetween:
+    """``limits`` on the joint curve between points, where retime checks it (``LIMIT_CHECK_POINTS``
+    per interval): retime follows this curve, except that a joint whose curve leaves its limits is
+    interpolated monotonically instead, a motion no check here sees. Only the configurations near
+    a limit get derivatives."""
+
+    weight: float
+    margin: float
+
+    def add(self, model, data, asm, fig):
+        plan = model.limit_plan
+        start = plan[0]
+        if not len(start):
+            return
+        nq, D, q = model.nq, data.derivatives, data.q
+        _, idx, coef, _, values = stencils(model, q, False, plan)
+        qb = np.einsum("mk,mkj->mj", coef, values)
+        lower, upper = model.cell.lower, model.cell.upper
+        fin = np.isfinite(lower) & np.isfinite(upper)
+        margin = np.minimum(qb[:, fin] - lower[fin], upper[fin] - qb[:, fin]).min(axis=1) \
+            if fin.any() else np.full(len(qb), np.inf)
+        near = np.flatnonzero(margin < self.margin)          # rows for these configurations only
+        res = terms.joint_limits(qb[near], lower, upper)
+        k = np.flatnonzero(res.r[:, 0] < self.margin)
+        m = res.idx[k, 0]
+        if D and len(k):
+            sub = tuple(a[near] for a in plan)
+            stencil = stencils(model, q, True, sub)[1:]
+            rows = stencil_residual(res.r[k, 0], m, res.J[k, 0, 0, :], stencil, nq)
+        else:
+            rows = stencil_residual(res.r[k, 0], near[m], None, (idx, coef, None, values), nq)
+        asm.add("limits", self.weight, rows, Activation("one_sided", self.margin), D)
+        if fig is not None:
+            fig.put("joint_limit_margin_between_rad", margin, figure_points(model, start))

@@ -1,0 +1,149 @@
+"""What one patch's energy is made on: the tool's samples, the points and steps each term applies
+to, the motion between points, the collision sets and the margins (from the cell's ``optimise``
+section, its defaults filled from the cell schema by ``sculpt.core.config.load_cell``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...core.joint_path import LIMIT_CHECK_POINTS, split_pieces
+from ...robot.clearance import _wire_points
+from .. import free_motion
+from ..residuals import Activation
+from ...core.trajectory import CUT, FREE, INTER
+from ..layout import Layout
+from ..swept_surface import SweptSurface
+from .between import held, intervals
+
+#: distances are exact a millimetre past where a row may become active (m)
+EXACT_SLACK_M = 1e-3
+#: the gouge penalty's lambda as a fraction of the tolerance the hard check allows: the sweep
+#: between the points dips deeper than they do, so the penalty starts well short of the limit
+GOUGE_LAMBDA_FRACTION = 0.25
+#: the distance cutoff exceeds every margin (plus the penalty band) by this factor: distances are
+#: exact only within it
+CUTOFF_OVER_MARGINS = 1.5
+
+
+class PatchGeometry:
+    """The fixed geometry of one patch's energy.
+
+    Parameters
+    ----------
+    cell : sculpt.robot.Cell
+    tool : sculpt.robot.tool.Tool (one of the cell's)
+    layout : layout.Layout of the trajectory
+    clay : geometry.Clay (target and current workpiece)
+    targets, target_weights : (N, 3) samples of T* and their area weights (sum 1)
+    params : the cell's ``optimise`` section (defaults filled)
+    q_turns : (T, nq) trajectory whose table angles before and after each stop of the layout are
+        the ends of the turn made there: the energy keeps the wire clear of W over those turns
+        (fixed, so the term depends on the stop's own configuration only); the figures measure
+        the turns between the angles of the q they are taken at. None: no turn term.
+    """
+
+    def __init__(self, cell, tool, layout: Layout, clay, targets: np.ndarray, target_weights: np.ndarray,
+                 params: dict, q_turns: np.ndarray | None = None):
+        self.cell, self.tool, self.layout, self.clay, self.p = cell, tool, layout, clay, params
+        self.targets, self.target_w = np.asarray(targets, float), np.asarray(target_weights, float)
+        self.T, self.nq = layout.T, cell.nq
+        self._tool_samples(tool, params)
+        self._motion(layout, params)
+        self._point_rows(cell, layout, params)
+        self._collision_sets(cell, tool)
+        self.turn_rows = free_motion.turn_rows(layout) if cell.has_turntable and q_turns is not None else []
+        self.turns = [(t, float(q_turns[a, -1]), float(q_turns[b, -1])) for t, a, b in self.turn_rows]
+        self._margins(params)
+
+    def _tool_samples(self, tool, params):
+        """The tool's collision samples, the swept surface's wire points, the loop interior, the
+        secondary terms' subset."""
+        n = int(params["collision_samples"] or tool.n_samples)
+        self.P_coll = tool.samples() if n == tool.n_samples else _wire_points(tool, n)
+        self.P_wire = _wire_points(tool, int(params["match_wire_points"]))
+        spacing = float(params["gouge_interior_spacing_m"])
+        self.P_in = tool.loop_interior(spacing) if spacing > 0 else np.zeros((0, 3))
+        n_sec = min(int(params["secondary_samples"]), len(self.P_coll))
+        self.secondary = np.unique(np.round(np.linspace(0, len(self.P_coll) - 1, n_sec)).astype(np.int64))
+        self.wire_radius = 0.5 * tool.wire_diameter
+
+    def _motion(self, layout, params):
+        """The swept surface's cut runs, the joint-curve pieces between points and where retime
+        checks the curve against the joint limits."""
+        seg = layout.segment
+        runs = []
+        for _, a, b in layout.cuts:
+            idx = np.arange(a, b)
+            runs.append(idx[seg[idx] == CUT])
+        self.sweep = SweptSurface(runs, len(self.P_wire))
+        # the motion between points: configurations on the joint curve retime will follow
+        zeros = np.zeros(layout.T, np.int64)
+        curve = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros, layout.stop) if pc.last > pc.first]
+        self.pieces = curve if int(params["swept_samples"]) else []
+        # where retime checks the curve against the joint limits (a joint leaving them there is
+        # interpolated monotonically instead: a motion no other check sees), the limits hold here
+        inner = np.linspace(0.0, 1.0, LIMIT_CHECK_POINTS)[1:-1]
+        self.limit_plan = tuple(np.repeat(a, len(inner)) for a in intervals(curve)) \
+            + (np.tile(inner, sum(pc.last - pc.first for pc in curve)),)
+
+    def _point_rows(self, cell, layout, params):
+        """The points and steps each term applies to."""
+        seg = layout.segment
+        self.pose_rows = np.flatnonzero(np.isin(seg, (INTER, CUT)))
+        self.pose_w = np.where(seg[self.pose_rows] == CUT, 1.0, float(params["inter_pose_factor"]))
+        steps = np.arange(1, self.T)
+        self.steps = steps
+        # the steps onto a stop: the table turns there once the arm is at rest, so the tool's
+        # travel relative to the workpiece over such a step is not a motion to smooth or bound
+        self.stops = np.flatnonzero(layout.stop) if cell.has_turntable else np.zeros(0, np.int64)
+        self.travel_steps = steps[~np.isin(steps, self.stops)]
+        engaged = (seg[self.travel_steps] != FREE) & (seg[self.travel_steps - 1] != FREE)
+        self.step_delta = np.where(engaged, params["tool_step_max_m"], params["free_tool_step_max_m"])
+        self.engaged_steps = steps[(seg[steps] != FREE) & (seg[steps - 1] != FREE)]
+        self.engaged_points = np.flatnonzero(seg != FREE)
+        inner = np.arange(1, self.T - 1)
+        same = (layout.cut_id[inner - 1] == layout.cut_id[inner]) & (layout.cut_id[inner + 1] == layout.cut_id[inner])
+        self.orth_rows = inner[same & (layout.cut_id[inner] >= 0) & (seg[inner] == CUT)]
+        self.smooth_rows = inner[~np.isin(inner, np.concatenate([self.stops - 1, self.stops]))]
+        self.hold_rows = layout.steps_within() if cell.has_turntable else np.zeros(0, np.int64)
+        # r~_k of eq. 8: six arm joints, then the turntable (used when the cell has one)
+        self.radius = np.asarray(params["joint_step_radius_m"], float)[: self.nq]
+        # the table's turn at a stop (both its ends held) is no step of the motion: bounding it
+        # would add a constant to every energy
+        self.step_radius = np.repeat(self.radius[None], len(steps), axis=0)
+        self.step_radius[np.isin(steps, self.stops), -1] = 0.0
+
+    def _collision_sets(self, cell, tool):
+        self.pairs = cell.collision.self_pairs(tool)
+        self.sphere_prim = cell.collision.sphere_primitives(tool)
+        self.obstacles = cell.collision.obstacles
+        _, _, self.sphere_link = cell.collision.sphere_set(tool)
+
+    def _margins(self, p):
+        """The penalties' lambdas and how far from the clay distances must be exact."""
+        self.band = p["penalty_band_m"]
+        self.free_margin = p["free_workpiece_margin_m"]
+        # the gouge penalty starts inside the target, short of the hard check's tolerance
+        self.gouge_lambda = -GOUGE_LAMBDA_FRACTION * float(p["gouge_tolerance_m"])
+        # how far from the clay a wire sample between points is looked at: the deeper of the gouge
+        # penalty and the free-motion margin, with the band and a millimetre
+        self.between_reach = max(-self.gouge_lambda, float(p["free_workpiece_margin_m"])) \
+            + max(float(p["penalty_band_m"]), 0.0) + EXACT_SLACK_M
+        self.cutoff = max(float(p["distance_cutoff_m"]),
+                          CUTOFF_OVER_MARGINS * (max(p["clearance_margin_m"], p["tool_obstacle_margin_m"],
+                                                     p["free_workpiece_margin_m"]) + p["penalty_band_m"]))
+
+    def exact_reach(self, lam: float, wire: bool = True) -> float:
+        """How far from the clay (m, on d_W's scale) a sample's distance must be exact for a row
+        of activation ``lam`` (+ the penalty band) on it: the wire's surface (``wire``: the sample
+        lies on its centre line) or the sample itself, with a millimetre to spare. Past it the
+        clay query's lower bound is enough: the row is inactive."""
+        return max(lam + max(self.band, 0.0) + EXACT_SLACK_M + (self.wire_radius if wire else 0.0), 0.0)
+
+    def one_sided(self, lam: float) -> Activation:
+        """P_lambda with the penalty band (rows just above lambda enter the Gauss-Newton model)."""
+        return Activation("one_sided", lam, self.band)
+
+    def held(self, q: np.ndarray) -> np.ndarray:
+        """q with the table at each stop on the angle of the point before it (:func:`.between.held`)."""
+        return held(self, q)
