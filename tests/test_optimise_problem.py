@@ -1583,3 +1583,44 @@ def test_a_job_that_winds_the_table_unwinds_it_at_the_rest_pose(cell_and_params)
     out = least_travel_turns(cell, runs, rest, p["joint_limit_margin_rad"])
     assert all(np.array_equal(o, r) for o, r in zip(out, runs))
     assert not short_turns(cell, runs, rest, p["joint_limit_margin_rad"]).any()
+
+
+def test_each_energy_term_on_its_own_against_finite_differences(cell_and_params):
+    """Every term of the energy model, added alone to an assembly (as the evaluation loop adds
+    it): its gradient against central differences of its own energy at the entries where it is
+    largest, and its Gauss-Newton Hessian symmetric positive semi-definite."""
+    from sculpt.optimise.residuals import Assembly
+
+    cell, p = cell_and_params
+    p = {**p, "gouge_tolerance_m": 0.0, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.01}
+    prob, q, lay = _tiny_problem(cell, p, dip=0.005)
+    rng = np.random.default_rng(1)
+    q = q + 0.01 * rng.standard_normal(q.shape)
+    q[:, -1] += 0.2
+    prob = prob.with_weights(Weights(0.3, 1.0)).planned(q)
+    data = prob.create_data()
+
+    def alone(term, x, D):
+        asm = Assembly(prob.T, prob.nq, bands=3)
+        data.compute(prob, x, D, False)
+        term.add(prob, data, asm, None)
+        return asm
+
+    active = []
+    h = 1e-6
+    for term in prob.terms:
+        asm = alone(term, q, True)
+        if asm.total <= 0.0:
+            continue
+        active.append(type(term).__name__)
+        g = asm.grad
+        for flat in np.argsort(np.abs(g).ravel())[::-1][:6]:
+            t, j = np.unravel_index(flat, g.shape)
+            e = np.zeros_like(q)
+            e[t, j] = h
+            fd = (alone(term, q + e, False).total - alone(term, q - e, False).total) / (2 * h)
+            assert abs(fd - g[t, j]) <= 2e-4 * max(1.0, abs(g).max()), (type(term).__name__, t, j, fd, g[t, j])
+        Hd = asm.dense_hessian()
+        assert np.allclose(Hd, Hd.T), type(term).__name__
+        assert np.linalg.eigvalsh(Hd).min() > -1e-6 * max(np.abs(Hd).max(), 1e-300), type(term).__name__
+    assert len(active) >= 8, active

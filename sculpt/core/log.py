@@ -15,6 +15,7 @@ import time
 
 _level = 0
 _t0 = time.perf_counter()
+_live = None     # the Progress whose bar is on the terminal's last line, if any
 
 #: the live line is redrawn at most this often (s) on a terminal
 REDRAW_INTERVAL_S = 0.2
@@ -36,7 +37,14 @@ def level() -> int:
     return _level
 
 
+def _clear_live() -> None:
+    """A message goes on its own line: the live bar is cleared first (and redrawn by its next update)."""
+    if _live is not None:
+        _live.close()
+
+
 def _emit(msg: str) -> None:
+    _clear_live()
     print(f"[{time.perf_counter() - _t0:7.2f}s] {msg}", file=sys.stderr, flush=True)
 
 
@@ -59,6 +67,7 @@ def debug(msg: str) -> None:
 
 def warn(msg: str) -> None:
     """Something the user should act on (low coverage, a binding limit): always shown."""
+    _clear_live()
     print(f"warning: {msg}", file=sys.stderr, flush=True)
 
 
@@ -82,11 +91,22 @@ class Progress:
         self.t0 = time.perf_counter()
         self._drawn, self._wait, self._next = 0.0, PROGRESS_LINE_FIRST_S, self.t0 + PROGRESS_LINE_FIRST_S
         self._width = 0
-        self.text = ""
+        self.stage, self.text = "", ""
+        self._reserved = 0
 
-    def extend(self, steps: int) -> None:
-        """``steps`` more steps to come (another run started)."""
+    def expect(self, steps: int) -> None:
+        """``steps`` more steps planned (the parts of the task known ahead), counted in the total now."""
         self.total += max(int(steps), 0)
+        self._reserved += max(int(steps), 0)
+
+    def extend(self, steps: int, stage: str = "") -> None:
+        """A part of the task of ``steps`` steps (named ``stage``) starts: taken from the steps
+        planned by :meth:`expect`, the total grows by what they do not cover."""
+        steps = max(int(steps), 0)
+        taken = min(steps, self._reserved)
+        self._reserved -= taken
+        self.total += steps - taken
+        self.stage, self.text = stage, ""
 
     def _line(self, now: float) -> str:
         frac = min(self.done / self.total, 1.0) if self.total else 0.0
@@ -94,11 +114,11 @@ class Progress:
         left = elapsed * (self.total - self.done) / self.done if self.done else 0.0
         bar = "#" * int(round(frac * BAR_WIDTH))
         eta = f", at most ~{_duration(left)} left" if self.done and self.done < self.total else ""
-        return (f"{self.label} [{bar:<{BAR_WIDTH}}] {self.done}/{self.total} {self.text} "
-                f"({_duration(elapsed)}{eta})")
+        what = " ".join(x for x in (self.stage, self.text) if x)
+        return f"{self.label} [{bar:<{BAR_WIDTH}}] {self.done}/{self.total} {what} ({_duration(elapsed)}{eta})"
 
     def update(self, steps: int = 1, text: str | None = None) -> None:
-        """``steps`` more done; ``text``: what the line says of the current state (run, energy)."""
+        """``steps`` more done; ``text``: what the line says of the current state (e.g. the energy)."""
         self.done += steps
         if text is not None:
             self.text = text
@@ -115,6 +135,8 @@ class Progress:
             self._next = now + self._wait
 
     def _draw(self, line: str) -> None:
+        global _live
+        _live = self
         pad = " " * max(self._width - len(line), 0)
         self.stream.write("\r" + line + pad)
         self.stream.flush()
@@ -122,6 +144,9 @@ class Progress:
 
     def close(self) -> None:
         """Clear the live line (the caller prints the task's summary)."""
+        global _live
+        if _live is self:
+            _live = None
         if self.shown and self.tty and self._width:
             self.stream.write("\r" + " " * self._width + "\r")
             self.stream.flush()

@@ -84,7 +84,7 @@ class PatchSolve:
         entry joins the phases. Returns the solver's result."""
         model = self.model.with_weights(self.weights).planned(q, self.floor)
         data = model.create_data()
-        self.progress.extend(iterations)
+        self.progress.extend(iterations, name)
         r = newton(lambda x, d: evaluate(model, data, x, d)[0], q, fixed, self.p, f"{self.label} {name}",
                    iterations, settled=self._settled(self.weights), bounds=(self.cell.lower, self.cell.upper),
                    progress=self.progress)
@@ -164,6 +164,7 @@ def _quantised(ps: PatchSolve, q, fixed):
 def solve_phases(ps: PatchSolve, q: np.ndarray) -> np.ndarray:
     """Phase 1, phase 2 and the turntable's quantisation from the seed q (T, nq); the result."""
     fixed = phase_fixed(ps.cell, ps.layout)
+    ps.progress.expect(ps.p["phase1_iterations"] + len(ps.p["fade_factors"]) * ps.p["phase2_iterations"])
     ps.weights = Weights(1.0, 0.0, ps.weights.scale)
     q = ps.run(q, fixed, "phase 1", ps.p["phase1_iterations"], doc="1").q
     q = _phase_two(ps, q, fixed)

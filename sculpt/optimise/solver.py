@@ -331,7 +331,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         log.info(f"{label} it {it:3d} E={E:.6g} [{_fmt(asm.energy)}] step={step:.3g} rad alpha={alpha:.3g} "
                  f"radius={radius:.3g} damping={mu:.2g} {time.perf_counter() - t0:.2f}s")
         if progress is not None:
-            progress.update(1, f"{label} E={E:.4g}")
+            progress.update(1, f"E={E:.4g}")
         radius = next_radius(radius, step, alpha >= 1.0, max_step)
         rel = (E_old - E) / max(abs(E_old), 1e-30)
         small = small + 1 if rel < rel_tol and (settled is None or settled(asm)) else 0
