@@ -166,3 +166,26 @@ def test_active_bounds_hold_only_what_the_descent_pushes_out():
     x = np.array([0.0, 0.0, 1.0, 1.0, 0.5])
     g = np.array([1.0, -1.0, -1.0, 1.0, 1.0])
     assert active_bounds(x, g, 0.0, 1.0).tolist() == [True, False, True, False, False]
+
+
+def test_iterations_are_detail_for_verbose_and_progress_counts_them(capsys):
+    """By default newton prints no line per iteration and tells its progress line of each one;
+    with -v (level 1) every iteration has its line, and the progress line is not drawn."""
+    from sculpt.core import log
+
+    q0 = np.zeros((T, NQ))
+    fixed = np.zeros((T, NQ), bool)
+    try:
+        for level in (0, 1):
+            log.set_level(level)
+            progress = log.Progress("chain", 0)
+            progress.extend(50, "run")
+            res = newton(evaluate, q0, fixed, PARAMS, "chain", 50, progress=progress)
+            progress.close()
+            err = capsys.readouterr().err
+            lines = [x for x in err.splitlines() if " it " in x]
+            assert progress.done == res.iterations > 0
+            assert len(lines) == (res.iterations if level else 0)
+            assert progress.shown == (level == 0)
+    finally:
+        log.set_level(0)

@@ -154,10 +154,10 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)
     targets, weights = target_samples(clay.sd.V, clay.sd.F, patch_faces, int(p["match_samples"]), int(p["seed"]),
                                       offset=0.5 * tool.wire_diameter)
-    ps = PatchSolve(cell, tool, clay, targets, weights, p, label)
+    log.info(f"{label}: {layout.T} trajectory points ({int((layout.segment == CUT).sum())} cut, "
+             f"{len(layout.cuts)} cuts), {len(targets)} target samples")
+    ps = PatchSolve(cell, tool, clay, targets, weights, p, label, shown_as=f"{label} ({layout.T} points)")
     ps.renew(layout, q)
-    log.progress(f"{label}: {layout.T} trajectory points ({int((layout.segment == CUT).sum())} cut, "
-                 f"{len(layout.cuts)} cuts), {len(targets)} target samples")
     q = solve_phases(ps, q)
     q = repair(ps, q, held_fixed(cell, ps.layout))
     fig = ps.figures(q)

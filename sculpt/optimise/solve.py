@@ -46,9 +46,10 @@ class PatchSolve:
     """The schedule of one patch's solve (see the module docstring).
 
     cell, tool, clay, targets (N, 3), target_weights (N,), params: as for :class:`.energy.EnergyModel`;
-    label names the patch in messages."""
+    label names the patch in messages, ``shown_as`` on its progress line (default: the label)."""
 
-    def __init__(self, cell, tool, clay, targets, target_weights, params: dict, label: str):
+    def __init__(self, cell, tool, clay, targets, target_weights, params: dict, label: str,
+                 shown_as: str | None = None):
         self.cell, self.tool, self.clay, self.p, self.label = cell, tool, clay, params, label
         self.targets, self.target_weights = targets, target_weights
         self.weights = Weights()
@@ -56,7 +57,7 @@ class PatchSolve:
         self.phases: list = []
         self.model: EnergyModel | None = None
         self._checked: dict = {}
-        self.progress = log.Progress(label, 0)
+        self.progress = log.Progress(label if shown_as is None else shown_as, 0)
 
     def renew(self, layout, q_turns: np.ndarray) -> None:
         """The energy of ``layout`` with the table's turns of q_turns from now on; the floor of
