@@ -919,10 +919,10 @@ def test_quantised_turntable_keeps_the_tool_on_the_workpiece(cell_and_params):
     q = q.copy()
     q[~lay.fixed, -1] += 0.37 * cell.turntable_step + 0.004 * np.sin(np.arange((~lay.fixed).sum()))
     before = cell.tool_poses(q, tool)
-    qq = quantise_turntable(cell, q, lay, tool)
+    qq, _ = quantise_turntable(cell, q, lay, tool)
     steps = qq[:, -1] / cell.turntable_step
     assert np.allclose(steps, np.round(steps), atol=1e-9)
-    plain_q = quantise_turntable(cell, q, lay)
+    plain_q, _ = quantise_turntable(cell, q, lay)
     assert np.array_equal(qq[lay.fixed], plain_q[lay.fixed])
     after = cell.tool_poses(qq, tool)
     assert np.abs(after[:, :3, 3] - before[:, :3, 3]).max() < 1e-9

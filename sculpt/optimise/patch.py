@@ -16,7 +16,7 @@ join in :mod:`.merge`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -151,7 +151,7 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     q, layout, unreachable = seed(cell, tool, build_layout(cuts.paths, p), p, q_start,
                                   score=seed_score(cell, tool, clay, p["clearance_margin_m"]),
                                   clearance=free_clearance(cell, tool, clay, p), hints=cuts.hints)
-    layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)
+    layout = replace(layout, stop=free_motion.turn_stops(cell, tool, clay, q, layout))
     targets, weights = target_samples(clay.sd.V, clay.sd.F, patch_faces, int(p["match_samples"]), int(p["seed"]),
                                       offset=0.5 * tool.wire_diameter)
     log.info(f"{label}: {layout.T} trajectory points ({int((layout.segment == CUT).sum())} cut, "

@@ -98,7 +98,7 @@ def rebuild_rounds(ps: PatchSolve, q, fig, fails: list, cut_paths: list):
                      f"of {n_before} cuts left out ({len(cut_paths)} cuts now): they (or the free motion to them) still "
                      f"break a hard constraint ({', '.join(sorted({n for _, ns in gone for n in ns}))})")
         if cell.has_turntable:            # planned free runs turn the table between grid angles
-            q = quantise_turntable(cell, q, layout, tool, ps.clay)
+            q, layout = quantise_turntable(cell, q, layout, tool, ps.clay)
         ps.renew(layout, q)
         r = ps.run(q, held_fixed(cell, layout), "rebuilt", p["phase2_iterations"], doc="rebuilt")
         q = repair(ps, r.q, held_fixed(cell, layout), "rebuilt ")

@@ -59,10 +59,11 @@ class PatchSolve:
         self._checked: dict = {}
         self.progress = log.Progress(label if shown_as is None else shown_as, 0)
 
-    def renew(self, layout, q_turns: np.ndarray) -> None:
+    def renew(self, layout, q_turns: np.ndarray, keep_floor: bool = False) -> None:
         """The energy of ``layout`` with the table's turns of q_turns from now on; the floor of
-        between-point configurations is kept on the same layout (its intervals are the same)."""
-        if self.model is None or layout is not self.model.layout:
+        between-point configurations is kept on the same layout, or with ``keep_floor`` (a layout
+        with the same points, its stops moved: its intervals are the same)."""
+        if self.model is None or not (keep_floor or layout is self.model.layout):
             self.floor = {}
         self.model = EnergyModel(self.cell, self.tool, layout, self.clay, self.targets, self.target_weights, self.p,
                                  q_turns=q_turns, weights=self.weights)
@@ -152,8 +153,8 @@ def _quantised(ps: PatchSolve, q, fixed):
     constraint that held (or broke more of them)."""
     cell, p, layout = ps.cell, ps.p, ps.layout
     before = failures(ps.figures(q), layout, p)
-    qq = quantise_turntable(cell, q, layout, ps.tool, ps.clay)
-    ps.renew(layout, qq)
+    qq, layout = quantise_turntable(cell, q, layout, ps.tool, ps.clay)
+    ps.renew(layout, qq, keep_floor=True)
     after = failures(ps.figures(qq), layout, p)
     if len(after) > len(before) or (after and not before):
         fixed_tt = fixed.copy()

@@ -156,12 +156,12 @@ def joint_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Residua
 # ----------------------------------------------------------------------------- eqs. 6, 7
 #
 # The stencil terms are computed per (trajectory point, sample) by compiled kernels that write
-# the residual, its Jacobian blocks and its index rows in place: the numpy formulation they
-# replaced built a dozen (T', S, 3, 3) temporaries and stacked them. Each kernel repeats that
-# formulation's operations in its order (noted where it matters), so the results are the same
+# the residual, its Jacobian blocks and its index rows in place: a numpy formulation would build
+# a dozen (T', S, 3, 3) temporaries and stack them. Each kernel performs the vectorised
+# formulation's operations in its order (noted where it matters), so the results agree with it
 # to rounding: element-wise products and sums as numpy's ufuncs (no fused multiply-adds), the
 # 3x3 by 3 x nq products as OpenBLAS's dgemm behind np.matmul, the contractions over one axis as
-# np.einsum's loops (bit for bit on the machine this was checked on, as sculpt.robot.model's kernel).
+# np.einsum's loops (as sculpt.robot.model's kernel).
 
 
 @njit(cache=True, inline="always")

@@ -3,6 +3,8 @@ and the arm moved to keep the tool where it was on the workpiece."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -19,27 +21,28 @@ HOLD_TOLERANCE_M = 1e-7
 HOLD_MAX_CHANGE_RAD = 0.2
 
 
-def quantise_turntable(cell, q: np.ndarray, layout, tool=None, clay=None) -> np.ndarray:
-    """q with the turntable (last joint) on its stepper grid: one value per cut run (the run's
-    mean, rounded), free points held as the cell holds them (:func:`.free_motion.hold_table`:
-    the previous cut's angle up to the run's stop, the next cut's after). With the ``clay``, a
-    free run whose ends the rounding set apart gets a stop (``layout.stop`` is updated,
-    :func:`.free_motion.turn_stops`). With the ``tool``, the arm then takes the tool back to
-    where it was on the workpiece (:func:`hold_tool_poses`): a step of 1.8 deg moves the clay
-    1.6 mm under a tool 10 cm from the axis, five times the gouge tolerance."""
+def quantise_turntable(cell, q: np.ndarray, layout, tool=None, clay=None):
+    """(q', layout'): q with the turntable (last joint) on its stepper grid: one value per cut run
+    (the run's mean, rounded), free points held as the cell holds them (:func:`.free_motion.
+    hold_table`: the previous cut's angle up to the run's stop, the next cut's after). With the
+    ``clay``, a free run whose ends the rounding set apart gets a stop (layout' is the layout with
+    the stops of :func:`.free_motion.turn_stops`; else the layout itself). With the ``tool``, the
+    arm then takes the tool back to where it was on the workpiece (:func:`hold_tool_poses`): a
+    step of 1.8 deg moves the clay 1.6 mm under a tool 10 cm from the axis, five times the gouge
+    tolerance."""
     q0 = q
     q = q.copy()
     q[:, -1] = cell.clamp_turntable(q[:, -1])
     for _, a, b in layout.cuts:
         q[a:b, -1] = cell.clamp_turntable(np.mean(q[a:b, -1]))
     if tool is not None and clay is not None:
-        layout.stop = free_motion.turn_stops(cell, tool, clay, q, layout)
+        layout = replace(layout, stop=free_motion.turn_stops(cell, tool, clay, q, layout))
     q = np.clip(free_motion.hold_table(q, layout), cell.lower, cell.upper)
     if tool is not None:
         held = hold_tool_poses(cell, tool, q0, q)
         move = ~layout.fixed                       # the rest poses stay as they are
         q[move] = held[move]
-    return q
+    return q, layout
 
 
 def hold_tool_poses(cell, tool, q_ref: np.ndarray, q: np.ndarray, iterations: int = 12) -> np.ndarray:
