@@ -10,6 +10,7 @@ intervals that grow with the task, so that a long stage's log stays short.
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 
@@ -113,9 +114,10 @@ class Progress:
         elapsed = now - self.t0
         left = elapsed * (self.total - self.done) / self.done if self.done else 0.0
         bar = "#" * int(round(frac * BAR_WIDTH))
-        eta = f", at most ~{_duration(left)} left" if self.done and self.done < self.total else ""
+        eta = f", ~{_duration(left)} left" if self.done and self.done < self.total else ""
         what = " ".join(x for x in (self.stage, self.text) if x)
-        return f"{self.label} [{bar:<{BAR_WIDTH}}] {self.done}/{self.total} {what} ({_duration(elapsed)}{eta})"
+        # the time first: a line cut to the terminal's width keeps it
+        return f"{self.label} [{bar:<{BAR_WIDTH}}] {self.done}/{self.total}, {_duration(elapsed)}{eta}: {what}"
 
     def update(self, steps: int = 1, text: str | None = None) -> None:
         """``steps`` more done; ``text``: what the line says of the current state (e.g. the energy)."""
@@ -137,6 +139,8 @@ class Progress:
     def _draw(self, line: str) -> None:
         global _live
         _live = self
+        # a line wider than the terminal wraps, and the carriage return then redraws only its tail
+        line = line[:max(shutil.get_terminal_size().columns - 1, 1)]
         pad = " " * max(self._width - len(line), 0)
         self.stream.write("\r" + line + pad)
         self.stream.flush()
