@@ -22,8 +22,8 @@ _live = None     # the Progress whose bar is on the terminal's last line, if any
 REDRAW_INTERVAL_S = 0.2
 #: off a terminal, the first progress line of a task after this long (s); each next one after
 #: twice the wait before, up to PROGRESS_LINE_MAX_S: a task of duration t prints about log2(t) lines
-PROGRESS_LINE_FIRST_S = 20.0
-PROGRESS_LINE_MAX_S = 240.0
+PROGRESS_LINE_FIRST_S = 30.0
+PROGRESS_LINE_MAX_S = 300.0
 #: characters of the bar itself
 BAR_WIDTH = 24
 

@@ -102,6 +102,14 @@ def _fmt(energy: dict) -> str:
 
 #: banded solves the trust-region search may spend on one step
 TRUST_SOLVES = 6
+#: the trust search's damping grows by this factor until the step is bounded
+TRUST_GROWTH = 10.0
+#: with no unbounded damping known yet, the search tries this fraction of the least bounding one
+TRUST_FIRST_BELOW = 0.01
+#: the least damping the trust search starts from (a zero gradient has no scale)
+TRUST_MIN_DAMPING = 1e-12
+#: the relative decrease divides by at least this energy (an energy of zero)
+TINY_ENERGY = 1e-30
 
 
 def _trust_step(A: np.ndarray, g: np.ndarray, free: np.ndarray, max_step: float) -> np.ndarray:
@@ -129,15 +137,15 @@ def _trust_step(A: np.ndarray, g: np.ndarray, free: np.ndarray, max_step: float)
     if big <= max_step:
         return dx
     gmax = float(np.abs(g).max())
-    lo, hi = 0.0, max(gmax / max_step, 1e-12)
+    lo, hi = 0.0, max(gmax / max_step, TRUST_MIN_DAMPING)
     best = None
     for _ in range(TRUST_SOLVES):
-        lam = hi if best is None else (np.sqrt(lo * hi) if lo > 0 else 0.01 * hi)
+        lam = hi if best is None else (np.sqrt(lo * hi) if lo > 0 else TRUST_FIRST_BELOW * hi)
         d = solve(lam)
         if float(np.abs(d).max()) <= max_step:
             hi, best = lam, d
-        elif best is None:                  # not yet bounded: ten times more
-            lo, hi = lam, 10.0 * lam
+        elif best is None:                  # not yet bounded: more
+            lo, hi = lam, TRUST_GROWTH * lam
         else:
             lo = lam
     if best is None:
@@ -333,7 +341,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         if progress is not None:
             progress.update(1, f"E={E:.4g}")
         radius = next_radius(radius, step, alpha >= 1.0, max_step)
-        rel = (E_old - E) / max(abs(E_old), 1e-30)
+        rel = (E_old - E) / max(abs(E_old), TINY_ENERGY)
         small = small + 1 if rel < rel_tol and (settled is None or settled(asm)) else 0
         if small >= SMALL_STEPS_TO_CONVERGE:
             status = "converged"
