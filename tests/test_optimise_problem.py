@@ -1585,18 +1585,24 @@ def test_a_job_that_winds_the_table_unwinds_it_at_the_rest_pose(cell_and_params)
     assert not short_turns(cell, runs, rest, p["joint_limit_margin_rad"]).any()
 
 
-def test_each_energy_term_on_its_own_against_finite_differences(cell_and_params):
+def test_each_energy_term_on_its_own_against_finite_differences(cell_and_params, tmp_path):
     """Every term of the energy model, added alone to an assembly (as the evaluation loop adds
     it): its gradient against central differences of its own energy at the entries where it is
-    largest, and its Gauss-Newton Hessian symmetric positive semi-definite."""
+    largest, and its Gauss-Newton Hessian symmetric positive semi-definite. A small ball where
+    the tool passes on a free run makes the tool-obstacle rows active too."""
     from sculpt.optimise.residuals import Assembly
 
-    cell, p = cell_and_params
-    p = {**p, "gouge_tolerance_m": 0.0, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.01}
-    prob, q, lay = _tiny_problem(cell, p, dip=0.005)
+    cell0, p0 = cell_and_params
+    _, q, lay = _tiny_problem(cell0, p0, dip=0.005)
     rng = np.random.default_rng(1)
     q = q + 0.01 * rng.standard_normal(q.shape)
     q[:, -1] += 0.2
+    t = (2 * int(np.flatnonzero(lay.segment != 0)[0])) // 3
+    centre = cell0.tool_world_poses(q[t:t + 1], cell0.tools["rect-10"])[0, :3, 3]
+    ball = {"name": "ball", "kind": "sphere", "size_m": [0.02], "pose": {"xyz_m": centre.tolist()}}
+    cell, p = make_cell(tmp_path, obstacles=[ball])
+    p = {**p, "gouge_tolerance_m": 0.0, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.01}
+    prob, _, _ = _tiny_problem(cell, p, dip=0.005)
     prob = prob.with_weights(Weights(0.3, 1.0)).planned(q)
     data = prob.create_data()
 
@@ -1623,4 +1629,4 @@ def test_each_energy_term_on_its_own_against_finite_differences(cell_and_params)
         Hd = asm.dense_hessian()
         assert np.allclose(Hd, Hd.T), type(term).__name__
         assert np.linalg.eigvalsh(Hd).min() > -1e-6 * max(np.abs(Hd).max(), 1e-300), type(term).__name__
-    assert len(active) >= 8, active
+    assert len(active) >= 8 and "ToolObstacles" in active, active
