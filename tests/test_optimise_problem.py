@@ -1052,7 +1052,8 @@ def test_the_turn_at_a_stop_is_kept_clear_and_its_gradient_is_exact(cell_and_par
     after the stop's free run, fixed from q_turns): its penalty's gradient against central
     differences at the stop's arm joints, zero at every other entry; the figure names the turn's
     least clearance, which is what the configurations of the turn measure."""
-    from sculpt.optimise.free_motion import turn_configurations, turn_stops
+    from sculpt.core.trajectory import turn_configurations
+    from sculpt.optimise.free_motion import turn_stops
 
     cell, p = cell_and_params
     p = {**p, "free_workpiece_margin_m": 0.05}          # a wide margin: the turn's rows are active

@@ -91,3 +91,23 @@ class Timed:
         if bad.any():
             raise UserError(f"tool_index {int(self.tool_index[bad][0])} out of range of meta tools "
                             f"({len(self.tool_names)})", file=file, field="tool_index")
+
+
+#: largest table turn (rad) between the configurations checked while the table turns at a stop
+TURN_STEP_RAD = np.radians(2.0)
+
+
+def turn_configurations(q: np.ndarray, turns: list, step: float = TURN_STEP_RAD):
+    """The configurations (M, nq) the cell passes while the table turns at stops: per turn
+    (stop point t, table angle from, to), the arm at q[t] and the table from the one angle to the
+    other, every ``step`` rad and both ends; and the stop point of each (M,)."""
+    Q, at = [], []
+    for t, a0, a1 in turns:
+        n = max(2, int(np.ceil(abs(a1 - a0) / step)) + 1)
+        x = np.repeat(q[t][None], n, axis=0)
+        x[:, -1] = np.linspace(a0, a1, n)
+        Q.append(x)
+        at += [t] * n
+    if not Q:
+        return np.zeros((0, q.shape[1])), np.zeros(0, np.int64)
+    return np.concatenate(Q), np.array(at, np.int64)

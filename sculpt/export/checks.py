@@ -51,6 +51,7 @@ import numpy as np
 
 from ..core.errors import InfeasibleError, UserError
 from ..core.trajectory import CUT, FREE, INTER, Timed
+from ..core.trajectory import turn_configurations as held_arm_turns
 from .plan import ARM_DOF, Plan, joint_accel_limit, turntable_settings
 
 #: absolute slack of the position and angle comparisons (rad): float noise, not a tolerance
@@ -422,8 +423,6 @@ def turn_configurations(plan: Plan, step_rad: float, max_turn: float = np.radian
     turntable action, the arm held at its pause sample and the table from the previous command to
     the new one, every ``max_turn`` rad and at both ends. Returns q (M, nq) and the pause sample of
     each (M,)."""
-    from ..optimise.free_motion import turn_configurations as held_arm_turns
-
     turns = [(k, (act.step - act.delta) * step_rad, act.step * step_rad)
              for k in sorted(plan.actions) for act in plan.actions[k] if act.kind == "turntable"]
     return held_arm_turns(plan.q_cmd, turns, max_turn)

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.trajectory import turn_configurations
 from .turns import MAX_BRANCH_STEP_RAD, continuous
 
 #: joint-space samples per segment for the clearance check of a candidate
@@ -398,8 +399,6 @@ def points(cell, tool, waypoints: list, params: dict, stop: int | None = None):
     return np.array(out).reshape(-1, len(waypoints[0])), at
 
 
-#: largest table turn (rad) between the configurations checked while the table turns at a stop
-TURN_STEP_RAD = np.radians(2.0)
 
 
 def free_gaps(layout) -> list:
@@ -426,22 +425,6 @@ def turn_rows(layout) -> list:
         for t in np.flatnonzero(layout.stop[a:b]) + a:
             out.append((int(t), a - 1, b))
     return out
-
-
-def turn_configurations(q: np.ndarray, turns: list, step: float = TURN_STEP_RAD):
-    """The configurations (M, nq) the cell passes while the table turns at stops: per turn
-    (stop point t, table angle from, to), the arm at q[t] and the table from the one angle to the
-    other, every ``step`` rad and both ends; and the stop point of each (M,)."""
-    Q, at = [], []
-    for t, a0, a1 in turns:
-        n = max(2, int(np.ceil(abs(a1 - a0) / step)) + 1)
-        x = np.repeat(q[t][None], n, axis=0)
-        x[:, -1] = np.linspace(a0, a1, n)
-        Q.append(x)
-        at += [t] * n
-    if not Q:
-        return np.zeros((0, q.shape[1])), np.zeros(0, np.int64)
-    return np.concatenate(Q), np.array(at, np.int64)
 
 
 def turn_stops(cell, tool, clay, q: np.ndarray, layout, cutoff: float = STOP_CUTOFF_M) -> np.ndarray:

@@ -15,10 +15,9 @@ import numpy as np
 from ...robot.collision import self_clearances
 from ...robot.model import Kinematics
 from ...robot.primitives import primitive_distance
-from .. import free_motion
 from .. import terms
 from ..residuals import Residual
-from ...core.trajectory import FREE
+from ...core.trajectory import FREE, turn_configurations
 from .figures import SPHERE_FIGURES
 from .patch_geometry import EXACT_SLACK_M
 
@@ -259,7 +258,7 @@ class TableTurns:
 
     def add(self, model, data, asm, fig):
         D, q, nq, cell = data.derivatives, data.q, model.nq, model.cell
-        Q, tq = free_motion.turn_configurations(q, model.turns)
+        Q, tq = turn_configurations(q, model.turns)
         if D:
             Xt, JXt = cell.tool_points(Q, model.tool, model.P_coll, data=data.cell_data)
             JXt[..., -1] = 0.0
@@ -276,7 +275,7 @@ class TableTurns:
             # the verdict: the turns between the table angles q has now (the energy: the fixed ones)
             now = [(t, float(q[a, -1]), float(q[b, -1])) for t, a, b in model.turn_rows]
             if now != model.turns:
-                Qn, tn = free_motion.turn_configurations(q, now)
+                Qn, tn = turn_configurations(q, now)
                 Xn = cell.tool_positions(Qn, model.tool, model.P_coll, data=data.cell_data)
                 dWt = model.clay.query(Xn.reshape(-1, 3), model.cutoff)[1] - model.wire_radius
                 tt = np.repeat(tn, Xn.shape[1])
