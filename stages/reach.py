@@ -1,0 +1,160 @@
+"""Map which faces of the target the cell reaches, before any path is planned, and why the others not.
+
+For every face of the target (patches.npz) it searches a configuration that holds the patch's
+tool on it (the face's sample, a few mm apart) clear of the workpiece (the target with the
+optimiser's stock), the obstacles (table, turntable, robot base) and the robot itself: the
+turntable at every --turntable-step-deg, the tool rolled about the normal in --rolls steps and
+tilted by the cell's optimise.seed_tilt_deg (beside the patch's lead and tilt), the UR's eight IK
+branches, the patch's blade first and then the other. A face no configuration reaches gets one
+reason, the check the configurations that got furthest fail, in this order: out of reach (no IK
+solution), joint limits, tool-workpiece, robot-obstacle, self-collision. Writes reach.npz
+(schema sculpt.reach v1: per face reachable, reason, the best configuration found, its
+turntable angle and blade), reach-report.json beside it (the area per reason, overall and per
+patch) and reach.png (the faces coloured by reason, four views).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sculpt.core import log
+from sculpt.core.artefacts import (atomic_write_bytes, load_npz, make_meta, save_json, save_npz, schema_defaults,
+                                   sha256_arrays, to_jsonable, validate)
+from sculpt.core.config import load_cell, load_design, patch_settings
+from sculpt.core.errors import UserError
+from sculpt.geometry.clay import Clay
+from sculpt.reach.picture import render_reach
+from sculpt.reach.reach_map import PatchTooling, reach_map, summary
+from sculpt.reach.reasons import REASONS
+from sculpt.reach.search import (CONFIGS_PER_ROUND, EXPLAIN_POSES, MAX_CONFIGS, MAX_POSES, POSES_PER_ROUND,
+                                 Settings)
+from sculpt.robot import Cell
+from sculpt.robot.tool import BLADE_INDEX, BLADES, describe_tools, select_tool, tools_from_cell
+
+from stages._common import add_input, add_output, beside
+
+NAME = "reach"
+SUMMARY = "Map the faces the cell reaches clear, and why the others not: reach.npz, reach-report.json, reach.png."
+ORDER = 15
+
+
+def configure(parser) -> None:
+    add_input(parser, "--patches", "patches.npz from decompose (the scaled target mesh in the workpiece frame, m)")
+    add_input(parser, "--cell", "cell.json: robot, turntable, obstacles, tools, optimise.seed_tilt_deg and "
+                                "optimise.stock_thickness_m")
+    add_input(parser, "--design", "design.json: per patch its tool, blade, lead_deg and tilt_deg (without it: the "
+                                  "cell's first tool, the schema's blade, no lead or tilt)", required=False)
+    parser.add_argument("--spacing-mm", type=float, default=None, metavar="MM",
+                        help="distance between the samples searched (each face takes its sample's verdict); "
+                             "default half the narrowest tool's width")
+    parser.add_argument("--rolls", type=int, default=8, metavar="N",
+                        help="rolls of the tool about the normal tried, in equal steps")
+    parser.add_argument("--turntable-step-deg", type=float, default=45.0, metavar="DEG",
+                        help="turntable angles tried: every this many degrees within its limits, on its step grid")
+    parser.add_argument("--margin-mm", type=float, default=0.0, metavar="MM",
+                        help="least clearance of the robot's spheres that counts as clear")
+    parser.add_argument("--blades", choices=["both", "design"], default="both",
+                        help="try the other blade where the patch's blade reaches nowhere clear, or only the patch's")
+    add_output(parser, "reach.npz to write; reach-report.json and reach.png go beside it")
+
+
+def _tooling(names: list, design: dict | None, tools: dict, design_path) -> list:
+    """A :class:`PatchTooling` per patch name, from the design's patch settings (or the schema's)."""
+    out = []
+    for name in names:
+        st = patch_settings(design, name) if design is not None else schema_defaults("sculpt.design", 1, "patch")
+        tool = select_tool(tools, st.get("tool"), file=design_path, field=f"patches.{name}.tool")
+        out.append(PatchTooling(tool, BLADE_INDEX[st["blade"]], float(np.radians(st["lead_deg"])),
+                                float(np.radians(st["tilt_deg"]))))
+    return out
+
+
+def _angles(cell, step_deg: float) -> tuple:
+    """Turntable angles (rad) every ``step_deg`` within the table's limits, on its step grid; (None,)
+    without a turntable."""
+    if not cell.has_turntable:
+        return (None,)
+    a = cell.clamp_turntable(np.radians(step_deg) * np.arange(int(np.ceil(360.0 / step_deg - 1e-9))))
+    a = np.unique(a[(a >= cell.lower[-1] - 1e-12) & (a <= cell.upper[-1] + 1e-12)])
+    if not len(a):
+        a = cell.clamp_turntable(np.array([0.5 * (cell.lower[-1] + cell.upper[-1])]))
+    return tuple(float(x) for x in a)
+
+
+def _check_options(args) -> None:
+    if args.spacing_mm is not None and not args.spacing_mm > 0:
+        raise UserError(f"expected a positive spacing, found {args.spacing_mm:g} mm", field="--spacing-mm")
+    if args.rolls < 1:
+        raise UserError(f"expected at least 1 roll, found {args.rolls}", field="--rolls")
+    if not 0 < args.turntable_step_deg <= 360:
+        raise UserError(f"expected a step in (0, 360] deg, found {args.turntable_step_deg:g}",
+                        field="--turntable-step-deg")
+    if not args.margin_mm >= 0:
+        raise UserError(f"expected a margin >= 0, found {args.margin_mm:g} mm", field="--margin-mm")
+
+
+def run(args) -> int:
+    _check_options(args)
+    out = Path(args.output)
+    report_path, png_path = beside(out, "reach-report.json"), beside(out, "reach.png")
+    patches = load_npz(args.patches, "sculpt.patches")
+    cell_cfg = load_cell(args.cell)
+    design = load_design(args.design) if args.design else None
+    tools = tools_from_cell(cell_cfg)
+    cell = Cell.from_config(cell_cfg, tools)
+    V = np.asarray(patches["vertices"], dtype=np.float64)
+    F = np.asarray(patches["faces"], dtype=np.int64)
+    label = np.asarray(patches["face_label"], dtype=np.int64)
+    names = list(patches.meta["patch_names"])
+    mesh_sha = patches.meta.get("mesh_sha256") or sha256_arrays(V, F)
+    tooling = _tooling(names, design, tools, args.design)
+    spacing = args.spacing_mm * 1e-3 if args.spacing_mm else 0.5 * min(t.tool.width for t in tooling)
+    opt = cell_cfg["optimise"]
+    tilts = (0.0,) + tuple(float(np.radians(t)) for t in sorted({abs(x) for x in opt["seed_tilt_deg"]} - {0.0}))
+    blades = BLADES if args.blades == "both" else BLADES[:1]
+    settings = Settings(rolls=int(args.rolls), tilts=tilts, angles=_angles(cell, args.turntable_step_deg),
+                        blades=tuple(blades), margin=args.margin_mm * 1e-3)
+    clay = Clay(V, F, opt["stock_thickness_m"])
+    log.progress(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {len(settings.angles)} turntable "
+                 f"angles, {settings.rolls} rolls, {len(tilts)} tilts, {len(blades)} blade(s)")
+    rm = reach_map(cell, clay, V, F, label, tooling, spacing, settings)
+    figures = summary(rm, label, names)
+
+    params = {"spacing_mm": spacing * 1e3, "rolls": settings.rolls, "turntable_step_deg": args.turntable_step_deg,
+              "turntable_angles_deg": [None if a is None else float(np.degrees(a)) for a in settings.angles],
+              "tilts_deg": [float(np.degrees(t)) for t in tilts], "blades": list(blades),
+              "margin_mm": args.margin_mm, "stock_thickness_m": opt["stock_thickness_m"],
+              "search": {"max_poses": MAX_POSES, "max_configurations": MAX_CONFIGS, "explain_poses": EXPLAIN_POSES,
+                         "poses_per_round": POSES_PER_ROUND, "configurations_per_round": CONFIGS_PER_ROUND}}
+    inputs = {"patches": args.patches, "cell": args.cell}
+    if args.design:
+        inputs["design"] = args.design
+    v = rm.verdict
+    unreachable = v.stage < 5
+    search = {"samples": int(len(v.stage)), "poses_solved": int(v.poses.sum()),
+              "configurations_measured": int(v.configurations.sum()),
+              "exhausted": int((unreachable & ((v.poses >= MAX_POSES) | (v.configurations >= MAX_CONFIGS))).sum())}
+    report = make_meta("sculpt.reach-report", 1, inputs, params, mesh_sha256=mesh_sha, overall=figures["overall"],
+                       patches=figures["patches"], search=search)
+    validate(to_jsonable(report), "sculpt.reach-report", 1, file=report_path)
+    meta = make_meta("sculpt.reach", 1, inputs, params, mesh_sha256=mesh_sha, patch_names=names,
+                     tools=describe_tools(tools), patch_tools=[t.tool.name for t in tooling], reasons=list(REASONS),
+                     blades=list(BLADES), joint_names=list(cell.joint_names), overall=figures["overall"])
+    arrays = {"reachable": rm.reachable, "reason": rm.reason, "q": rm.q, "turntable": rm.angle, "blade": rm.blade,
+              "face_sample": rm.samples.face_sample, "sample_face": rm.samples.face,
+              "sample_position": rm.samples.position, "sample_normal": rm.samples.normal, "sample_stage": v.stage,
+              "sample_tilt": v.tilt, "sample_roll": v.roll, "sample_tool_position": v.position,
+              "sample_tool_rotation": v.rotation}
+    title = f"{Path(patches.meta['params'].get('mesh') or 'model').stem}: what the cell reaches"
+    png = render_reach(V, F, rm.reason, figures["overall"]["fraction_by_reason"], title)
+    save_npz(out, meta, arrays)
+    save_json(report_path, report)
+    atomic_write_bytes(png_path, png)
+    o = figures["overall"]
+    worst = max((r for r in REASONS[1:]), key=lambda r: o["fraction_by_reason"][r])
+    log.progress(f"reach: {100 * o['reachable_fraction']:.1f} % of the target reachable"
+                 + (f" (most of the rest: {worst.replace('_', ' ')}, {100 * o['fraction_by_reason'][worst]:.1f} %)"
+                    if o["reachable_fraction"] < 1 else "") + f"; wrote {out}, {report_path.name}, {png_path.name}")
+    return 0
