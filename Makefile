@@ -41,6 +41,10 @@ MESHES = $$(wildcard examples/$$*/*.off examples/$$*/*.obj examples/$$*/*.stl ex
 build/%/patches.npz: examples/%/design.json $(MESHES) $(STAMP)
 	$(SCULPT) decompose $(V) --design $< -o $@
 
+# the reach map: which faces the cell holds the tool on clear, and why the others not (reach.png beside it)
+build/%/reach.npz: build/%/patches.npz examples/%/cell.json examples/%/design.json $(STAMP)
+	$(SCULPT) reach $(V) --patches $< --cell examples/$*/cell.json --design examples/$*/design.json -o $@
+
 build/%/toolpaths.npz: build/%/patches.npz examples/%/design.json examples/%/cell.json $(STAMP)
 	$(SCULPT) init-paths $(V) --patches $< --design examples/$*/design.json --cell examples/$*/cell.json -o $@
 
@@ -61,7 +65,8 @@ build/%/optimise/parts.mk: build/%/poses.npz $(STAMP)
 
 # goals that need no per-patch list (reading it would run decompose .. tool-directions to make it)
 NO_PARTS_GOALS := clean distclean venv test bench golden docs examples \
-	build/%/patches.npz build/%/toolpaths.npz build/%/poses.npz build/%/initial/carved.ply build/%/optimise/parts.mk
+	build/%/patches.npz build/%/reach.npz build/%/toolpaths.npz build/%/poses.npz build/%/initial/carved.ply \
+	build/%/optimise/parts.mk
 GOALS := $(filter-out $(NO_PARTS_GOALS),$(or $(MAKECMDGOALS),all))
 PART_EXAMPLES := $(sort $(if $(filter all pipeline,$(GOALS)),$(EXAMPLE)) \
 	$(foreach g,$(filter build/%,$(GOALS)),$(word 2,$(subst /, ,$(g)))))
