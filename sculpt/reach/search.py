@@ -171,7 +171,9 @@ class _Search:
         """Stage bounds (m, A) and reach order (m, A) of tool poses P (m, 3), R (m, 3, 3)."""
         m, K = len(P), len(self.body_r)
         X = np.einsum("mij,kj->mki", R, self.body_c) + P[:, None]                 # (m, K, 3)
-        dW = self.clay.query(X.reshape(-1, 3), self.cutoff)[1] - np.tile(self.body_r, m)
+        # distances past the cutoff are lower bounds: resolved up to the largest sphere's radius more
+        reach = self.cutoff + self.body_r.max()
+        dW = self.clay.query(X.reshape(-1, 3), reach)[1] - np.tile(self.body_r, m)
         clear_w = dW.reshape(m, K).min(axis=1) >= self.s.margin
         flange = P + R @ self.to_flange
         ub = np.empty((m, len(self.workpiece)), np.int8)
@@ -181,7 +183,7 @@ class _Search:
             clear_o = np.ones(m, bool)
             if self.obstacles:
                 Xw = X.reshape(-1, 3) @ W[:3, :3].T + W[:3, 3]
-                D = primitive_distance(self.obstacles, Xw, self.cutoff, gradient=False)[0].min(axis=1)
+                D = primitive_distance(self.obstacles, Xw, reach, gradient=False)[0].min(axis=1)
                 clear_o = (D - np.tile(self.body_r, m)).reshape(m, K).min(axis=1) >= self.s.margin
             ub[:, a] = np.where(r > self.cell.arm_reach, 0, np.where(~clear_w, IN_LIMITS, np.where(~clear_o, 3, ALL_CHECKS)))
             score[:, a] = np.abs(r - 0.5 * self.cell.arm_reach)
