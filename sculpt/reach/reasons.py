@@ -54,8 +54,8 @@ def stage_of_clearances(clearance: dict, margin: float) -> np.ndarray:
 def area_summary(area: np.ndarray, reason: np.ndarray) -> dict:
     """Area (m^2) and fraction of the area per reason for faces of ``area`` (F,) and ``reason``
     (F,) codes; the fractions sum to 1 (all 0 for no area)."""
-    total = float(area.sum())
     by = np.bincount(reason.astype(np.int64), weights=area, minlength=len(REASONS))
+    total = float(by.sum())    # (the sum of the parts, so that the fractions are at most 1 and sum to 1)
     return {"area_m2": total,
             "reachable_fraction": float(by[0] / total) if total > 0 else 0.0,
             "area_m2_by_reason": {name: float(by[k]) for k, name in enumerate(REASONS)},

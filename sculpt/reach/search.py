@@ -144,6 +144,8 @@ class _Search:
         self.unlimited.lower = np.where(np.arange(cell.nq) < cell.arm_nq, -np.inf, cell.lower)
         self.unlimited.upper = np.where(np.arange(cell.nq) < cell.arm_nq, np.inf, cell.upper)
         self.cutoff = settings.margin + CUTOFF_BEYOND_MARGIN
+        # distances past a cutoff are lower bounds: the body's resolved up to its largest sphere more
+        self.body_cutoff = self.cutoff + self.body_r.max()
         self.levels = []
 
     # ---------------------------------------------------------------- levels
@@ -168,26 +170,47 @@ class _Search:
         return _Level(blade, tilt, P, R, ub, score, np.zeros_like(ub, dtype=bool))
 
     def cheap_tests(self, P: np.ndarray, R: np.ndarray):
-        """Stage bounds (m, A) and reach order (m, A) of tool poses P (m, 3), R (m, 3, 3)."""
+        """Stage bounds (m, A) and reach order (m, A) of tool poses P (m, 3), R (m, 3, 3): 0 where
+        the flange lies beyond the arm's reach, 2 where the TCP body meets the workpiece, else 5
+        (its obstacles are tested when the entry's turn comes, :meth:`obstacle_test`)."""
         m, K = len(P), len(self.body_r)
         X = np.einsum("mij,kj->mki", R, self.body_c) + P[:, None]                 # (m, K, 3)
-        # distances past the cutoff are lower bounds: resolved up to the largest sphere's radius more
-        reach = self.cutoff + self.body_r.max()
-        dW = self.clay.query(X.reshape(-1, 3), reach)[1] - np.tile(self.body_r, m)
-        clear_w = dW.reshape(m, K).min(axis=1) >= self.s.margin
+        # the workpiece is the target with the stock on every face (none is carved yet): a sphere is
+        # clear of it when no face of the target is within stock + radius + margin. The unsigned
+        # search stops there, five times sooner than a signed distance; a centre deep inside the
+        # clay passes (a bound, the whole robot's measurement catches it), one near it fails
+        need = np.tile(self.clay.stock + self.s.margin + self.body_r, m)
+        d = self.clay.sd.closest(X.reshape(-1, 3), within=need)[0]
+        clear_w = (d >= need).reshape(m, K).all(axis=1)
         flange = P + R @ self.to_flange
         ub = np.empty((m, len(self.workpiece)), np.int8)
         score = np.empty((m, len(self.workpiece)))
         for a, W in enumerate(self.workpiece):
             r = np.linalg.norm(flange @ W[:3, :3].T + W[:3, 3] - self.cell.shoulder, axis=1)
-            clear_o = np.ones(m, bool)
-            if self.obstacles:
-                Xw = X.reshape(-1, 3) @ W[:3, :3].T + W[:3, 3]
-                D = primitive_distance(self.obstacles, Xw, reach, gradient=False)[0].min(axis=1)
-                clear_o = (D - np.tile(self.body_r, m)).reshape(m, K).min(axis=1) >= self.s.margin
-            ub[:, a] = np.where(r > self.cell.arm_reach, 0, np.where(~clear_w, IN_LIMITS, np.where(~clear_o, 3, ALL_CHECKS)))
+            ub[:, a] = np.where(r > self.cell.arm_reach, 0, np.where(clear_w, ALL_CHECKS, IN_LIMITS))
             score[:, a] = np.abs(r - 0.5 * self.cell.arm_reach)
         return ub, score
+
+    def obstacle_test(self, picks: list) -> list:
+        """The picks [(sample, level, roll, angle)] whose TCP body is clear of the obstacles (the
+        others get the bound 3), in one distance query."""
+        if not self.obstacles or not picks:
+            return picks
+        m, K = len(picks), len(self.body_r)
+        i, lv, r, a = np.array(picks, dtype=np.int64).T
+        P, R = np.empty((m, 3)), np.empty((m, 3, 3))
+        for k in np.unique(lv):
+            sel = lv == k
+            P[sel], R[sel] = self.levels[k].position[i[sel], r[sel]], self.levels[k].rotation[i[sel], r[sel]]
+        W = np.array(self.workpiece)[a]                                           # (m, 4, 4)
+        X = np.einsum("mij,kj->mki", W[:, :3, :3] @ R, self.body_c) \
+            + (np.einsum("mij,mj->mi", W[:, :3, :3], P) + W[:, :3, 3])[:, None]
+        D = primitive_distance(self.obstacles, X.reshape(-1, 3), self.body_cutoff, gradient=False)[0].min(axis=1)
+        clear = (D - np.tile(self.body_r, m)).reshape(m, K).min(axis=1) >= self.s.margin
+        for (i, lv, r, a), ok in zip(picks, clear):
+            if not ok:
+                self.levels[lv].ub[i, r, a] = 3
+        return [p for p, ok in zip(picks, clear) if ok]
 
     # ---------------------------------------------------------------- rounds
 
@@ -269,7 +292,7 @@ class _Search:
         """Solve and measure until every sample of ``queues`` (sample -> [(level, roll, angle)] in
         order) reaches ``stop_at``, runs out of entries, or of its ``budget`` of solved poses."""
         while True:
-            picks = []
+            drawn = []
             for i, queue in queues.items():
                 if self.verdict.stage[i] >= stop_at:
                     queue.clear()
@@ -278,8 +301,11 @@ class _Search:
                 took = 0
                 while queue and len(self.pending[i]) < CONFIGS_PER_ROUND and self.poses_used[i] + took < budget[i] \
                         and took < POSES_PER_ROUND:
-                    picks.append((i, *queue.pop(0)))
+                    drawn.append((i, *queue.pop(0)))
                     took += 1
+            untested = [self.levels[p[1]].ub[p[0], p[2], p[3]] == ALL_CHECKS for p in drawn]
+            picks = self.obstacle_test([p for p, u in zip(drawn, untested) if u]) \
+                + [p for p, u in zip(drawn, untested) if not u]
             if picks:
                 self.solve(picks)
             busy = np.array([i for i in queues if self.pending[i] and self.configs_used[i] < MAX_CONFIGS
@@ -287,7 +313,7 @@ class _Search:
             if len(busy):
                 self.settle_bounded(busy)
                 self.measure(busy)
-            if not picks and not len(busy):
+            if not drawn and not len(busy):
                 return
 
     def settle_bounded(self, samples: np.ndarray) -> None:
