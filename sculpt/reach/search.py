@@ -43,6 +43,9 @@ MAX_CONFIGS = 48
 #: entries solved per sample and round, and configurations measured per sample and round: the
 #: first entry and branch are clear on most of a target, so a round costs little more than them
 POSES_PER_ROUND, CONFIGS_PER_ROUND = 4, 2
+#: branches of an entry measured before the next entries (the others when the entries run out): where
+#: the pose itself is the trouble (the arm meets the table on every branch), the next pose is the remedy
+BRANCHES_FIRST = 2
 #: m: distances are resolved up to this much beyond the margin (only the sign against it counts)
 CUTOFF_BEYOND_MARGIN = 0.005
 #: entries solved per unreachable sample to explain it (after the search)
@@ -131,6 +134,7 @@ class _Search:
         self.configs_used = np.zeros(self.n, np.int64)
         self.configs_measured = np.zeros(self.n, np.int64)
         self.pending = [[] for _ in range(self.n)]
+        self.deferred = [[] for _ in range(self.n)]
         self.body_c, self.body_r = tcp_body(cell, tool)
         self.obstacles = [ob for ob in cell.collision.obstacles if cell.flange_joint not in ob.exclude_links]
         self.to_flange = inverse_transform(tool.flange_to_tool)[:3, 3]
@@ -256,8 +260,9 @@ class _Search:
                     none.append(k)
                     continue
                 d = np.abs((q8[:, :6] - rest[:6] + np.pi) % (2.0 * np.pi) - np.pi).sum(axis=1)
-                for b in np.flatnonzero(ok)[np.argsort(d[ok], kind="stable")]:
-                    self.pending[i].append((q8[b], lv, r, a))
+                order = np.flatnonzero(ok)[np.argsort(d[ok], kind="stable")]
+                self.pending[i] += [(q8[b], lv, r, a) for b in order[:BRANCHES_FIRST]]
+                self.deferred[i] += [(q8[b], lv, r, a) for b in order[BRANCHES_FIRST:]]
         if none:
             self.classify_unsolved([picks[k] for k in none])
 
@@ -288,21 +293,27 @@ class _Search:
             if st >= ALL_CHECKS:
                 self.pending[i].clear()
 
-    def rounds(self, queues: dict, budget: np.ndarray, stop_at: int) -> None:
+    def rounds(self, queues: dict, budget: np.ndarray, stop_at: int, deferred: bool = False) -> None:
         """Solve and measure until every sample of ``queues`` (sample -> [(level, roll, angle)] in
-        order) reaches ``stop_at``, runs out of entries, or of its ``budget`` of solved poses."""
+        order) reaches ``stop_at``, runs out of entries, or of its ``budget`` of solved poses; with
+        ``deferred``, the branches held back (:data:`BRANCHES_FIRST`) are measured once the entries
+        run out."""
         while True:
             drawn = []
             for i, queue in queues.items():
                 if self.verdict.stage[i] >= stop_at:
                     queue.clear()
                     self.pending[i].clear()
+                    self.deferred[i].clear()
                     continue
                 took = 0
                 while queue and len(self.pending[i]) < CONFIGS_PER_ROUND and self.poses_used[i] + took < budget[i] \
                         and took < POSES_PER_ROUND:
                     drawn.append((i, *queue.pop(0)))
                     took += 1
+                if deferred and (not queue or self.poses_used[i] >= budget[i]) and not self.pending[i] \
+                        and self.deferred[i]:
+                    self.pending[i], self.deferred[i] = self.deferred[i], []
             untested = [self.levels[p[1]].ub[p[0], p[2], p[3]] == ALL_CHECKS for p in drawn]
             picks = self.obstacle_test([p for p, u in zip(drawn, untested) if u]) \
                 + [p for p, u in zip(drawn, untested) if not u]
@@ -352,6 +363,7 @@ def search(cell, tool, clay, position: np.ndarray, normal: np.ndarray, blade_fir
             samples = np.flatnonzero(live)
             queues = {int(i): [(lv, r, a) for r, a in q] for i, q in zip(samples, L.order(samples, [ALL_CHECKS]))}
             S.rounds(queues, budget, ALL_CHECKS)
+    S.rounds({int(i): [] for i in np.flatnonzero(S.verdict.stage < ALL_CHECKS)}, budget, ALL_CHECKS, deferred=True)
     explain(S)
     S.verdict.poses[:] = S.poses_used
     S.verdict.configurations[:] = S.configs_measured
