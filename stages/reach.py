@@ -117,8 +117,9 @@ def run(args) -> int:
     settings = Settings(rolls=int(args.rolls), tilts=tilts, angles=_angles(cell, args.turntable_step_deg),
                         blades=tuple(blades), margin=args.margin_mm * 1e-3)
     clay = Clay(V, F, opt["stock_thickness_m"])
-    log.progress(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {len(settings.angles)} turntable "
-                 f"angles, {settings.rolls} rolls, {len(tilts)} tilts, {len(blades)} blade(s)")
+    table = f"{len(settings.angles)} turntable angles" if cell.has_turntable else "no turntable"
+    log.progress(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {table}, {settings.rolls} rolls, "
+                 f"{len(tilts)} tilts, {len(blades)} blade(s)")
     rm = reach_map(cell, clay, V, F, label, tooling, spacing, settings)
     figures = summary(rm, label, names)
 

@@ -112,13 +112,15 @@ class _Level:
     def order(self, samples: np.ndarray, allowed) -> list:
         """Per sample of ``samples`` its unsolved entries whose bound is in ``allowed``, as
         (roll, angle) pairs, highest bound first and then in reach order."""
-        out = []
-        for i in samples:
-            ok = np.isin(self.ub[i], allowed) & ~self.solved[i]
-            r, a = np.nonzero(ok)
-            keys = np.lexsort((self.score[i][r, a], -self.ub[i][r, a].astype(np.int64)))
-            out.append([(int(r[k]), int(a[k])) for k in keys])
-        return out
+        samples = np.asarray(samples, dtype=np.int64)
+        ok = np.isin(self.ub[samples], allowed) & ~self.solved[samples]
+        k, r, a = np.nonzero(ok)
+        ub = self.ub[samples[k], r, a].astype(np.int64)
+        keys = np.lexsort((self.score[samples[k], r, a], -ub, k))
+        k, r, a = k[keys], r[keys], a[keys]
+        cuts = np.searchsorted(k, np.arange(len(samples) + 1))
+        pairs = list(zip(r.tolist(), a.tolist()))
+        return [pairs[cuts[j]:cuts[j + 1]] for j in range(len(samples))]
 
 
 class _Search:
