@@ -146,6 +146,10 @@ class _Search:
             if a is not None:
                 q[-1] = a
             self.workpiece.append(cell.world_to_workpiece(q[None])[0])
+        # the same cell with the arm's joint limits lifted: its IK tells a pose whose solutions all lie
+        # outside the limits (stage 1) from one without any (stage 0), which ik_branches_many's
+        # validity (existing and inside the limits) does not; its solutions are remembered, so the
+        # second IK of a pose costs nothing
         self.unlimited = copy.copy(cell)
         self.unlimited.lower = np.where(np.arange(cell.nq) < cell.arm_nq, -np.inf, cell.lower)
         self.unlimited.upper = np.where(np.arange(cell.nq) < cell.arm_nq, np.inf, cell.upper)
@@ -162,14 +166,14 @@ class _Search:
         s, n, A = self.s, self.n, len(self.s.angles)
         codes = np.array([BLADE_INDEX[b] for b in s.blades])
         blade = self.blade_first if rank == 0 else np.where(self.blade_first == codes[0], codes[-1], codes[0])
-        frames = np.stack([self.tool.blade_frame(BLADES[b]) for b in blade]) if n else np.zeros((0, 4, 4))
+        frames = np.stack([self.tool.blade_frame(b) for b in BLADES])[blade]
         P, R = tool_poses(self.position, self.normal, frames, s.rolls, self.lead, self.tilt_design, tilt)
         ub = np.full((n, s.rolls, A), -1, np.int8)
         score = np.full((n, s.rolls, A), np.inf)
-        rolls = np.ones(s.rolls, bool)
-        if tilt == 0.0 and coaxial(self.tool):
-            rolls = np.arange(s.rolls) == 0
-        active = live[:, None] & (rolls[None] | (blade != BLADE_INDEX["bottom"])[:, None]) if n else np.zeros((0, s.rolls), bool)
+        # an untilted bottom blade on a tool coaxial with the flange: its rolls differ in the last joint only
+        one_roll = (blade == BLADE_INDEX["bottom"]) & (self.lead == 0.0) & (self.tilt_design == 0.0) \
+            & (tilt == 0.0) & coaxial(self.tool)
+        active = live[:, None] & ((np.arange(s.rolls) == 0)[None] | ~one_roll[:, None])
         i, r = np.nonzero(active)
         if len(i):
             ub[i, r], score[i, r] = self.cheap_tests(P[i, r], R[i, r])
