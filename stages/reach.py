@@ -28,8 +28,8 @@ from sculpt.geometry.clay import Clay
 from sculpt.reach.picture import render_reach
 from sculpt.reach.reach_map import PatchTooling, reach_map, summary
 from sculpt.reach.reasons import REASONS
-from sculpt.reach.search import (CONFIGS_PER_ROUND, EXPLAIN_POSES, MAX_CONFIGS, MAX_POSES, POSES_PER_ROUND,
-                                 Settings)
+from sculpt.reach.search import (BRANCHES_FIRST, CONFIGS_PER_ROUND, EXPLAIN_POSES, MAX_CONFIGS, MAX_POSES,
+                                 POSES_PER_ROUND, Settings)
 from sculpt.robot import Cell
 from sculpt.robot.tool import BLADE_INDEX, BLADES, describe_tools, select_tool, tools_from_cell
 
@@ -124,11 +124,12 @@ def run(args) -> int:
     figures = summary(rm, label, names)
 
     params = {"spacing_mm": spacing * 1e3, "rolls": settings.rolls, "turntable_step_deg": args.turntable_step_deg,
-              "turntable_angles_deg": [None if a is None else float(np.degrees(a)) for a in settings.angles],
+              "turntable_angles_deg": [None if a is None else round(float(np.degrees(a)), 9) for a in settings.angles],
               "tilts_deg": [float(np.degrees(t)) for t in tilts], "blades": list(blades),
               "margin_mm": args.margin_mm, "stock_thickness_m": opt["stock_thickness_m"],
               "search": {"max_poses": MAX_POSES, "max_configurations": MAX_CONFIGS, "explain_poses": EXPLAIN_POSES,
-                         "poses_per_round": POSES_PER_ROUND, "configurations_per_round": CONFIGS_PER_ROUND}}
+                         "poses_per_round": POSES_PER_ROUND, "configurations_per_round": CONFIGS_PER_ROUND,
+                         "branches_first": BRANCHES_FIRST}}
     inputs = {"patches": args.patches, "cell": args.cell}
     if args.design:
         inputs["design"] = args.design
