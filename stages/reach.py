@@ -26,6 +26,7 @@ from sculpt.core.config import load_cell, load_design, patch_settings
 from sculpt.core.errors import UserError
 from sculpt.geometry.clay import Clay
 from sculpt.reach.picture import render_reach
+from sculpt.reach.poses import turntable_angles
 from sculpt.reach.reach_map import PatchTooling, reach_map, summary
 from sculpt.reach.reasons import REASONS
 from sculpt.reach.search import (BRANCHES_FIRST, CONFIGS_PER_ROUND, EXPLAIN_POSES, MAX_CONFIGS, MAX_POSES,
@@ -46,17 +47,20 @@ def configure(parser) -> None:
                                 "optimise.stock_thickness_m")
     add_input(parser, "--design", "design.json: per patch its tool, blade, lead_deg and tilt_deg (without it: the "
                                   "cell's first tool, the schema's blade, no lead or tilt)", required=False)
-    parser.add_argument("--spacing-mm", type=float, default=None, metavar="MM",
-                        help="distance between the samples searched (each face takes its sample's verdict); "
-                             "default half the narrowest tool's width")
-    parser.add_argument("--rolls", type=int, default=8, metavar="N",
-                        help="rolls of the tool about the normal tried, in equal steps")
-    parser.add_argument("--turntable-step-deg", type=float, default=45.0, metavar="DEG",
-                        help="turntable angles tried: every this many degrees within its limits, on its step grid")
-    parser.add_argument("--margin-mm", type=float, default=0.0, metavar="MM",
-                        help="least clearance of the robot's spheres that counts as clear")
-    parser.add_argument("--blades", choices=["both", "design"], default="both",
-                        help="try the other blade where the patch's blade reaches nowhere clear, or only the patch's")
+    g = parser.add_argument_group("search (each overrides its setting in cell.json's reach section)")
+    g.add_argument("--spacing-mm", type=float, default=None, metavar="MM",
+                   help="distance between the samples searched, every face taking its sample's verdict "
+                        "(None: cell.json reach.spacing_mm, or half the narrowest tool's width)")
+    g.add_argument("--rolls", type=int, default=None, metavar="N",
+                   help="rolls of the tool about the normal tried, in equal steps (None: cell.json reach.rolls, 8)")
+    g.add_argument("--turntable-step-deg", type=float, default=None, metavar="DEG",
+                   help="turntable angles tried: every this many degrees within its limits, on its step grid "
+                        "(None: cell.json reach.turntable_step_deg, 45)")
+    g.add_argument("--margin-mm", type=float, default=None, metavar="MM",
+                   help="least clearance of the robot's spheres that counts as clear (None: cell.json reach.margin_mm, 0)")
+    g.add_argument("--blades", choices=["both", "design"], default=None,
+                   help="try the other blade where the patch's blade reaches nowhere clear, or only the patch's "
+                        "(None: cell.json reach.blades, both)")
     add_output(parser, "reach.npz to write; reach-report.json and reach.png go beside it")
 
 
@@ -71,36 +75,33 @@ def _tooling(names: list, design: dict | None, tools: dict, design_path) -> list
     return out
 
 
-def _angles(cell, step_deg: float) -> tuple:
-    """Turntable angles (rad) every ``step_deg`` within the table's limits, on its step grid; (None,)
-    without a turntable."""
-    if not cell.has_turntable:
-        return (None,)
-    a = cell.clamp_turntable(np.radians(step_deg) * np.arange(int(np.ceil(360.0 / step_deg - 1e-9))))
-    a = np.unique(a[(a >= cell.lower[-1] - 1e-12) & (a <= cell.upper[-1] + 1e-12)])
-    if not len(a):
-        a = cell.clamp_turntable(np.array([0.5 * (cell.lower[-1] + cell.upper[-1])]))
-    return tuple(float(x) for x in a)
+#: the search settings a command-line option overrides: (option's attribute, cell.json reach key)
+OVERRIDES = ("spacing_mm", "rolls", "turntable_step_deg", "margin_mm", "blades")
 
 
-def _check_options(args) -> None:
+def _search_settings(args, cell_cfg: dict) -> dict:
+    """The cell's reach settings (schema defaults filled by the loader), each overridden by its
+    command-line option when given; an option out of range is refused naming it."""
+    rs = dict(cell_cfg["reach"])
     if args.spacing_mm is not None and not args.spacing_mm > 0:
         raise UserError(f"expected a positive spacing, found {args.spacing_mm:g} mm", field="--spacing-mm")
-    if args.rolls < 1:
+    if args.rolls is not None and args.rolls < 1:
         raise UserError(f"expected at least 1 roll, found {args.rolls}", field="--rolls")
-    if not 0 < args.turntable_step_deg <= 360:
+    if args.turntable_step_deg is not None and not 0 < args.turntable_step_deg <= 360:
         raise UserError(f"expected a step in (0, 360] deg, found {args.turntable_step_deg:g}",
                         field="--turntable-step-deg")
-    if not args.margin_mm >= 0:
+    if args.margin_mm is not None and not args.margin_mm >= 0:
         raise UserError(f"expected a margin >= 0, found {args.margin_mm:g} mm", field="--margin-mm")
+    rs.update({k: getattr(args, k) for k in OVERRIDES if getattr(args, k) is not None})
+    return rs
 
 
 def run(args) -> int:
-    _check_options(args)
     out = Path(args.output)
     report_path, png_path = beside(out, "reach-report.json"), beside(out, "reach.png")
     patches = load_npz(args.patches, "sculpt.patches")
     cell_cfg = load_cell(args.cell)
+    rs = _search_settings(args, cell_cfg)
     design = load_design(args.design) if args.design else None
     tools = tools_from_cell(cell_cfg)
     cell = Cell.from_config(cell_cfg, tools)
@@ -110,12 +111,12 @@ def run(args) -> int:
     names = list(patches.meta["patch_names"])
     mesh_sha = patches.meta.get("mesh_sha256") or sha256_arrays(V, F)
     tooling = _tooling(names, design, tools, args.design)
-    spacing = args.spacing_mm * 1e-3 if args.spacing_mm else 0.5 * min(t.tool.width for t in tooling)
+    spacing = rs["spacing_mm"] * 1e-3 if rs["spacing_mm"] else 0.5 * min(t.tool.width for t in tooling)
     opt = cell_cfg["optimise"]
     tilts = (0.0,) + tuple(float(np.radians(t)) for t in sorted({abs(x) for x in opt["seed_tilt_deg"]} - {0.0}))
-    blades = BLADES if args.blades == "both" else BLADES[:1]
-    settings = Settings(rolls=int(args.rolls), tilts=tilts, angles=_angles(cell, args.turntable_step_deg),
-                        blades=tuple(blades), margin=args.margin_mm * 1e-3)
+    blades = BLADES if rs["blades"] == "both" else BLADES[:1]
+    settings = Settings(rolls=int(rs["rolls"]), tilts=tilts, angles=turntable_angles(cell, rs["turntable_step_deg"]),
+                        blades=tuple(blades), margin=rs["margin_mm"] * 1e-3)
     clay = Clay(V, F, opt["stock_thickness_m"])
     table = f"{len(settings.angles)} turntable angles" if cell.has_turntable else "no turntable"
     log.progress(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {table}, {settings.rolls} rolls, "
@@ -123,10 +124,10 @@ def run(args) -> int:
     rm = reach_map(cell, clay, V, F, label, tooling, spacing, settings)
     figures = summary(rm, label, names)
 
-    params = {"spacing_mm": spacing * 1e3, "rolls": settings.rolls, "turntable_step_deg": args.turntable_step_deg,
+    params = {"spacing_mm": spacing * 1e3, "rolls": settings.rolls, "turntable_step_deg": rs["turntable_step_deg"],
               "turntable_angles_deg": [None if a is None else round(float(np.degrees(a)), 9) for a in settings.angles],
               "tilts_deg": [float(np.degrees(t)) for t in tilts], "blades": list(blades),
-              "margin_mm": args.margin_mm, "stock_thickness_m": opt["stock_thickness_m"],
+              "margin_mm": rs["margin_mm"], "stock_thickness_m": opt["stock_thickness_m"],
               "search": {"max_poses": MAX_POSES, "max_configurations": MAX_CONFIGS, "explain_poses": EXPLAIN_POSES,
                          "poses_per_round": POSES_PER_ROUND, "configurations_per_round": CONFIGS_PER_ROUND,
                          "branches_first": BRANCHES_FIRST}}

@@ -105,3 +105,15 @@ def coaxial(tool) -> bool:
     then only turns the last joint, and changes neither reach nor clearance of the spheres)."""
     M = tool.flange_to_tool
     return bool(np.allclose(np.abs(M[:3, 2]), [0.0, 0.0, 1.0], atol=1e-9) and np.allclose(M[:2, 3], 0.0, atol=1e-9))
+
+
+def turntable_angles(cell, step_deg: float) -> tuple:
+    """Turntable angles (rad) every ``step_deg`` within the table's limits, on its step grid; (None,)
+    without a turntable."""
+    if not cell.has_turntable:
+        return (None,)
+    a = cell.clamp_turntable(np.radians(step_deg) * np.arange(int(np.ceil(360.0 / step_deg - 1e-9))))
+    a = np.unique(a[(a >= cell.lower[-1] - 1e-12) & (a <= cell.upper[-1] + 1e-12)])
+    if not len(a):
+        a = cell.clamp_turntable(np.array([0.5 * (cell.lower[-1] + cell.upper[-1])]))
+    return tuple(float(x) for x in a)
