@@ -7,8 +7,8 @@ from __future__ import annotations
 import json
 
 from sculpt.core import log
-from sculpt.core.artefacts import atomic_write_bytes
 from sculpt.core.config import load_cell
+from stages._outputs import OutputSet
 
 NAME = "cell-check"
 SUMMARY = "check a cell.json: robot, limits, tools, collision spheres, reach; PNG of the rest pose"
@@ -26,6 +26,7 @@ def run(args) -> int:
     from sculpt.robot import Cell
     from sculpt.robot.report import describe, render_png
 
+    outputs = OutputSet(args.output, inputs={"--cell": args.cell}) if args.output else None
     cfg = load_cell(args.cell)
     log.progress(f"building the cell model of {args.cell}")
     cell = Cell.from_config(cfg)
@@ -36,7 +37,8 @@ def run(args) -> int:
     else:
         print(format_report(rep))
     if png is not None:
-        atomic_write_bytes(args.output, png)
+        outputs.add(args.output, png)
+        outputs.commit()
         log.info(f"wrote {args.output}")
     unreached = [(t["name"], p) for t in rep["tools"] for p, v in t["probes"].items() if not v["reached"]]
     for name, p in unreached:

@@ -23,6 +23,13 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescription
     pass
 
 
+class _Parser(argparse.ArgumentParser):
+    """A parser whose usage errors are one line, like every other error (exit 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def stage_modules(only: str | None = None) -> list:
     """The stage modules in pipeline order; with ``only`` (a subcommand's name), just that one
     when it is a stage: each imports its libraries (toppra, pinocchio, numba kernels), seconds
@@ -41,7 +48,7 @@ def stage_modules(only: str | None = None) -> list:
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The command's parser; ``only``: see :func:`stage_modules`."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="sculpt",
         description="Stylized robotic clay sculpting: a triangle mesh and a sculptor's style choices "
                     "to a collision-free, time-parameterised UR5 program. Each stage reads and writes "

@@ -18,7 +18,8 @@ from sculpt.decompose import DESIGN_FIELDS, arrays_of, decompose
 from sculpt.core.errors import UserError
 from sculpt.geometry.mesh import load_mesh
 
-from stages._common import add_input, add_output
+from stages._common import add_input, add_output, load_stable
+from stages._outputs import OutputSet
 
 NAME = "decompose"
 SUMMARY = "split the target mesh into patches grown from the design's strokes (Section 4.2)"
@@ -36,7 +37,8 @@ def configure(parser) -> None:
 def run(args) -> int:
     design = load_design(args.design)
     mesh_path = Path(args.mesh) if args.mesh else design_mesh_path(design)
-    V_raw, F_raw = load_mesh(mesh_path)
+    outputs = OutputSet(args.output, inputs={"--design": args.design, "--mesh": mesh_path})
+    (V_raw, F_raw), mesh_sha = load_stable(mesh_path, load_mesh)
     try:
         result = decompose(V_raw, F_raw, design)
     except UserError as e:
@@ -46,11 +48,12 @@ def run(args) -> int:
     params = {k: design[k] for k in DESIGN_FIELDS}
     params["mesh"] = mesh_path.name
     meta = artefacts.make_meta(
-        "sculpt.patches", 1, inputs={"design": args.design, "mesh": mesh_path}, params=params,
+        "sculpt.patches", 1, inputs={"design": design["_sha256"], "mesh": mesh_sha}, params=params,
         patch_names=result.patch_names,
         mesh_sha256=artefacts.sha256_arrays(result.vertices, result.faces),
         hygiene=result.hygiene, strokes=result.summary)
-    artefacts.save_npz(args.output, meta, arrays_of(result))
+    outputs.npz(args.output, meta, arrays_of(result))
+    outputs.commit()
     n_disk = int(result.patch_is_disk.sum())
     log.progress(f"decompose: {len(result.patch_names)} patches ({n_disk} disks) on {len(result.faces)} faces "
                  f"-> {args.output}")

@@ -24,7 +24,8 @@ from sculpt.core.errors import UserError
 from sculpt.paths.job import PatchJob, init_paths
 from sculpt.robot.tool import select_tool, tools_from_cell
 
-from stages._common import add_input, add_output, beside
+from stages._common import add_input, add_output
+from stages._outputs import OutputSet
 
 NAME = "init-paths"
 SUMMARY = "initial toolpaths per patch: harmonic isolines (eq. 1) or the styles of Section 7.1"
@@ -55,6 +56,8 @@ def _source(design: dict, name: str, key: str) -> str:
 def run(args) -> int:
     if args.coverage_samples < 1:
         raise UserError(f"expected at least 1 sample, found {args.coverage_samples}", field="--coverage-samples")
+    outputs = OutputSet(args.output, inputs={"--patches": args.patches, "--design": args.design,
+                                             "--cell": args.cell}, beside=[REPORT])
     art = artefacts.load_npz(args.patches, "sculpt.patches")
     design = load_design(args.design)
     cell = load_cell(args.cell)
@@ -104,19 +107,18 @@ def run(args) -> int:
                   for t in result["tools"]]
     params = {"patches": settings, "tool": design.get("tool"), "patch_order": [names[p] for p in order],
               "coverage_samples": args.coverage_samples}
-    inputs = {"patches": args.patches, "design": args.design, "cell": args.cell}
+    inputs = {"patches": art.sha256, "design": design["_sha256"], "cell": cell["_sha256"]}
     meta_out = artefacts.make_meta("sculpt.toolpaths", 1, inputs=inputs, params=params, patch_names=names,
-                                   mesh_sha256=mesh_sha, patches_sha256=artefacts.sha256_file(args.patches),
+                                   mesh_sha256=mesh_sha, patches_sha256=art.sha256,
                                    styles=result["styles"], tools=tools_meta, corners=result["corners"])
     arrays = result["arrays"]
     report = artefacts.make_meta("sculpt.toolpaths-report", 1, inputs=inputs, params=params,
                                  mesh_sha256=mesh_sha, patches=result["patches"], warnings=result["warnings"],
                                  n_paths=int(len(arrays["path_patch"])), n_points=int(len(arrays["points"])),
                                  dropped_paths=int(sum(r["dropped_paths"] for r in result["patches"].values())))
-    # validate both before writing either, so a failure leaves nothing behind
-    artefacts.validate(artefacts.to_jsonable(report), "sculpt.toolpaths-report", 1, file=beside(args.output, REPORT))
-    artefacts.save_npz(args.output, meta_out, arrays)
-    artefacts.save_json(beside(args.output, REPORT), report)
+    outputs.npz(args.output, meta_out, arrays)
+    outputs.manifest(outputs.beside(REPORT), report)
+    outputs.commit()
     log.progress(f"init-paths: {len(arrays['path_patch'])} paths ({report['dropped_paths']} too short dropped), "
                  f"{len(arrays['points'])} points on {len(jobs)} patches -> {args.output}")
     return 0

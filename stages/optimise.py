@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from sculpt.core import log
-from sculpt.core.artefacts import load_json, load_npz, save_json, save_npz, sha256_arrays, sha256_file
+from sculpt.core.artefacts import load_json, load_npz, sha256_arrays
 from sculpt.core.config import load_cell
 from sculpt.core.errors import InfeasibleError, UserError
 from sculpt.optimise.merge import Part, merge_parts, patches_with_paths, reuse_difference
@@ -43,6 +43,7 @@ from sculpt.optimise.patch import optimise_patches
 from sculpt.robot import Cell
 from sculpt.robot.tool import check_tools, describe_tools, tools_from_cell
 from stages._common import add_input, beside
+from stages._outputs import OutputSet, check_output, manifest_matches
 
 NAME = "optimise"
 SUMMARY = "Poses to a collision-free, surface-matching joint trajectory by Newton's method (Section 5)."
@@ -95,14 +96,14 @@ def run(args) -> int:
                         ("--output", args.output)):
         if value is None:
             raise UserError(f"{flag} is required", field=flag)
-    out = Path(args.output)
+    out = check_output(args.output, {"--patches": args.patches, "--poses": args.poses, "--cell": args.cell})
     patches, poses, cell_cfg, tools = _load(args)
     names = list(patches.meta["patch_names"])
     patch = _selected_patch(args, names, poses)
     cell = Cell.from_config(cell_cfg, tools)
-    job_in = JobInputs({"patches": args.patches, "poses": args.poses, "cell": args.cell}, cell_cfg["optimise"],
-                       cell_cfg, list(cell.joint_names), describe_tools(tools), names,
-                       patches.meta["mesh_sha256"], sha256_file(args.cell), sha256_file(args.poses),
+    job_in = JobInputs({"patches": patches.sha256, "poses": poses.sha256, "cell": cell_cfg["_sha256"]},
+                       cell_cfg["optimise"], cell_cfg, list(cell.joint_names), describe_tools(tools), names,
+                       patches.meta["mesh_sha256"], cell_cfg["_sha256"], poses.sha256,
                        np.asarray(patches["vertices"], np.float64), np.asarray(patches["faces"], np.int64),
                        np.asarray(patches["face_label"]), patches.ragged("patch_faces"),
                        job_poses(poses, [poses.meta["tools"][int(i)]["name"] for i in poses["path_tool"]]))
@@ -163,9 +164,11 @@ def _write(args, out: Path, patch: str | None, job_in: JobInputs, job, arrays: d
     target = out if job.feasible else (out.with_name(out.stem + ".infeasible.npz") if args.allow_infeasible else None)
     report = job_in.report(patch, job.feasible, target, job.seconds, len(job.q), job.patches)
     report_path = beside(out, "optimise-report.json") if patch is None else part_report_path(out)
+    outputs = OutputSet(target or report_path, {"--patches": args.patches, "--poses": args.poses, "--cell": args.cell})
     if target is not None:
-        save_npz(target, meta, arrays)
-    save_json(report_path, report)
+        outputs.npz(target, meta, arrays)
+    outputs.manifest(report_path, report)
+    outputs.commit()
     for r in job.patches:
         log.progress(f"{NAME}: {r['name']}: {r['status']}, {r['trajectory_points']} points, {r['seconds']:.1f} s")
     if not job.feasible:
@@ -191,13 +194,19 @@ def _merge(args, out: Path, job_in: JobInputs, required: list, nq: int) -> int:
         parts.append(Part(str(src), tr.meta, {k: tr[k] for k in tr.arrays}, report, str(rsrc)))
     names = job_in.patch_names
     merged = merge_parts(parts, names, required, lambda name: job_in.trajectory_meta(name, True, [name]))
+    for part in parts:
+        if not manifest_matches(part.report_source, part.report, part.source):
+            log.warn(f"{part.report_source} was not written with {part.source} (an interrupted run?); "
+                     "the merge takes the part's trajectory and the report's figures as they are")
     done = [names[p] for p in merged.patch_ids]
     # no patch with paths: the empty trajectory the whole run writes too
     arrays = merged.arrays or empty_trajectory_arrays(nq)
     report = job_in.report(None, True, out, merged.seconds, len(arrays["q"]), merged.patches)
     report_path = beside(out, "optimise-report.json")
-    save_npz(out, job_in.trajectory_meta(None, True, done), arrays)
-    save_json(report_path, report)
+    outputs = OutputSet(out, {f"--merge {src}": src for src in args.merge} | {"--poses": args.poses})
+    outputs.npz(out, job_in.trajectory_meta(None, True, done), arrays)
+    outputs.manifest(report_path, report)
+    outputs.commit()
     log.info(f"merged {len(parts)} parts ({', '.join(done)}) into {out} and {report_path}")
     return 0
 
@@ -218,11 +227,15 @@ def _reuse(out: Path, patch: str, job_in: JobInputs) -> bool:
     meta = job_in.trajectory_meta(patch, True, [patch])
     changed = reuse_difference(old.meta, meta, report, patch, len(arrays["q"]),
                                f"{report_path} is not the report of {out}")
+    if changed is None and not manifest_matches(report_path, report, out):
+        changed = ("report", f"{report_path} is not the report of {out}")
     if changed is not None:
         log.info(f"{NAME}: {changed[1]} of patch {patch!r} changed since {out} was written: optimising it")
         return False
     fresh = job_in.report(patch, True, out, report["seconds"], len(arrays["q"]), report["patches"])
-    save_npz(out, meta, arrays)
-    save_json(report_path, fresh)
+    outputs = OutputSet(out)
+    outputs.npz(out, meta, arrays)
+    outputs.manifest(report_path, fresh)
+    outputs.commit()
     log.progress(f"{NAME}: {patch}: its inputs are those {out} was optimised from; kept it (--reuse)")
     return True

@@ -13,13 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from sculpt.core import log
-from sculpt.core.artefacts import load_npz, make_meta, save_json, save_npz, sha256_file, to_jsonable, validate
+from sculpt.core.artefacts import load_npz, make_meta, to_jsonable
 from sculpt.core.config import load_cell, public
 from sculpt.core.errors import InfeasibleError, UserError
 from sculpt.retime import Limits, baseline_duration, retime, summarise, violations
 from sculpt.robot.tool import tools_from_cell
 
-from stages._common import add_input, add_output, beside
+from stages._common import add_input, add_output
+from stages._outputs import OutputSet
 
 NAME = "retime"
 SUMMARY = "time the joint trajectory with toppra (joint limits, 3-8 cm/s cut speed) -> timed.npz"
@@ -55,6 +56,7 @@ def run(args) -> int:
     from sculpt.robot import Cell
 
     traj_path, cell_path, out = Path(args.trajectory), Path(args.cell), Path(args.output)
+    outputs = OutputSet(out, inputs={"--trajectory": traj_path, "--cell": cell_path}, beside=[REPORT])
     cell_cfg = load_cell(cell_path)
     traj = load_npz(traj_path, "sculpt.trajectory")
     cell = Cell.from_config(cell_cfg, tools_from_cell(cell_cfg))
@@ -67,7 +69,7 @@ def run(args) -> int:
                               "for inspection); retime refuses to make it a program", file=traj_path,
                               field="feasible")
     tools = _tool_map(traj, cell, traj_path, cell_path)
-    cell_sha = sha256_file(cell_path)
+    cell_sha = cell_cfg["_sha256"]
     if traj.meta.get("cell_sha256") not in (None, cell_sha):
         log.warn(f"{traj_path} was optimised with another cell.json than {cell_path} (joints and tools match; "
                  "retiming with this cell's limits)")
@@ -94,7 +96,7 @@ def run(args) -> int:
     base = baseline_duration(traj["q"], limits.baseline_joint_speed, limits.baseline_joint_accel, turntable_speed)
     patch_names = list(traj.meta.get("patch_names", []))
     params = {"limits": cell_cfg["limits"], "robot": public(cell_cfg)["robot"]}
-    inputs = {"trajectory": str(traj_path), "cell": str(cell_path)}
+    inputs = {"trajectory": traj.sha256, "cell": cell_sha}
     common = {"cell_sha256": cell_sha}
     if "mesh_sha256" in traj.meta:
         common["mesh_sha256"] = traj.meta["mesh_sha256"]
@@ -104,10 +106,10 @@ def run(args) -> int:
                      tools=traj.meta["tools"], patch_names=patch_names,
                      control_period_s=limits.control_period_s, limits=limits.describe(),
                      duration_s=timed.duration, **common)
-    report_path = beside(out, REPORT)
-    validate(report, "sculpt.retime-report", 1, file=report_path)  # before anything is written
-    save_npz(out, meta, timed.arrays)
-    save_json(report_path, report)
+    report_path = outputs.beside(REPORT)
+    outputs.npz(out, meta, timed.arrays)
+    outputs.manifest(report_path, report)
+    outputs.commit()
     c = report["cut"]
     log.progress(f"retime: {timed.duration:.1f} s ({c['time_s']:.1f} s cutting), peak cut speed "
                  f"{c['peak_speed_mm_s']:.1f} mm/s, {100 * c['time_in_window_fraction']:.1f} % of cut time in "

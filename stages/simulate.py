@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from sculpt.core import log
-from sculpt.core.artefacts import (atomic_write_bytes, load_npz, make_meta, save_json, sha256_arrays,
-    to_jsonable, validate)
+from sculpt.core.artefacts import load_npz, make_meta, sha256_arrays
 from sculpt.core.config import load_cell, public
 from sculpt.core.errors import UserError
 from sculpt.simulate.simulation import carve, table_turns
@@ -32,13 +31,16 @@ from sculpt.robot.tool import pose_matrices
 from sculpt.robot.tool import check_tools, tools_from_cell
 from sculpt.export.plan import turntable_settings
 
-from stages._common import add_input, add_output, beside
+from stages._common import add_input, add_output, load_stable
+from stages._outputs import OutputSet
 
 NAME = "simulate"
 SUMMARY = "Predict the carved surface from poses, trajectory or timed motion: carved.ply, fidelity.json, preview.png."
 ORDER = 70
 
 SOURCES = ("poses", "trajectory", "timed")
+FIDELITY = "fidelity.json"
+PREVIEW = "preview.png"
 
 
 def configure(parser) -> None:
@@ -108,6 +110,8 @@ def _motion(kind: str, art, path, cell: dict, tools: dict):
 
 
 def _stock_surface(cell: dict, settings: dict, mesh_to_workpiece: np.ndarray):
+    """The stock mesh of simulate.stock_mesh as a distance query, and the sha256 of its bytes (None, None
+    without one)."""
     name = settings.get("stock_mesh")
     if not name:
         return None, None
@@ -118,23 +122,28 @@ def _stock_surface(cell: dict, settings: dict, mesh_to_workpiece: np.ndarray):
     path = Path(cell["_dir"]) / name
     if not path.exists():
         raise UserError("stock mesh not found", file=path, field="simulate.stock_mesh")
-    try:
-        m = trimesh.load(path, force="mesh", process=True)
-    except Exception as e:  # trimesh raises many kinds on bad files
-        raise UserError(f"cannot read the stock mesh: {e.__class__.__name__}: {e}", file=path,
-                        field="simulate.stock_mesh") from None
+    def read(p):
+        try:
+            return trimesh.load(p, force="mesh", process=True)
+        except Exception as e:  # trimesh raises many kinds on bad files
+            raise UserError(f"cannot read the stock mesh: {e.__class__.__name__}: {e}", file=p,
+                            field="simulate.stock_mesh") from None
+
+    m, sha = load_stable(path, read)
     if len(m.faces) == 0:
         raise UserError("the stock mesh has no triangles", file=path, field="simulate.stock_mesh")
     if not m.is_watertight:
         log.warn(f"{path}: the stock mesh is not closed; inside/outside near its holes is a guess")
     V = trimesh.transform_points(np.asarray(m.vertices, dtype=np.float64), mesh_to_workpiece)
-    return SurfaceDistance(V, np.asarray(m.faces, dtype=np.int64)), path
+    return SurfaceDistance(V, np.asarray(m.faces, dtype=np.int64)), sha
 
 
 def _colour_scale(o: dict, settings: dict) -> float:
     """Half-range (mm) of the deviation colours: the larger of the leftover's 95th percentile and
     the deepest gouge, at least within_mm (so that a good carving looks pale), at most the stock."""
-    worst = max(o.get("leftover_p95_mm", 0.0), o.get("gouge_max_mm", 0.0))
+    if "leftover_p95_mm" not in o:  # a target without area: no figures to scale to
+        return float(settings["within_mm"])
+    worst = max(o["leftover_p95_mm"], o["gouge_max_mm"])
     return float(max(settings["within_mm"], min(max(settings["stock_mm"], settings["below_mm"]), worst)))
 
 
@@ -142,7 +151,8 @@ def run(args) -> int:
     kind = next(k for k in SOURCES if getattr(args, k))
     src_path = getattr(args, kind)
     out = Path(args.output)
-    fid_path, png_path = beside(out, "fidelity.json"), beside(out, "preview.png")
+    outputs = OutputSet(out, inputs={"--patches": args.patches, "--cell": args.cell, f"--{kind}": src_path},
+                        beside=[FIDELITY, PREVIEW])
 
     patches = load_npz(args.patches, "sculpt.patches")
     cell = load_cell(args.cell)
@@ -163,7 +173,7 @@ def run(args) -> int:
     poses, breaks, pose_tool, tool_list, pose_source = _motion(kind, art, src_path, cell, tools)
     if not tool_list:
         raise UserError("no tools recorded", file=src_path, field="tools")
-    stock_surface, stock_path = _stock_surface(cell, settings, patches["mesh_to_workpiece"])
+    stock_surface, stock_sha = _stock_surface(cell, settings, patches["mesh_to_workpiece"])
 
     try:
         sim = carve(V, F, label, names, poses, breaks, pose_tool, tool_list, settings,
@@ -181,9 +191,9 @@ def run(args) -> int:
                          scale_mm=_colour_scale(o, settings),
                          within_mm=settings["within_mm"])
 
-    inputs = {"patches": args.patches, "cell": args.cell, kind: src_path}
-    if stock_path is not None:
-        inputs["stock_mesh"] = stock_path
+    inputs = {"patches": patches.sha256, "cell": cell["_sha256"], kind: art.sha256}
+    if stock_sha is not None:
+        inputs["stock_mesh"] = stock_sha
 
     doc = make_meta("sculpt.fidelity", 1, inputs, {**public(settings), "source": kind}, mesh_sha256=mesh_sha,
                     source={"kind": kind, "poses": int(len(poses)), "poses_used": int(sim.poses_used),
@@ -195,14 +205,21 @@ def run(args) -> int:
                           "bricks": int(grid.n_bricks)},
                     carved={"vertices": int(len(sim.V)), "faces": int(len(sim.F)),
                             "ply_sha256": hashlib.sha256(ply).hexdigest()})
-    validate(to_jsonable(doc), "sculpt.fidelity", 1, file=fid_path)
-    atomic_write_bytes(out, ply)
-    save_json(fid_path, doc)
-    atomic_write_bytes(png_path, png)
-    log.progress(f"simulate: within {settings['within_mm']:g} mm on {100 * o.get('within_fraction', 0):.1f} % of "
-                 f"the target, leftover mean {o.get('leftover_mean_mm', 0):.2f} mm, gouge max "
-                 f"{o.get('gouge_max_mm', 0):.2f} mm, untouched {100 * o.get('untouched_fraction', 0):.1f} %; "
-                 f"wrote {out}, {fid_path.name}, {png_path.name}")
+    outputs.add(out, ply)
+    outputs.add(outputs.beside(PREVIEW), png)
+    outputs.manifest(outputs.beside(FIDELITY), doc)
+    outputs.commit()
+    _log_figures(o, settings, out)
     if o.get("gouge_clipped"):
         log.warn(f"gouges reach simulate.below_mm = {settings['below_mm']:g} mm, the depth tracked: they may be deeper")
     return 0
+
+
+def _log_figures(o: dict, settings: dict, out: Path) -> None:
+    if "within_fraction" not in o:  # a target without area
+        log.progress(f"simulate: the target has no area; wrote {out}, {FIDELITY}, {PREVIEW}")
+        return
+    log.progress(f"simulate: within {settings['within_mm']:g} mm on {100 * o['within_fraction']:.1f} % of "
+                 f"the target, leftover mean {o['leftover_mean_mm']:.2f} mm, gouge max "
+                 f"{o['gouge_max_mm']:.2f} mm, untouched {100 * o['untouched_fraction']:.1f} %; "
+                 f"wrote {out}, {FIDELITY}, {PREVIEW}")

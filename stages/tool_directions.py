@@ -17,16 +17,19 @@ on the target).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from sculpt.core import log
-from sculpt.core.artefacts import load_npz, make_meta, save_npz, sha256_arrays
+from sculpt.core.artefacts import load_npz, make_meta, sha256_arrays
 from sculpt.core.config import load_cell, load_design, patch_settings
 from sculpt.geometry.curvature import principal_curvatures
 from sculpt.core.errors import UserError
 from sculpt.frames import Realign, tool_frames
 from sculpt.robot.tool import BLADE_INDEX, describe_tools, select_tool, tools_from_cell
 from stages._common import add_input, add_output
+from stages._outputs import OutputSet
 
 NAME = "tool-directions"
 SUMMARY = "Toolpaths to 6-DoF loop-tool poses: normal/tangent frames, lead/tilt, curvature re-alignment (eq. 2)."
@@ -69,21 +72,26 @@ def _check_toolpaths(tp, path) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def run(args) -> int:
-    tp = load_npz(args.toolpaths, "sculpt.toolpaths")
-    design = load_design(args.design)
-    cell = load_cell(args.cell)
-    tools = tools_from_cell(cell)
-    if args.curvature_rings < 2:
-        raise UserError(f"expected at least 2 rings, found {args.curvature_rings}", field="--curvature-rings")
-    V, F = _check_toolpaths(tp, args.toolpaths)
-    a = tp.arrays
+@dataclass
+class _PatchTable:
+    """The per-patch settings of design.json, one entry per patch of the toolpaths."""
+
+    realign: list          # the distinct Realign settings
+    per_patch: dict        # patch name -> the settings recorded in params
+    tool: list             # index into the cell's tools
+    blade: list            # BLADE_INDEX
+    lead: list             # rad
+    tilt: list             # rad
+    realign_index: list    # index into realign
+    step: list             # rad
+    rate: list             # rad per m (inf: no limit)
+
+
+def _patch_table(tp, design: dict, tools: dict, args) -> _PatchTable:
+    """Per-patch settings, validated before any work: each patch's tool must be the one its paths were spaced for."""
     names = list(tp.meta["patch_names"])
     tool_names = list(tools)
-
-    # per-patch settings, validated before any work
-    settings, per_patch = [], {}
-    patch_tool, patch_blade, patch_lead, patch_tilt, patch_realign, patch_step, patch_rate = [], [], [], [], [], [], []
+    t = _PatchTable([], {}, [], [], [], [], [], [], [])
     spaced_for = tp.meta.get("tools") or [None] * len(names)
     for k, name in enumerate(names):
         ps = patch_settings(design, name)
@@ -99,50 +107,57 @@ def run(args) -> int:
             realign = Realign.from_config(ps.get("realign"), field_prefix=f"{field}.realign")
         except UserError as e:
             raise e.located(file=args.design)
-        if realign not in settings:
-            settings.append(realign)
-        patch_tool.append(tool_names.index(tool.name))
-        patch_blade.append(BLADE_INDEX[ps["blade"]])
-        patch_lead.append(np.radians(ps["lead_deg"]))
-        patch_tilt.append(np.radians(ps["tilt_deg"]))
-        patch_realign.append(settings.index(realign))
-        patch_step.append(np.radians(ps["max_normal_turn_deg"]))
-        rate = ps.get("max_frame_turn_deg_per_mm")
-        patch_rate.append(np.inf if rate is None else np.radians(rate) * 1e3)    # rad per m
-        per_patch[name] = {"tool": tool.name, "blade": ps["blade"], "lead_deg": ps["lead_deg"],
-                           "tilt_deg": ps["tilt_deg"], "realign": ps["realign"],
-                           "max_frame_turn_deg_per_mm": rate}
+        if realign not in t.realign:
+            t.realign.append(realign)
+        t.tool.append(tool_names.index(tool.name))
+        t.blade.append(BLADE_INDEX[ps["blade"]])
+        t.lead.append(np.radians(ps["lead_deg"]))
+        t.tilt.append(np.radians(ps["tilt_deg"]))
+        t.realign_index.append(t.realign.index(realign))
+        t.step.append(np.radians(ps["max_normal_turn_deg"]))
+        rate = ps["max_frame_turn_deg_per_mm"]
+        t.rate.append(np.inf if rate is None else np.radians(rate) * 1e3)    # rad per m
+        t.per_patch[name] = {"tool": tool.name, "blade": ps["blade"], "lead_deg": ps["lead_deg"],
+                             "tilt_deg": ps["tilt_deg"], "realign": ps["realign"],
+                             "max_frame_turn_deg_per_mm": rate}
+    return t
 
+
+def _frames(tp, V, F, tools: dict, t: _PatchTable, curvature_rings: int):
+    """The library's frames of every point, with the per-path settings of the patch table."""
+    a = tp.arrays
+    tool_names = list(tools)
     pp = a["path_patch"].astype(np.int64)
-    path_tool = np.asarray(patch_tool, dtype=np.int64)[pp] if len(names) else np.zeros(0, np.int64)
-    path_blade = np.asarray(patch_blade, dtype=np.int64)[pp] if len(names) else np.zeros(0, np.int64)
+    path_tool = np.asarray(t.tool, dtype=np.int64)[pp] if len(t.tool) else np.zeros(0, np.int64)
+    path_blade = np.asarray(t.blade, dtype=np.int64)[pp] if len(t.tool) else np.zeros(0, np.int64)
     # blade frame (in the tool frame) of every (tool, blade) pair, then of every path
-    table = np.array([[tools[t].blade_frame(b) for b in sorted(BLADE_INDEX, key=BLADE_INDEX.get)] for t in tool_names])
+    table = np.array([[tools[n].blade_frame(b) for b in sorted(BLADE_INDEX, key=BLADE_INDEX.get)] for n in tool_names])
     blade_frames = table[path_tool, path_blade]
-
     # roughing layers: 0 for every path of toolpaths made before them
     path_offset = (np.asarray(a["path_offset"], dtype=np.float64) if "path_offset" in a
                    else np.zeros(len(pp)))
-
     n = len(a["points"])
     log.progress(f"{NAME}: {n} points on {len(pp)} paths, mesh of {len(F)} faces")
     curv = None
     if n:  # always: the curvature at every point is recorded even where re-alignment is off
-        curv = principal_curvatures(V, F, radius_rings=args.curvature_rings)
+        curv = principal_curvatures(V, F, radius_rings=curvature_rings)
         log.info(f"principal curvatures: {int((~curv.valid).sum())} vertices without an estimate, "
                  f"largest {float(curv.magnitude.max()) if len(V) else 0.0:.1f} 1/m")
     fr = tool_frames(a["points"], a["face"], a["bary"], a["path_offsets"], V, F, normals=a["normal"],
                      blade_frames=blade_frames,
-                     lead=np.asarray(patch_lead)[pp] if len(pp) else 0.0,
-                     tilt=np.asarray(patch_tilt)[pp] if len(pp) else 0.0,
-                     realign=settings, path_setting=np.asarray(patch_realign, np.int64)[pp] if len(pp) else None,
+                     lead=np.asarray(t.lead)[pp] if len(pp) else 0.0,
+                     tilt=np.asarray(t.tilt)[pp] if len(pp) else 0.0,
+                     realign=t.realign, path_setting=np.asarray(t.realign_index, np.int64)[pp] if len(pp) else None,
                      curvature=curv, closed=a["path_closed"] if "path_closed" in a else None,
                      path_offset=path_offset,
-                     max_step=np.asarray(patch_step)[pp] if len(pp) else 0.0,
-                     max_turn_rate=np.asarray(patch_rate)[pp] if len(pp) else None)
-    off = a["path_offsets"].astype(np.int64)
-    point_path = np.repeat(np.arange(len(off) - 1), np.diff(off))          # (N,) path of each point
-    point_index = np.arange(n, dtype=np.int64) - off[point_path]
+                     max_step=np.asarray(t.step)[pp] if len(pp) else 0.0,
+                     max_turn_rate=np.asarray(t.rate)[pp] if len(pp) else None)
+    return fr, pp, path_tool, path_blade, path_offset
+
+
+def _log_frames(fr, point_path: np.ndarray, path_offset: np.ndarray) -> float:
+    """Say what the frames did; returns the largest turn from the path tangent (deg)."""
+    n = len(point_path)
     n_re = int(fr.realigned.sum())
     # |realign_angle| <= max_turn_deg <= 90 by construction (sculpt.frames.capped_turn)
     largest_turn = float(np.degrees(np.abs(fr.realign_angle).max())) if n else 0.0
@@ -162,13 +177,35 @@ def run(args) -> int:
     if n_rough:
         log.progress(f"{NAME}: {n_rough} roughing paths inclined along their layer's normal; "
                      f"{int(fr.turn_limited.sum())} frames turned less at the layer's creases")
+    return largest_turn
+
+
+def run(args) -> int:
+    outputs = OutputSet(args.output, inputs={"--toolpaths": args.toolpaths, "--design": args.design,
+                                             "--cell": args.cell})
+    tp = load_npz(args.toolpaths, "sculpt.toolpaths")
+    design = load_design(args.design)
+    cell = load_cell(args.cell)
+    tools = tools_from_cell(cell)
+    if args.curvature_rings < 2:
+        raise UserError(f"expected at least 2 rings, found {args.curvature_rings}", field="--curvature-rings")
+    V, F = _check_toolpaths(tp, args.toolpaths)
+    table = _patch_table(tp, design, tools, args)
+
+    fr, pp, path_tool, path_blade, path_offset = _frames(tp, V, F, tools, table, args.curvature_rings)
+    a = tp.arrays
+    n = len(a["points"])
+    off = a["path_offsets"].astype(np.int64)
+    point_path = np.repeat(np.arange(len(off) - 1), np.diff(off))          # (N,) path of each point
+    point_index = np.arange(n, dtype=np.int64) - off[point_path]
+    largest_turn = _log_frames(fr, point_path, path_offset)
 
     meta = make_meta(
         "sculpt.poses", 1,
-        inputs={"toolpaths": args.toolpaths, "design": args.design, "cell": args.cell},
-        params={"patches": per_patch, "curvature_rings": args.curvature_rings},
-        patch_names=names, mesh_sha256=tp.meta["mesh_sha256"], tools=describe_tools(tools),
-        realigned_points=n_re, largest_turn_deg=round(largest_turn, 6),
+        inputs={"toolpaths": tp.sha256, "design": design["_sha256"], "cell": cell["_sha256"]},
+        params={"patches": table.per_patch, "curvature_rings": args.curvature_rings},
+        patch_names=list(tp.meta["patch_names"]), mesh_sha256=tp.meta["mesh_sha256"], tools=describe_tools(tools),
+        realigned_points=int(fr.realigned.sum()), largest_turn_deg=round(largest_turn, 6),
     )
     arrays = {
         "position": fr.position, "rotation": fr.rotation, "path_offsets": off, "path_patch": pp,
@@ -176,8 +213,9 @@ def run(args) -> int:
         "realign_angle": fr.realign_angle, "realigned": fr.realigned, "curvature": fr.curvature,
         "normal": fr.normal, "surface_point": np.asarray(a["points"], dtype=np.float64),
     }
-    if n_rough:
+    if int((path_offset > 0).sum()):
         arrays["path_offset"] = path_offset
-    save_npz(args.output, meta, arrays)
+    outputs.npz(args.output, meta, arrays)
+    outputs.commit()
     log.info(f"wrote {args.output}")
     return 0

@@ -34,9 +34,8 @@ import copy
 import hashlib
 import io
 import json
-import os
+import math
 import re
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -47,6 +46,7 @@ import numpy as np
 
 from .. import __version__
 from .errors import UserError
+from .files import atomic_write_bytes, read_bytes
 
 #: Where the JSON Schemas live (the repository's top-level ``schemas/``).
 SCHEMA_DIR = Path(__file__).resolve().parents[2] / "schemas"
@@ -105,33 +105,6 @@ def canonical_json(obj) -> str:
                    ensure_ascii=True, allow_nan=False)
         + "\n"
     )
-
-
-# --------------------------------------------------------------------------
-# atomic writes
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temp file in the same folder and a rename.
-
-    A crash or kill leaves either the old file or the new one, never a part.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def atomic_write_text(path, text: str) -> None:
@@ -375,36 +348,70 @@ def make_meta(schema: str, version: int, inputs: Mapping[str, Any], params: Mapp
 # JSON artefacts and inputs
 
 
-def save_json(path, doc: Mapping) -> None:
-    """Validate and atomically write a JSON artefact (meta fields at top level)."""
+def json_bytes(path, doc: Mapping) -> bytes:
+    """The validated bytes of a JSON artefact (meta fields at top level) to be written to ``path``."""
     doc = to_jsonable(doc)
     validate(doc, doc["schema"], doc["version"], file=path)
-    atomic_write_text(path, canonical_json(doc))
+    return canonical_json(doc).encode("utf-8")
+
+
+def save_json(path, doc: Mapping) -> None:
+    """Validate and atomically write a JSON artefact (meta fields at top level)."""
+    atomic_write_bytes(path, json_bytes(path, doc))
+
+
+def check_finite(doc, file=None) -> None:
+    """Refuse a JSON document holding a NaN or infinite number, naming its field.
+
+    Python's JSON reader takes ``NaN`` and ``Infinity`` (not JSON) and ``1e999``
+    (which overflows to infinity); no sculpt input or artefact has a use for them.
+    """
+    stack = [((), doc)]
+    while stack:
+        where, node = stack.pop()
+        if isinstance(node, float) and not math.isfinite(node):
+            raise UserError(f"expected a finite number, found {_short(node)}", file=file,
+                            field=_field_path(where) or None)
+        if isinstance(node, dict):
+            stack.extend(((*where, k), v) for k, v in reversed(node.items()))
+        elif isinstance(node, list):
+            stack.extend(((*where, i), v) for i, v in reversed(list(enumerate(node))))
+
+
+def parse_json(data: bytes, file=None, what: str = "JSON"):
+    """Parse JSON bytes strictly: UTF-8, standard JSON, finite numbers only."""
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise UserError(f"not UTF-8 text: byte {e.start}", file=file) from None
+    except json.JSONDecodeError as e:
+        raise UserError(f"not valid {what}: {e.msg} at line {e.lineno} column {e.colno}", file=file) from None
+    except RecursionError:
+        raise UserError(f"not valid {what}: nested too deeply", file=file) from None
+    check_finite(doc, file)
+    return doc
 
 
 def read_json(path, what: str = "JSON file"):
     """Parse a JSON file; a missing or malformed file is a :class:`UserError`."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{what} not found", file=path) from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
-        raise UserError(f"cannot read {what}: {e.__class__.__name__}", file=path) from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise UserError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", file=path) from None
+    return parse_json(read_bytes(path, what), file=path)
 
 
-def load_json(path, schema: str, defaults: bool = False) -> dict:
-    """Load and validate a JSON artefact or user input; optionally fill schema defaults."""
-    doc = read_json(path)
+def load_json_sha(path, schema: str, defaults: bool = False) -> tuple[dict, str]:
+    """As :func:`load_json`, with the sha256 of the bytes the document was parsed from
+    (the file is read once: the fingerprint is of what was loaded)."""
+    data = read_bytes(path, "JSON file")
+    doc = parse_json(data, file=path)
     version = check_header(doc, schema, file=path)
     validate(doc, schema, version, file=path)
     if defaults:
         doc = fill_defaults(doc, load_schema(schema, version))
-    return doc
+    return doc, hashlib.sha256(data).hexdigest()
+
+
+def load_json(path, schema: str, defaults: bool = False) -> dict:
+    """Load and validate a JSON artefact or user input; optionally fill schema defaults."""
+    return load_json_sha(path, schema, defaults)[0]
 
 
 # --------------------------------------------------------------------------
@@ -418,6 +425,8 @@ class Artefact:
     meta: dict
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     path: Path | None = None
+    #: hex sha256 of the bytes the artefact was loaded from (None when made in memory)
+    sha256: str | None = None
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
@@ -486,8 +495,10 @@ def check_arrays(arrays: Mapping[str, np.ndarray], spec: Mapping[str, dict], fil
                             f"size {want_d}={got} in axis {dim} disagrees with {other} ({want_d}={sizes[want_d][0]})",
                             file=file, field=name)
                     sizes.setdefault(want_d, (got, name))
-        if s.get("finite") and a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-            raise UserError("contains NaN or infinite values", file=file, field=name)
+        if s.get("finite", True) and a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            bad = np.argwhere(~np.isfinite(a))[0]
+            raise UserError(f"contains NaN or infinite values (first at index {bad.tolist()})", file=file,
+                            field=name)
     unknown = sorted(set(arrays) - set(spec))
     if unknown:
         raise UserError(f"unexpected array (allowed: {', '.join(sorted(spec))})", file=file, field=unknown[0])
@@ -512,8 +523,8 @@ def encode_npz(meta: Mapping, arrays: Mapping[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
-def save_npz(path, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
-    """Validate meta and arrays against the schema, then write the NPZ atomically."""
+def npz_bytes(path, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> bytes:
+    """Validate meta and arrays against the schema; the bytes of the NPZ to be written to ``path``."""
     meta = to_jsonable(meta)
     schema, version = meta["schema"], meta["version"]
     validate(meta, schema, version, file=path)
@@ -521,7 +532,12 @@ def save_npz(path, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
     arrays = {k: np.asarray(v) for k, v in arrays.items()}
     if spec is not None:
         check_arrays(arrays, spec, file=path)
-    atomic_write_bytes(path, encode_npz(meta, arrays))
+    return encode_npz(meta, arrays)
+
+
+def save_npz(path, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
+    """Validate meta and arrays against the schema, then write the NPZ atomically."""
+    atomic_write_bytes(path, npz_bytes(path, meta, arrays))
 
 
 def load_npz(path, schema: str) -> Artefact:
@@ -529,33 +545,33 @@ def load_npz(path, schema: str) -> Artefact:
 
     Errors name the file and the field: not found, not a readable NPZ
     (truncated or corrupt), no ``meta``, wrong schema, unknown version, a
-    missing or mistyped meta field or array.
+    missing or mistyped meta field or array, a NaN or infinite number. The file
+    is read once; :attr:`Artefact.sha256` is the hash of those bytes.
     """
     path = Path(path)
-    if not path.exists():
-        raise UserError("file not found", file=path)
+    data = read_bytes(path, "file")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             names = list(z.files)
             if "meta" not in names:
                 raise UserError("not a sculpt artefact: no 'meta' entry", file=path, field="meta")
-            meta_text = str(z["meta"][()])
+            meta_entry = z["meta"]
             arrays = {n: z[n] for n in names if n != "meta"}
     except UserError:
         raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, zlib_error()) as e:
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, NotImplementedError, KeyError, zlib_error()) as e:
         raise UserError(f"not a readable NPZ file (truncated or corrupt?): {e.__class__.__name__}: {e}",
                         file=path) from None
-    try:
-        meta = json.loads(meta_text)
-    except json.JSONDecodeError as e:
-        raise UserError(f"meta is not valid JSON: {e.msg}", file=path, field="meta") from None
+    if meta_entry.shape != () or meta_entry.dtype.kind != "U":
+        raise UserError(f"expected the meta entry to be one JSON string, found a {meta_entry.dtype} array of "
+                        f"shape {list(meta_entry.shape)}", file=path, field="meta")
+    meta = parse_json(str(meta_entry[()]).encode("utf-8"), file=path, what="JSON in meta")
     version = check_header(meta, schema, file=path)
     validate(meta, schema, version, file=path)
     spec = load_schema(schema, version).get("x-arrays")
     if spec is not None:
         check_arrays(arrays, spec, file=path)
-    return Artefact(meta=meta, arrays=arrays, path=path)
+    return Artefact(meta=meta, arrays=arrays, path=path, sha256=hashlib.sha256(data).hexdigest())
 
 
 def zlib_error():

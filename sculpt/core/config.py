@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .artefacts import fill_defaults, load_json, load_schema
+from .artefacts import fill_defaults, load_json_sha, load_schema
 from .errors import UserError
 
 DESIGN = "sculpt.design"
@@ -22,11 +22,13 @@ CELL = "sculpt.cell"
 def load_design(path) -> dict:
     """Load and validate design.json, defaults filled in.
 
-    The returned dict has an extra key ``_dir`` (the design file's folder,
-    against which ``mesh`` is resolved); it is never written to an artefact.
+    The returned dict has extra keys ``_dir`` (the design file's folder,
+    against which ``mesh`` is resolved) and ``_sha256`` (of the bytes loaded);
+    they are never written to an artefact.
     """
-    doc = load_json(path, DESIGN, defaults=True)
+    doc, sha = load_json_sha(path, DESIGN, defaults=True)
     doc["_dir"] = str(Path(path).resolve().parent)
+    doc["_sha256"] = sha
     return doc
 
 
@@ -63,14 +65,15 @@ def patch_settings(design: dict, name: str) -> dict:
 
 
 def load_cell(path) -> dict:
-    """Load and validate cell.json, defaults filled in (``_dir`` as for designs)."""
-    doc = load_json(path, CELL, defaults=True)
+    """Load and validate cell.json, defaults filled in (``_dir``, ``_sha256`` as for designs)."""
+    doc, sha = load_json_sha(path, CELL, defaults=True)
     names = [t["name"] for t in doc["tools"]]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise UserError(f"tool names must be unique, found {dup[0]!r} twice", file=path, field="tools")
     doc["_dir"] = str(Path(path).resolve().parent)
     doc["_path"] = str(Path(path))
+    doc["_sha256"] = sha
     return doc
 
 
