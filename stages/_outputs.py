@@ -37,6 +37,8 @@ from sculpt.core.files import remove_stale_temps, write_temp
 
 #: The field of a manifest (report) that names every other file of its set with its sha256.
 MANIFEST_FIELD = "outputs_sha256"
+#: The key of the primary artefact in :data:`MANIFEST_FIELD`.
+PRIMARY_KEY = "output"
 
 _WHY = {
     errno.ENOSPC: "no space left on the device",
@@ -153,10 +155,14 @@ class OutputSet:
         return self.add(path, text.encode("utf-8"))
 
     def manifest(self, path, doc: Mapping) -> Path:
-        """Add the report that names every other member with its sha256; the last member added."""
+        """Add the report that names every other member with its sha256; the last member added.
+
+        The primary is named ``output`` (so that a report does not depend on the name ``-o``
+        gives), the others by their path relative to the report.
+        """
         path = Path(path)
-        others = {os.path.relpath(p, path.parent): hashlib.sha256(d).hexdigest()
-                  for p, d in sorted(self._data.items()) if not _same_file(p, path)}
+        others = {(PRIMARY_KEY if p == self.primary else os.path.relpath(p, path.parent)): hashlib.sha256(d).hexdigest()
+                  for p, d in self._data.items() if not _same_file(p, path)}
         doc = to_jsonable(doc)
         if others:
             doc[MANIFEST_FIELD] = dict(sorted(others.items()))
@@ -196,11 +202,21 @@ class OutputSet:
                 tmp.unlink(missing_ok=True)
 
 
-def check_manifest(path, doc: Mapping) -> None:
-    """Refuse a report whose set is mixed: a file it names differs from the one written with it."""
+def check_manifest(path, doc: Mapping, primary) -> None:
+    """Refuse a report whose set is mixed: a file it names (``primary``: the artefact it reports on)
+    differs from the one written with it."""
     path = Path(path)
     for name, sha in sorted((doc.get(MANIFEST_FIELD) or {}).items()):
-        other = path.parent / name
+        other = Path(primary) if name == PRIMARY_KEY else path.parent / name
         if not other.is_file() or sha256_file(other) != sha:
             raise UserError(f"{other} is not the file this report was written with (an interrupted run or "
                             "another writer?): run the stage again", file=path, field=f"{MANIFEST_FIELD}.{name}")
+
+
+def manifest_matches(path, doc: Mapping, primary) -> bool:
+    """Whether :func:`check_manifest` accepts the report."""
+    try:
+        check_manifest(path, doc, primary)
+    except UserError:
+        return False
+    return True

@@ -550,6 +550,8 @@ def load_npz(path, schema: str) -> Artefact:
     """
     path = Path(path)
     data = read_bytes(path, "file")
+    if not zipfile.is_zipfile(io.BytesIO(data)):
+        raise UserError("not a readable NPZ file (truncated or corrupt?): not a zip archive", file=path)
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             names = list(z.files)
