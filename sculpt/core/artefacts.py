@@ -564,6 +564,9 @@ def load_npz(path, schema: str) -> Artefact:
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, NotImplementedError, KeyError, zlib_error()) as e:
         raise UserError(f"not a readable NPZ file (truncated or corrupt?): {e.__class__.__name__}: {e}",
                         file=path) from None
+    for name, a in {"meta": meta_entry, **arrays}.items():
+        if not isinstance(a, np.ndarray):  # numpy hands over a member without the .npy header as bytes
+            raise UserError("not a numpy array (the member has no .npy header)", file=path, field=name)
     if meta_entry.shape != () or meta_entry.dtype.kind != "U":
         raise UserError(f"expected the meta entry to be one JSON string, found a {meta_entry.dtype} array of "
                         f"shape {list(meta_entry.shape)}", file=path, field="meta")
