@@ -66,7 +66,7 @@ def _same_file(a: Path, b: Path) -> bool:
     return a.resolve() == b.resolve()
 
 
-def check_output(path, inputs: Mapping[str, object] = {}) -> Path:
+def check_output(path, inputs: Mapping[str, object] | None = None) -> Path:
     """Refuse an output path the stage cannot write without harm (a :class:`UserError` naming it).
 
     ``inputs`` maps each input option (``--patches``) to the path it names (None when not given).
@@ -74,7 +74,7 @@ def check_output(path, inputs: Mapping[str, object] = {}) -> Path:
     regular file, a folder the process may not write in.
     """
     path = Path(path)
-    for flag, src in inputs.items():
+    for flag, src in (inputs or {}).items():
         if src is not None and _same_file(path, Path(src)):
             raise UserError(f"is also the input {flag}: write the output to another file", file=path)
     if path.is_dir():
@@ -114,15 +114,16 @@ class OutputSet:
         Files the set writes in the primary's folder (checked now, like the primary).
     """
 
-    def __init__(self, primary, inputs: Mapping[str, object] = {}, beside=()):
+    def __init__(self, primary, inputs: Mapping[str, object] | None = None, beside=()):
         self.primary = Path(primary)
-        self.inputs = dict(inputs)
+        self.inputs = dict(inputs or {})
         self._data: dict[Path, bytes] = {}
         self._manifest: Path | None = None
         self._remove: list[Path] = []
         reserved = [self.primary] + [self.beside(n) for n in beside]
         for p in reserved:
             check_output(p, self.inputs)
+            remove_stale_temps(p)
         for p in reserved[1:]:
             if _same_file(p, self.primary):
                 raise UserError(f"is the name of a file this stage writes beside its output ({p.name}): "
@@ -152,6 +153,7 @@ class OutputSet:
         return self.add(path, json_bytes(path, doc))
 
     def text(self, path, text: str) -> Path:
+        """Add a text file (UTF-8)."""
         return self.add(path, text.encode("utf-8"))
 
     def manifest(self, path, doc: Mapping) -> Path:
@@ -190,7 +192,8 @@ class OutputSet:
             with _folder_locked(self.primary.parent):
                 renaming = True
                 for current in order:
-                    os.replace(temps.pop(current), current)
+                    os.replace(temps[current], current)
+                    del temps[current]
                 for current in self._remove:
                     current.unlink(missing_ok=True)
         except OSError as e:

@@ -133,7 +133,7 @@ def _frames(tp, V, F, tools: dict, t: _PatchTable, curvature_rings: int):
     # blade frame (in the tool frame) of every (tool, blade) pair, then of every path
     table = np.array([[tools[n].blade_frame(b) for b in sorted(BLADE_INDEX, key=BLADE_INDEX.get)] for n in tool_names])
     blade_frames = table[path_tool, path_blade]
-    # roughing layers: 0 for every path of toolpaths made before them
+    # roughing layers: a toolpaths file without path_offset has every path on the target
     path_offset = (np.asarray(a["path_offset"], dtype=np.float64) if "path_offset" in a
                    else np.zeros(len(pp)))
     n = len(a["points"])

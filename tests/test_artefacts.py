@@ -225,3 +225,91 @@ def test_nullable_section_defaults_are_filled(tmp_path):
     assert c["turntable"]["step_deg"] == 0.9                      # the user's value stays
     assert c["turntable"]["radius_mm"] == 150.0                    # the defaults of the one matching branch
     assert c["turntable"]["channel"]["kind"] == "socket" and c["turntable"]["channel"]["port"] == 30010
+
+
+# --------------------------------------------------------------------------
+# strict JSON, temp files, one set of outputs
+
+
+@pytest.mark.parametrize("literal", ["NaN", "Infinity", "-Infinity", "1e999"])
+def test_json_refuses_non_finite_numbers_naming_the_field(tmp_path, literal):
+    p = tmp_path / "d.json"
+    p.write_text('{"schema": "sculpt.design", "version": 1, "mesh": "m.obj", "strokes": [{"points": [[0, 0, 0], '
+                 f'[1, {literal}, 0]]}}]}}')
+    with pytest.raises(UserError) as e:
+        load_design(p)
+    assert e.value.field == "strokes[0].points[1][1]" and "finite" in e.value.message and e.value.file == str(p)
+
+
+def test_npz_member_without_header_is_refused(tmp_path, fake_schema):
+    meta, arrays = _probe(tmp_path)
+    good = tmp_path / "good.npz"
+    save_npz(good, meta, arrays)
+    bad = tmp_path / "bad.npz"
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(bad, "w") as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename, b"raw" if info.filename == "labels.npy" else src.read(info))
+    with pytest.raises(UserError) as e:
+        load_npz(bad, "sculpt.probe")
+    assert e.value.field == "labels"
+
+
+def test_loaded_artefacts_carry_the_sha256_of_their_bytes(tmp_path, fake_schema):
+    meta, arrays = _probe(tmp_path)
+    out = tmp_path / "a.npz"
+    save_npz(out, meta, arrays)
+    assert load_npz(out, "sculpt.probe").sha256 == hashlib.sha256(out.read_bytes()).hexdigest()
+
+
+def test_temp_files_of_dead_writers_are_removed(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from sculpt.core.files import remove_stale_temps, write_temp
+
+    target = tmp_path / "x.npz"
+    mine = write_temp(target, b"mine")
+    assert mine.name.startswith(f".x.npz.{os.getpid()}-") and mine.name.endswith(".tmp")
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".x.npz.{dead.stdout.strip()}-abc.tmp"
+    stale.write_bytes(b"part")
+    live = tmp_path / f".x.npz.{os.getppid()}-abc.tmp"
+    live.write_bytes(b"part")
+    other = tmp_path / ".y.npz.1-abc.tmp"
+    other.write_bytes(b"part")
+    removed = remove_stale_temps(target)
+    assert stale in removed and mine in removed and live.exists() and other.exists()
+
+
+def test_an_output_set_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from stages._outputs import OutputSet, check_manifest
+
+    out = tmp_path / "p.bin"
+    s = OutputSet(out, beside=["r.json"])
+    s.add(out, b"primary")
+    s.add(s.beside("extra.bin"), b"extra")
+    report = make_meta("sculpt.retime-report", 1, {}, {})
+    with pytest.raises(UserError):  # an invalid report is refused before anything is written
+        s.manifest(s.beside("r.json"), report)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "full")
+
+    s = OutputSet(out)
+    s.add(out, b"primary")
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(UserError, match="no space left"):
+        s.commit()
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []
+    s.commit()
+    assert out.read_bytes() == b"primary"
+    with pytest.raises(UserError, match="is also the input --x"):
+        OutputSet(out, inputs={"--x": out})
+    with pytest.raises(UserError, match="written with"):
+        check_manifest(tmp_path / "r.json", {"outputs_sha256": {"output": "0" * 64}}, out)

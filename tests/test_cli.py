@@ -114,3 +114,16 @@ def test_make_remakes_a_deleted_part_and_keeps_every_artefact(tmp_path):
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert all((tmp_path / f).exists() for f in ("build/x/patches.npz", "build/x/toolpaths.npz", "build/x/poses.npz"))
+
+
+def test_usage_errors_are_one_line(run_cli):
+    for argv in (["decompose"], ["simulate", "--patches", "p.npz", "--cell", "c.json", "--poses", "a", "--timed", "b",
+                                 "-o", "x.ply"], ["export-urscript", "--motion", "teleport"]):
+        with pytest.raises(SystemExit) as e:
+            run_cli(*argv)
+        assert e.value.code == 2
+    import subprocess as sp
+
+    out = sp.run([sys.executable, "-m", "stages", "retime", "--cell"], capture_output=True, text=True)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and len(lines) == 1 and lines[0].startswith("sculpt retime: error: "), out.stderr

@@ -27,6 +27,8 @@ SECONDARIES = ("toolpaths-report.json", "optimise-report.json", "retime-report.j
 PREVIEWS = ("initial/preview.png", "final/preview.png")
 #: Report fields that measure the run, not its result.
 TIMING_KEYS = ("seconds", "wall_s", "elapsed_s", "timings")
+#: Report fields that name where the run wrote (optimise-report's ``written``: the output path).
+WHERE_KEYS = ("written",)
 
 
 def run_golden(out: Path, hash_seed: str) -> None:
@@ -79,7 +81,10 @@ def test_secondaries_differ_only_in_timings(two_runs):
     a, b = two_runs
     for name in SECONDARIES:
         if name.endswith(".json"):
-            da, db = (without_timings(json.loads((d / name).read_text())) for d in (a, b))
+            da, db = ({k: v for k, v in without_timings(json.loads((d / name).read_text())).items()
+                       if k not in WHERE_KEYS} for d in (a, b))
+            for doc in (da, db):  # the previews' own test says whether they depend on the folder
+                doc.get("outputs_sha256", {}).pop("preview.png", None)
             assert da == db, name
         else:
             assert sha(a / name) == sha(b / name), name
