@@ -84,6 +84,8 @@ def check_output(path, inputs: Mapping[str, object] | None = None) -> Path:
         folder = folder.parent
     if not folder.is_dir():
         raise UserError(f"cannot make its folder: {folder} is a file", file=path)
+    if os.statvfs(folder).f_flag & os.ST_RDONLY:
+        raise UserError(f"cannot write in {folder}: the file system is read-only", file=path)
     if not os.access(folder, os.W_OK | os.X_OK):
         raise UserError(f"cannot write in {folder}: permission denied", file=path)
     return path

@@ -334,6 +334,8 @@ KINDS = [
     Kind("--curvature-rings 1", "tool-directions", tool_directions("--curvature-rings", "1"), ["--curvature-rings"]),
     Kind("tool-directions -o names --toolpaths", "tool-directions", tool_directions(out=TP),
          ["toolpaths.npz", "input --toolpaths"]),
+    Kind("tool-directions permission denied", "tool-directions", tool_directions(), ["poses.npz", "permission denied"],
+         old_set=["poses.npz"], fault=("open", errno.EACCES)),
     Kind("blade unknown", "tool-directions", tool_directions(), ["design.json", "blade"],
          design(setitem(["patches", "*", "blade"], "edge"))),
 
@@ -413,6 +415,8 @@ KINDS = [
          cell(setitem(["simulate", "voxel_mm"], -1.0))),
     Kind("simulate fidelity blocked by a folder", "simulate", simulate(), ["fidelity.json", "folder"],
          mkdir("out/fidelity.json")),
+    Kind("simulate disk full", "simulate", simulate(out="{out}/initial/carved.ply"), ["initial", "no space left"],
+         old_set=["initial/carved.ply", "initial/fidelity.json", "initial/preview.png"], fault=("fsync", errno.ENOSPC)),
     Kind("simulate -o names --patches", "simulate", simulate(out=P), ["patches.npz", "input --patches"]),
     Kind("simulate timed of other joints", "simulate", simulate(src=("--timed", TI)), ["timed.npz"],
          array_of("timed.npz", "q", lambda a: a[:, :5].copy())),
@@ -421,6 +425,8 @@ KINDS = [
     Kind("cell-check cell Infinity", "cell-check", ["cell-check", "--cell", C], ["cell.json", "finite"],
          lambda d: set_text(d / "cell.json", (d / "cell.json").read_text().replace('"depth_mm": 30.0',
                                                                                    '"depth_mm": -Infinity'))),
+    Kind("cell-check read-only file system", "cell-check", ["cell-check", "--cell", C, "-o", "{out}/rest.png"],
+         ["rest.png", "read-only"], fault=("open", errno.EROFS)),
     Kind("cell-check -o is a folder", "cell-check", ["cell-check", "--cell", C, "-o", "{out}"], ["is a folder"]),
 ]
 
@@ -456,6 +462,7 @@ def prepare(kind: Kind, tmp: Path, golden: Path) -> list[str]:
     for name in INPUTS:
         shutil.copy(golden / name if (golden / name).exists() else CASE / name, src / name)
     for name in kind.old_set:
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(golden / name, out / name)
     if kind.breaks is not None:
         kind.breaks(src)

@@ -242,3 +242,36 @@ def test_the_fingerprint_is_of_the_bytes_loaded(sets, tmp_path, monkeypatch):
     assert main(["simulate", "-q", "--patches", str(d / "patches.npz"), "--cell", str(d / "cell.json"),
                  "--poses", str(poses), "-o", str(out)]) == 0
     assert json.loads((out.parent / "fidelity.json").read_text())["inputs"]["poses"] == loaded
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 20 kB tmpfs (skipped where mounting is not allowed), unmounted afterwards."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=20k", "tmpfs", str(disk)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def test_a_full_disk_and_a_read_only_file_system_leave_the_old_set(sets, small_disk, capsys):
+    """Real ones, not simulated: one error line naming the file, exit 2, the old set untouched, no temp file."""
+    from stages.cli import main
+
+    d, made = sets
+    for name in SETS["init-paths"]:
+        shutil.copy(made["init-paths", True] / name, small_disk / name)
+    before = {p.name: p.read_bytes() for p in small_disk.iterdir()}
+    argv = _stage_args("init-paths", d, small_disk, False)
+    for why in ("no space left on the device", "the file system is read-only"):
+        if why.endswith("read-only"):
+            assert subprocess.run(["mount", "-o", "remount,ro", str(small_disk)]).returncode == 0
+        capsys.readouterr()
+        assert main(argv) == 2
+        err = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("warning: ")]
+        assert len(err) == 1 and err[0].startswith("sculpt init-paths: error: ") and why in err[0], err
+        assert str(small_disk) in err[0]
+        assert {p.name: p.read_bytes() for p in small_disk.iterdir()} == before
