@@ -11,16 +11,17 @@ from pathlib import Path
 
 from sculpt.core.artefacts import load_json
 from sculpt.core.errors import UserError
+from stages._outputs import check_manifest
 
 NAME = "summary"
 SUMMARY = "print a build folder's per-patch table (status, iterations, seconds, uncut points) and its outputs"
 ORDER = 95
 
-#: the reports a summary reads, as (file in the build folder, schema)
-REPORTS = {"optimise": ("optimise-report.json", "sculpt.optimise-report"),
-           "retime": ("retime-report.json", "sculpt.retime-report"),
-           "export": ("export-report.json", "sculpt.export-report"),
-           "fidelity": ("final/fidelity.json", "sculpt.fidelity")}
+#: the reports a summary reads, as (file in the build folder, schema, the primary artefact it reports on)
+REPORTS = {"optimise": ("optimise-report.json", "sculpt.optimise-report", "trajectory.npz"),
+           "retime": ("retime-report.json", "sculpt.retime-report", "timed.npz"),
+           "export": ("export-report.json", "sculpt.export-report", "program.script"),
+           "fidelity": ("final/fidelity.json", "sculpt.fidelity", "final/carved.ply")}
 
 #: the outputs a summary points to, as (label, file in the build folder)
 OUTPUTS = (("program", "program.script"), ("index", "program-index.json"), ("mcap", "trajectory.mcap"),
@@ -37,8 +38,11 @@ def run(args) -> int:
     folder = Path(args.build)
     if not folder.is_dir():
         raise UserError("expected a build folder (the outputs of make pipeline)", file=folder)
-    reports = {k: load_json(folder / name, schema) for k, (name, schema) in REPORTS.items()
+    reports = {k: load_json(folder / name, schema) for k, (name, schema, _) in REPORTS.items()
                if (folder / name).is_file()}
+    for k, doc in reports.items():  # a set an interrupted run left mixed: its figures are not of its files
+        name, _, primary = REPORTS[k]
+        check_manifest(folder / name, doc, folder / primary)
     if not reports:
         raise UserError("no reports here (optimise-report.json, retime-report.json, ...): run the pipeline first",
                         file=folder)

@@ -186,6 +186,15 @@ def both(*fs):
     return f
 
 
+def _build(d: Path, mixed: bool) -> None:
+    """A build folder in the inputs: timed.npz beside a retime report written with another timed.npz
+    (``mixed``), or a torn report."""
+    (d / "build").mkdir()
+    shutil.copy(d / "timed.npz", d / "build" / "timed.npz")
+    report = {**json.loads((d / "report.json").read_text()), "outputs_sha256": {"output": "0" * 64}}
+    (d / "build" / "retime-report.json").write_text(json.dumps(report) if mixed else '{"schema": ')
+
+
 def _design_with_stroke(point):
     def change(doc):
         doc["strokes"] = [{"points": [[20.0, 20.0, 0.0], point]}]
@@ -427,6 +436,13 @@ KINDS = [
                                                                                    '"depth_mm": -Infinity'))),
     Kind("cell-check read-only file system", "cell-check", ["cell-check", "--cell", C, "-o", "{out}/rest.png"],
          ["rest.png", "read-only"], fault=("open", errno.EROFS)),
+    # --- summary
+    Kind("summary of a file", "summary", ["summary", P], ["patches.npz", "build folder"]),
+    Kind("summary of an empty folder", "summary", ["summary", "{out}"], ["out", "no reports"]),
+    Kind("summary of a mixed set", "summary", ["summary", "{in}/build"], ["retime-report.json", "outputs_sha256.output"],
+         lambda d: _build(d, mixed=True)),
+    Kind("summary of a broken report", "summary", ["summary", "{in}/build"], ["retime-report.json", "not valid JSON"],
+         lambda d: _build(d, mixed=False)),
     Kind("cell-check -o is a folder", "cell-check", ["cell-check", "--cell", C, "-o", "{out}"], ["is a folder"]),
 ]
 
@@ -436,12 +452,14 @@ AS_PROCESS = ("fit_size Infinity", "patches truncated", "init-paths -o names --p
 
 INPUTS = ("design.json", "cell.json", "surface.ply", "patches.npz", "toolpaths.npz", "poses.npz", "trajectory.npz",
           "timed.npz")
+#: further valid files of the golden run, under another name in the inputs' folder
+OTHER_INPUTS = {"retime-report.json": "report.json"}
 
 
 def test_the_campaign_is_broad():
     assert len(KINDS) >= 80 and len({k.name for k in KINDS}) == len(KINDS)
     assert {k.stage for k in KINDS} == {"decompose", "init-paths", "tool-directions", "optimise", "retime",
-                                        "export-urscript", "simulate", "cell-check"}
+                                        "export-urscript", "simulate", "cell-check", "summary"}
 
 
 @pytest.fixture(scope="module")
@@ -461,6 +479,8 @@ def prepare(kind: Kind, tmp: Path, golden: Path) -> list[str]:
     out.mkdir()
     for name in INPUTS:
         shutil.copy(golden / name if (golden / name).exists() else CASE / name, src / name)
+    for name, copy in OTHER_INPUTS.items():
+        shutil.copy(golden / name, src / copy)
     for name in kind.old_set:
         (out / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(golden / name, out / name)
