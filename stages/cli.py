@@ -68,11 +68,18 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _subparsers(parser: argparse.ArgumentParser) -> argparse._SubParsersAction:
+    return next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # the subcommand is the first word that is not an option (the top level takes no values)
     parser = build_parser(next((a for a in argv if not a.startswith("-")), None))
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # said by the stage's parser, so that the line names the stage
+        stage_parser = _subparsers(parser).choices.get(getattr(args, "stage", None), parser)
+        stage_parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "stage", None):
         parser.print_help()
         return 2

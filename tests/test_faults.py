@@ -74,8 +74,7 @@ def _stage_args(stage: str, d: Path, out: Path, variant: bool) -> list[str]:
         return ["init-paths", "-q", "--patches", str(d / "patches.npz"), "--design", design, "--cell", str(d / "cell.json"),
                 "-o", str(out / "toolpaths.npz")]
     if stage == "export-urscript":
-        return ["export-urscript", "-q", "--timed", str(d / "timed.npz"), "--cell", str(d / "cell.json"),
-                "--motion", "movej" if variant else "servoj", "-o", str(out / "program.script")]
+        return ["export-urscript", "-q", "--timed", str(d / "timed.npz"), "--cell", cell, "-o", str(out / "program.script")]
     return ["simulate", "-q", "--patches", str(d / "patches.npz"), "--poses", str(d / "poses.npz"), "--cell", cell,
             "-o", str(out / "carved.ply")]
 
@@ -113,6 +112,7 @@ def sets(tmp_path_factory):
     (d / "design-b.json").write_text(json.dumps(design))
     cell = json.loads((CASE / "cell.json").read_text())
     cell["simulate"]["voxel_mm"] = 1.5
+    cell["name"] = "another-cell"  # programs and logs name their cell
     (d / "cell-b.json").write_text(json.dumps(cell))
     made = {}
     for stage in SETS:
@@ -187,7 +187,7 @@ def test_a_killed_stage_leaves_one_set(stage, mode, at, sets, tmp_path):
 
 
 def test_two_writers_at_once_leave_one_whole_set(sets, tmp_path):
-    """Two exports of different programs into one folder, each pausing between its renames: the
+    """Two exports of different sets (another cell.json) into one folder, each pausing between its renames: the
     folder lock keeps each set whole (without it the renames interleave)."""
     d, made = sets
     out = tmp_path / "out"

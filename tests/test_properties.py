@@ -303,7 +303,8 @@ def _stage_options():
     out = {}
     for name, p in sub.choices.items():
         flags = [a for a in p._actions if a.option_strings and a.dest not in ("help", "verbose", "quiet")]
-        out[name] = [(a.option_strings[-1], a.nargs == 0) for a in flags]
+        positionals = [a for a in p._actions if not a.option_strings]
+        out[name] = [(a.option_strings[-1], a.nargs == 0) for a in flags] + [(None, False) for a in positionals]
     return out
 
 
@@ -328,7 +329,8 @@ def test_stage_arguments_are_refused_in_one_line(stage, golden, scratch, capsys)
     def check(chosen, data):
         argv = [stage, "-q"]
         for flag, is_switch in chosen:
-            argv.append(flag)
+            if flag is not None:  # None: a positional argument, its value alone
+                argv.append(flag)
             if not is_switch:
                 argv.append(data.draw(values))
         try:
