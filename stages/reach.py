@@ -20,25 +20,28 @@ from pathlib import Path
 import numpy as np
 
 from sculpt.core import log
-from sculpt.core.artefacts import (atomic_write_bytes, load_npz, make_meta, save_json, save_npz, schema_defaults,
-                                   sha256_arrays, to_jsonable, validate)
+from sculpt.core.artefacts import load_npz, make_meta, schema_defaults, sha256_arrays
 from sculpt.core.config import load_cell, load_design, patch_settings
 from sculpt.core.errors import UserError
 from sculpt.geometry.clay import Clay
 from sculpt.reach.picture import render_reach
 from sculpt.reach.poses import turntable_angles
 from sculpt.reach.reach_map import PatchTooling, reach_map, summary
-from sculpt.reach.reasons import REASONS
+from sculpt.reach.reasons import ALL_CHECKS, REASONS
 from sculpt.reach.search import (BRANCHES_FIRST, CONFIGS_PER_ROUND, EXPLAIN_POSES, MAX_CONFIGS, MAX_POSES,
                                  POSES_PER_ROUND, Settings)
 from sculpt.robot import Cell
 from sculpt.robot.tool import BLADE_INDEX, BLADES, describe_tools, select_tool, tools_from_cell
 
-from stages._common import add_input, add_output, beside
+from stages._common import add_input, add_output
+from stages._outputs import OutputSet
 
 NAME = "reach"
 SUMMARY = "Map the faces the cell reaches clear, and why the others not: reach.npz, reach-report.json, reach.png."
 ORDER = 15
+
+REPORT = "reach-report.json"
+PICTURE = "reach.png"
 
 
 def configure(parser) -> None:
@@ -98,7 +101,8 @@ def _search_settings(args, cell_cfg: dict) -> dict:
 
 def run(args) -> int:
     out = Path(args.output)
-    report_path, png_path = beside(out, "reach-report.json"), beside(out, "reach.png")
+    outputs = OutputSet(out, inputs={"--patches": args.patches, "--cell": args.cell, "--design": args.design},
+                        beside=[REPORT, PICTURE])
     patches = load_npz(args.patches, "sculpt.patches")
     cell_cfg = load_cell(args.cell)
     rs = _search_settings(args, cell_cfg)
@@ -109,7 +113,6 @@ def run(args) -> int:
     F = np.asarray(patches["faces"], dtype=np.int64)
     label = np.asarray(patches["face_label"], dtype=np.int64)
     names = list(patches.meta["patch_names"])
-    mesh_sha = patches.meta.get("mesh_sha256") or sha256_arrays(V, F)
     tooling = _tooling(names, design, tools, args.design)
     spacing = rs["spacing_mm"] * 1e-3 if rs["spacing_mm"] else 0.5 * min(t.tool.width for t in tooling)
     opt = cell_cfg["optimise"]
@@ -117,13 +120,11 @@ def run(args) -> int:
     blades = BLADES if rs["blades"] == "both" else BLADES[:1]
     settings = Settings(rolls=int(rs["rolls"]), tilts=tilts, angles=turntable_angles(cell, rs["turntable_step_deg"]),
                         blades=tuple(blades), margin=rs["margin_mm"] * 1e-3)
-    clay = Clay(V, F, opt["stock_thickness_m"])
     table = f"{len(settings.angles)} turntable angles" if cell.has_turntable else "no turntable"
     log.progress(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {table}, {settings.rolls} rolls, "
                  f"{len(tilts)} tilts, {len(blades)} blade(s)")
-    rm = reach_map(cell, clay, V, F, label, tooling, spacing, settings)
+    rm = reach_map(cell, Clay(V, F, opt["stock_thickness_m"]), V, F, label, tooling, spacing, settings)
     figures = summary(rm, label, names)
-
     params = {"spacing_mm": spacing * 1e3, "rolls": settings.rolls, "turntable_step_deg": rs["turntable_step_deg"],
               "turntable_angles_deg": [None if a is None else round(float(np.degrees(a)), 9) for a in settings.angles],
               "tilts_deg": [float(np.degrees(t)) for t in tilts], "blades": list(blades),
@@ -131,33 +132,41 @@ def run(args) -> int:
               "search": {"max_poses": MAX_POSES, "max_configurations": MAX_CONFIGS, "explain_poses": EXPLAIN_POSES,
                          "poses_per_round": POSES_PER_ROUND, "configurations_per_round": CONFIGS_PER_ROUND,
                          "branches_first": BRANCHES_FIRST}}
-    inputs = {"patches": args.patches, "cell": args.cell}
-    if args.design:
-        inputs["design"] = args.design
+    inputs = {"patches": patches.sha256, "cell": cell_cfg["_sha256"]}
+    if design is not None:
+        inputs["design"] = design["_sha256"]
+    _save(outputs, rm, figures, patches, inputs, params,
+          {"names": names, "tools": tools, "tooling": tooling, "joint_names": list(cell.joint_names)})
+    o = figures["overall"]
+    worst = max((r for r in REASONS[1:]), key=lambda r: o["fraction_by_reason"][r])
+    log.progress(f"reach: {100 * o['reachable_fraction']:.1f} % of the target reachable"
+                 + (f" (most of the rest: {worst.replace('_', ' ')}, {100 * o['fraction_by_reason'][worst]:.1f} %)"
+                    if o["reachable_fraction"] < 1 else "") + f"; wrote {out}, {REPORT}, {PICTURE}")
+    return 0
+
+
+def _save(outputs: OutputSet, rm, figures: dict, patches, inputs: dict, params: dict, job: dict) -> None:
+    """reach.npz, reach.png and reach-report.json, as one set."""
+    V, F = patches["vertices"], patches["faces"]
+    mesh_sha = patches.meta.get("mesh_sha256") or sha256_arrays(V, F)
     v = rm.verdict
-    unreachable = v.stage < 5
+    unreachable = v.stage < ALL_CHECKS
     search = {"samples": int(len(v.stage)), "poses_solved": int(v.poses.sum()),
               "configurations_measured": int(v.configurations.sum()),
               "exhausted": int((unreachable & ((v.poses >= MAX_POSES) | (v.configurations >= MAX_CONFIGS))).sum())}
     report = make_meta("sculpt.reach-report", 1, inputs, params, mesh_sha256=mesh_sha, overall=figures["overall"],
                        patches=figures["patches"], search=search)
-    validate(to_jsonable(report), "sculpt.reach-report", 1, file=report_path)
-    meta = make_meta("sculpt.reach", 1, inputs, params, mesh_sha256=mesh_sha, patch_names=names,
-                     tools=describe_tools(tools), patch_tools=[t.tool.name for t in tooling], reasons=list(REASONS),
-                     blades=list(BLADES), joint_names=list(cell.joint_names), overall=figures["overall"])
+    meta = make_meta("sculpt.reach", 1, inputs, params, mesh_sha256=mesh_sha, patch_names=job["names"],
+                     tools=describe_tools(job["tools"]), patch_tools=[t.tool.name for t in job["tooling"]],
+                     reasons=list(REASONS), blades=list(BLADES), joint_names=job["joint_names"],
+                     overall=figures["overall"])
     arrays = {"reachable": rm.reachable, "reason": rm.reason, "q": rm.q, "turntable": rm.angle, "blade": rm.blade,
               "face_sample": rm.samples.face_sample, "sample_face": rm.samples.face,
               "sample_position": rm.samples.position, "sample_normal": rm.samples.normal, "sample_stage": v.stage,
               "sample_tilt": v.tilt, "sample_roll": v.roll, "sample_tool_position": v.position,
               "sample_tool_rotation": v.rotation}
     title = f"{Path(patches.meta['params'].get('mesh') or 'model').stem}: what the cell reaches"
-    png = render_reach(V, F, rm.reason, figures["overall"]["fraction_by_reason"], title)
-    save_npz(out, meta, arrays)
-    save_json(report_path, report)
-    atomic_write_bytes(png_path, png)
-    o = figures["overall"]
-    worst = max((r for r in REASONS[1:]), key=lambda r: o["fraction_by_reason"][r])
-    log.progress(f"reach: {100 * o['reachable_fraction']:.1f} % of the target reachable"
-                 + (f" (most of the rest: {worst.replace('_', ' ')}, {100 * o['fraction_by_reason'][worst]:.1f} %)"
-                    if o["reachable_fraction"] < 1 else "") + f"; wrote {out}, {report_path.name}, {png_path.name}")
-    return 0
+    outputs.npz(outputs.primary, meta, arrays)
+    outputs.add(outputs.beside(PICTURE), render_reach(V, F, rm.reason, figures["overall"]["fraction_by_reason"], title))
+    outputs.manifest(outputs.beside(REPORT), report)
+    outputs.commit()

@@ -110,6 +110,10 @@ def export(*extra, out="{out}/program.script"):
     return ["export-urscript", "--timed", TI, "--cell", C, "-o", out, *extra]
 
 
+def reach(*extra, out="{out}/reach.npz"):
+    return ["reach", "--patches", P, "--cell", C, "--design", D, "-o", out, *extra]
+
+
 def simulate(*extra, src=("--poses", PO), out="{out}/carved.ply"):
     return ["simulate", "--patches", P, "--cell", C, *src, "-o", out, *extra]
 
@@ -430,6 +434,18 @@ KINDS = [
     Kind("simulate timed of other joints", "simulate", simulate(src=("--timed", TI)), ["timed.npz"],
          array_of("timed.npz", "q", lambda a: a[:, :5].copy())),
 
+    # --- reach
+    Kind("reach -o names --patches", "reach", reach(out=P), ["patches.npz", "input --patches"]),
+    Kind("reach patches truncated", "reach", reach(), ["patches.npz"], truncate("patches.npz")),
+    Kind("reach rolls zero", "reach", reach(), ["cell.json", "reach.rolls"], cell(setitem(["reach"], {"rolls": 0}))),
+    Kind("reach blades unknown", "reach", reach(), ["cell.json", "reach.blades"],
+         cell(setitem(["reach"], {"blades": "side"}))),
+    Kind("reach option negative", "reach", reach("--turntable-step-deg", "-5"), ["--turntable-step-deg"]),
+    Kind("reach report blocked by a folder", "reach", reach(), ["reach-report.json", "folder"],
+         mkdir("out/reach-report.json")),
+    Kind("reach design of other patches", "reach", reach(), ["design.json"],
+         design(setitem(["patches"], {"nowhere": {"style": "contour"}}))),
+
     # --- cell-check
     Kind("cell-check cell Infinity", "cell-check", ["cell-check", "--cell", C], ["cell.json", "finite"],
          lambda d: set_text(d / "cell.json", (d / "cell.json").read_text().replace('"depth_mm": 30.0',
@@ -459,7 +475,7 @@ OTHER_INPUTS = {"retime-report.json": "report.json"}
 def test_the_campaign_is_broad():
     assert len(KINDS) >= 80 and len({k.name for k in KINDS}) == len(KINDS)
     assert {k.stage for k in KINDS} == {"decompose", "init-paths", "tool-directions", "optimise", "retime",
-                                        "export-urscript", "simulate", "cell-check", "summary"}
+                                        "export-urscript", "simulate", "cell-check", "summary", "reach"}
 
 
 @pytest.fixture(scope="module")
