@@ -92,11 +92,13 @@ build/%/timed.npz: build/%/trajectory.npz examples/%/cell.json $(STAMP)
 build/%/program.script: build/%/timed.npz build/%/patches.npz examples/%/cell.json $(STAMP)
 	$(SCULPT) export-urscript $(V) --timed $< --patches build/$*/patches.npz --cell examples/$*/cell.json -o $@
 
-build/%/initial/carved.ply: build/%/poses.npz build/%/patches.npz examples/%/cell.json $(STAMP)
-	$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --poses $< -o $@
+# the previews: the untouched area split by the reach map into what the cell cannot reach and what it
+# reaches but the tool never came near
+build/%/initial/carved.ply: build/%/poses.npz build/%/patches.npz build/%/reach.npz examples/%/cell.json $(STAMP)
+	$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --poses $< --reach build/$*/reach.npz -o $@
 
-build/%/final/carved.ply: build/%/timed.npz build/%/patches.npz examples/%/cell.json $(STAMP)
-	$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --timed $< -o $@
+build/%/final/carved.ply: build/%/timed.npz build/%/patches.npz build/%/reach.npz examples/%/cell.json $(STAMP)
+	$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --timed $< --reach build/$*/reach.npz -o $@
 
 # ends with a table per patch and where the program, the MCAP log (open it in Foxglove), the
 # previews and the reports are

@@ -50,7 +50,28 @@ def configure(parser) -> None:
     src.add_argument("--poses", metavar="FILE", help="poses.npz from tool-directions (TCP poses, m)")
     src.add_argument("--trajectory", metavar="FILE", help="trajectory.npz from optimise (joint waypoints, rad)")
     src.add_argument("--timed", metavar="FILE", help="timed.npz from retime (joint samples at the control period, rad)")
+    add_input(parser, "--reach", "reach.npz from reach (optional): fidelity.json then splits the untouched area "
+              "into what the cell cannot reach (by reason) and what it reaches but was not carved, and the preview "
+              "hatches the unreachable target", required=False)
     add_output(parser, "carved.ply to write (binary PLY, m); fidelity.json and preview.png go beside it")
+
+
+def _reach(path, mesh_sha: str, n_faces: int):
+    """The reach map of --reach as (reason per face, reason names) and its artefact, or (None, None)."""
+    if not path:
+        return None, None
+    art = load_npz(path, "sculpt.reach")
+    if art.meta.get("mesh_sha256") != mesh_sha:
+        raise UserError(f"made on another mesh than --patches (mesh_sha256 {str(art.meta.get('mesh_sha256'))[:12]} "
+                        f"vs {mesh_sha[:12]})", file=path, field="mesh_sha256")
+    reason = np.asarray(art["reason"], dtype=np.int64)
+    names = tuple(art.meta["reasons"])
+    if len(reason) != n_faces:
+        raise UserError(f"expected a reason for each of the {n_faces} target faces, found {len(reason)}", file=path,
+                        field="reason")
+    if len(reason) and (reason.min() < 0 or reason.max() >= len(names)):
+        raise UserError(f"reason codes must index the {len(names)} reasons of meta reasons", file=path, field="reason")
+    return (reason, names), art
 
 
 def _check_rotations(R: np.ndarray, path, field: str) -> None:
@@ -151,7 +172,8 @@ def run(args) -> int:
     kind = next(k for k in SOURCES if getattr(args, k))
     src_path = getattr(args, kind)
     out = Path(args.output)
-    outputs = OutputSet(out, inputs={"--patches": args.patches, "--cell": args.cell, f"--{kind}": src_path},
+    outputs = OutputSet(out, inputs={"--patches": args.patches, "--cell": args.cell, f"--{kind}": src_path,
+                                     **({"--reach": args.reach} if args.reach else {})},
                         beside=[FIDELITY, PREVIEW])
 
     patches = load_npz(args.patches, "sculpt.patches")
@@ -174,10 +196,11 @@ def run(args) -> int:
     if not tool_list:
         raise UserError("no tools recorded", file=src_path, field="tools")
     stock_surface, stock_sha = _stock_surface(cell, settings, patches["mesh_to_workpiece"])
+    reach, reach_art = _reach(args.reach, mesh_sha, len(F))
 
     try:
         sim = carve(V, F, label, names, poses, breaks, pose_tool, tool_list, settings,
-                    stock_surface=stock_surface, dense=(kind == "timed"))
+                    stock_surface=stock_surface, dense=(kind == "timed"), reach=reach)
     except UserError as e:
         raise e.located(file=args.cell)
     ply = encode_ply(sim.V, sim.F)
@@ -189,11 +212,13 @@ def run(args) -> int:
     title = f"{Path(patches.meta['params'].get('mesh') or 'model').stem}: predicted carving from {kind}"
     png = render_preview(V, F, sim.V, sim.F, lambda P: sim.deviation(P, on_target=True), incline, o, title, width_px=int(settings["preview_px"]),
                          scale_mm=_colour_scale(o, settings),
-                         within_mm=settings["within_mm"])
+                         within_mm=settings["within_mm"], unreachable=None if reach is None else reach[0] > 0)
 
     inputs = {"patches": patches.sha256, "cell": cell["_sha256"], kind: art.sha256}
     if stock_sha is not None:
         inputs["stock_mesh"] = stock_sha
+    if reach_art is not None:
+        inputs["reach"] = reach_art.sha256
 
     doc = make_meta("sculpt.fidelity", 1, inputs, {**public(settings), "source": kind}, mesh_sha256=mesh_sha,
                     source={"kind": kind, "poses": int(len(poses)), "poses_used": int(sim.poses_used),
@@ -219,7 +244,12 @@ def _log_figures(o: dict, settings: dict, out: Path) -> None:
     if "within_fraction" not in o:  # a target without area
         log.progress(f"simulate: the target has no area; wrote {out}, {FIDELITY}, {PREVIEW}")
         return
+    untouched = f"untouched {100 * o['untouched_fraction']:.1f} %"
+    if "reach" in o:
+        r = o["reach"]
+        untouched += (f" ({100 * r['untouched_unreachable_fraction']:.1f} % unreachable by the cell, "
+                      f"{100 * r['untouched_reachable_fraction']:.1f} % reachable; within {settings['within_mm']:g} mm "
+                      f"on {100 * r['within_reachable_fraction']:.1f} % of the reachable target)")
     log.progress(f"simulate: within {settings['within_mm']:g} mm on {100 * o['within_fraction']:.1f} % of "
                  f"the target, leftover mean {o['leftover_mean_mm']:.2f} mm, gouge max "
-                 f"{o['gouge_max_mm']:.2f} mm, untouched {100 * o['untouched_fraction']:.1f} %; "
-                 f"wrote {out}, {FIDELITY}, {PREVIEW}")
+                 f"{o['gouge_max_mm']:.2f} mm, {untouched}; wrote {out}, {FIDELITY}, {PREVIEW}")

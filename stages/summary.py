@@ -73,8 +73,14 @@ def format_summary(folder: Path, reports: dict) -> list[str]:
                      f"{100 * r['cut']['time_in_window_fraction']:.0f} %")
     if "fidelity" in reports:
         o = reports["fidelity"]["overall"]
-        lines.append(f"simulated carving: {100 * o['within_fraction']:.1f} % within tolerance, "
-                     f"{100 * o['untouched_fraction']:.1f} % untouched, deepest gouge {o['gouge_max_mm']:.2f} mm")
+        untouched = f"{100 * o['untouched_fraction']:.1f} % untouched"
+        if "reach" in o:
+            r = o["reach"]
+            untouched += (f" ({100 * r['untouched_unreachable_fraction']:.1f} % unreachable by the cell, "
+                          f"{100 * r['untouched_reachable_fraction']:.1f} % reachable; "
+                          f"{100 * r['within_reachable_fraction']:.1f} % of the reachable target within tolerance)")
+        lines.append(f"simulated carving: {100 * o['within_fraction']:.1f} % within tolerance, {untouched}, "
+                     f"deepest gouge {o['gouge_max_mm']:.2f} mm")
     width = max(len(label) for label, _ in OUTPUTS) + 1
     lines += [f"{label + ':':<{width}} {folder / name}" for label, name in OUTPUTS if (folder / name).exists()]
     return lines

@@ -251,3 +251,72 @@ def test_trajectory_without_tool_poses_uses_forward_kinematics(job):
     np.testing.assert_allclose(poses[:6], rc.tool_poses(q[:6], "rect-10"), atol=1e-12)
     np.testing.assert_allclose(poses[6:], rc.tool_poses(q[6:], "round-10"), atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(poses[:, :3, :3]), 1.0, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def box_reach(job, tmp_path_factory):
+    """The box's reach map from the real stage, with its reasons replaced by known ones: the top
+    reachable, the bottom out of reach, the sides tool-workpiece (the areas are then known)."""
+    from stages.cli import main
+    from sculpt.core.artefacts import encode_npz
+
+    d = tmp_path_factory.mktemp("reach")
+    out = d / "reach.npz"
+    assert main(["reach", "-q", "--patches", str(job / "patches.npz"), "--cell", str(job / "cell.json"),
+                 "-o", str(out)]) == 0
+    patches = load_npz(job / "patches.npz", "sculpt.patches")
+    V, F = patches["vertices"], patches["faces"]
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    nz = n[:, 2] / np.linalg.norm(n, axis=1)
+    reason = np.where(nz > 0.9, 0, np.where(nz < -0.9, 1, 3)).astype(np.int8)
+    with np.load(out, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "meta"}
+        meta = json.loads(str(z["meta"][()]))
+    arrays["reason"], arrays["reachable"] = reason, reason == 0
+    out.write_bytes(encode_npz(meta, arrays))
+    return out
+
+
+def test_reach_map_splits_the_untouched_area(job, box_reach, tmp_path, run_cli):
+    """Cuts over the top only: the bottom (900 of 4200 mm^2), out of reach, is untouched for that
+    reason; the top, the only reachable face, is carved within 1 mm; nothing reachable is left."""
+    ys = np.arange(-0.021, 0.0211, 0.007)
+    poses = write_poses(tmp_path / "poses.npz", job, *_top_cuts(z_blade=0.0205, ys=ys))
+    out = tmp_path / "carved.ply"
+    rc, _, err = run_cli("simulate", "-q", "--patches", job / "patches.npz", "--cell", job / "cell.json",
+                         "--poses", poses, "--reach", box_reach, "-o", out)
+    assert rc == 0, err
+    fid = json.loads((tmp_path / "fidelity.json").read_text())
+    o, r = fid["overall"], fid["overall"]["reach"]
+    assert abs(r["reachable_fraction"] - 900 / 4200) < 1e-9
+    assert r["within_reachable_fraction"] > 0.995
+    assert r["untouched_reachable_fraction"] < 0.005
+    assert abs(r["untouched_by_reason"]["out_of_reach"] - 900 / 4200) < 1e-9
+    assert r["untouched_by_reason"]["self_collision"] == 0.0
+    assert abs(r["untouched_reachable_fraction"] + r["untouched_unreachable_fraction"] - o["untouched_fraction"]) < 1e-12
+    assert abs(sum(r["untouched_by_reason"].values()) - r["untouched_unreachable_fraction"]) < 1e-12
+    assert fid["inputs"]["reach"] == _sha(box_reach)
+    assert fid["patches"][0]["reach"]["reachable_fraction"] == pytest.approx(900 / 4200)
+    # the same run without the map: the same figures, no split
+    rc, _, err = run_cli("simulate", "-q", "--patches", job / "patches.npz", "--cell", job / "cell.json",
+                         "--poses", poses, "-o", tmp_path / "plain" / "carved.ply")
+    assert rc == 0, err
+    plain = json.loads((tmp_path / "plain" / "fidelity.json").read_text())["overall"]
+    assert "reach" not in plain and {k: v for k, v in o.items() if k != "reach"} == plain
+    assert (tmp_path / "plain" / "preview.png").read_bytes() != (tmp_path / "preview.png").read_bytes()
+
+
+def test_reach_map_of_another_mesh_is_refused(job, box_reach, tmp_path, run_cli):
+    from sculpt.core.artefacts import encode_npz
+
+    with np.load(box_reach, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "meta"}
+        meta = json.loads(str(z["meta"][()]))
+    meta["mesh_sha256"] = "0" * 64
+    other = tmp_path / "other.npz"
+    other.write_bytes(encode_npz(meta, arrays))
+    poses = write_poses(tmp_path / "poses.npz", job, *_top_cuts())
+    rc, _, err = run_cli("simulate", "-q", "--patches", job / "patches.npz", "--cell", job / "cell.json",
+                         "--poses", poses, "--reach", other, "-o", tmp_path / "carved.ply")
+    assert rc == 2 and "other.npz" in err and "mesh_sha256" in err
+    assert not (tmp_path / "carved.ply").exists() and not (tmp_path / "fidelity.json").exists()

@@ -96,14 +96,42 @@ def seam_events(result: SweepResult, breaks_at_step: np.ndarray) -> tuple[np.nda
     return pts[order], kind[order]
 
 
-def _figures(dev, touch, w, within, gouge_at, touch_at, below, n_events, hotspot) -> dict:
-    """Figures of one set of samples: deviation dev, tool distance touch, weights w (m, m^2)."""
+def reach_figures(dev: np.ndarray, untouched: np.ndarray, w: np.ndarray, reason: np.ndarray, within: float,
+                  reasons: tuple[str, ...]) -> dict:
+    """What the reach map says of a set of samples: the target area the cell reaches, how much of
+    it lies within ``within`` of the carving, and the untouched area split into what the cell
+    cannot reach (by reason) and what it reaches but the tool never came near (a defect of the
+    solve, not of the cell).
+
+    Parameters
+    ----------
+    dev : (S,) deviation (m); untouched : (S,) bool; w : (S,) weights (m^2), total > 0
+    reason : (S,) int, the reach map's reason of each sample's face (0: reachable)
+    reasons : the reason names, index = reason
+    """
+    area = float(w.sum())
+    reach = reason == 0
+    reach_area = float(w[reach].sum())
+    by_reason = {name: float(w[untouched & (reason == k)].sum() / area) for k, name in enumerate(reasons) if k > 0}
+    return {
+        "reachable_fraction": reach_area / area,
+        "within_reachable_fraction": float(w[reach & (np.abs(dev) <= within)].sum() / reach_area) if reach_area > 0
+        else 0.0,
+        "untouched_reachable_fraction": float(w[untouched & reach].sum() / area),
+        "untouched_unreachable_fraction": float(w[untouched & ~reach].sum() / area),
+        "untouched_by_reason": by_reason,
+    }
+
+
+def _figures(dev, touch, w, within, gouge_at, touch_at, below, n_events, hotspot, reach=None) -> dict:
+    """Figures of one set of samples: deviation dev, tool distance touch, weights w (m, m^2);
+    ``reach``: (reason per sample, reason names) of a reach map, or None."""
     area = float(w.sum())
     left = np.maximum(-dev, 0.0)
     gouge = np.minimum(np.maximum(dev, 0.0), below)
     if area <= 0:
         return {"area_cm2": 0.0}
-    return {
+    figures = {
         "area_cm2": area * 1e4,
         "within_fraction": float(w[np.abs(dev) <= within].sum() / area),
         "deviation_mean_mm": float(np.sum(w * dev) / area * 1e3),
@@ -120,6 +148,9 @@ def _figures(dev, touch, w, within, gouge_at, touch_at, below, n_events, hotspot
         "seam_events_per_cm2": float(n_events / (area * 1e4)),
         "seam_hotspot": int(hotspot),
     }
+    if reach is not None:
+        figures["reach"] = reach_figures(dev, touch > touch_at, w, reach[0], within, reach[1])
+    return figures
 
 
 def carved_at(grid: BrickGrid, P: np.ndarray, stock_at=None) -> np.ndarray:
@@ -133,7 +164,8 @@ def carved_at(grid: BrickGrid, P: np.ndarray, stock_at=None) -> np.ndarray:
 
 def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, patch_names: list[str],
              result: SweepResult, breaks_at_step: np.ndarray, *, below: float, within: float,
-             gouge: float, touch: float, sample: float, seam_radius: float, stock_at=None) -> dict:
+             gouge: float, touch: float, sample: float, seam_radius: float, stock_at=None,
+             reach: tuple[np.ndarray, tuple[str, ...]] | None = None) -> dict:
     """Fidelity figures (lengths in mm, areas in cm^2), overall and per patch.
 
     Parameters
@@ -147,6 +179,8 @@ def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, p
         interpolation of it, within a voxel at sharp edges of the target); default: the band's
     below, within, gouge, touch, sample, seam_radius : thresholds (m), see cell.json ``simulate``
         (:func:`sculpt.simulate.simulation.fidelity_thresholds`)
+    reach : (face reason (F,) int, reason names) of a reach map (reason 0: reachable), or None;
+        with it every set of figures gets ``reach`` (:func:`reach_figures`)
 
     Returns
     -------
@@ -157,6 +191,7 @@ def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, p
     dev = carved_at(grid, P, stock_at)
     tch = grid.sample(grid.tool, P, empty=grid.clip, solid=grid.clip)
     label = np.asarray(face_label)[face]
+    sample_reason = None if reach is None else np.asarray(reach[0], dtype=np.int64)[face]
     ev_pts, _ = seam_events(result, breaks_at_step)
     if len(ev_pts):
         _, ev_face, _ = target.closest(ev_pts)
@@ -172,8 +207,10 @@ def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, p
         sel = label == pid
         evs = ev_label == pid
         fig = _figures(dev[sel], tch[sel], w[sel], n_events=int(evs.sum()),
-                       hotspot=int(ev_near[evs].max()) if evs.any() else 0, **args)
+                       hotspot=int(ev_near[evs].max()) if evs.any() else 0,
+                       reach=None if reach is None else (sample_reason[sel], tuple(reach[1])), **args)
         patches.append({"name": name, **fig})
-    overall = _figures(dev, tch, w, n_events=len(ev_pts), hotspot=int(ev_near.max()) if len(ev_near) else 0, **args)
+    overall = _figures(dev, tch, w, n_events=len(ev_pts), hotspot=int(ev_near.max()) if len(ev_near) else 0,
+                       reach=None if reach is None else (sample_reason, tuple(reach[1])), **args)
     removed = float(result.removed.sum()) * grid.voxel ** 3
     return {"overall": overall, "patches": patches, "samples": int(len(P)), "removed_volume_cm3": removed * 1e6}

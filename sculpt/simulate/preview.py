@@ -34,6 +34,10 @@ AMBIENT, KEY, FILL, SPECULAR, SHININESS = 0.28, 0.52, 0.25, 0.25, 40
 #: shading of the deviation map, ambient and facing weights: its colours stay readable, the
 #: shape still shows
 DEVIATION_AMBIENT, DEVIATION_FACING = 0.55, 0.45
+#: target the cell cannot reach: diagonal grey stripes over the deviation, this many pixels a
+#: period (wide enough to read at preview size, narrow enough that the colour still shows)
+HATCH_PX = 8
+UNREACHABLE = np.array([0.45, 0.45, 0.50])
 
 DPI = 100                 #: pixels per inch of the figure: sizes below are in pixels
 SCALE_BAR_PX = 140        #: room right of the panels for the colour bar and its label
@@ -201,6 +205,15 @@ class View:
         return img
 
 
+def _untouched(o: dict) -> str:
+    """The untouched area, split by the reach map where there is one."""
+    if "reach" not in o:
+        return f"untouched {100 * o['untouched_fraction']:.1f} %"
+    r = o["reach"]
+    return (f"untouched {100 * o['untouched_fraction']:.1f} % ({100 * r['untouched_unreachable_fraction']:.1f} % "
+            f"unreachable by the cell, hatched; {100 * r['untouched_reachable_fraction']:.1f} % reachable, not carved)")
+
+
 def caption_lines(figures: dict, within_mm: float, width_px: int) -> list[str]:
     """The overall fidelity figures as at most :data:`MAX_CAPTION_LINES` lines of text."""
     o = figures
@@ -209,7 +222,7 @@ def caption_lines(figures: dict, within_mm: float, width_px: int) -> list[str]:
     parts = [f"within {within_mm:g} mm: {100 * o['within_fraction']:.1f} % of {o['area_cm2']:.0f} cm^2",
              f"leftover mean {o['leftover_mean_mm']:.2f} mm, p95 {o['leftover_p95_mm']:.2f} mm",
              f"gouge max {o['gouge_max_mm']:.2f} mm",
-             f"untouched {100 * o['untouched_fraction']:.1f} %",
+             _untouched(o),
              f"tool entries+exits {o['seam_events']} (most in one spot {o['seam_hotspot']})"]
     per_line = max(-(-len(parts) // MAX_CAPTION_LINES), int(width_px // FIGURE_TEXT_PX))
     return ["   ".join(parts[i:i + per_line]) for i in range(0, len(parts), per_line)]
@@ -226,10 +239,11 @@ def row_heights(dirs: list[np.ndarray], points: np.ndarray, panel: int) -> list[
     return heights
 
 
-def row_images(view: View, target_V, target_F, carved_V, carved_F, deviation, norm, cmap):
+def row_images(view: View, target_V, target_F, carved_V, carved_F, deviation, norm, cmap, unreachable=None):
     """The three (H, W, 3) images of one view: the target, the predicted carving, and the
-    deviation of the visible target points (warm = clay left above the target)."""
-    _, Pt, Nt, mt = view.render(target_V, target_F)
+    deviation of the visible target points (warm = clay left above the target); the faces
+    ``unreachable`` (F,) bool marks are hatched in the deviation."""
+    ft, Pt, Nt, mt = view.render(target_V, target_F)
     img_t = view.shade(Nt, mt, TARGET)
     _, _, Nc, mc = view.render(carved_V, carved_F)
     img_c = view.shade(Nc, mc, CLAY)
@@ -237,6 +251,10 @@ def row_images(view: View, target_V, target_F, carved_V, carved_F, deviation, no
     dev[mt] = -deviation(Pt[mt]) * 1e3
     lum = DEVIATION_AMBIENT + DEVIATION_FACING * np.clip(Nt @ (-view.R[2]), 0.0, 1.0)
     img_d = cmap(norm(dev))[..., :3] * lum[..., None]
+    if unreachable is not None:
+        y, x = np.indices(mt.shape)
+        hatch = mt & np.asarray(unreachable, bool)[np.where(mt, ft, 0)] & ((x + y) % HATCH_PX < HATCH_PX // 2)
+        img_d[hatch] = UNREACHABLE
     img_d[~mt] = 1.0
     return img_t, img_c, img_d
 
@@ -273,7 +291,7 @@ def _draw_header(fig, norm, cmap, title: str, lines: list[str], header: int, pan
 
 def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndarray, carved_F: np.ndarray,
                    deviation, incline: np.ndarray, figures: dict, title: str, width_px: int,
-                   scale_mm: float, within_mm: float) -> bytes:
+                   scale_mm: float, within_mm: float, unreachable: np.ndarray | None = None) -> bytes:
     """The preview picture as PNG bytes; the same arguments give the same bytes.
 
     Parameters
@@ -287,6 +305,7 @@ def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndar
     width_px : image width (cell.json ``simulate.preview_px``)
     scale_mm : half-range of the deviation colour scale (mm)
     within_mm : the fidelity threshold (for the caption)
+    unreachable : (F,) bool, target faces the reach map says the cell cannot reach (hatched), or None
     """
     import matplotlib
 
@@ -307,7 +326,7 @@ def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndar
     cmap = matplotlib.colormaps["RdBu_r"]
     for r, d in enumerate(dirs):
         view = View(d, both, panel, heights[r])
-        images = row_images(view, target_V, target_F, carved_V, carved_F, deviation, norm, cmap)
+        images = row_images(view, target_V, target_F, carved_V, carved_F, deviation, norm, cmap, unreachable)
         y0 = 1.0 - (header + sum(heights[:r + 1])) / (fig_h * DPI)
         _draw_row(fig, images, d, r == 0, y0, heights[r], panel, width_px, fig_h, small)
     _draw_header(fig, norm, cmap, title, lines, header, panel, width_px, fig_h, small)

@@ -116,7 +116,7 @@ def fidelity_thresholds(settings: dict) -> dict:
 def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: list[str],
           poses: np.ndarray, breaks: np.ndarray, pose_tool: np.ndarray, tools: list[Tool],
           settings: dict | None = None, stock_surface: SurfaceDistance | None = None,
-          dense: bool = False) -> Simulation:
+          dense: bool = False, reach: tuple[np.ndarray, tuple[str, ...]] | None = None) -> Simulation:
     """Simulate the carving of the target (V, F) by the tool poses.
 
     Parameters
@@ -130,6 +130,8 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
     settings : cell.json ``simulate`` (mm, deg); missing keys take :data:`DEFAULTS`
     stock_surface : a closed stock mesh's distance queries (else the offset stock)
     dense : the poses are densely sampled (a timed trajectory): thin them first
+    reach : (reason per face (F,), reason names) of a reach map: the fidelity figures then split
+        the untouched area into unreachable and reachable (:func:`~sculpt.simulate.fidelity.reach_figures`)
     """
     cfg = {**DEFAULTS, **(settings or {})}
     h = cfg["voxel_mm"] * MM
@@ -151,13 +153,13 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
     cut_depth = min(t.depth for t in tools)
     grid = build_stock(target, h, cfg["stock_mm"] * MM, cfg["below_mm"] * MM,
                        stock_surface=stock_surface, cut_depth=cut_depth)
-    reach = max(float(np.hypot(t.depth + t.wire_diameter, 0.5 * t.width + t.wire_diameter)) for t in tools)
+    tool_reach = max(float(np.hypot(t.depth + t.wire_diameter, 0.5 * t.width + t.wire_diameter)) for t in tools)
     wire = max(0.5 * t.wire_diameter for t in tools)
     profiles = [LoopProfile.from_tool(t) for t in tools]
     corners = np.stack([p.corners() for p in profiles])[pose_tool] if len(poses) else np.zeros((0, 8, 3))
     near = cfg["touch_mm"] * MM + h
-    relevant = segments_near(grid, poses, corners, reach, near + h)
-    steps = substeps(poses, breaks, h, cfg["max_step_mm"] * MM, np.radians(cfg["max_turn_deg"]), reach, wire,
+    relevant = segments_near(grid, poses, corners, tool_reach, near + h)
+    steps = substeps(poses, breaks, h, cfg["max_step_mm"] * MM, np.radians(cfg["max_turn_deg"]), tool_reach, wire,
                      relevant=relevant)
     step_tool = pose_tool[steps.segment] if len(steps.segment) else np.zeros(0, dtype=np.int64)
     log.progress(f"simulate: sweeping {len(steps.segment)} sub-steps of {len(poses)} poses")
@@ -167,7 +169,7 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
     brk = steps.breaks
     stock_at = _stock_function(target, cfg["stock_mm"] * MM, stock_surface, cut_depth)
     figures = fidelity(grid, target, face_label, patch_names, result, brk, **fidelity_thresholds(cfg),
-                       stock_at=lambda P: stock_at(P, on_target=True))
+                       stock_at=lambda P: stock_at(P, on_target=True), reach=reach)
     return Simulation(grid=grid, result=result, step_tool=step_tool, breaks_at_step=brk, V=Vc, F=Fc,
                       figures=figures, poses_used=len(poses), stock_at=stock_at)
 
