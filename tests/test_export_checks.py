@@ -85,10 +85,9 @@ def test_free_tool_speed(cell_setup):
     assert "limit 25 mm/s" in msg
 
 
-def test_turntable_turned_while_the_arm_moves(cell_setup):
-    """The table jumps in the middle of a free move, where the qd of the file claims the arm is at
-    rest: the pause goes there, and the commanded arm runs into it at full speed."""
-    cfg, cell, tools = cell_setup
+def _table_jump_mid_move(cell):
+    """The synthetic job whose table jumps in the middle of a free move, where the qd of the file
+    claims the arm is at rest (sample m)."""
     arrays = job(cell)
     a, b = SECOND_FREE
     m = (a + b) // 2
@@ -99,10 +98,53 @@ def test_turntable_turned_while_the_arm_moves(cell_setup):
     arrays["qd"][a:b, 6] = 0.0
     arrays["qd"][m] = 0.0
     assert np.abs(job(cell)["qd"][m, :6]).max() > 0.1
-    msg = refusal(cfg, cell, tools, arrays)
+    return arrays, m
+
+
+def test_a_table_jump_while_the_arm_moves_is_not_a_pause(cell_setup):
+    """The pause (where the table turns) is placed where the joint positions are at rest, not
+    where the file's qd says so: the turn is commanded elsewhere, at a stop the check accepts."""
+    from sculpt.export.plan import joint_accel_limit, plan_export, stop_excess
+
+    cfg, cell, tools = cell_setup
+    arrays, m = _table_jump_mid_move(cell)
+    timed = make_timed(arrays)
+    plan = plan_export(timed, cell, cfg, tools)
+    turns = [k for k, acts in plan.actions.items() if any(a.kind == "turntable" for a in acts)]
+    assert m not in turns and m not in plan.figures["pauses"]
+    excess = stop_excess(timed, joint_accel_limit(cell, cfg))
+    assert excess[m] > 0 and all(excess[k] <= 0 for k in turns)
+
+
+def test_turntable_turned_while_the_arm_moves(cell_setup):
+    """Programs that turn the table at a target where the arm moves (here: the turn before the
+    second cut moved into the middle of that cut, a fast one whose targets are the control
+    period apart) are refused, naming the target and the joint."""
+    from sculpt.core.trajectory import CUT
+    from sculpt.export.checks import check_commanded, commanded_motion
+    from sculpt.export.plan import plan_export
+    from sculpt.export.program import build_programs
+
+    cfg, cell, tools = cell_setup
+    timed = make_timed(job(cell, table_steps=(0, 60, 60), cut_s=0.3))
+    plan = plan_export(timed, cell, cfg, tools)
+    programs = build_programs(timed, plan, cell, cfg, tools, PROV)
+    pause = plan.figures["pauses"][1]
+    prog = next(p for p in programs if pause in p.actions)
+    cut = np.flatnonzero((np.asarray(timed.segment) == CUT) & (np.arange(timed.K) > pause))
+    cut = cut[:np.argmax(np.diff(cut) > 1)] if (np.diff(cut) > 1).any() else cut
+    moving = int(prog.targets[np.searchsorted(prog.targets, cut[len(cut) // 2])])
+    prog.actions[moving] = prog.actions.pop(pause)
+    # the plan's table as such programs hold it (turned at ``moving``): only the turn is wrong
+    q_cmd = plan.q_cmd.copy()
+    q_cmd[pause:moving, 6] = q_cmd[pause - 1, 6]
+    motion = commanded_motion(programs, plan, timed, cfg, STEP)
+    with pytest.raises(InfeasibleError) as e:
+        check_commanded(motion, programs, q_cmd, timed, cell, cfg, tools)
+    msg = str(e.value)
     print(msg)
     assert msg.startswith("the turntable turns at target ")
-    assert f"(sample {m}, t = {m * 0.008:.3f} s) while the arm moves: the arm arrives on joint" in msg
+    assert f"(sample {moving}, t = {timed.t[moving]:.3f} s) while the arm moves: the arm arrives on joint" in msg
 
 
 def test_the_velocities_of_the_timed_file_are_only_a_hint(cell_setup):

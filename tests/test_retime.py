@@ -152,6 +152,37 @@ def test_every_sample_within_every_limit_and_consistent():
     np.testing.assert_allclose(timed["tool_velocity"], np.einsum("kij,kj->ki", J[:, :3], timed["qd"]), atol=1e-12)
 
 
+def test_the_controllers_chords_stay_within_every_limit():
+    """The controller moves linearly in joint space from one sample to the next: on a fast,
+    sharply bent free motion (long control period, high accelerations) the chords' own figures
+    (joint speed dq/dt, tool speed |J dq/dt| at either end, second differences, 2 |dq| / dt^2
+    from and to the rests at the piece ends) stay within the limits, by the fake arm's own
+    Jacobian."""
+    s = np.linspace(0.0, 1.0, 60)
+    q = np.stack([0.3 + 1.2 * s, -0.8 + 1.6 * np.sin(4.0 * s), 0 * s], 1)
+    seg, cut, patch, tool = labels(len(q), segment=FREE, cut_id=-1, patch_id=-1)
+    # no margin: the path's own samples may use the limits whole (the chords then exceed them by
+    # about 1.6 % where they are not checked)
+    lim = make_limits(nq=3, speed=[5.0] * 3, accel=[50.0] * 3, margin=0.0, free=0.6, period=0.016)
+    timed = retime(q, seg, cut, patch, tool, lim, planar_2r)
+    dt = lim.control_period_s
+    qs, piece = timed["q"], timed["piece"]
+    same = piece[1:] == piece[:-1]
+    dq = np.diff(qs, axis=0) / dt
+    _, J = planar_2r(qs, 0)
+    tool_speed = np.maximum(np.linalg.norm(np.einsum("kij,kj->ki", J[:-1, :3], dq), axis=1),
+                            np.linalg.norm(np.einsum("kij,kj->ki", J[1:, :3], dq), axis=1))
+    tol = 1 + 1e-9
+    assert (tool_speed[same] <= lim.free_tool_speed * tol).all()
+    assert (np.abs(dq[same]) <= lim.joint_speed * tol).all()
+    inner = same[1:] & same[:-1]
+    assert (np.abs(np.diff(dq, axis=0))[inner] / dt <= lim.joint_accel * tol).all()
+    first = np.r_[True, ~same[:-1]] & same                     # the first chord of each piece
+    assert (2 * np.abs(dq[first]) / dt <= lim.joint_accel * tol).all()
+    # the timing is near time-optimal still: some figure binds
+    assert tool_speed.max() > 0.95 * lim.free_tool_speed or np.abs(dq).max() > 0.95 * lim.joint_speed.max()
+
+
 def test_grid_is_refined_where_samples_break_a_limit():
     # coarse waypoints on a wavy path, gridpoints = waypoints, no margin: samples between
     # gridpoints exceed the acceleration limit until the grid is refined there

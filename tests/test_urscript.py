@@ -832,12 +832,13 @@ def _turns_between_cuts(cell, fractions, angles):
     the arm at rest at the rest samples at ``fractions`` of the gap's rest samples, to each of
     ``angles`` (rad) and at the last one to the next cut's (retime's output for stops).
     Returns (arrays, the turn samples)."""
+    from sculpt.export.plan import stop_excess
+
     arrays = job(cell, table_steps=(0, 60, 60))
     q, qd, qdd = arrays["q"], arrays["qd"], arrays["qdd"]
     cut = arrays["cut_id"]
     end0, start1 = int(np.flatnonzero(cut == 0)[-1]) + 1, int(np.flatnonzero(cut == 1)[0])
-    amax = cell.acceleration_limit
-    rest = np.flatnonzero((np.abs(qd[end0:start1]) <= amax * 0.008).all(axis=1)) + end0
+    rest = np.flatnonzero(stop_excess(make_timed(arrays), cell.acceleration_limit)[end0:start1] <= 0.0) + end0
     ks = [int(rest[int(f * len(rest))]) for f in fractions]
     assert end0 < ks[0] and ks == sorted(set(ks)) and ks[-1] < start1
     bounds = [end0] + ks + [start1]

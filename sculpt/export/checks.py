@@ -52,7 +52,7 @@ import numpy as np
 from ..core.errors import InfeasibleError, UserError
 from ..core.trajectory import CUT, FREE, INTER, Timed
 from ..core.trajectory import turn_configurations as held_arm_turns
-from .plan import ARM_DOF, Plan, joint_accel_limit, turntable_settings
+from .plan import ARM_DOF, Plan, joint_accel_limit, speed_caps, turntable_settings
 
 #: absolute slack of the position and angle comparisons (rad): float noise, not a tolerance
 ANGLE_EPS = 1e-9
@@ -259,15 +259,6 @@ def _check_turns_at_rest(motion: CommandedMotion, start, end, cap, amax, refuse)
                     f"{refuse.names[j]} at {v:.6g} rad/s over {motion.h[k]:.6g} s, more than a stop within the "
                     f"acceleration limit allows ({amax[j] * motion.h[k] / 2:.6g} rad/s: {fig[k, j]:.6g} rad/s^2, "
                     f"limit {amax[j]:.6g} rad/s^2); refusing to write a program", file=refuse.file)
-
-
-def speed_caps(cell_cfg: dict) -> dict:
-    """Tool speed cap (m/s) per segment kind: the cell's cut window top, approach/retract cap
-    (default: the window top) and free-motion cap."""
-    lim = cell_cfg["limits"]
-    cut = lim["cut_speed_max_mm_s"] * 1e-3
-    inter = cut if lim["inter_tool_speed_mm_s"] is None else lim["inter_tool_speed_mm_s"] * 1e-3
-    return {CUT: cut, INTER: inter, FREE: lim["free_tool_speed_mm_s"] * 1e-3}
 
 
 def _check_tool_speed(motion: CommandedMotion, v: np.ndarray, timed, cell, cell_cfg: dict, tools: dict,

@@ -24,9 +24,10 @@ own table angle off cut (it interpolates between cuts) but the commanded one
 (``Plan.q_cmd``): held until the pause, turned there with the arm at rest.
 
 Pauses. Table turns, tool changes and program splits happen at a pause: of
-the samples between two cuts where the arm is at rest (speed below what the
-acceleration limit removes in one control period; retime stops the arm at
-every join of its pieces), the one where the tool is farthest from the
+the samples between two cuts where the arm is at rest (the joints move no more in
+the control periods beside it than the acceleration limit allows from rest,
+:func:`stop_excess`; retime stops the arm at every join of its pieces), the one
+where the tool is farthest from the
 workpiece origin (or, with the target mesh, clears it most while the table turns).
 """
 
@@ -38,7 +39,7 @@ import numpy as np
 
 from ..core import log
 from ..core.errors import InfeasibleError, UserError
-from ..core.trajectory import CUT, Timed, runs
+from ..core.trajectory import CUT, FREE, INTER, Timed, runs
 from ..robot.model import TURN_TIE_DEG
 
 #: the arm's joints (the turntable, when there is one, is the next column)
@@ -74,6 +75,15 @@ def turntable_settings(cell_cfg: dict) -> dict | None:
     tt = fill_defaults(tt, root["$defs"]["turntable"], root)
     tt["channel"] = fill_defaults(tt.get("channel") or {"kind": "socket"}, root["$defs"]["channel"], root)
     return tt
+
+
+def speed_caps(cell_cfg: dict) -> dict:
+    """Tool speed cap (m/s) per segment kind: the cell's cut window top, approach/retract cap
+    (default: the window top) and free-motion cap."""
+    lim = cell_cfg["limits"]
+    cut = lim["cut_speed_max_mm_s"] * 1e-3
+    inter = cut if lim["inter_tool_speed_mm_s"] is None else lim["inter_tool_speed_mm_s"] * 1e-3
+    return {CUT: cut, INTER: inter, FREE: lim["free_tool_speed_mm_s"] * 1e-3}
 
 
 def loop_points(tool) -> np.ndarray:
@@ -136,7 +146,7 @@ def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_s
 
 
 def thin_stretch(q: np.ndarray, t: np.ndarray, cell, tool, P_tool: np.ndarray, tol: float, max_dt: float,
-                 data=None) -> tuple[np.ndarray, float]:
+                 data=None, cap: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Targets of one stretch of samples, thinned under linear joint interpolation (eq. 8).
 
     Parameters
@@ -145,6 +155,9 @@ def thin_stretch(q: np.ndarray, t: np.ndarray, cell, tool, P_tool: np.ndarray, t
     t : (L,) times (s)
     P_tool : (M, 3) tool-frame points whose deviation counts (TCP, loop corners), m
     tol : largest allowed deviation (m); max_dt : longest time between two targets (s)
+    cap : (L,) tool speed cap at each sample (m/s), or None: the TCP speed of the commanded
+        motion between two targets (:func:`interval_speed`) stays under the strictest cap of
+        the samples it spans, where a target between them can bring it there
 
     Returns
     -------
@@ -156,7 +169,9 @@ def thin_stretch(q: np.ndarray, t: np.ndarray, cell, tool, P_tool: np.ndarray, t
     one batched pass): from each target the next is the farthest sample (doubling, then
     bisection) keeping every sample in between under 0.8 tol. Then the exact check: forward
     kinematics of every interpolated sample (one batched pass); an interval over ``tol`` gets
-    its middle sample as an extra target, until none is.
+    its middle sample as an extra target, until none is; so does an interval whose commanded
+    tool speed exceeds its cap (the chord between two targets of a motion that speeds up and
+    slows down again is faster, in places, than the motion itself).
     """
     L = len(t)
     if L == 1:
@@ -198,11 +213,33 @@ def thin_stretch(q: np.ndarray, t: np.ndarray, cell, tool, P_tool: np.ndarray, t
     tg = np.asarray(targets, dtype=np.int64)
     while True:
         dev = interval_deviation(q, t, tg, X, cell, tool, P_tool, data)
-        over = np.flatnonzero(dev > tol)
+        bad = dev > tol
+        if cap is not None:
+            speed, limit = interval_speed(q, t, tg, JX[:, 0], cap)
+            bad |= (speed > limit) & (np.diff(tg) > 1)
+        over = np.flatnonzero(bad)
         if over.size == 0:
             return tg, float(dev.max()) if dev.size else 0.0
         mids = (tg[over] + tg[over + 1]) // 2
         tg = np.unique(np.concatenate([tg, mids]))
+
+
+def interval_speed(q, t, targets, J_tcp, cap) -> tuple[np.ndarray, np.ndarray]:
+    """The commanded TCP speed between consecutive targets and its cap, (N-1,) each (m/s): the
+    largest ``|J_tcp[k] v|`` over the samples k of an interval, both ends included, with v its
+    constant joint speed under linear interpolation, and the smallest ``cap`` (L,) there.
+    J_tcp (L, 3, nq): the TCP's position Jacobians at the samples (those at the interpolated
+    configurations differ by the thinning tolerance only)."""
+    v = np.diff(q[targets], axis=0) / np.diff(t[targets])[:, None]            # (N-1, nq)
+    lens = np.diff(targets) + 1
+    interval = np.repeat(np.arange(len(v)), lens)
+    k = np.concatenate([np.arange(a, b + 1) for a, b in zip(targets[:-1], targets[1:])])
+    sp = np.linalg.norm(np.einsum("kcn,kn->kc", J_tcp[k], v[interval]), axis=1)
+    speed = np.zeros(len(v))
+    limit = np.full(len(v), np.inf)
+    np.maximum.at(speed, interval, sp)
+    np.minimum.at(limit, interval, cap[k])
+    return speed, limit
 
 
 def interval_deviation(q, t, targets, X, cell, tool, P_tool, data=None) -> np.ndarray:
@@ -339,7 +376,7 @@ def place_pauses(timed: Timed, cell, tools: dict, cuts: list, angles: CutAngles,
     the gap is empty. Returns the pauses (C,), the pause clearances (m, with ``clay``) and the
     turns before the pause {gap: (samples, steps)}."""
     tt, steps = angles.tt, angles.steps
-    excess = (np.abs(timed.qd) - amax * timed.control_period).max(axis=1)
+    excess = stop_excess(timed, amax)
     gaps = []
     prev_end = 0
     for (a, b) in cuts:
@@ -350,7 +387,7 @@ def place_pauses(timed: Timed, cell, tools: dict, cuts: list, angles: CutAngles,
         if g1 <= g0:
             pause.append(int(a))
             continue
-        rest = np.flatnonzero(excess[g0:g1] <= 1e-9) + g0
+        rest = np.flatnonzero(excess[g0:g1] <= 0.0) + g0
         if rest.size == 0:
             pause.append(int(g0 + np.argmin(excess[g0:g1])))
             continue
@@ -439,26 +476,51 @@ def command_table(timed: Timed, cell, tools: dict, cuts: list, pause: list, vias
                                              if act.kind == "turntable"))}
 
 
+def stop_excess(timed: Timed, amax: np.ndarray) -> np.ndarray:
+    """(K,) how far each sample is from a place the programs may stop the arm: the largest, over
+    the arm joints and the two control periods beside the sample, of ``2 |dq| / dt^2 / amax - 1``
+    (<= 0: a stop there holds).
+
+    A program stops the arm at its stops and starts it from rest there, so arriving at (leaving)
+    a stop over one control period dt moves a joint at most ``amax dt^2 / 2``: the joint
+    positions alone say whether that holds, the way the export's check of the commanded targets
+    measures it. A sample next to retime's rest, moving already, fails it."""
+    q = timed.q[:, :ARM_DOF]
+    dt = timed.control_period
+    step = 2.0 * np.abs(np.diff(q, axis=0)) / (dt * dt) / np.asarray(amax, float)[:ARM_DOF] - 1.0   # (K-1, 6)
+    fig = np.full(len(q), -1.0)
+    if len(step):
+        per = step.max(axis=1)
+        fig[1:] = np.maximum(fig[1:], per)
+        fig[:-1] = np.maximum(fig[:-1], per)
+    return fig
+
+
 def check_stops(timed: Timed, stops: list, amax: np.ndarray, file=None) -> None:
     """The timed trajectory must be at rest where the programs stop (pauses with actions,
-    program ends): InfeasibleError otherwise (the pauses are placed on its velocities)."""
-    hold = np.abs(timed.qd[stops]) - amax * timed.control_period
-    bad = np.flatnonzero((hold > 1e-9).any(axis=1))
+    program ends, :func:`stop_excess`): InfeasibleError otherwise."""
+    excess = stop_excess(timed, amax)[stops]
+    bad = np.flatnonzero(excess > 0.0)
     if bad.size:
         k = stops[bad[0]]
         raise InfeasibleError(
             f"the arm must stop at sample {k} (t = {timed.t[k]:.3f} s) for a turntable turn, tool change or "
-            f"program end, but the timed trajectory moves there at {np.abs(timed.qd[k]).max():.4f} rad/s "
-            f"(more than one control period of acceleration, {amax.min() * timed.control_period:.4f} rad/s); "
-            f"retime must bring the arm to rest between cuts", file=file, field="qd")
+            f"program end, but the timed trajectory moves there (a joint travels {1 + excess[bad[0]]:.2f} times "
+            f"what its acceleration limit allows in one control period from rest); retime must bring the arm "
+            f"to rest between cuts", file=file, field="q")
 
 
 def thin(timed: Timed, cell, tools: dict, q_cmd: np.ndarray, tool_at: np.ndarray, breaks: list, tol: float,
-         max_dt: float, data=None):
+         max_dt: float, data=None, caps: dict | None = None):
     """Thin every stretch between two ``breaks`` (cut ends, pauses, stops) under linear joint
-    interpolation (:func:`thin_stretch`). Returns the targets (N,) and the largest deviation on
-    cut stretches and on the others (m)."""
+    interpolation (:func:`thin_stretch`), the commanded tool speed under ``caps`` (segment kind
+    -> m/s, :func:`speed_caps`) where given. Returns the targets (N,) and the largest deviation
+    on cut stretches and on the others (m)."""
     cut_mask = timed.segment == CUT
+    cap = None
+    if caps is not None:
+        seg = np.asarray(timed.segment)
+        cap = np.select([seg == CUT, seg == INTER], [caps[CUT], caps[INTER]], caps[FREE])
     targets = [0]
     worst_cut, worst_free = 0.0, 0.0
     log.progress(f"export-urscript: thinning {timed.K} samples in {len(breaks) - 1} stretches")
@@ -466,7 +528,8 @@ def thin(timed: Timed, cell, tools: dict, q_cmd: np.ndarray, tool_at: np.ndarray
         tool = tools[timed.tool_names[tool_at[s0 + 1 if s1 > s0 else s0]]]
         P = loop_points(tool)
         seg = slice(s0, s1 + 1)
-        idx, worst = thin_stretch(q_cmd[seg], timed.t[seg], cell, tool, P, tol, max_dt, data)
+        idx, worst = thin_stretch(q_cmd[seg], timed.t[seg], cell, tool, P, tol, max_dt, data,
+                                  None if cap is None else cap[seg])
         targets.extend((s0 + idx[1:]).tolist())
         if cut_mask[s0 + 1 if s1 > s0 else s0]:
             worst_cut = max(worst_cut, worst)
@@ -509,7 +572,7 @@ def plan_export(timed: Timed, cell, cell_cfg: dict, tools: dict, file=None, clay
     for a, b in cuts:
         breaks |= {a, b - 1}
     targets, worst_cut, worst_free = thin(timed, cell, tools, q_cmd, tool_at, sorted(breaks), tol,
-                                          float(ex["max_target_dt_s"]), data)
+                                          float(ex["max_target_dt_s"]), data, speed_caps(cell_cfg))
     blend = np.zeros(targets.size)
     if ex["motion"] == "movej":
         blend = blend_radii(targets, q_cmd, timed, cell, tools, tool_at, ex, set(stops), data)

@@ -17,7 +17,7 @@ import numpy as np
 from .. import __version__
 from ..core.errors import InfeasibleError, UserError
 from ..core.trajectory import CUT, Timed
-from .plan import ARM_DOF, Action, Plan, joint_accel_limit, turntable_settings
+from .plan import ARM_DOF, Action, Plan, joint_accel_limit, stop_excess, turntable_settings
 
 
 def rotation_vector(R: np.ndarray) -> np.ndarray:
@@ -102,10 +102,6 @@ def _split_programs(plan: Plan, max_targets: int, at_rest: np.ndarray) -> list[t
     return out
 
 
-def _stop_ok(plan: Plan, timed: Timed, sample: int, amax: np.ndarray) -> bool:
-    return bool((np.abs(timed.qd[sample]) <= amax * timed.control_period + 1e-9).all())
-
-
 @dataclass(frozen=True)
 class _Style:
     """What every program of one export writes the same way (from cell.json)."""
@@ -137,7 +133,7 @@ def build_programs(timed: Timed, plan: Plan, cell, cell_cfg: dict, tools: dict,
     """Format the plan as URScript programs (see :mod:`sculpt.export.urscript` for the layout)."""
     ex = cell_cfg["export"]
     amax = joint_accel_limit(cell, cell_cfg)
-    at_rest = np.array([_stop_ok(plan, timed, int(k), amax) for k in plan.targets])
+    at_rest = stop_excess(timed, amax)[plan.targets] <= 0.0
     ranges = _split_programs(plan, int(ex["max_targets_per_program"]), at_rest)
     style = _style(cell, cell_cfg)
     # the tool mounted when a program starts: the one the previous program ended with (a tool

@@ -263,8 +263,35 @@ def _sample_pieces(pts: list, limits: Limits, kinematics: ToolJacobians) -> list
     ``[(s, q, qd, qdd, poses, v)]``, the kinematics of all pieces in a few calls."""
     path = [_path_samples(pt, limits) for pt in pts]
     kin = _batched_kinematics(kinematics, [(pt.piece.tool_index, p[1]) for pt, p in zip(pts, path)])
-    return [(s, q, qd, qdd, poses, np.einsum("kij,kj->ki", J[:, :3, :], qd))
+    return [(s, q, qd, qdd, poses, np.einsum("kij,kj->ki", J[:, :3, :], qd), J)
             for (s, q, qd, qdd), (poses, J) in zip(path, kin)]
+
+
+def _chord_scale(q, J, limits: Limits, cap) -> np.ndarray:
+    """Per sample (K,): the time scaling that brings the motion the controller makes of the
+    samples inside the limits (<= 1: inside). The controller moves linearly in joint space from
+    one sample to the next: at the constant joint speed dq / dt of the chord, the tool at
+    ``|J dq / dt|`` (J at either end), the speed changing by the chords' second difference at a
+    sample and from rest at the piece's ends (2 |dq| / dt^2 over the first and last period).
+    These differ from the path's own speed and acceleration at the samples by the path's
+    curvature over one period, most where the joints accelerate hard on a fast free motion; the
+    export re-checks its programs by them."""
+    K = len(q)
+    need = np.zeros(K)
+    if K < 2:
+        return need
+    dt = limits.control_period_s
+    dq = np.diff(q, axis=0) / dt                                                  # (K-1, nq)
+    tool = np.maximum(np.linalg.norm(np.einsum("kij,kj->ki", J[:-1, :3, :], dq), axis=1),
+                      np.linalg.norm(np.einsum("kij,kj->ki", J[1:, :3, :], dq), axis=1)) / cap
+    joint = np.max(np.abs(dq) / limits.joint_speed, axis=1)
+    per_chord = np.maximum(tool, joint)
+    need[:-1] = per_chord
+    need[1:] = np.maximum(need[1:], per_chord)
+    acc = np.zeros((K, dq.shape[1]))
+    acc[1:-1] = np.abs(np.diff(dq, axis=0)) / dt
+    acc[0], acc[-1] = 2.0 * np.abs(dq[0]) / dt, 2.0 * np.abs(dq[-1]) / dt
+    return np.maximum(need, np.sqrt(np.max(acc / limits.joint_accel, axis=1)))
 
 
 def _grid_gains(jobs: list, kinematics: ToolJacobians) -> list:
@@ -381,13 +408,15 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: ToolJaco
             if refine == 0 and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == len(pieces)):
                 log.progress(f"retime: {k + 1}/{len(pieces)} pieces timed")
         active = []
-        for k, (pt, s_k, samples, need) in _sampled(timed, limits, kinematics).items():
+        for k, (pt, s_k, samples, need, chord) in _sampled(timed, limits, kinematics).items():
             if pt.n_periods == 0:
                 done[k] = (pt, s_k, samples)
                 continue
+            # a finer grid mends what toppra's gridpoints miss; the chords' excess is the control
+            # period's own, which only a slower timing mends
             bad = need > 1.0 + REFINE_ABOVE
             if not bad.any() or refine == MAX_REFINES:
-                mend[k] = (pt, s_k, samples, need)
+                mend[k] = (pt, s_k, samples, np.maximum(need, chord))
             else:
                 grids[k] = _refined(pt.s, s_k[bad])
                 active.append(k)
@@ -406,19 +435,23 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: ToolJaco
                 pt.n_periods = int(np.ceil(pt.n_periods * worst * (1.0 + SLOWDOWN_SLACK)))
                 pt.scale = pt.n_periods * dt / pt.duration_toppra
                 again[k] = pt
-        mend = _sampled(again, limits, kinematics)
+        mend = {k: (pt, s_k, samples, np.maximum(need, chord))
+                for k, (pt, s_k, samples, need, chord) in _sampled(again, limits, kinematics).items()}
     if errors:
         raise errors[min(errors)]
     return done
 
 
 def _sampled(timings: dict, limits: Limits, kinematics: ToolJacobians) -> dict:
-    """{piece: (timing, s_k, (q, qd, qdd, poses, v), need)}: the samples of the pieces' timings
-    {piece: PieceTiming} and the time scaling each sample needs (:func:`_needed_scale`)."""
+    """{piece: (timing, s_k, (q, qd, qdd, poses, v), need, chord)}: the samples of the pieces'
+    timings {piece: PieceTiming} and the time scaling each sample needs, by the path's speed and
+    acceleration there (:func:`_needed_scale`) and by the controller's chords (:func:`_chord_scale`)."""
     out = {}
     for (k, pt), (s_k, *samples) in zip(timings.items(), _sample_pieces(list(timings.values()), limits, kinematics)):
         cap = limits.tool_speed_cap(pt.piece.segment)
-        out[k] = (pt, s_k, samples, _needed_scale(samples[1], samples[2], samples[4], limits, cap))
+        *samples, J = samples
+        out[k] = (pt, s_k, samples, _needed_scale(samples[1], samples[2], samples[4], limits, cap),
+                  _chord_scale(samples[0], J, limits, cap))
     return out
 
 

@@ -260,6 +260,8 @@ def _box_count(S: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 #: long motion without moving along x (a long in-plane drag). A point still undecided there keeps
 #: the unbounded reading: never shallower than the motion's real extent.
 MAX_SCAN = 1024
+#: sub-steps swept between two updates of the progress line (a clock read each: a few per second)
+PROGRESS_EVERY = 500
 
 
 def _x_extent(prof: LoopProfile, P: np.ndarray, sig: np.ndarray, ext: np.ndarray, cap: np.ndarray,
@@ -381,9 +383,10 @@ def sweep(grid: BrickGrid, profile, steps: SubSteps, near: float | None = None,
     last = np.minimum.accumulate(np.where(np.r_[brk[1:], True], idx, K - 1)[::-1])[::-1]    # and its last
     active = np.flatnonzero(live)
     log.info(f"sweep: {K} sub-steps, {len(active)} near the clay")
+    bar = log.Progress("sweep", len(active))
     for n_done, k in enumerate(active):
-        if n_done % 5000 == 0 and n_done:
-            log.progress(f"sweep: sub-step {n_done}/{len(active)}")
+        if n_done % PROGRESS_EVERY == 0 and n_done:
+            bar.update(PROGRESS_EVERY, "sub-steps")
         prof = profiles[which[k]]
         ids = grid.index[lo[k, 0]:hi[k, 0] + 1, lo[k, 1]:hi[k, 1] + 1, lo[k, 2]:hi[k, 2] + 1].ravel()
         ids = ids[ids >= 0]
@@ -404,6 +407,7 @@ def sweep(grid: BrickGrid, profile, steps: SubSteps, near: float | None = None,
             remeasure_depth(prof, steps, k, first[k], last[k], bo, offsets, a0, l0, a1, l1, s, old, h)
         removed[k] = int(np.count_nonzero((s <= 0) & (old > 0) & (grid.stock[ids] < 0)))
         grid.tool[ids] = np.minimum(old, s)
+    bar.close()
     return SweepResult(removed, steps)
 
 
