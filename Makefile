@@ -12,13 +12,16 @@ SCULPT := $(BIN)/sculpt
 EXAMPLE ?= tile
 B      := build/$(EXAMPLE)
 V      ?=
+# the stages' commands are echoed with V set (e.g. V=-v: every command and every iteration);
+# without it each stage says what it made in a line, its warnings and errors name the stage
+Q      := $(if $(V),,@)
 
 .PHONY: all pipeline test bench clean distclean venv golden examples docs
 .SECONDEXPANSION:
 .DELETE_ON_ERROR:
 # every artefact of a run is kept (users version them), none is an intermediate to delete (the
 # stages write atomically: a failed one leaves the artefact it would replace whole, or none)
-.PRECIOUS: build/%/patches.npz build/%/toolpaths.npz build/%/poses.npz build/%/trajectory.npz build/%/timed.npz \
+.PRECIOUS: build/%/patches.npz build/%/reach.npz build/%/toolpaths.npz build/%/poses.npz build/%/trajectory.npz build/%/timed.npz \
 	build/%/program.script build/%/initial/carved.ply build/%/final/carved.ply build/%/optimise/parts.mk
 
 all: pipeline
@@ -39,17 +42,17 @@ test: $(STAMP)
 MESHES = $$(wildcard examples/$$*/*.off examples/$$*/*.obj examples/$$*/*.stl examples/$$*/*.ply examples/$$*/*.glb)
 
 build/%/patches.npz: examples/%/design.json $(MESHES) $(STAMP)
-	$(SCULPT) decompose $(V) --design $< -o $@
+	$(Q)$(SCULPT) decompose $(V) --design $< -o $@
 
 # the reach map: which faces the cell holds the tool on clear, and why the others not (reach.png beside it)
 build/%/reach.npz: build/%/patches.npz examples/%/cell.json examples/%/design.json $(STAMP)
-	$(SCULPT) reach $(V) --patches $< --cell examples/$*/cell.json --design examples/$*/design.json -o $@
+	$(Q)$(SCULPT) reach $(V) --patches $< --cell examples/$*/cell.json --design examples/$*/design.json -o $@
 
 build/%/toolpaths.npz: build/%/patches.npz examples/%/design.json examples/%/cell.json $(STAMP)
-	$(SCULPT) init-paths $(V) --patches $< --design examples/$*/design.json --cell examples/$*/cell.json -o $@
+	$(Q)$(SCULPT) init-paths $(V) --patches $< --design examples/$*/design.json --cell examples/$*/cell.json -o $@
 
 build/%/poses.npz: build/%/toolpaths.npz examples/%/design.json examples/%/cell.json $(STAMP)
-	$(SCULPT) tool-directions $(V) --toolpaths $< --design examples/$*/design.json --cell examples/$*/cell.json -o $@
+	$(Q)$(SCULPT) tool-directions $(V) --toolpaths $< --design examples/$*/design.json --cell examples/$*/cell.json -o $@
 
 # optimise, one target per patch, then the merge: build/X/optimise/<patch id>.npz (+ <id>-report.json).
 # The ids of the patches that have paths are known once poses.npz exists: build/X/optimise/parts.mk
@@ -60,7 +63,7 @@ build/%/poses.npz: build/%/toolpaths.npz examples/%/design.json examples/%/cell.
 # --reuse: a part whose own inputs (its paths, the mesh, the patches before it, cell.json) did not
 # change when poses.npz did is kept, not optimised again (see patch_inputs_sha256 in trajectory.v1).
 build/%/optimise/parts.mk: build/%/poses.npz $(STAMP)
-	ids=$$($(SCULPT) optimise -q --list-patches --poses $<) && mkdir -p $(@D) && \
+	$(Q)ids=$$($(SCULPT) optimise -q --list-patches --poses $<) && mkdir -p $(@D) && \
 	  { printf 'OPTIMISE_PARTS_$* :='; for i in $$ids; do printf ' build/$*/optimise/%s.npz' $$i; done; echo; } > $@
 
 # goals that need no per-patch list (reading it would run decompose .. tool-directions to make it)
@@ -74,7 +77,7 @@ include $(foreach e,$(PART_EXAMPLES),build/$(e)/optimise/parts.mk)
 
 define OPTIMISE_PART
 build/$(1)/optimise/%.npz: build/$(1)/poses.npz build/$(1)/patches.npz examples/$(1)/cell.json $$(STAMP)
-	$$(SCULPT) optimise $$(V) --reuse --patch-id $$* --patches build/$(1)/patches.npz --poses $$< --cell examples/$(1)/cell.json -o $$@
+	$$(Q)$$(SCULPT) optimise $$(V) --reuse --patch-id $$* --patches build/$(1)/patches.npz --poses $$< --cell examples/$(1)/cell.json -o $$@
 endef
 $(foreach e,$(PART_EXAMPLES),$(eval $(call OPTIMISE_PART,$(e))))
 
@@ -84,21 +87,21 @@ $(foreach e,$(PART_EXAMPLES),$(OPTIMISE_PARTS_$(e)) $(addprefix build/$(e)/,patc
 	trajectory.npz timed.npz)):
 
 build/%/trajectory.npz: $$(OPTIMISE_PARTS_$$*) build/%/poses.npz build/%/patches.npz examples/%/cell.json $(STAMP)
-	$(SCULPT) optimise $(V) --merge $(OPTIMISE_PARTS_$*) --patches build/$*/patches.npz --poses build/$*/poses.npz --cell examples/$*/cell.json -o $@
+	$(Q)$(SCULPT) optimise $(V) --merge $(OPTIMISE_PARTS_$*) --patches build/$*/patches.npz --poses build/$*/poses.npz --cell examples/$*/cell.json -o $@
 
 build/%/timed.npz: build/%/trajectory.npz examples/%/cell.json $(STAMP)
-	$(SCULPT) retime $(V) --trajectory $< --cell examples/$*/cell.json -o $@
+	$(Q)$(SCULPT) retime $(V) --trajectory $< --cell examples/$*/cell.json -o $@
 
 build/%/program.script: build/%/timed.npz build/%/patches.npz examples/%/cell.json $(STAMP)
-	$(SCULPT) export-urscript $(V) --timed $< --patches build/$*/patches.npz --cell examples/$*/cell.json -o $@
+	$(Q)$(SCULPT) export-urscript $(V) --timed $< --patches build/$*/patches.npz --cell examples/$*/cell.json -o $@
 
 # the previews: the untouched area split by the reach map into what the cell cannot reach and what it
 # reaches but the tool never came near
 build/%/initial/carved.ply: build/%/poses.npz build/%/patches.npz build/%/reach.npz examples/%/cell.json $(STAMP)
-	$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --poses $< --reach build/$*/reach.npz -o $@
+	$(Q)$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --poses $< --reach build/$*/reach.npz -o $@
 
 build/%/final/carved.ply: build/%/timed.npz build/%/patches.npz build/%/reach.npz examples/%/cell.json $(STAMP)
-	$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --timed $< --reach build/$*/reach.npz -o $@
+	$(Q)$(SCULPT) simulate $(V) --patches build/$*/patches.npz --cell examples/$*/cell.json --timed $< --reach build/$*/reach.npz -o $@
 
 # ends with a table per patch and where the program, the MCAP log (open it in Foxglove), the
 # previews and the reports are

@@ -121,7 +121,7 @@ def run(args) -> int:
     settings = Settings(rolls=int(rs["rolls"]), tilts=tilts, angles=turntable_angles(cell, rs["turntable_step_deg"]),
                         blades=tuple(blades), margin=rs["margin_mm"] * 1e-3)
     table = f"{len(settings.angles)} turntable angles" if cell.has_turntable else "no turntable"
-    log.progress(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {table}, {settings.rolls} rolls, "
+    log.info(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {table}, {settings.rolls} rolls, "
                  f"{len(tilts)} tilts, {len(blades)} blade(s)")
     rm = reach_map(cell, Clay(V, F, opt["stock_thickness_m"]), V, F, label, tooling, spacing, settings)
     figures = summary(rm, label, names)

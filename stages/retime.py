@@ -83,7 +83,7 @@ def run(args) -> int:
     def kinematics(q, ti):
         return cell.tool_jacobians(q, tools[ti], data=data)
 
-    log.progress(f"retime: {len(traj['q'])} waypoints, control period {1000 * limits.control_period_s:g} ms")
+    log.info(f"retime: {len(traj['q'])} waypoints, control period {1000 * limits.control_period_s:g} ms")
     timed = retime(traj["q"], traj["segment"], traj["cut_id"], traj["patch_id"], tool_index, limits,
                    kinematics, file=traj_path, stops=traj["stop"] if "stop" in traj else None)
     broken = violations(timed, limits)

@@ -208,7 +208,7 @@ def run(args) -> int:
     cutting = sim.result.removed > 0
     incline = sim.result.steps.start[cutting, :3, 2] if cutting.any() else poses[:, :3, 2]
     grid = sim.grid
-    log.progress("simulate: preview")
+    log.info("simulate: preview")
     title = f"{Path(patches.meta['params'].get('mesh') or 'model').stem}: predicted carving from {kind}"
     png = render_preview(V, F, sim.V, sim.F, lambda P: sim.deviation(P, on_target=True), incline, o, title, width_px=int(settings["preview_px"]),
                          scale_mm=_colour_scale(o, settings),

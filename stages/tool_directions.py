@@ -137,7 +137,7 @@ def _frames(tp, V, F, tools: dict, t: _PatchTable, curvature_rings: int):
     path_offset = (np.asarray(a["path_offset"], dtype=np.float64) if "path_offset" in a
                    else np.zeros(len(pp)))
     n = len(a["points"])
-    log.progress(f"{NAME}: {n} points on {len(pp)} paths, mesh of {len(F)} faces")
+    log.info(f"{NAME}: {n} points on {len(pp)} paths, mesh of {len(F)} faces")
     curv = None
     if n:  # always: the curvature at every point is recorded even where re-alignment is off
         curv = principal_curvatures(V, F, radius_rings=curvature_rings)
@@ -171,7 +171,7 @@ def _log_frames(fr, point_path: np.ndarray, path_offset: np.ndarray) -> float:
                  f"{largest_turn:.1f} deg)")
     n_fin = int((fr.turn_limited & (path_offset <= 0)[point_path]).sum())
     if n_fin:
-        log.progress(f"{NAME}: {n_fin} frames of finishing paths turned less than the normal "
+        log.info(f"{NAME}: {n_fin} frames of finishing paths turned less than the normal "
                      f"(max_frame_turn_deg_per_mm)")
     n_rough = int((path_offset > 0).sum())
     if n_rough:

@@ -171,7 +171,7 @@ def core_patches(V: np.ndarray, F: np.ndarray, T: np.ndarray, graph: MeshGraph, 
     stroke_group, patch_names, touching = group_strokes(names, strokes, h)
     G = len(patch_names)
     sample_group = stroke_group[strokes.stroke_of_sample()]
-    log.progress(f"decompose: {len(strokes_in)} strokes -> {G} groups; "
+    log.info(f"decompose: {len(strokes_in)} strokes -> {G} groups; "
                  f"{design['geodesic']} distance fields on {len(V)} vertices")
     sources = [(strokes.face[sample_group == g], strokes.bary[sample_group == g]) for g in range(G)]
     distance = distance_fields(V, F, sources, design["geodesic"])

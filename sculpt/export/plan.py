@@ -523,7 +523,7 @@ def thin(timed: Timed, cell, tools: dict, q_cmd: np.ndarray, tool_at: np.ndarray
         cap = np.select([seg == CUT, seg == INTER], [caps[CUT], caps[INTER]], caps[FREE])
     targets = [0]
     worst_cut, worst_free = 0.0, 0.0
-    log.progress(f"export-urscript: thinning {timed.K} samples in {len(breaks) - 1} stretches")
+    log.info(f"export-urscript: thinning {timed.K} samples in {len(breaks) - 1} stretches")
     for s0, s1 in zip(breaks[:-1], breaks[1:]):
         tool = tools[timed.tool_names[tool_at[s0 + 1 if s1 > s0 else s0]]]
         P = loop_points(tool)

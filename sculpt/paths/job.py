@@ -110,7 +110,7 @@ def init_paths(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces
     styles, tools, corners = [None] * n_patches, [None] * n_patches, [None] * n_patches
     for job, style in zip(jobs, job_styles):
         faces = np.asarray(patch_faces[job.patch_id], dtype=np.int64)
-        log.progress(f"init-paths: patch {job.name!r}: {style.name} on {len(faces)} faces")
+        log.info(f"init-paths: patch {job.name!r}: {style.name} on {len(faces)} faces")
         patch = patch_mesh(job, style, V, F, VN, faces, loops, mesh_to_workpiece)
         res = style.generate(style_input(job, patch, mesh_to_workpiece, target))
         if not res.target_faces:        # to global faces (roughing paths' faces are already the target's)

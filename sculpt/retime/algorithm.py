@@ -67,8 +67,6 @@ RETRY_GRID_FACTOR = 4
 PERIOD_ROUNDING_SLACK = 1e-9
 #: Relative overshoot of each slow-down, so that the slowed samples land inside the limits, not on them
 SLOWDOWN_SLACK = 1e-6
-#: Pieces between two progress lines of the first timing round
-PROGRESS_EVERY = 50
 
 
 @dataclass
@@ -385,6 +383,7 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: ToolJaco
     mend = {}            # piece -> (timing, s_k, samples, need): left to time scaling
     known_gains = {}     # piece -> (gridpoints, tool-speed gains there) of its last timing
     active = list(range(len(pieces)))
+    bar = log.Progress("retime", len(pieces))
     for refine in range(MAX_REFINES + 1):
         if not active:
             break
@@ -405,8 +404,8 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: ToolJaco
             timed[k] = pt
             if k in grid_of and pt.s is grid_of[k]:   # not toppra's finer retry grid
                 known_gains[k] = (pt.s, gain_of[k])
-            if refine == 0 and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == len(pieces)):
-                log.progress(f"retime: {k + 1}/{len(pieces)} pieces timed")
+            if refine == 0:
+                bar.update(1, "pieces timed")
         active = []
         for k, (pt, s_k, samples, need, chord) in _sampled(timed, limits, kinematics).items():
             if pt.n_periods == 0:
@@ -437,6 +436,7 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: ToolJaco
                 again[k] = pt
         mend = {k: (pt, s_k, samples, np.maximum(need, chord))
                 for k, (pt, s_k, samples, need, chord) in _sampled(again, limits, kinematics).items()}
+    bar.close()
     if errors:
         raise errors[min(errors)]
     return done

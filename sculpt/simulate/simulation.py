@@ -149,7 +149,7 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
         poses, pose_tool, breaks = poses[keep], pose_tool[keep], breaks[keep]     # breaks are always kept
     check_grid_size(V, F, cfg, min(t.depth for t in tools))
     target = SurfaceDistance(V, F)
-    log.progress("simulate: stock")
+    log.info("simulate: stock")
     cut_depth = min(t.depth for t in tools)
     grid = build_stock(target, h, cfg["stock_mm"] * MM, cfg["below_mm"] * MM,
                        stock_surface=stock_surface, cut_depth=cut_depth)
@@ -162,9 +162,9 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
     steps = substeps(poses, breaks, h, cfg["max_step_mm"] * MM, np.radians(cfg["max_turn_deg"]), tool_reach, wire,
                      relevant=relevant)
     step_tool = pose_tool[steps.segment] if len(steps.segment) else np.zeros(0, dtype=np.int64)
-    log.progress(f"simulate: sweeping {len(steps.segment)} sub-steps of {len(poses)} poses")
+    log.info(f"simulate: sweeping {len(steps.segment)} sub-steps of {len(poses)} poses")
     result = sweep(grid, profiles, steps, near=near, tool_of_step=step_tool)
-    log.progress("simulate: carved surface")
+    log.info("simulate: carved surface")
     Vc, Fc = extract_surface(grid)
     brk = steps.breaks
     stock_at = _stock_function(target, cfg["stock_mm"] * MM, stock_surface, cut_depth)
