@@ -166,6 +166,17 @@ def test_the_golden_case_exports_the_same_bytes(run_cli, tmp_path):
     assert (tmp_path / "program-index.json").read_bytes() == (GOLDEN / "expected" / "program-index.json").read_bytes()
 
 
+def test_the_golden_case_exports_in_movej_too(run_cli, tmp_path):
+    """movej programs stop the arm only at the stops (where it rests): blends round every other
+    target, a cut's ends included, so the re-check accepts them."""
+    out = tmp_path / "program.script"
+    rc, _, err = run_cli("export-urscript", "--motion", "movej", "--timed", GOLDEN / "expected" / "timed.npz",
+                         "--cell", GOLDEN / "case" / "cell.json", "-o", out)
+    assert rc == 0, err
+    text = out.read_text()
+    assert "movej(" in text and "servoj(" not in text
+
+
 def test_the_plan_must_hold_the_table_where_the_programs_do(cell_setup):
     """The clearance re-checks read the plan's configurations: a plan whose table moves between
     two turntable commands (what no program can do) is refused."""

@@ -599,8 +599,9 @@ def blend_radii(targets, q_cmd, timed, cell, tools, tool_at, ex, stops, data=Non
     segment's TCP path length (overlapping blends make the controller stop), and never more than
     ``2 tol / sin(alpha / 2)`` for a TCP turning angle alpha at the target: a quadratic blend
     that starts r before the corner passes 0.5 r sin(alpha / 2) from it, which so stays within
-    the thinning tolerance. 0 at the first and last target, at stops and where the segment kind
-    changes (cut boundaries)."""
+    the thinning tolerance. 0 at the first and last target and at stops: a target without blend
+    is one where the controller brings the arm to rest, which only the stops are. A cut's ends
+    are blended too (the arm enters and leaves the clay moving; the blend keeps to the tolerance)."""
     N = targets.size
     P = np.zeros((N, 3))
     for ti in np.unique(tool_at[targets]):
@@ -618,10 +619,5 @@ def blend_radii(targets, q_cmd, timed, cell, tools, tool_at, ex, stops, data=Non
         r[1:-1] = np.minimum(r[1:-1], frac * np.minimum(seg_len[:-1], seg_len[1:]))
         r[1:-1] = np.minimum(r[1:-1], 2.0 * tol / np.maximum(sin_half, 1e-12))
     r[0] = r[-1] = 0.0
-    kind = timed.segment[targets]
-    edge = np.zeros(N, dtype=bool)
-    edge[1:] |= kind[1:] != kind[:-1]
-    edge[:-1] |= kind[1:] != kind[:-1]
-    edge |= np.isin(targets, list(stops))
-    r[edge] = 0.0
+    r[np.isin(targets, list(stops))] = 0.0
     return r
