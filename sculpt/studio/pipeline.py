@@ -1,0 +1,225 @@
+"""The studio's one door to the pipeline: every library call the studio makes goes through here.
+
+The steps are the stages' own (decompose, init-paths, tool-directions,
+simulate on poses), called the way ``stages/`` calls them, on one design held
+in memory instead of files, and for one patch at a time where the stage does
+all. Arrays are SI units in the workpiece frame; design points are in the
+mesh's own coordinates (``mesh_to_workpiece`` maps them).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.artefacts import (atomic_write_text, check_header, fill_defaults, load_schema, read_json,
+    sha256_arrays, validate)
+from ..core.config import DESIGN, load_cell, patch_settings
+from ..core.errors import UserError
+from ..decompose import Decomposition, decompose
+from ..frames import Realign, tool_frames
+from ..geometry.curvature import principal_curvatures
+from ..geometry.mesh import apply_transform, load_mesh, workpiece_transform
+from ..paths.job import PatchJob, init_paths
+from ..robot.tool import pose_matrices, select_tool, tools_from_cell
+from ..simulate.simulation import carve
+
+__all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "save_design",
+           "placed_mesh", "decompose_design", "PatchPaths", "patch_paths", "CarvePreview", "carve_preview",
+           "ray_hit", "to_mesh_coords", "to_workpiece", "tool_names", "style_kinds"]
+
+#: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
+#: tenth of the stage's default keeps the redraw fast
+COVERAGE_SAMPLES = 2000
+#: rings of the principal-curvature fit (tool-directions' default)
+CURVATURE_RINGS = 3
+
+
+# ---------------------------------------------------------------------------- files
+
+
+def read_design(path) -> dict:
+    """design.json as written (checked against the schema, no defaults filled)."""
+    doc = read_json(path)
+    version = check_header(doc, DESIGN, file=path)
+    validate(doc, DESIGN, version, file=path)
+    return doc
+
+
+def resolve_design(doc: dict, folder) -> dict:
+    """The design as the stages see it: validated, defaults filled, ``_dir`` set (see load_design)."""
+    validate(doc, DESIGN, 1, file=Path(folder) / "design.json")
+    out = fill_defaults(copy.deepcopy(doc), load_schema(DESIGN, 1))
+    out["_dir"] = str(Path(folder).resolve())
+    return out
+
+
+def save_design(path, doc: dict, text: str) -> None:
+    """Write design.json atomically, after checking ``doc`` (the parsed ``text``) against the schema."""
+    validate(doc, DESIGN, 1, file=path)
+    atomic_write_text(path, text)
+
+
+def tool_names(cell: dict) -> list[str]:
+    return [t["name"] for t in cell["tools"]]
+
+
+def style_kinds() -> list[str]:
+    """The style kinds of the schema, in its order."""
+    root = load_schema(DESIGN, 1)
+    return list(root["$defs"]["style"]["properties"]["kind"]["enum"])
+
+
+# ---------------------------------------------------------------------------- frames
+
+
+def placed_mesh(V_raw: np.ndarray, design: dict) -> np.ndarray:
+    """mesh_to_workpiece (4, 4) of a resolved design: its units, scale, up and placement."""
+    return workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
+                               design["placement"], design["base_height_mm"] * 1e-3)
+
+
+def to_workpiece(T: np.ndarray, P) -> np.ndarray:
+    return apply_transform(T, np.asarray(P, dtype=np.float64).reshape(-1, 3))
+
+
+def to_mesh_coords(T: np.ndarray, P) -> np.ndarray:
+    return apply_transform(np.linalg.inv(T), np.asarray(P, dtype=np.float64).reshape(-1, 3))
+
+
+def ray_hit(V: np.ndarray, F: np.ndarray, origin, direction) -> tuple[np.ndarray, int] | None:
+    """First hit of a ray with a triangle mesh (Moeller-Trumbore over every face at once).
+
+    V (n, 3), F (m, 3); origin, direction (3,) in V's frame. Returns (point (3,), face) or None.
+    """
+    o = np.asarray(origin, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = B - A, C - A
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-18
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = o - A
+    u = np.einsum("ij,ij->i", s, p) * inv
+    q = np.cross(s, e1)
+    v = (q @ d) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    if not hit.any():
+        return None
+    f = int(np.flatnonzero(hit)[np.argmin(t[hit])])
+    return o + t[f] * d, f
+
+
+# ---------------------------------------------------------------------------- decompose
+
+
+def decompose_design(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decomposition:
+    """The decompose stage's library call on a resolved design (see sculpt.decompose.decompose)."""
+    return decompose(V_raw, F_raw, design)
+
+
+# ---------------------------------------------------------------------------- one patch's paths
+
+
+@dataclass
+class PatchPaths:
+    """init-paths and tool-directions of one patch (m, workpiece frame).
+
+    points (N, 3) on the surface, path_offsets (P + 1,), position (N, 3) TCP, rotation (N, 3, 3),
+    tool: the cell tool; corners: boundary vertex ids of the four cutting points (or None);
+    warnings: the steps' warnings; report: init-paths' report of the patch.
+    """
+
+    patch: str
+    points: np.ndarray
+    path_offsets: np.ndarray
+    position: np.ndarray
+    rotation: np.ndarray
+    tool: object
+    corners: list | None
+    warnings: list
+    report: dict
+
+
+class CurvatureCache:
+    """Principal curvatures of the decomposed mesh, kept while the mesh stays the same
+    (strokes change the patches, not the mesh)."""
+
+    def __init__(self):
+        self._key, self._value = None, None
+
+    def of(self, V: np.ndarray, F: np.ndarray):
+        key = sha256_arrays(V, F)
+        if key != self._key:
+            self._key, self._value = key, principal_curvatures(V, F, radius_rings=CURVATURE_RINGS)
+        return self._value
+
+
+def patch_paths(dec: Decomposition, design: dict, cell: dict, name: str,
+                curvature: CurvatureCache | None = None) -> PatchPaths:
+    """Toolpaths and tool poses of patch ``name`` as init-paths and tool-directions make them."""
+    if name not in dec.patch_names:
+        raise UserError(f"unknown patch {name!r}: the patches are {', '.join(dec.patch_names)}", field="patches")
+    p = dec.patch_names.index(name)
+    tools = tools_from_cell(cell)
+    ps = patch_settings(design, name)
+    tool = select_tool(tools, ps.get("tool"), field=f"patches.{name}.tool")
+    loops = [[] for _ in dec.patch_names]
+    for loop, k in zip(dec.boundary, dec.boundary_patch.tolist()):
+        loops[k].append(np.asarray(loop, dtype=np.int64))
+    job = PatchJob(p, name, ps, tool.name, tool.width, tool.depth, f"patches.{name}.")
+    res = init_paths(dec.vertices, dec.faces, dec.face_label, dec.patch_faces, loops, dec.patch_is_disk,
+                     dec.mesh_to_workpiece, [job], coverage_samples=COVERAGE_SAMPLES)
+    a = res["arrays"]
+    n_paths = len(a["path_patch"])
+    curv = (curvature or CurvatureCache()).of(dec.vertices, dec.faces) if len(a["points"]) else None
+    rate = ps.get("max_frame_turn_deg_per_mm")
+    realign = Realign.from_config(ps.get("realign"), field_prefix=f"patches.{name}.realign")
+    fr = tool_frames(a["points"], a["face"], a["bary"], a["path_offsets"], dec.vertices, dec.faces,
+                     normals=a["normal"],
+                     blade_frames=np.repeat(tool.blade_frame(ps["blade"])[None], n_paths, axis=0),
+                     lead=np.full(n_paths, np.radians(ps["lead_deg"])),
+                     tilt=np.full(n_paths, np.radians(ps["tilt_deg"])),
+                     realign=[realign], path_setting=np.zeros(n_paths, np.int64), curvature=curv,
+                     closed=a.get("path_closed"),
+                     path_offset=np.asarray(a["path_offset"], dtype=np.float64) if "path_offset" in a else None,
+                     max_step=np.full(n_paths, np.radians(ps["max_normal_turn_deg"])),
+                     max_turn_rate=np.full(n_paths, np.inf if rate is None else np.radians(rate) * 1e3))
+    return PatchPaths(name, np.asarray(a["points"]), np.asarray(a["path_offsets"], dtype=np.int64), fr.position,
+                      fr.rotation, tool, res["corners"][p], list(res["warnings"]), res["patches"][name])
+
+
+# ---------------------------------------------------------------------------- carve preview
+
+
+@dataclass
+class CarvePreview:
+    """The simulated carving of one patch's poses: the carved surface (m) and the deviation (mm) of
+    every target vertex from it (positive: clay left above the target; negative: cut below it)."""
+
+    carved_vertices: np.ndarray
+    carved_faces: np.ndarray
+    deviation_mm: np.ndarray
+    figures: dict
+
+
+def carve_preview(dec: Decomposition, paths: PatchPaths, cell: dict) -> CarvePreview:
+    """The simulate stage on poses, for one patch's poses."""
+    n = len(paths.position)
+    if n == 0:
+        raise UserError(f"patch {paths.patch!r} has no paths to carve", field=f"patches.{paths.patch}")
+    poses = pose_matrices(paths.position, paths.rotation)
+    off = paths.path_offsets
+    breaks = np.zeros(n, bool)
+    breaks[off[:-1][np.diff(off) > 0]] = True
+    sim = carve(dec.vertices, dec.faces, dec.face_label, list(dec.patch_names), poses, breaks,
+                np.zeros(n, np.int64), [paths.tool], cell["simulate"])
+    # deviation is negative inside the clay left over: flip it so that leftover reads positive
+    dev = -sim.deviation(dec.vertices, on_target=True) * 1e3
+    return CarvePreview(sim.V, sim.F, dev, sim.figures)
