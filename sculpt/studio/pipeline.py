@@ -17,7 +17,7 @@ import numpy as np
 
 from ..core.artefacts import (atomic_write_text, check_header, fill_defaults, load_schema, read_json,
     sha256_arrays, validate)
-from ..core.config import DESIGN, load_cell, patch_settings
+from ..core.config import DESIGN, load_cell, patch_settings, pose_matrix
 from ..core.errors import UserError
 from ..decompose import Decomposition, decompose
 from ..frames import Realign, tool_frames
@@ -29,7 +29,7 @@ from ..simulate.simulation import carve
 
 __all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "save_design",
            "placed_mesh", "decompose_design", "PatchPaths", "patch_paths", "CarvePreview", "carve_preview",
-           "ray_hit", "to_mesh_coords", "to_workpiece", "tool_names", "style_kinds"]
+           "ray_hit", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names", "style_kinds"]
 
 #: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
 #: tenth of the stage's default keeps the redraw fast
@@ -80,6 +80,11 @@ def placed_mesh(V_raw: np.ndarray, design: dict) -> np.ndarray:
     """mesh_to_workpiece (4, 4) of a resolved design: its units, scale, up and placement."""
     return workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
                                design["placement"], design["base_height_mm"] * 1e-3)
+
+
+def cell_pose(pose: dict | None) -> np.ndarray:
+    """(4, 4) transform of a cell.json pose."""
+    return pose_matrix(pose)
 
 
 def to_workpiece(T: np.ndarray, P) -> np.ndarray:

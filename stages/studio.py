@@ -1,0 +1,108 @@
+"""Design a sculpture in the browser: draw strokes on the mesh, see patches, styles, paths and the carving.
+
+Serves a local web app (viser: a 3D view and panels) on one design folder:
+FOLDER holds the target mesh and, when they exist, design.json and cell.json.
+A folder with only a mesh starts an empty design; without cell.json the tile
+example's cell is used (the panel says so). Clicks on the mesh add stroke
+points (snapped onto the surface); every edit decomposes again; the selected
+patch's paths and tool poses are redrawn; the carve preview simulates them.
+Only design.json is written (on Save), checked against its schema, so the
+stages run on what the studio saves. Prints the app's URL on stdout once it
+serves; Ctrl-C or SIGTERM stops it.
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import sys
+import threading
+from pathlib import Path
+
+from sculpt.core.errors import UserError
+
+NAME = "studio"
+SUMMARY = "design in the browser: strokes, patches, styles, paths and the carve preview (a local web app)"
+ORDER = 200
+
+DESIGN_FILE = "design.json"
+CELL_FILE = "cell.json"
+MESH_SUFFIXES = (".off", ".obj", ".stl", ".ply", ".glb")
+#: the cell used when the folder has none
+FALLBACK_CELL = Path(__file__).resolve().parent.parent / "examples" / "tile" / CELL_FILE
+
+
+def configure(parser) -> None:
+    parser.add_argument("folder", metavar="FOLDER", help="design folder: the mesh, design.json and cell.json "
+                                                         "(the last two when they exist; only design.json is written)")
+    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (0.0.0.0: every interface)")
+    parser.add_argument("--port", type=int, default=8080, help="TCP port to serve on (0: any free one)")
+
+
+def files_of(folder: Path):
+    """The studio's files in FOLDER: design.json (may be new), the mesh, cell.json or the fallback."""
+    from sculpt.studio import pipeline as pl
+    from sculpt.studio.model import DesignModel
+    from sculpt.studio.session import StudioFiles
+
+    if not folder.is_dir():
+        raise UserError("not a folder", file=folder)
+    design_path = folder / DESIGN_FILE
+    if design_path.exists():
+        model = DesignModel.from_json(pl.read_design(design_path))
+        mesh = folder / model.doc["mesh"]
+        if not mesh.exists():
+            raise UserError(f"the mesh {model.doc['mesh']!r} is not in the folder", file=design_path, field="mesh")
+    else:
+        meshes = sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+        if not meshes:
+            raise UserError(f"no design.json and no mesh ({', '.join(MESH_SUFFIXES)}) in the folder", file=folder)
+        mesh = meshes[0]
+        model = DesignModel.empty(mesh.name)
+    cell, note = folder / CELL_FILE, None
+    if not cell.exists():
+        cell, note = FALLBACK_CELL, f"no cell.json in {folder}: using the tile example's cell ({FALLBACK_CELL})"
+    return StudioFiles(folder, design_path, mesh, cell, note), model
+
+
+def check_port(host: str, port: int) -> None:
+    """A port in use is an error here (the web server would quietly take the next one)."""
+    if port == 0:
+        return
+    if not 0 < port < 65536:
+        raise UserError(f"expected a port in 1..65535 (or 0), found {port}", field="--port")
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise UserError(f"cannot serve on {host}:{port}: {e.strerror or e}", field="--port") from None
+
+
+def run(args) -> int:
+    from sculpt.studio import pipeline as pl
+    from sculpt.studio.app import StudioApp
+    from sculpt.studio.session import Session
+
+    files, model = files_of(Path(args.folder))
+    V, F = pl.load_mesh(files.mesh)
+    cell = pl.load_cell(files.cell)
+    check_port(args.host, args.port)
+    session = Session(files, model, V, F, cell)
+    app = StudioApp(session, args.host, args.port)
+    if args.port and app.port != args.port:
+        app.stop()
+        raise UserError(f"port {args.port} was taken while the studio started", field="--port")
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        print(app.url, flush=True)
+        session.edited()
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        app.stop()
+        print(f"sculpt {NAME}: stopped", file=sys.stderr)
+    return 0

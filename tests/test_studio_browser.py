@@ -1,0 +1,188 @@
+"""The studio in a real browser: Debian's chromium driven by Playwright, headless, software WebGL.
+
+On a mesh that is not among the examples (a wavy plate written here, no
+design.json, no cell.json): the page loads and the canvas draws the mesh, a
+click on the mesh adds a stroke point the server's model sees, the
+decomposition and a style change redraw the scene, and Save writes a
+design.json that ``sculpt decompose`` accepts. Set STUDIO_SCREENSHOTS to a
+folder to keep the screenshots.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]
+VIEWPORT = {"width": 1200, "height": 800}
+
+pytest.importorskip("viser", reason="viser is not installed (pip install -e '.[test]')")
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
+if not CHROMIUM.exists():
+    pytest.skip(f"no browser: {CHROMIUM} is not installed (apt-get install chromium)", allow_module_level=True)
+
+
+def wait_for(cond, timeout: float = 30.0, what: str = "condition"):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        out = cond()
+        if out:
+            return out
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def write_plate(folder: Path) -> Path:
+    """A 60 x 40 mm plate with a 6 mm swell (mm units, z up), as PLY."""
+    import trimesh
+
+    from sculpt.geometry.mesh import height_field_mesh
+
+    X, Y = np.meshgrid(np.linspace(-30, 30, 31), np.linspace(-20, 20, 21), indexing="xy")
+    Z = 6.0 * np.exp(-(X ** 2 + Y ** 2) / 300.0)
+    V, F = height_field_mesh(X, Y, Z)
+    path = folder / "plate.ply"
+    trimesh.Trimesh(V, F, process=False).export(path)
+    return path
+
+
+def screenshot(page, folder: Path, name: str) -> np.ndarray:
+    from PIL import Image
+
+    path = folder / f"{name}.png"
+    page.screenshot(path=str(path))
+    keep = os.environ.get("STUDIO_SCREENSHOTS")
+    if keep:
+        Path(keep).mkdir(parents=True, exist_ok=True)
+        shutil.copy(path, Path(keep) / path.name)
+    return np.asarray(Image.open(path).convert("RGB")).astype(np.int16)
+
+
+def canvas_changed(a: np.ndarray, b: np.ndarray, threshold: int = 30) -> int:
+    """Pixels of the 3D view (left of the panel) that differ between two screenshots."""
+    left = slice(0, int(0.7 * a.shape[1]))
+    return int((np.abs(a[:, left] - b[:, left]).max(axis=2) > threshold).sum())
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory):
+    """The studio app in this process (so the test sees the server's model) on a new plate folder."""
+    from sculpt.core import log
+    from sculpt.studio import pipeline as pl
+    from sculpt.studio.app import StudioApp
+    from sculpt.studio.session import Session
+    from stages.studio import files_of
+
+    log.set_level(-1)
+    folder = tmp_path_factory.mktemp("plate")
+    write_plate(folder)
+    files, model = files_of(folder)
+    V, F = pl.load_mesh(files.mesh)
+    session = Session(files, model, V, F, pl.load_cell(files.cell))
+    app = StudioApp(session, "127.0.0.1", 0)
+    session.edited()
+    assert session.worker.idle(120), "the first decomposition did not finish"
+    yield app, session, folder
+    app.stop()
+
+
+@pytest.fixture(scope="module")
+def page(studio):
+    app = studio[0]
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport=VIEWPORT)
+        page.goto(app.url)
+        page.wait_for_selector("canvas", timeout=30000)
+        page.get_by_text("Save design.json").wait_for(timeout=30000)
+        time.sleep(2.0)          # the first frames with the meshes
+        yield page
+        browser.close()
+
+
+def test_the_canvas_draws_the_mesh(studio, page, tmp_path):
+    app, session, _ = studio
+    shown = screenshot(page, tmp_path, "studio-design")
+    assert len(np.unique(shown.reshape(-1, 3), axis=0)) > 50, "the page is blank"
+    for h in app._patch_handles:
+        h.visible = False
+    time.sleep(1.0)
+    hidden = screenshot(page, tmp_path, "studio-hidden")
+    for h in app._patch_handles:
+        h.visible = True
+    time.sleep(0.5)
+    assert canvas_changed(shown, hidden) > 2000, "no mesh pixels in the 3D view"
+
+
+def test_a_click_on_the_mesh_adds_a_stroke_point(studio, page, tmp_path):
+    app, session, folder = studio
+    before = screenshot(page, tmp_path, "before-click")
+    page.mouse.click(0.5 * VIEWPORT["width"], 0.5 * VIEWPORT["height"])
+    wait_for(lambda: session.model.strokes, what="a stroke point in the server's model")
+    p = np.asarray(session.model.strokes[0]["points"][0])
+    assert abs(p[0]) < 30 and abs(p[1]) < 20 and -0.01 < p[2] < 6.01, "the point is not on the plate (mm)"
+    assert session.worker.idle(30)
+    wait_for(lambda: session.dec is not None and session.dec.patch_names == ["stroke-0"], what="the new decomposition")
+    time.sleep(1.0)
+    after = screenshot(page, tmp_path, "after-click")
+    assert canvas_changed(before, after) > 100, "the stroke and its patch are not drawn"
+
+
+def test_a_style_change_redraws_the_paths(studio, page, tmp_path):
+    app, session, _ = studio
+    wait_for(lambda: session.paths is not None, what="the paths of the patch")
+    assert session.worker.idle(30)
+    first = session.paths
+    before = screenshot(page, tmp_path, "before-style")
+    page.get_by_role("combobox", name="Style").click()
+    page.get_by_role("option", name="contour", exact=True).click()
+    wait_for(lambda: session.model.patch_entry("stroke-0").get("style") == {"kind": "contour"},
+             what="the style in the model")
+    wait_for(lambda: session.paths is not None and session.paths is not first, what="new paths")
+    time.sleep(1.5)
+    after = screenshot(page, tmp_path, "studio-paths")
+    assert canvas_changed(before, after) > 100, "the new paths are not drawn"
+
+
+def test_save_writes_a_design_that_decompose_accepts(studio, page, tmp_path):
+    from stages.cli import main
+
+    app, session, folder = studio
+    page.get_by_role("button", name="Save design.json").click()
+    design = folder / "design.json"
+    wait_for(design.exists, what="design.json")
+    doc = json.loads(design.read_text())
+    assert doc["mesh"] == "plate.ply" and doc["patches"] == {"stroke-0": {"style": {"kind": "contour"}}}
+    assert main(["decompose", "-q", "--design", str(design), "-o", str(tmp_path / "patches.npz")]) == 0
+
+
+def test_the_command_prints_its_url_and_stops_on_sigterm(tmp_path):
+    write_plate(tmp_path)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "stages.cli", "studio", str(tmp_path), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    try:
+        url = proc.stdout.readline().strip()
+        assert url.startswith("http://localhost:"), url
+        import urllib.request
+
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not (tmp_path / "design.json").exists()
