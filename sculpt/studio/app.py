@@ -23,6 +23,7 @@ UP = (0.0, 0.0, 1.0)
 STROKE_POINT_SIZE = 0.003
 LINE_THICKNESS = 0.0008
 PATH_THICKNESS = 0.0006
+NO_SHADOWS = {"cast_shadow": False, "receive_shadow": False}
 #: choice meaning "no value set: the default applies"
 DEFAULT = "(default)"
 #: half-range of the deviation colours at least this (mm): a good carving looks pale
@@ -47,6 +48,8 @@ class StudioApp:
         self.host = host
         self.scene = self.server.scene
         self.scene.set_up_direction("+z")
+        # shadows cost most of a frame in software WebGL and say nothing about the design
+        self.scene.configure_default_lights(cast_shadow=False)
         self._patch_handles: list = []
         self._build_gui()
         self._draw_cell()
@@ -171,7 +174,8 @@ class StudioApp:
         to_work = np.linalg.inv(W)
         if tt:
             Vc, Fc = sc.cylinder(tt["radius_mm"] * 1e-3, -tt["height_mm"] * 1e-3, -1e-4)
-            self.scene.add_mesh_simple("/cell/turntable", pl.to_workpiece(to_work, Vc), Fc, color=(120, 120, 130))
+            self.scene.add_mesh_simple("/cell/turntable", pl.to_workpiece(to_work, Vc), Fc, color=(120, 120, 130),
+                                       **NO_SHADOWS)
             to_work = np.linalg.inv(pl.cell_pose(tt["pose"]) @ W)
         stock = cell["simulate"]["stock_mm"] * 1e-3
         lo, hi = V.min(axis=0) - [stock, stock, 0.0], V.max(axis=0) + stock
@@ -207,7 +211,7 @@ class StudioApp:
         for name, faces, colour in parts:
             if not len(faces):
                 continue
-            h = self.scene.add_mesh_simple(name, V, faces, color=colour, side="double", flat_shading=False)
+            h = self.scene.add_mesh_simple(name, V, faces, color=colour, side="double", **NO_SHADOWS)
             h.on_click(self._clicked)
             self._patch_handles.append(h)
 
@@ -289,7 +293,7 @@ class StudioApp:
         scale = max(MIN_DEVIATION_SCALE_MM, float(np.percentile(np.abs(pv.deviation_mm), 95)))
         V, F = s.surface
         mesh = trimesh.Trimesh(V, F, vertex_colors=sc.deviation_colours(pv.deviation_mm, scale), process=False)
-        h = self.scene.add_mesh_trimesh("/preview/deviation", mesh)
+        h = self.scene.add_mesh_trimesh("/preview/deviation", mesh, **NO_SHADOWS)
         h.on_click(self._clicked)
         for p in self._patch_handles:
             p.visible = False
