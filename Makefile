@@ -2,6 +2,7 @@
 #   make pipeline [EXAMPLE=head]   every stage on examples/$(EXAMPLE)/, into build/$(EXAMPLE)/
 #   make test                      the whole test suite
 #   make bench                     benchmarks -> bench/results/*.json
+#   make studio [EXAMPLE=head]     design examples/$(EXAMPLE)/ in the browser (PORT=8080)
 #   make clean                     remove build/ (the venv stays; make distclean removes it too)
 
 PYTHON ?= python3
@@ -16,7 +17,7 @@ V      ?=
 # without it each stage says what it made in a line, its warnings and errors name the stage
 Q      := $(if $(V),,@)
 
-.PHONY: all pipeline test bench clean distclean venv golden examples docs
+.PHONY: all pipeline test bench clean distclean venv golden examples docs studio
 .SECONDEXPANSION:
 .DELETE_ON_ERROR:
 # every artefact of a run is kept (users version them), none is an intermediate to delete (the
@@ -67,7 +68,7 @@ build/%/optimise/parts.mk: build/%/poses.npz $(STAMP)
 	  { printf 'OPTIMISE_PARTS_$* :='; for i in $$ids; do printf ' build/$*/optimise/%s.npz' $$i; done; echo; } > $@
 
 # goals that need no per-patch list (reading it would run decompose .. tool-directions to make it)
-NO_PARTS_GOALS := clean distclean venv test bench golden docs examples \
+NO_PARTS_GOALS := clean distclean venv test bench golden docs examples studio \
 	build/%/patches.npz build/%/reach.npz build/%/toolpaths.npz build/%/poses.npz build/%/initial/carved.ply \
 	build/%/optimise/parts.mk
 GOALS := $(filter-out $(NO_PARTS_GOALS),$(or $(MAKECMDGOALS),all))
@@ -107,6 +108,11 @@ build/%/final/carved.ply: build/%/timed.npz build/%/patches.npz build/%/reach.np
 # previews and the reports are
 pipeline: $(B)/program.script $(B)/initial/carved.ply $(B)/final/carved.ply
 	@$(SCULPT) summary $(B)
+
+# --- the studio: a local web app editing examples/$(EXAMPLE)/design.json
+PORT ?= 8080
+studio: $(STAMP)
+	$(SCULPT) studio $(V) examples/$(EXAMPLE) --port $(PORT)
 
 # --- benchmarks ---------------------------------------------------------------
 bench: $(STAMP)

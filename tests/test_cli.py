@@ -12,7 +12,7 @@ from sculpt import __version__
 from stages.cli import build_parser, stage_modules
 
 EXPECTED_STAGES = ["decompose", "reach", "init-paths", "tool-directions", "cell-check", "optimise", "retime",
-                   "export-urscript", "simulate", "summary"]
+                   "export-urscript", "simulate", "summary", "studio"]
 
 
 def _subparsers(parser):
@@ -54,7 +54,7 @@ def test_every_stage_help_shows_every_option_with_its_default():
                 if action.default not in (None, False, argparse.SUPPRESS) and action.dest != "help":
                     assert "(default:" in text, (name, action.dest)
         outputs = [a for a in p._actions if "--output" in a.option_strings]
-        assert outputs or name in ("cell-check", "summary"), f"{name} has no -o/--output"
+        assert outputs or name in ("cell-check", "summary", "studio"), f"{name} has no -o/--output"
 
 
 def test_no_stage_prints_help(run_cli):
