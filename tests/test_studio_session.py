@@ -1,0 +1,169 @@
+"""The studio's controller without a browser: clicks as rays, live decompose, errors, paths, carving, save."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sculpt.core import log
+from sculpt.studio import pipeline as pl
+from sculpt.studio.session import Session
+from stages.studio import check_port, files_of
+
+ROOT = Path(__file__).resolve().parent.parent
+WAIT = 120.0          # s: the first decompose in a fresh checkout compiles the numba kernels
+
+
+def plate(folder: Path) -> None:
+    import trimesh
+
+    from sculpt.geometry.mesh import height_field_mesh
+
+    X, Y = np.meshgrid(np.linspace(-30, 30, 31), np.linspace(-20, 20, 21), indexing="xy")
+    V, F = height_field_mesh(X, Y, 6.0 * np.exp(-(X ** 2 + Y ** 2) / 300.0))
+    trimesh.Trimesh(V, F, process=False).export(folder / "plate.ply")
+
+
+def open_session(folder: Path) -> tuple[Session, list]:
+    log.set_level(-1)
+    files, model = files_of(folder)
+    V, F = pl.load_mesh(files.mesh)
+    seen = []
+    s = Session(files, model, V, F, pl.load_cell(files.cell), notify=seen.append)
+    s.edited()
+    assert s.worker.idle(WAIT)
+    return s, seen
+
+
+def click_down(s: Session, x_mm: float, y_mm: float) -> str | None:
+    """A click straight down onto the workpiece at (x, y) mm of the workpiece frame."""
+    return s.click(np.array([x_mm * 1e-3, y_mm * 1e-3, 1.0]), np.array([0.0, 0.0, -1.0]))
+
+
+@pytest.fixture
+def session(tmp_path):
+    plate(tmp_path)
+    s, seen = open_session(tmp_path)
+    yield s, seen, tmp_path
+    s.worker.stop()
+
+
+def test_a_folder_with_only_a_mesh_starts_an_empty_design(session):
+    s, seen, folder = session
+    assert s.model.to_json() == {"schema": "sculpt.design", "version": 1, "mesh": "plate.ply"}
+    assert s.dec.patch_names == ["all"] and s.dec_error is None
+    assert any("tile example's cell" in text for _, text in s.messages)
+    assert "patches" in seen and "paths" in seen
+    assert s.paths is not None and len(s.paths.points) > 0
+
+
+def test_clicks_add_move_and_delete_points_on_the_surface(session):
+    s, seen, _ = session
+    assert click_down(s, 0, 0) == "added"
+    assert click_down(s, 100, 100) is None                     # off the mesh: nothing
+    assert click_down(s, 10, 0) == "added"
+    s.worker.idle(WAIT)
+    pts = np.asarray(s.model.stroke_points(0))
+    assert pts.shape == (2, 3)
+    assert np.allclose(pts[0], [0, 0, 6.0], atol=0.05)          # snapped onto the swell's top (mesh mm)
+    assert s.dec.patch_names == ["stroke-0"]
+    s.new_stroke()
+    click_down(s, -20, -10)
+    assert len(s.model.strokes) == 2
+    s.set_mode("move point")
+    assert click_down(s, -20, -10) == "picked"
+    assert click_down(s, -20, 10) == "moved"
+    assert s.model.stroke_points(1)[0][1] == pytest.approx(10, abs=0.5)
+    s.set_mode("delete point")
+    assert click_down(s, -20, 10) == "deleted"
+    assert len(s.model.strokes) == 1
+    s.undo()
+    assert len(s.model.strokes) == 2
+    s.worker.idle(WAIT)
+    assert s.dec_doc == s.model.to_json()
+
+
+def test_a_failed_edit_keeps_the_last_good_state_and_is_not_saved(session):
+    s, _, folder = session
+    click_down(s, 0, 0)
+    s.name_stroke("top")
+    s.save()
+    s.worker.idle(WAIT)
+    good = (folder / "design.json").read_text()
+    assert json.loads(good)["strokes"][0]["patch"] == "top"
+    good_dec = s.dec
+    s.model.add_stroke([0.0, 0.0, 50.0], patch="far")        # 44 mm off the surface: decompose refuses it
+    s.edited()
+    s.save()
+    s.worker.idle(WAIT)
+    assert s.dec is good_dec and s.dec_error
+    assert "strokes[1]" in s.dec_error
+    assert (folder / "design.json").read_text() == good
+    assert any(level == "error" and "not saved" in text for level, text in s.messages)
+    s.undo()
+    s.worker.idle(WAIT)
+    assert s.dec_error is None
+
+
+def test_a_style_change_redraws_only_the_paths(session):
+    s, seen, _ = session
+    dec, first = s.dec, s.paths
+    s.set_patch("style", {"kind": "contour"})
+    s.worker.idle(WAIT)
+    assert s.dec is dec, "patch settings do not decompose again"
+    assert s.paths is not first and s.paths.report["style"] == "contour"
+    s.set_patch("n_paths", 4)
+    s.worker.idle(WAIT)
+    assert len(s.paths.path_offsets) - 1 == 4
+    assert s.model.to_json()["patches"] == {"all": {"n_paths": 4, "style": {"kind": "contour"}}}
+
+
+def test_the_carve_preview_of_the_patch(session):
+    s, seen, _ = session
+    s.request_preview()
+    s.worker.idle(WAIT)
+    assert "preview" in seen and s.preview is not None
+    dev = s.preview.deviation_mm
+    assert dev.shape == (len(s.dec.vertices),) and np.isfinite(dev).all()
+    assert np.median(np.abs(dev)) < 2.0, "the isolines carve the plate close to the target"
+
+
+def test_picked_corners_go_to_the_design(session):
+    s, _, _ = session
+    s.set_mode("pick corners")
+    for x, y in ((-30, -20), (30, -20), (30, 20), (-30, 20)):
+        click_down(s, 0.97 * x, 0.97 * y)
+    s.worker.idle(WAIT)
+    corners = s.model.patch_entry("all")["corners"]
+    assert np.allclose(np.abs(corners)[:, :2], [[30, 20]] * 4, atol=1e-6)
+    assert s.paths is not None and s.dec_error is None
+
+
+def test_bad_folders_and_ports_are_one_line_errors(tmp_path):
+    with pytest.raises(pl.UserError, match="no design.json and no mesh"):
+        files_of(tmp_path)
+    (tmp_path / "design.json").write_text('{"schema": "sculpt.design", "version": 1, "mesh": "x.ply", "units": "in"}')
+    with pytest.raises(pl.UserError, match="units"):
+        files_of(tmp_path)
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        with pytest.raises(pl.UserError, match="cannot serve"):
+            check_port("127.0.0.1", busy.getsockname()[1])
+
+
+def test_an_example_opens_with_its_patches(tmp_path):
+    folder = tmp_path / "tile"
+    shutil.copytree(ROOT / "examples" / "tile", folder)
+    s, _ = open_session(folder)
+    try:
+        assert s.files.cell_note is None and s.dec.patch_names == ["all"]
+        assert s.model.to_json() == json.loads((folder / "design.json").read_text())
+    finally:
+        s.worker.stop()
