@@ -107,6 +107,9 @@ def page(studio):
         page.goto(app.url)
         page.wait_for_selector("canvas", timeout=30000)
         page.get_by_text("Save design.json").wait_for(timeout=30000)
+        close = page.locator(".mantine-Notification-closeButton")
+        if close.count():
+            close.first.click()      # the notice that WebGL runs in software covers part of the view
         time.sleep(2.0)          # the first frames with the meshes
         yield page
         browser.close()
@@ -154,6 +157,16 @@ def test_a_style_change_redraws_the_paths(studio, page, tmp_path):
     time.sleep(1.5)
     after = screenshot(page, tmp_path, "studio-paths")
     assert canvas_changed(before, after) > 100, "the new paths are not drawn"
+
+
+def test_the_carve_preview_colours_the_target(studio, page, tmp_path):
+    app, session, _ = studio
+    before = screenshot(page, tmp_path, "before-carve")
+    page.get_by_role("button", name="Carve preview").click()
+    wait_for(lambda: session.preview is not None, timeout=60, what="the carve preview")
+    time.sleep(1.5)
+    after = screenshot(page, tmp_path, "studio-carve")
+    assert canvas_changed(before, after) > 1000, "the deviation colours are not drawn"
 
 
 def test_save_writes_a_design_that_decompose_accepts(studio, page, tmp_path):

@@ -158,6 +158,25 @@ def test_bad_folders_and_ports_are_one_line_errors(tmp_path):
             check_port("127.0.0.1", busy.getsockname()[1])
 
 
+def test_a_closed_mesh_gets_a_proposal_of_disk_patches(tmp_path):
+    import trimesh
+
+    blob = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
+    blob.apply_scale([1.0, 0.8, 1.2])
+    blob.export(tmp_path / "blob.ply")
+    s, _ = open_session(tmp_path)
+    try:
+        assert not s.dec.patch_is_disk.all(), "a closed surface is not one disk"
+        s.suggest()
+        s.worker.idle(WAIT)
+        assert len(s.model.strokes) >= 2 and s.dec.patch_is_disk.all()
+        assert s.dec.patch_names == [st["patch"] for st in s.model.strokes]
+        s.undo()
+        assert not s.model.strokes
+    finally:
+        s.worker.stop()
+
+
 def test_an_example_opens_with_its_patches(tmp_path):
     folder = tmp_path / "tile"
     shutil.copytree(ROOT / "examples" / "tile", folder)

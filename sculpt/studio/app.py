@@ -17,6 +17,8 @@ from . import pipeline as pl
 from . import scene as sc
 from .session import MODES, Session
 
+#: where the camera starts, from the model's centre, in model sizes (front right, above)
+CAMERA_OFFSET = np.array([0.6, -0.9, 0.6])
 #: the world frame's up axis in the browser (the workpiece frame's z)
 UP = (0.0, 0.0, 1.0)
 #: drawn sizes (m)
@@ -85,6 +87,8 @@ class StudioApp:
             self.stroke_name = gui.add_text("Patch name", initial_value="")
             self.name_button = gui.add_button("Name stroke")
             self.name_button.on_click(lambda e: s.name_stroke(self.stroke_name.value))
+            self.suggest = gui.add_button("Suggest strokes")
+            self.suggest.on_click(lambda e: s.suggest())
             self.undo = gui.add_button("Undo")
             self.undo.on_click(lambda e: s.undo())
             self.redo = gui.add_button("Redo")
@@ -163,7 +167,7 @@ class StudioApp:
         centre, size = 0.5 * (lo + hi), float(np.max(hi - lo))
         cam = self.server.initial_camera
         cam.look_at = tuple(centre)
-        cam.position = tuple(centre + np.array([1.2, -1.6, 0.9]) * size)
+        cam.position = tuple(centre + CAMERA_OFFSET * size)
         cam.up = UP
 
     def _draw_cell(self) -> None:

@@ -29,7 +29,7 @@ from ..simulate.simulation import carve
 
 __all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "save_design",
            "placed_mesh", "decompose_design", "PatchPaths", "patch_paths", "CarvePreview", "carve_preview",
-           "ray_hit", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names", "style_kinds"]
+           "ray_hit", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names", "design_tool_width", "style_kinds"]
 
 #: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
 #: tenth of the stage's default keeps the redraw fast
@@ -65,6 +65,11 @@ def save_design(path, doc: dict, text: str) -> None:
 
 def tool_names(cell: dict) -> list[str]:
     return [t["name"] for t in cell["tools"]]
+
+
+def design_tool_width(cell: dict, design: dict) -> float:
+    """Width (m) of the design's tool (the cell's first when the design names none)."""
+    return select_tool(tools_from_cell(cell), design.get("tool"), field="tool").width
 
 
 def style_kinds() -> list[str]:

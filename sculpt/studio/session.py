@@ -223,6 +223,37 @@ class Session:
 
         self.worker.submit("save", job, done, self._step_failed("save"))
 
+    def suggest(self) -> None:
+        """Propose strokes that split a design without strokes into disk patches (one undo step)."""
+        from .suggest import suggest_strokes
+
+        with self.lock:
+            if self.model.strokes:
+                self.say("error", "a proposal starts a design without strokes: undo or delete them first")
+                return
+            doc = self.model.to_json()
+        self._set_status("proposing strokes ...")
+
+        def job():
+            design = pl.resolve_design(doc, self.files.folder)
+            return suggest_strokes(self.V_raw, self.F_raw, design, pl.design_tool_width(self.cell, design))
+
+        def done(out):
+            strokes, dec = out
+            if not strokes:
+                self.say("note", "the mesh is one disk patch already: no strokes needed")
+                self._set_status("one disk patch")
+                return
+            with self.lock:
+                if self.model.strokes or self.model.to_json() != doc:
+                    return                   # the user drew meanwhile: their strokes win
+                self.model.replace_strokes(strokes)
+            n_disk = int(dec.patch_is_disk.sum())
+            self.say("note", f"proposed {len(strokes)} strokes: {n_disk} of {len(dec.patch_names)} patches are disks")
+            self.edited()
+
+        self.worker.submit("suggest", job, done, self._step_failed("proposal"))
+
     # ------------------------------------------------------------------ edits
 
     def undo(self) -> None:
