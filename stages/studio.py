@@ -37,6 +37,9 @@ def configure(parser) -> None:
                                                          "(the last two when they exist; only design.json is written)")
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (0.0.0.0: every interface)")
     parser.add_argument("--port", type=int, default=8080, help="TCP port to serve on (0: any free one)")
+    parser.add_argument("--replay", metavar="TIMED", help="replay mode: play timed.npz (from retime) of FOLDER's "
+                                                          "cell; patches.npz and export-report.json are read "
+                                                          "from beside it")
 
 
 def files_of(folder: Path):
@@ -72,13 +75,15 @@ def check_port(host: str, port: int) -> None:
     if not 0 < port < 65536:
         raise UserError(f"expected a port in 1..65535 (or 0), found {port}", field="--port")
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+        # as the web server binds: a port whose last connections are closing (TIME_WAIT) is free
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError as e:
             raise UserError(f"cannot serve on {host}:{port}: {e.strerror or e}", field="--port") from None
 
 
-def run(args) -> int:
+def _design_app(args):
     from sculpt.studio import pipeline as pl
     from sculpt.studio.app import StudioApp
     from sculpt.studio.session import Session
@@ -88,7 +93,23 @@ def run(args) -> int:
     cell = pl.load_cell(files.cell)
     check_port(args.host, args.port)
     session = Session(files, model, V, F, cell)
-    app = StudioApp(session, args.host, args.port)
+    return StudioApp(session, args.host, args.port), session.edited
+
+
+def _replay_app(args):
+    from sculpt.studio import pipeline as pl
+    from sculpt.studio.replay_app import ReplayApp
+
+    folder, timed = Path(args.folder), Path(args.replay)
+    cell_path = folder / CELL_FILE if (folder / CELL_FILE).exists() else FALLBACK_CELL
+    cell = pl.load_cell(cell_path)
+    replay = pl.load_replay(timed, timed.parent / "patches.npz", cell, timed.parent / "export-report.json")
+    check_port(args.host, args.port)
+    return ReplayApp(replay, cell, args.host, args.port), lambda: None
+
+
+def run(args) -> int:
+    app, start = (_replay_app if args.replay else _design_app)(args)
     if args.port and app.port != args.port:
         app.stop()
         raise UserError(f"port {args.port} was taken while the studio started", field="--port")
@@ -96,7 +117,7 @@ def run(args) -> int:
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         print(app.url, flush=True)
-        session.edited()
+        start()
         while not stop.wait(0.5):
             pass
     except KeyboardInterrupt:

@@ -233,3 +233,67 @@ def carve_preview(dec: Decomposition, paths: PatchPaths, cell: dict) -> CarvePre
     # deviation is negative inside the clay left over: flip it so that leftover reads positive
     dev = -sim.deviation(dec.vertices, on_target=True) * 1e3
     return CarvePreview(sim.V, sim.F, dev, sim.figures)
+
+
+# ---------------------------------------------------------------------------- replay
+
+
+@dataclass
+class Replay:
+    """A timed trajectory for the replay view, thinned to at most ``max_frames`` samples.
+
+    t (K,) s; segment (K,) kind code; kinds: code -> name; speed (K,) m/s of the TCP relative to
+    the workpiece; tool_position (K, 3) TCP in the workpiece frame; tool_pose (K, 4, 4) TCP in the
+    workpiece frame; workpiece (K, 4, 4) workpiece frame in the world; joints (K, J, 3) the arm's
+    joint origins and the TCP in the world; target (V, F) in the workpiece frame; tools: per sample
+    the cell tool; report: export-report.json's figures when given.
+    """
+
+    t: np.ndarray
+    segment: np.ndarray
+    kinds: dict
+    speed: np.ndarray
+    tool_position: np.ndarray
+    tool_pose: np.ndarray
+    workpiece: np.ndarray
+    joints: np.ndarray
+    target: tuple
+    tools: list
+    report: dict | None
+
+
+def load_replay(timed_path, patches_path, cell: dict, report_path=None, max_frames: int = 3000) -> Replay:
+    """timed.npz (retime) and its patches.npz, with the robot's forward kinematics at each sample."""
+    from ..core.artefacts import load_npz
+    from ..core.trajectory import KIND_NAMES
+    from ..robot.model import Cell
+
+    art = load_npz(timed_path, "sculpt.timed")
+    patches = load_npz(patches_path, "sculpt.patches")
+    if art.meta.get("mesh_sha256") != patches.meta.get("mesh_sha256"):
+        raise UserError(f"made on another mesh than {patches_path}", file=timed_path, field="mesh_sha256")
+    a = art.arrays
+    k = np.unique(np.r_[np.linspace(0, len(a["t"]) - 1, min(max_frames, len(a["t"]))).astype(np.int64)])
+    tools = tools_from_cell(cell)
+    recorded = [tools[t["name"]] for t in art.meta.get("tools", [])]
+    rc = Cell.from_config(cell, tools)
+    q = np.asarray(a["q"], dtype=np.float64)[k]
+    kin = rc.forward(q, jacobians=False)
+    world_wp = rc.world_to_workpiece(None, kin=kin)
+    tool_index = np.asarray(a["tool_index"], dtype=np.int64)[k]
+    tcp_world = np.stack([rc.tool_world_poses(q[i:i + 1], recorded[ti], kin=_one(kin, i))[0]
+                          for i, ti in enumerate(tool_index)]) if len(k) else np.zeros((0, 4, 4))
+    arm = [j for j in range(1, kin.oMi.shape[1]) if j != rc.workpiece_joint and j <= rc.flange_joint]
+    joints = np.concatenate([kin.oMi[:, arm][:, :, :3, 3], tcp_world[:, None, :3, 3]], axis=1)
+    tool_pose = pose_matrices(a["tool_position"][k], a["tool_rotation"][k])
+    report = read_json(report_path) if report_path is not None and Path(report_path).exists() else None
+    return Replay(np.asarray(a["t"])[k], np.asarray(a["segment"])[k], dict(KIND_NAMES),
+                  np.linalg.norm(np.asarray(a["tool_velocity"])[k], axis=1), np.asarray(a["tool_position"])[k],
+                  tool_pose, world_wp, joints,
+                  (np.asarray(patches["vertices"], np.float64), np.asarray(patches["faces"], np.int64)),
+                  [recorded[i] for i in tool_index], report)
+
+
+def _one(kin, i: int):
+    """The forward pass of sample i alone (same type, leading axis of length 1)."""
+    return type(kin)(kin.oMi[i:i + 1], None)
