@@ -199,3 +199,34 @@ def test_the_command_prints_its_url_and_stops_on_sigterm(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert not (tmp_path / "design.json").exists()
+
+
+def test_replay_plays_a_timed_trajectory(tmp_path):
+    """Replay of the golden case's timed.npz (a small tile): the page draws the cell, Play advances time."""
+    from sculpt.studio import pipeline as pl
+    from sculpt.studio.replay_app import ReplayApp
+
+    golden = ROOT / "tests" / "golden"
+    cell = pl.load_cell(golden / "case" / "cell.json")
+    replay = pl.load_replay(golden / "expected" / "timed.npz", golden / "expected" / "patches.npz", cell,
+                            golden / "expected" / "export-report.json")
+    app = ReplayApp(replay, cell, "127.0.0.1", 0)
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport=VIEWPORT)
+            page.goto(app.url)
+            page.get_by_role("button", name="Play / pause").wait_for(timeout=30000)
+            time.sleep(1.5)
+            first = screenshot(page, tmp_path, "replay-start")
+            assert len(np.unique(first.reshape(-1, 3), axis=0)) > 20, "the page is blank"
+            app.speed.value = "1"
+            page.get_by_role("button", name="Play / pause").click()
+            wait_for(lambda: app.frame > len(replay.t) // 3, timeout=30, what="the playback to advance")
+            page.get_by_role("button", name="Play / pause").click()
+            time.sleep(1.0)
+            later = screenshot(page, tmp_path, "studio-replay")
+            assert canvas_changed(first, later) > 100, "the robot did not move on the screen"
+            browser.close()
+    finally:
+        app.stop()

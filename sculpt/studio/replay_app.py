@@ -27,7 +27,7 @@ SPEEDS = ("0.5", "1", "2", "5", "10", "30")
 FRAME_RATE = 20.0
 ROBOT_THICKNESS = 0.01
 #: where the camera starts, from the middle of the cell, in robot-to-workpiece distances
-CAMERA_OFFSET = np.array([0.9, -1.6, 0.9])
+CAMERA_OFFSET = np.array([0.5, -1.2, 0.7])
 PATH_THICKNESS = 0.0008
 
 
@@ -102,9 +102,9 @@ class ReplayApp:
     # ------------------------------------------------------------------ scene
 
     def _aim_camera(self) -> None:
-        """Look at the middle between the robot's base and the workpiece, from the front right."""
+        """Look at the workpiece, with the robot's base in view, from the front right."""
         r = self.replay
-        centre = 0.5 * (r.joints[0, 0] + r.workpiece[0, :3, 3])
+        centre = 0.25 * r.joints[0, 0] + 0.75 * r.workpiece[0, :3, 3]
         size = max(float(np.linalg.norm(r.joints[0, 0] - r.workpiece[0, :3, 3])), 0.3)
         cam = self.server.initial_camera
         cam.look_at = tuple(centre)
