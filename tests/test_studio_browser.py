@@ -27,6 +27,10 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]
 VIEWPORT = {"width": 900, "height": 600}
+#: the notice that WebGL runs in software covers part of the view
+HIDE_NOTICES = ".mantine-Notification-root { display: none !important; }"
+#: ms for one browser action: software WebGL on a busy machine renders a frame in seconds
+ACTION_TIMEOUT = 90_000
 
 pytest.importorskip("viser", reason="viser is not installed (pip install -e '.[test]')")
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
@@ -99,20 +103,26 @@ def studio(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def page(studio):
-    app = studio[0]
+def browser():
+    """One headless chromium for the module (one Playwright per thread: its sync API runs a loop)."""
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
-        page = browser.new_page(viewport=VIEWPORT)
-        page.goto(app.url)
-        page.wait_for_selector("canvas", timeout=30000)
-        page.get_by_text("Save design.json").wait_for(timeout=30000)
-        close = page.locator(".mantine-Notification-closeButton")
-        if close.count():
-            close.first.click()      # the notice that WebGL runs in software covers part of the view
-        time.sleep(2.0)          # the first frames with the meshes
-        yield page
+        yield browser
         browser.close()
+
+
+@pytest.fixture(scope="module")
+def page(studio, browser):
+    app = studio[0]
+    page = browser.new_page(viewport=VIEWPORT)
+    page.set_default_timeout(ACTION_TIMEOUT)
+    page.goto(app.url)
+    page.wait_for_selector("canvas")
+    page.get_by_text("Save design.json").wait_for()
+    page.add_style_tag(content=HIDE_NOTICES)
+    time.sleep(2.0)          # the first frames with the meshes
+    yield page
+    page.close()
 
 
 def test_the_canvas_draws_the_mesh(studio, page, tmp_path):
@@ -201,7 +211,7 @@ def test_the_command_prints_its_url_and_stops_on_sigterm(tmp_path):
     assert not (tmp_path / "design.json").exists()
 
 
-def test_replay_plays_a_timed_trajectory(tmp_path):
+def test_replay_plays_a_timed_trajectory(browser, tmp_path):
     """Replay of the golden case's timed.npz (a small tile): the page draws the cell, Play advances time."""
     from sculpt.studio import pipeline as pl
     from sculpt.studio.replay_app import ReplayApp
@@ -212,21 +222,21 @@ def test_replay_plays_a_timed_trajectory(tmp_path):
                             golden / "expected" / "export-report.json")
     app = ReplayApp(replay, cell, "127.0.0.1", 0)
     try:
-        with sync_api.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport=VIEWPORT)
-            page.goto(app.url)
-            page.get_by_role("button", name="Play / pause").wait_for(timeout=30000)
-            time.sleep(1.5)
-            first = screenshot(page, tmp_path, "replay-start")
-            assert len(np.unique(first.reshape(-1, 3), axis=0)) > 20, "the page is blank"
-            app.speed.value = "1"
-            page.get_by_role("button", name="Play / pause").click()
-            wait_for(lambda: app.frame > len(replay.t) // 3, timeout=30, what="the playback to advance")
-            page.get_by_role("button", name="Play / pause").click()
-            time.sleep(1.0)
-            later = screenshot(page, tmp_path, "studio-replay")
-            assert canvas_changed(first, later) > 100, "the robot did not move on the screen"
-            browser.close()
+        page = browser.new_page(viewport=VIEWPORT)
+        page.set_default_timeout(ACTION_TIMEOUT)
+        page.goto(app.url)
+        page.get_by_role("button", name="Play / pause").wait_for()
+        page.add_style_tag(content=HIDE_NOTICES)
+        time.sleep(1.5)
+        first = screenshot(page, tmp_path, "replay-start")
+        assert len(np.unique(first.reshape(-1, 3), axis=0)) > 20, "the page is blank"
+        app.speed.value = "1"
+        page.get_by_role("button", name="Play / pause").click()
+        wait_for(lambda: app.frame > len(replay.t) // 3, timeout=30, what="the playback to advance")
+        app.playing.clear()          # pause here (a click waits for a busy software renderer)
+        time.sleep(1.0)
+        later = screenshot(page, tmp_path, "studio-replay")
+        assert canvas_changed(first, later) > 100, "the robot did not move on the screen"
+        page.close()
     finally:
         app.stop()

@@ -15,16 +15,13 @@ import numpy as np
 
 from . import pipeline as pl
 from . import scene as sc
-from .session import MODES, Session
+from .session import CLICK_MODES, Session
 
-#: where the camera starts, from the model's centre, in model sizes (front right, above)
-CAMERA_OFFSET = np.array([0.6, -0.9, 0.6])
 #: the world frame's up axis in the browser (the workpiece frame's z)
 UP = (0.0, 0.0, 1.0)
 #: drawn sizes (m)
 STROKE_POINT_SIZE = 0.003
 LINE_THICKNESS = 0.0008
-PATH_THICKNESS = 0.0006
 NO_SHADOWS = {"cast_shadow": False, "receive_shadow": False}
 #: choice meaning "no value set: the default applies"
 DEFAULT = "(default)"
@@ -80,7 +77,7 @@ class StudioApp:
         self.status = gui.add_markdown("starting")
         self.messages = gui.add_markdown("")
         with gui.add_folder("Strokes"):
-            self.mode = gui.add_dropdown("Click", MODES, initial_value=s.mode)
+            self.mode = gui.add_dropdown("Click", CLICK_MODES, initial_value=s.mode)
             self.mode.on_update(lambda e: _user(e) and s.set_mode(self.mode.value))
             self.new_stroke = gui.add_button("New stroke")
             self.new_stroke.on_click(lambda e: s.new_stroke())
@@ -110,6 +107,10 @@ class StudioApp:
             self.blade = gui.add_dropdown("Blade", (DEFAULT, "bottom", "side"))
             self.blade.on_update(lambda e: _user(e) and s.set_patch("blade", None if self.blade.value == DEFAULT
                                                                      else self.blade.value))
+            self.lead = gui.add_number("Lead deg", 0.0, min=-60.0, max=60.0, step=1.0)
+            self.lead.on_update(lambda e: _user(e) and s.set_patch("lead_deg", float(self.lead.value) or None))
+            self.tilt = gui.add_number("Tilt deg", 0.0, min=-60.0, max=60.0, step=1.0)
+            self.tilt.on_update(lambda e: _user(e) and s.set_patch("tilt_deg", float(self.tilt.value) or None))
             self.auto_corners = gui.add_button("Automatic corners")
             self.auto_corners.on_click(lambda e: s.set_patch("corners", None))
             self.pose = gui.add_slider("Tool at pose", min=0, max=1, step=1, initial_value=0)
@@ -134,6 +135,8 @@ class StudioApp:
         self.spacing.value = entry.get("spacing_mm") or 0.0
         self.tool.value = entry.get("tool", DEFAULT)
         self.blade.value = entry.get("blade", DEFAULT)
+        self.lead.value = entry.get("lead_deg") or 0.0
+        self.tilt.value = entry.get("tilt_deg") or 0.0
 
     # ------------------------------------------------------------------ notifications
 
@@ -167,7 +170,7 @@ class StudioApp:
         centre, size = 0.5 * (lo + hi), float(np.max(hi - lo))
         cam = self.server.initial_camera
         cam.look_at = tuple(centre)
-        cam.position = tuple(centre + CAMERA_OFFSET * size)
+        cam.position = tuple(centre + sc.DESIGN_CAMERA_OFFSET * size)
         cam.up = UP
 
     def _draw_cell(self) -> None:
@@ -267,7 +270,7 @@ class StudioApp:
         starts[(off[1:-1] - 1)[off[1:-1] > 0]] = False
         colour = sc.ramp(path_of_point[:-1][starts] / max(len(off) - 2, 1))
         self.scene.add_line_segments("/paths/lines", seg, np.repeat(colour[:, None], 2, axis=1),
-                                     thickness=PATH_THICKNESS)
+                                     thickness=sc.PATH_THICKNESS)
         self.pose.max = max(len(paths.points) - 1, 1)
         self.pose.value = min(self.pose.value, len(paths.points) - 1)
         self._draw_tool()

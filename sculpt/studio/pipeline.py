@@ -28,7 +28,7 @@ from ..robot.tool import pose_matrices, select_tool, tools_from_cell
 from ..simulate.simulation import carve
 
 __all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "save_design",
-           "placed_mesh", "decompose_design", "PatchPaths", "patch_paths", "CarvePreview", "carve_preview",
+           "placed_mesh", "decompose_design", "PatchToolpaths", "patch_paths", "CarvePreview", "carve_preview",
            "ray_hit", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names", "design_tool_width", "style_kinds"]
 
 #: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
@@ -138,7 +138,7 @@ def decompose_design(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Deco
 
 
 @dataclass
-class PatchPaths:
+class PatchToolpaths:
     """init-paths and tool-directions of one patch (m, workpiece frame).
 
     points (N, 3) on the surface, path_offsets (P + 1,), position (N, 3) TCP, rotation (N, 3, 3),
@@ -172,7 +172,7 @@ class CurvatureCache:
 
 
 def patch_paths(dec: Decomposition, design: dict, cell: dict, name: str,
-                curvature: CurvatureCache | None = None) -> PatchPaths:
+                curvature: CurvatureCache | None = None) -> PatchToolpaths:
     """Toolpaths and tool poses of patch ``name`` as init-paths and tool-directions make them."""
     if name not in dec.patch_names:
         raise UserError(f"unknown patch {name!r}: the patches are {', '.join(dec.patch_names)}", field="patches")
@@ -201,8 +201,9 @@ def patch_paths(dec: Decomposition, design: dict, cell: dict, name: str,
                      path_offset=np.asarray(a["path_offset"], dtype=np.float64) if "path_offset" in a else None,
                      max_step=np.full(n_paths, np.radians(ps["max_normal_turn_deg"])),
                      max_turn_rate=np.full(n_paths, np.inf if rate is None else np.radians(rate) * 1e3))
-    return PatchPaths(name, np.asarray(a["points"]), np.asarray(a["path_offsets"], dtype=np.int64), fr.position,
-                      fr.rotation, tool, res["corners"][p], list(res["warnings"]), res["patches"][name])
+    return PatchToolpaths(name, np.asarray(a["points"]), np.asarray(a["path_offsets"], dtype=np.int64),
+                          fr.position, fr.rotation, tool, res["corners"][p], list(res["warnings"]),
+                          res["patches"][name])
 
 
 # ---------------------------------------------------------------------------- carve preview
@@ -219,7 +220,7 @@ class CarvePreview:
     figures: dict
 
 
-def carve_preview(dec: Decomposition, paths: PatchPaths, cell: dict) -> CarvePreview:
+def carve_preview(dec: Decomposition, paths: PatchToolpaths, cell: dict) -> CarvePreview:
     """The simulate stage on poses, for one patch's poses."""
     n = len(paths.position)
     if n == 0:

@@ -24,11 +24,9 @@ KIND_COLOURS = {"free": (170, 170, 170), "inter": (60, 110, 220), "cut": (220, 4
 #: playback speeds offered (x real time)
 SPEEDS = ("0.5", "1", "2", "5", "10", "30")
 #: redraws per second while playing
-FRAME_RATE = 20.0
+FRAME_RATE = 10.0
 ROBOT_THICKNESS = 0.01
-#: where the camera starts, from the middle of the cell, in robot-to-workpiece distances
-CAMERA_OFFSET = np.array([0.5, -1.2, 0.7])
-PATH_THICKNESS = 0.0008
+
 
 
 def _wxyz(R: np.ndarray) -> tuple:
@@ -108,7 +106,7 @@ class ReplayApp:
         size = max(float(np.linalg.norm(r.joints[0, 0] - r.workpiece[0, :3, 3])), 0.3)
         cam = self.server.initial_camera
         cam.look_at = tuple(centre)
-        cam.position = tuple(centre + CAMERA_OFFSET * size)
+        cam.position = tuple(centre + sc.REPLAY_CAMERA_OFFSET * size)
         cam.up = (0.0, 0.0, 1.0)
 
     def _draw_static(self) -> None:
@@ -140,7 +138,7 @@ class ReplayApp:
         else:
             c = np.array([KIND_COLOURS[r.kinds[int(k)]] for k in r.segment[1:]], dtype=np.uint8)
         self.scene.add_line_segments("/workpiece/paths", seg, np.repeat(c[:, None], 2, axis=1),
-                                     thickness=PATH_THICKNESS)
+                                     thickness=sc.PATH_THICKNESS)
 
     def show(self, k: int) -> None:
         """Draw sample k: the turntable's turn, the robot, the tool."""

@@ -16,6 +16,12 @@ PALETTE = np.array([[141, 211, 199], [255, 255, 179], [190, 186, 218], [251, 128
 NEUTRAL = (200, 200, 200)
 STROKE = (220, 30, 30)
 SELECTED = (30, 30, 220)
+#: thickness of drawn toolpaths (m)
+PATH_THICKNESS = 0.0006
+#: where the design view's camera starts, from the model's centre, in model sizes (front right, above)
+DESIGN_CAMERA_OFFSET = np.array([0.6, -0.9, 0.6])
+#: where the replay's camera starts, from the middle of the cell, in robot-to-workpiece distances
+REPLAY_CAMERA_OFFSET = np.array([0.5, -1.2, 0.7])
 #: segments drawn around a circle
 CIRCLE_SEGMENTS = 96
 #: reach of the UR5 from its shoulder axis (m, Universal Robots' data sheet)

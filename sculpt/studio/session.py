@@ -29,7 +29,7 @@ from .worker import Worker
 #: what a notification says has changed
 CHANGES = ("strokes", "patches", "paths", "preview", "messages")
 #: click modes of the 3D view
-MODES = ("add point", "move point", "delete point", "pick corners")
+CLICK_MODES = ("add point", "move point", "delete point", "pick corners")
 #: a click within this distance (m) of a stroke point picks that point (move / delete)
 PICK_RADIUS = 0.01
 #: design fields that change paths but not patches
@@ -67,7 +67,7 @@ class Session:
         self.curvature = pl.CurvatureCache()
         self.messages: list[tuple[str, str]] = []          # (level, text), newest last
         self.status = "starting"
-        self.mode = MODES[0]
+        self.mode = CLICK_MODES[0]
         self.active_stroke: int | None = None              # the stroke a click extends; None: a new one
         self.selected_point: tuple[int, int] | None = None
         self.corner_picks: list[int] = []                  # vertex ids picked so far (pick corners)
@@ -76,7 +76,7 @@ class Session:
         self.dec_doc: dict | None = None                   # the document it was made from
         self.dec_error: str | None = None                  # why the current document does not decompose
         self.dec_seconds = None
-        self.paths: pl.PatchPaths | None = None
+        self.paths: pl.PatchToolpaths | None = None
         self.paths_seconds = None
         self.preview: pl.CarvePreview | None = None
         self.preview_seconds = None
@@ -273,7 +273,7 @@ class Session:
         """The next click in add mode starts a new stroke."""
         with self.lock:
             self.active_stroke = None
-            self.mode = MODES[0]
+            self.mode = CLICK_MODES[0]
         self.notify("strokes")
 
     def name_stroke(self, name: str) -> None:
