@@ -9,6 +9,10 @@ patch's paths and tool poses are redrawn; the carve preview simulates them.
 Only design.json is written (on Save), checked against its schema, so the
 stages run on what the studio saves. Prints the app's URL on stdout once it
 serves; Ctrl-C or SIGTERM stops it.
+
+With --replay TIMED the app plays a timed trajectory instead: the robot, the
+turning workpiece, the tool and the cut paths along a timeline (FOLDER gives
+the cell; patches.npz and export-report.json are read from beside TIMED).
 """
 
 from __future__ import annotations

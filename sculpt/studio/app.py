@@ -8,13 +8,11 @@ and are ignored, so that showing a value never edits the design.
 
 from __future__ import annotations
 
-import contextlib
-import sys
-
 import numpy as np
 
 from . import pipeline as pl
 from . import scene as sc
+from .server import ViserView
 from .session import CLICK_MODES, Session
 
 #: the world frame's up axis in the browser (the workpiece frame's z)
@@ -34,21 +32,12 @@ def _user(event) -> bool:
     return event.client is not None
 
 
-class StudioApp:
+class StudioApp(ViserView):
     """The viser server of one session: scene, panels, and their bindings."""
 
     def __init__(self, session: Session, host: str, port: int):
-        import viser
-
         self.session = session
-        # viser prints its banner on stdout, which is for the studio's URL alone
-        with contextlib.redirect_stdout(sys.stderr):
-            self.server = viser.ViserServer(host=host, port=port, label="sculpt studio", verbose=False)
-        self.host = host
-        self.scene = self.server.scene
-        self.scene.set_up_direction("+z")
-        # shadows cost most of a frame in software WebGL and say nothing about the design
-        self.scene.configure_default_lights(cast_shadow=False)
+        self._serve("sculpt studio", host, port)
         self._patch_handles: list = []
         self._build_gui()
         self._draw_cell()
@@ -57,18 +46,9 @@ class StudioApp:
         session.notify = self._changed
         self._changed("messages")
 
-    @property
-    def port(self) -> int:
-        return self.server.get_port()
-
-    @property
-    def url(self) -> str:
-        host = "localhost" if self.host in ("0.0.0.0", "127.0.0.1", "::", "") else self.host
-        return f"http://{host}:{self.port}"
-
     def stop(self) -> None:
         self.session.worker.stop()
-        self.server.stop()
+        super().stop()
 
     # ------------------------------------------------------------------ panels
 

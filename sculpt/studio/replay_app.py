@@ -9,8 +9,6 @@ pause and a speed choice drive it; the export report's figures are shown.
 
 from __future__ import annotations
 
-import contextlib
-import sys
 import threading
 import time
 
@@ -18,6 +16,7 @@ import numpy as np
 
 from . import pipeline as pl
 from . import scene as sc
+from .server import ViserView
 
 #: segment kind colours (free motion, approach / retract, cut)
 KIND_COLOURS = {"free": (170, 170, 170), "inter": (60, 110, 220), "cut": (220, 40, 40)}
@@ -35,18 +34,12 @@ def _wxyz(R: np.ndarray) -> tuple:
     return tuple(vtf.SO3.from_matrix(R).wxyz)
 
 
-class ReplayApp:
+class ReplayApp(ViserView):
     """The viser server showing one :class:`~sculpt.studio.pipeline.Replay`."""
 
     def __init__(self, replay: pl.Replay, cell: dict, host: str, port: int):
-        import viser
-
-        self.replay, self.cell, self.host = replay, cell, host
-        with contextlib.redirect_stdout(sys.stderr):
-            self.server = viser.ViserServer(host=host, port=port, label="sculpt replay", verbose=False)
-        self.scene = self.server.scene
-        self.scene.set_up_direction("+z")
-        self.scene.configure_default_lights(cast_shadow=False)
+        self.replay, self.cell = replay, cell
+        self._serve("sculpt replay", host, port)
         self.frame = 0
         self.playing = threading.Event()
         self._stopped = threading.Event()
@@ -57,19 +50,10 @@ class ReplayApp:
         self._player = threading.Thread(target=self._play_loop, name="replay-player", daemon=True)
         self._player.start()
 
-    @property
-    def port(self) -> int:
-        return self.server.get_port()
-
-    @property
-    def url(self) -> str:
-        host = "localhost" if self.host in ("0.0.0.0", "127.0.0.1", "::", "") else self.host
-        return f"http://{host}:{self.port}"
-
     def stop(self) -> None:
         self._stopped.set()
         self.playing.clear()
-        self.server.stop()
+        super().stop()
 
     # ------------------------------------------------------------------ panels
 
