@@ -59,19 +59,15 @@ class Timer:
 
 def main() -> None:
     from sculpt.core import log
-    from sculpt.studio import pipeline as pl
     from sculpt.studio.app import StudioApp
-    from sculpt.studio.session import Session
-    from stages.studio import files_of
+    from stages.studio import open_session
 
     log.set_level(-1)
     doc = {"goal_seconds": GOALS, "repeat": REPEAT, "load_average_before": list(os.getloadavg())}
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "head"
         shutil.copytree(EXAMPLE, folder)
-        files, model = files_of(folder)
-        V, F = pl.load_mesh(files.mesh)
-        session = Session(files, model, V, F, pl.load_cell(files.cell))
+        session = open_session(folder)
         app = StudioApp(session, "127.0.0.1", 0)
         timer = Timer(session)
         try:

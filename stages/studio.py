@@ -25,6 +25,8 @@ from pathlib import Path
 
 from sculpt.core.errors import UserError
 
+from stages._outputs import OutputSet
+
 NAME = "studio"
 SUMMARY = "design in the browser: strokes, patches, styles, paths and the carve preview (a local web app)"
 ORDER = 200
@@ -72,6 +74,24 @@ def files_of(folder: Path):
     return StudioFiles(folder, design_path, mesh, cell, note), model
 
 
+def write_design(path: Path, data: bytes) -> None:
+    """design.json written as a stage writes its output: checked first, through a temp file and a
+    rename, a failure one UserError with the old file whole."""
+    outputs = OutputSet(path)
+    outputs.add(path, data)
+    outputs.commit()
+
+
+def open_session(folder, notify=None):
+    """The studio's session of design folder ``folder`` (the mesh and cell loaded; see files_of)."""
+    from sculpt.studio import pipeline as pl
+    from sculpt.studio.session import Session
+
+    files, model = files_of(Path(folder))
+    V, F = pl.load_mesh(files.mesh)
+    return Session(files, model, V, F, pl.load_cell(files.cell), write_design, notify=notify)
+
+
 def check_port(host: str, port: int) -> None:
     """A port in use is an error here (the web server would quietly take the next one)."""
     if port == 0:
@@ -88,15 +108,10 @@ def check_port(host: str, port: int) -> None:
 
 
 def _design_app(args):
-    from sculpt.studio import pipeline as pl
     from sculpt.studio.app import StudioApp
-    from sculpt.studio.session import Session
 
-    files, model = files_of(Path(args.folder))
-    V, F = pl.load_mesh(files.mesh)
-    cell = pl.load_cell(files.cell)
+    session = open_session(args.folder)
     check_port(args.host, args.port)
-    session = Session(files, model, V, F, cell)
     return StudioApp(session, args.host, args.port), session.edited
 
 

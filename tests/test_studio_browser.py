@@ -1,11 +1,14 @@
 """The studio in a real browser: Debian's chromium driven by Playwright, headless, software WebGL.
 
 On a mesh that is not among the examples (a wavy plate written here, no
-design.json, no cell.json): the page loads and the canvas draws the mesh, a
-click on the mesh adds a stroke point the server's model sees, the
-decomposition and a style change redraw the scene, and Save writes a
-design.json that ``sculpt decompose`` accepts. Set STUDIO_SCREENSHOTS to a
-folder to keep the screenshots.
+design.json, no cell.json), in the browser only: the page loads and the canvas
+draws the mesh; clicks on the mesh draw two strokes (one named in the panel)
+that the server's model sees, snapped onto the surface, and decompose into two
+disk patches; a style change redraws the paths; the carve preview colours the
+target; Save writes a design.json that ``sculpt decompose`` and ``sculpt
+init-paths`` run on. Replay plays the golden case's timed trajectory. Set
+STUDIO_SCREENSHOTS to a folder to keep the screenshots (docs/studio/ holds the
+README's).
 """
 
 from __future__ import annotations
@@ -84,17 +87,13 @@ def canvas_changed(a: np.ndarray, b: np.ndarray, threshold: int = 30) -> int:
 def studio(tmp_path_factory):
     """The studio app in this process (so the test sees the server's model) on a new plate folder."""
     from sculpt.core import log
-    from sculpt.studio import pipeline as pl
     from sculpt.studio.app import StudioApp
-    from sculpt.studio.session import Session
-    from stages.studio import files_of
+    from stages.studio import open_session
 
     log.set_level(-1)
     folder = tmp_path_factory.mktemp("plate")
     write_plate(folder)
-    files, model = files_of(folder)
-    V, F = pl.load_mesh(files.mesh)
-    session = Session(files, model, V, F, pl.load_cell(files.cell))
+    session = open_session(folder)
     app = StudioApp(session, "127.0.0.1", 0)
     session.edited()
     assert session.worker.idle(120), "the first decomposition did not finish"
@@ -120,51 +119,90 @@ def page(studio, browser):
     page.wait_for_selector("canvas")
     page.get_by_text("Save design.json").wait_for()
     page.add_style_tag(content=HIDE_NOTICES)
-    time.sleep(2.0)          # the first frames with the meshes
+    wait_for(lambda: app.server.get_clients(), what="the browser's connection")
+    time.sleep(1.0)          # the first frames with the meshes
     yield page
     page.close()
 
 
+def screen_point(app, P) -> tuple[float, float]:
+    """Pixel (x, y) of the browser's view where the workpiece point P (m) shows (the client's camera,
+    OpenCV convention: +z forward, +y down)."""
+    import viser.transforms as vtf
+
+    cam = next(iter(app.server.get_clients().values())).camera
+    R = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
+    x, y, z = R.T @ (np.asarray(P, dtype=np.float64) - np.asarray(cam.position))
+    f = 0.5 * cam.image_height / np.tan(0.5 * cam.fov)
+    return 0.5 * cam.image_width + f * x / z, 0.5 * cam.image_height + f * y / z
+
+
+def text_input(page, label: str):
+    """The text field of a viser panel row (its label is not tied to the input for a screen reader)."""
+    return page.locator(f"xpath=//label[text()='{label}']/ancestor::div[.//input][1]//input")
+
+
+def click_at(page, app, point_mm) -> None:
+    """A click in the browser on the plate's point (mm, workpiece frame)."""
+    x, y = screen_point(app, np.asarray(point_mm) * 1e-3)
+    page.mouse.click(x, y)
+
+
 def test_the_canvas_draws_the_mesh(studio, page, tmp_path):
     app, session, _ = studio
-    shown = screenshot(page, tmp_path, "studio-design")
+    shown = screenshot(page, tmp_path, "design-start")
     assert len(np.unique(shown.reshape(-1, 3), axis=0)) > 50, "the page is blank"
     for h in app._patch_handles:
         h.visible = False
-    time.sleep(1.0)
-    hidden = screenshot(page, tmp_path, "studio-hidden")
+    time.sleep(0.5)
+    hidden = screenshot(page, tmp_path, "design-hidden")
     for h in app._patch_handles:
         h.visible = True
     time.sleep(0.5)
     assert canvas_changed(shown, hidden) > 2000, "no mesh pixels in the 3D view"
 
 
-def test_a_click_on_the_mesh_adds_a_stroke_point(studio, page, tmp_path):
+def test_clicks_on_the_mesh_draw_named_strokes_and_patches(studio, page, tmp_path):
+    """Two strokes drawn and one named in the browser: the server's model has them, snapped onto the
+    plate, and the decomposition's two patches are drawn."""
     app, session, folder = studio
     before = screenshot(page, tmp_path, "before-click")
-    page.mouse.click(0.5 * VIEWPORT["width"], 0.5 * VIEWPORT["height"])
+    top = session.surface[0][np.argmax(session.surface[0][:, 2])] * 1e3
+    click_at(page, app, top)
     wait_for(lambda: session.model.strokes, what="a stroke point in the server's model")
     p = np.asarray(session.model.strokes[0]["points"][0])
-    assert abs(p[0]) < 30 and abs(p[1]) < 20 and -0.01 < p[2] < 6.01, "the point is not on the plate (mm)"
-    assert session.worker.idle(30)
-    wait_for(lambda: session.dec is not None and session.dec.patch_names == ["stroke-0"], what="the new decomposition")
+    assert np.linalg.norm(p[:2]) < 3 and abs(p[2] - 6.0) < 0.1, f"the point {p} is not on the swell's top (mm)"
+    text_input(page, "Patch name").fill("swell")
+    page.get_by_role("button", name="Name stroke").click()
+    wait_for(lambda: session.model.strokes[0].get("patch") == "swell", what="the stroke's patch name")
+    page.get_by_role("button", name="New stroke").click()
+    wait_for(lambda: session.active_stroke is None, what="a new stroke")
+    click_at(page, app, [-22.0, 0.0, 0.0])
+    click_at(page, app, [-22.0, 10.0, 0.0])
+    wait_for(lambda: len(session.model.strokes) == 2 and len(session.model.strokes[1]["points"]) == 2,
+             what="the second stroke's two points")
+    assert session.worker.idle(60)
+    wait_for(lambda: session.dec is not None and session.dec.patch_names == ["swell", "stroke-1"],
+             what="the two patches")
+    assert session.dec.patch_is_disk.all() and session.dec_error is None
     time.sleep(1.0)
-    after = screenshot(page, tmp_path, "after-click")
-    assert canvas_changed(before, after) > 100, "the stroke and its patch are not drawn"
+    after = screenshot(page, tmp_path, "studio-design")
+    assert canvas_changed(before, after) > 1000, "the strokes and their patches are not drawn"
 
 
 def test_a_style_change_redraws_the_paths(studio, page, tmp_path):
     app, session, _ = studio
-    wait_for(lambda: session.paths is not None, what="the paths of the patch")
+    wait_for(lambda: session.paths is not None and session.paths.patch == "swell", what="the paths of 'swell'")
     assert session.worker.idle(30)
     first = session.paths
     before = screenshot(page, tmp_path, "before-style")
     page.get_by_role("combobox", name="Style").click()
     page.get_by_role("option", name="contour", exact=True).click()
-    wait_for(lambda: session.model.patch_entry("stroke-0").get("style") == {"kind": "contour"},
+    wait_for(lambda: session.model.patch_entry("swell").get("style") == {"kind": "contour"},
              what="the style in the model")
     wait_for(lambda: session.paths is not None and session.paths is not first, what="new paths")
-    time.sleep(1.5)
+    assert session.paths.report["style"] == "contour" and len(session.paths.points) > 10
+    time.sleep(1.0)
     after = screenshot(page, tmp_path, "studio-paths")
     assert canvas_changed(before, after) > 100, "the new paths are not drawn"
 
@@ -174,12 +212,13 @@ def test_the_carve_preview_colours_the_target(studio, page, tmp_path):
     before = screenshot(page, tmp_path, "before-carve")
     page.get_by_role("button", name="Carve preview").click()
     wait_for(lambda: session.preview is not None, timeout=60, what="the carve preview")
-    time.sleep(1.5)
+    time.sleep(1.0)
     after = screenshot(page, tmp_path, "studio-carve")
     assert canvas_changed(before, after) > 1000, "the deviation colours are not drawn"
 
 
-def test_save_writes_a_design_that_decompose_accepts(studio, page, tmp_path):
+def test_save_writes_a_design_the_stages_run_on(studio, page, tmp_path):
+    """Save in the browser; decompose and init-paths (the tile's cell, as the studio used) accept it."""
     from stages.cli import main
 
     app, session, folder = studio
@@ -187,8 +226,14 @@ def test_save_writes_a_design_that_decompose_accepts(studio, page, tmp_path):
     design = folder / "design.json"
     wait_for(design.exists, what="design.json")
     doc = json.loads(design.read_text())
-    assert doc["mesh"] == "plate.ply" and doc["patches"] == {"stroke-0": {"style": {"kind": "contour"}}}
+    assert doc["mesh"] == "plate.ply" and doc["patches"] == {"swell": {"style": {"kind": "contour"}}}
+    assert [s.get("patch") for s in doc["strokes"]] == ["swell", None]
+    cell = ROOT / "examples" / "tile" / "cell.json"
     assert main(["decompose", "-q", "--design", str(design), "-o", str(tmp_path / "patches.npz")]) == 0
+    assert main(["init-paths", "-q", "--patches", str(tmp_path / "patches.npz"), "--design", str(design),
+                 "--cell", str(cell), "-o", str(tmp_path / "toolpaths.npz")]) == 0
+    report = json.loads((tmp_path / "toolpaths-report.json").read_text())
+    assert report["patches"]["swell"]["style"] == "contour"
 
 
 def test_the_command_prints_its_url_and_stops_on_sigterm(tmp_path):
@@ -227,7 +272,7 @@ def test_replay_plays_a_timed_trajectory(browser, tmp_path):
         page.goto(app.url)
         page.get_by_role("button", name="Play / pause").wait_for()
         page.add_style_tag(content=HIDE_NOTICES)
-        time.sleep(1.5)
+        time.sleep(1.0)
         first = screenshot(page, tmp_path, "replay-start")
         assert len(np.unique(first.reshape(-1, 3), axis=0)) > 20, "the page is blank"
         app.speed.value = "1"

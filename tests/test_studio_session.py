@@ -12,7 +12,7 @@ import pytest
 from sculpt.core import log
 from sculpt.studio import pipeline as pl
 from sculpt.studio.session import Session
-from stages.studio import check_port, files_of
+from stages import studio
 
 ROOT = Path(__file__).resolve().parent.parent
 WAIT = 120.0          # s: the first decompose in a fresh checkout compiles the numba kernels
@@ -28,12 +28,10 @@ def plate(folder: Path) -> None:
     trimesh.Trimesh(V, F, process=False).export(folder / "plate.ply")
 
 
-def open_session(folder: Path) -> tuple[Session, list]:
+def start(folder: Path) -> tuple[Session, list]:
     log.set_level(-1)
-    files, model = files_of(folder)
-    V, F = pl.load_mesh(files.mesh)
     seen = []
-    s = Session(files, model, V, F, pl.load_cell(files.cell), notify=seen.append)
+    s = studio.open_session(folder, notify=seen.append)
     s.edited()
     assert s.worker.idle(WAIT)
     return s, seen
@@ -47,7 +45,7 @@ def click_down(s: Session, x_mm: float, y_mm: float) -> str | None:
 @pytest.fixture
 def session(tmp_path):
     plate(tmp_path)
-    s, seen = open_session(tmp_path)
+    s, seen = start(tmp_path)
     yield s, seen, tmp_path
     s.worker.stop()
 
@@ -145,17 +143,17 @@ def test_picked_corners_go_to_the_design(session):
 
 def test_bad_folders_and_ports_are_one_line_errors(tmp_path):
     with pytest.raises(pl.UserError, match="no design.json and no mesh"):
-        files_of(tmp_path)
+        studio.files_of(tmp_path)
     (tmp_path / "design.json").write_text('{"schema": "sculpt.design", "version": 1, "mesh": "x.ply", "units": "in"}')
     with pytest.raises(pl.UserError, match="units"):
-        files_of(tmp_path)
+        studio.files_of(tmp_path)
     import socket
 
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         with pytest.raises(pl.UserError, match="cannot serve"):
-            check_port("127.0.0.1", busy.getsockname()[1])
+            studio.check_port("127.0.0.1", busy.getsockname()[1])
 
 
 def test_a_closed_mesh_gets_a_proposal_of_disk_patches(tmp_path):
@@ -164,7 +162,7 @@ def test_a_closed_mesh_gets_a_proposal_of_disk_patches(tmp_path):
     blob = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
     blob.apply_scale([1.0, 0.8, 1.2])
     blob.export(tmp_path / "blob.ply")
-    s, _ = open_session(tmp_path)
+    s, _ = start(tmp_path)
     try:
         assert not s.dec.patch_is_disk.all(), "a closed surface is not one disk"
         s.suggest()
@@ -180,9 +178,84 @@ def test_a_closed_mesh_gets_a_proposal_of_disk_patches(tmp_path):
 def test_an_example_opens_with_its_patches(tmp_path):
     folder = tmp_path / "tile"
     shutil.copytree(ROOT / "examples" / "tile", folder)
-    s, _ = open_session(folder)
+    s, _ = start(folder)
     try:
         assert s.files.cell_note is None and s.dec.patch_names == ["all"]
         assert s.model.to_json() == json.loads((folder / "design.json").read_text())
     finally:
         s.worker.stop()
+
+
+def test_a_failed_save_leaves_the_old_design_whole(session, monkeypatch):
+    import errno
+    import os
+
+    s, _, folder = session
+    click_down(s, 0, 0)
+    s.save()
+    s.worker.idle(WAIT)
+    old = (folder / "design.json").read_bytes()
+    s.name_stroke("top")
+    s.worker.idle(WAIT)
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    s.save()
+    s.worker.idle(WAIT)
+    monkeypatch.undo()
+    assert (folder / "design.json").read_bytes() == old
+    assert sorted(p.name for p in folder.iterdir()) == ["design.json", "plate.ply"], "a temp file is left"
+    level, text = s.messages[-1]
+    assert level == "error" and "design.json" in text and "no space left" in text and "untouched" in text
+    s.save()
+    s.worker.idle(WAIT)
+    assert json.loads((folder / "design.json").read_text())["strokes"][0]["patch"] == "top"
+
+
+@pytest.mark.parametrize("case, args, words", [
+    ("mesh that does not load", ["{f}"], ["plate.ply", "cannot read mesh"]),
+    ("design.json failing its schema", ["{f}"], ["design.json", "units"]),
+    ("not a folder", ["{f}/plate.ply"], ["plate.ply", "not a folder"]),
+    ("port out of range", ["{f}", "--port", "70000"], ["--port", "65535"]),
+    ("replay of another artefact", ["{f}", "--replay", "{f}/plate.ply"], ["plate.ply"]),
+    ("port in use", ["{f}", "--port", "{busy}"], ["--port", "cannot serve", "in use"]),
+])
+def test_the_command_says_bad_input_in_one_line(case, args, words, tmp_path, capsys):
+    """Exit 2, one line naming the file or option, nothing printed on stdout, nothing written. The
+    port in use as a process: a studio that wrongly started would serve until the timeout."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from stages.cli import main
+
+    plate(tmp_path)
+    if case == "mesh that does not load":
+        (tmp_path / "plate.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\n")
+    if case == "design.json failing its schema":
+        (tmp_path / "design.json").write_text('{"schema": "sculpt.design", "version": 1, "mesh": "plate.ply", '
+                                              '"units": "furlong"}')
+    before = sorted(p.name for p in tmp_path.iterdir())
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        argv = [a.replace("{f}", str(tmp_path)).replace("{busy}", str(busy.getsockname()[1])) for a in args]
+        if case == "port in use":
+            done = subprocess.run([sys.executable, "-m", "stages.cli", "studio", "-q", *argv], capture_output=True,
+                                  text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=60)
+            rc, out, err = done.returncode, done.stdout, done.stderr
+        else:
+            capsys.readouterr()
+            try:
+                rc = main(["studio", "-q", *argv])
+            except SystemExit as e:
+                rc = e.code
+            out, err = capsys.readouterr()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert rc == 2 and len(lines) == 1, (case, rc, err)
+    assert lines[0].startswith("sculpt studio: error: ") and all(w in lines[0] for w in words), lines[0]
+    assert out == "", "no URL printed"
+    assert sorted(p.name for p in tmp_path.iterdir()) == before

@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.artefacts import (atomic_write_text, check_header, fill_defaults, load_schema, read_json,
-    sha256_arrays, validate)
+from ..core.artefacts import fill_defaults, load_json, load_schema, read_json, sha256_arrays, validate
 from ..core.config import DESIGN, load_cell, patch_settings, pose_matrix
 from ..core.errors import UserError
 from ..decompose import Decomposition, decompose
@@ -27,7 +26,7 @@ from ..paths.job import PatchJob, init_paths
 from ..robot.tool import pose_matrices, select_tool, tools_from_cell
 from ..simulate.simulation import carve
 
-__all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "save_design",
+__all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "design_bytes",
            "placed_mesh", "decompose_design", "PatchToolpaths", "patch_paths", "CarvePreview", "carve_preview",
            "ray_hit", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names", "design_tool_width", "style_kinds"]
 
@@ -42,11 +41,8 @@ CURVATURE_RINGS = 3
 
 
 def read_design(path) -> dict:
-    """design.json as written (checked against the schema, no defaults filled)."""
-    doc = read_json(path)
-    version = check_header(doc, DESIGN, file=path)
-    validate(doc, DESIGN, version, file=path)
-    return doc
+    """design.json as written: the stages' loader, without the defaults it fills for them."""
+    return load_json(path, DESIGN)
 
 
 def resolve_design(doc: dict, folder) -> dict:
@@ -57,10 +53,11 @@ def resolve_design(doc: dict, folder) -> dict:
     return out
 
 
-def save_design(path, doc: dict, text: str) -> None:
-    """Write design.json atomically, after checking ``doc`` (the parsed ``text``) against the schema."""
+def design_bytes(path, doc: dict, text: str) -> bytes:
+    """The bytes of design.json to write to ``path``, after checking ``doc`` (the parsed ``text``)
+    against the schema, as the stages will."""
     validate(doc, DESIGN, 1, file=path)
-    atomic_write_text(path, text)
+    return text.encode("utf-8")
 
 
 def tool_names(cell: dict) -> list[str]:

@@ -23,6 +23,8 @@ class ViserView:
         self.scene.set_up_direction("+z")
         # shadows cost most of a frame in software WebGL and say nothing about the design
         self.scene.configure_default_lights(cast_shadow=False)
+        # no environment map: prefiltering it is most of the first frame in software WebGL
+        self.scene.configure_environment_map(hdri=None)
 
     @property
     def port(self) -> int:

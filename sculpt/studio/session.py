@@ -58,8 +58,11 @@ class Session:
     """One design being edited: the model, the last good step results and the messages."""
 
     def __init__(self, files: StudioFiles, model: DesignModel, V_raw: np.ndarray, F_raw: np.ndarray, cell: dict,
-                 notify=None, worker: Worker | None = None):
+                 write_file, notify=None, worker: Worker | None = None):
+        """``write_file(path, data)``: how design.json is written (the command's output machinery:
+        the old file stays whole when a write fails, which raises a UserError)."""
         self.files, self.model, self.cell = files, model, cell
+        self.write_file = write_file
         self.V_raw, self.F_raw = V_raw, F_raw
         self.notify = notify or (lambda what: None)
         self.worker = worker or Worker()
@@ -214,7 +217,7 @@ class Session:
                 if self.dec_error is not None or self.dec_doc != doc:
                     raise pl.UserError(f"not saved: the design does not decompose ({self.dec_error or 'pending'}); "
                                        f"{self.files.design} is left as it was")
-            pl.save_design(self.files.design, doc, text)
+            self.write_file(self.files.design, pl.design_bytes(self.files.design, doc, text))
             return text
 
         def done(text):
