@@ -79,6 +79,7 @@ def main() -> None:
             session.worker.idle(600)
             p0 = list(session.model.stroke_points(0)[0])
             runs = {k: [] for k in GOALS}
+            steps = {"decompose_s": [], "patch_paths_s": [], "carve_preview_s": []}
             for i in range(REPEAT):
                 moved = [p0[0] + NUDGE * (1 - 2 * (i % 2)), p0[1], p0[2]]
                 runs["decompose_redraw_s"].append(timer.time("patches", lambda: (
@@ -89,12 +90,19 @@ def main() -> None:
                 session.worker.idle(600)
                 runs["carve_preview_s"].append(timer.time("preview", session.request_preview))
                 session.worker.idle(600)
+                steps["decompose_s"].append(session.dec_seconds)
+                steps["patch_paths_s"].append(session.paths_seconds)
+                steps["carve_preview_s"].append(session.preview_seconds)
         finally:
             app.stop()
     doc["seconds_all"] = runs
     doc["seconds"] = {k: min(v) for k, v in runs.items()}
     doc["meets_goal"] = {k: bool(doc["seconds"][k] <= GOALS[k]) for k in GOALS}
+    # the steps alone (in the worker), without the notification and the scene messages
+    doc["step_seconds_all"] = steps
     doc["mesh"] = {"source": "examples/head/head.off", "faces": int(len(session.dec.faces))}
+    doc["patch"] = {"name": PATCH, "faces": int((session.dec.face_label == session.dec.patch_names.index(PATCH)).sum()),
+                    "paths": int(len(session.paths.path_offsets) - 1), "poses": int(len(session.paths.points))}
     doc["load_average_after"] = list(os.getloadavg())
     write_result("studio", doc)
     print(json.dumps(doc["seconds"], indent=1))
