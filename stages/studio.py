@@ -54,8 +54,10 @@ def files_of(folder: Path):
     from sculpt.studio.model import DesignModel
     from sculpt.studio.session import StudioFiles
 
+    if not folder.exists():
+        raise UserError("folder not found", file=folder)
     if not folder.is_dir():
-        raise UserError("not a folder", file=folder)
+        raise UserError("not a folder (FOLDER is the folder of the mesh and design.json)", file=folder)
     design_path = folder / DESIGN_FILE
     if design_path.exists():
         model = DesignModel.from_json(pl.read_design(design_path))

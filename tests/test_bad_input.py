@@ -460,6 +460,20 @@ KINDS = [
     Kind("summary of a broken report", "summary", ["summary", "{in}/build"], ["retime-report.json", "not valid JSON"],
          lambda d: _build(d, mixed=False)),
     Kind("cell-check -o is a folder", "cell-check", ["cell-check", "--cell", C, "-o", "{out}"], ["is a folder"]),
+    # --- the studio (each refused before it serves: a kind that failed to break would serve until killed)
+    Kind("studio design fails its schema", "studio", ["studio", "{in}"], ["design.json", "units"],
+         design(setitem(["units"], "furlong"))),
+    Kind("studio design NaN", "studio", ["studio", "{in}"], ["design.json", "fit_size", "finite"],
+         lambda d: set_text(d / "design.json", (d / "design.json").read_text().replace(
+             '"units": "mm",', '"units": "mm", "fit_size": NaN,'))),
+    Kind("studio mesh does not load", "studio", ["studio", "{in}"], ["surface.ply", "cannot read mesh"],
+         raw("surface.ply", b"ply\nformat ascii 1.0\nelement vertex 3\n")),
+    Kind("studio mesh missing", "studio", ["studio", "{in}"], ["design.json", "mesh", "nope.ply"],
+         design(setitem(["mesh"], "nope.ply"))),
+    Kind("studio cell fails its schema", "studio", ["studio", "{in}"], ["cell.json", "tools"], cell(delitem(["tools"]))),
+    Kind("studio of a file", "studio", ["studio", P], ["patches.npz", "not a folder"]),
+    Kind("studio replay of patches", "studio", ["studio", "{in}", "--replay", P], ["patches.npz", "schema"]),
+    Kind("studio port out of range", "studio", ["studio", "{in}", "--port", "70000"], ["--port", "65535"]),
 ]
 
 #: Kinds also run as a real process (the way a user meets them): a sample across stages.
@@ -475,7 +489,7 @@ OTHER_INPUTS = {"retime-report.json": "report.json"}
 def test_the_campaign_is_broad():
     assert len(KINDS) >= 80 and len({k.name for k in KINDS}) == len(KINDS)
     assert {k.stage for k in KINDS} == {"decompose", "init-paths", "tool-directions", "optimise", "retime",
-                                        "export-urscript", "simulate", "cell-check", "summary", "reach"}
+                                        "export-urscript", "simulate", "cell-check", "summary", "reach", "studio"}
 
 
 @pytest.fixture(scope="module")
