@@ -142,6 +142,12 @@ def text_input(page, label: str):
     return page.locator(f"xpath=//label[text()='{label}']/ancestor::div[.//input][1]//input")
 
 
+def choose(page, label: str, option: str) -> None:
+    """Pick ``option`` of the panel's dropdown ``label``."""
+    page.get_by_role("combobox", name=label).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
 def click_at(page, app, point_mm) -> None:
     """A click in the browser on the plate's point (mm, workpiece frame)."""
     x, y = screen_point(app, np.asarray(point_mm) * 1e-3)
@@ -196,8 +202,7 @@ def test_a_style_change_redraws_the_paths(studio, page, tmp_path):
     assert session.worker.idle(30)
     first = session.paths
     before = screenshot(page, tmp_path, "before-style")
-    page.get_by_role("combobox", name="Style").click()
-    page.get_by_role("option", name="contour", exact=True).click()
+    choose(page, "Style", "contour")
     wait_for(lambda: session.model.patch_entry("swell").get("style") == {"kind": "contour"},
              what="the style in the model")
     wait_for(lambda: session.paths is not None and session.paths is not first, what="new paths")
@@ -205,6 +210,18 @@ def test_a_style_change_redraws_the_paths(studio, page, tmp_path):
     time.sleep(1.0)
     after = screenshot(page, tmp_path, "studio-paths")
     assert canvas_changed(before, after) > 100, "the new paths are not drawn"
+    # the other patch: short strokes aligned radially
+    choose(page, "Patch", "stroke-1")
+    wait_for(lambda: session.paths is not None and session.paths.patch == "stroke-1", what="the paths of 'stroke-1'")
+    choose(page, "Style", "short-stroke")
+    choose(page, "Alignment", "radial")
+    wait_for(lambda: session.model.patch_entry("stroke-1").get("style") == {"kind": "short-stroke",
+                                                                            "alignment": "radial"},
+             what="the second patch's style in the model")
+    assert session.worker.idle(30)
+    assert session.paths.patch == "stroke-1" and session.paths.report["style"] == "short-stroke"
+    choose(page, "Patch", "swell")
+    wait_for(lambda: session.paths is not None and session.paths.patch == "swell", what="the paths of 'swell' again")
 
 
 def test_the_carve_preview_colours_the_target(studio, page, tmp_path):
@@ -226,7 +243,9 @@ def test_save_writes_a_design_the_stages_run_on(studio, page, tmp_path):
     design = folder / "design.json"
     wait_for(design.exists, what="design.json")
     doc = json.loads(design.read_text())
-    assert doc["mesh"] == "plate.ply" and doc["patches"] == {"swell": {"style": {"kind": "contour"}}}
+    assert doc["mesh"] == "plate.ply"
+    assert doc["patches"] == {"swell": {"style": {"kind": "contour"}},
+                              "stroke-1": {"style": {"kind": "short-stroke", "alignment": "radial"}}}
     assert [s.get("patch") for s in doc["strokes"]] == ["swell", None]
     cell = ROOT / "examples" / "tile" / "cell.json"
     assert main(["decompose", "-q", "--design", str(design), "-o", str(tmp_path / "patches.npz")]) == 0
@@ -234,6 +253,7 @@ def test_save_writes_a_design_the_stages_run_on(studio, page, tmp_path):
                  "--cell", str(cell), "-o", str(tmp_path / "toolpaths.npz")]) == 0
     report = json.loads((tmp_path / "toolpaths-report.json").read_text())
     assert report["patches"]["swell"]["style"] == "contour"
+    assert report["patches"]["stroke-1"]["style"] == "short-stroke"
 
 
 def test_the_command_prints_its_url_and_stops_on_sigterm(tmp_path):

@@ -10,6 +10,7 @@ import pytest
 
 from sculpt.studio import pipeline as pl
 from sculpt.studio.model import TOP_LEVEL_ORDER, DesignModel
+from stages.studio import write_design
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = sorted(p.parent for p in (ROOT / "examples").glob("*/design.json"))
@@ -21,7 +22,7 @@ def test_examples_reopen_losslessly(folder, tmp_path):
     model = DesignModel.from_json(pl.read_design(folder / "design.json"))
     assert model.to_json() == doc
     out = tmp_path / "design.json"
-    pl.save_design(out, model.to_json(), model.dumps())
+    write_design(out, pl.design_bytes(out, model.to_json(), model.dumps()))
     again = DesignModel.from_json(pl.read_design(out))
     assert again.dumps() == model.dumps()
     keys = list(again.to_json())
@@ -38,8 +39,29 @@ def test_empty_design_writes_only_what_the_user_set(tmp_path):
     assert doc["strokes"] == [{"patch": "top", "points": [[0.0, 0.0, 1.0]]}]
     assert doc["patches"] == {"top": {"n_paths": 7, "style": {"kind": "short-stroke", "ratio": 2.5}}}
     assert list(doc["patches"]["top"]) == ["n_paths", "style"]      # schema order, not insertion order
-    pl.save_design(tmp_path / "design.json", doc, m.dumps())
+    write_design(tmp_path / "design.json", pl.design_bytes(tmp_path / "design.json", doc, m.dumps()))
     assert pl.read_design(tmp_path / "design.json") == doc
+
+
+def test_style_kind_and_alignment_keep_what_the_user_set():
+    m = DesignModel.empty("m.ply")
+    m.set_style("p", "short-stroke", ratio=2.5)
+    m.set_style_kind("p", "short-stroke")                  # the same kind again: its parameters stay
+    assert m.patch_entry("p")["style"] == {"kind": "short-stroke", "ratio": 2.5}
+    m.set_alignment("p", "radial")
+    assert m.patch_entry("p")["style"] == {"kind": "short-stroke", "ratio": 2.5, "alignment": "radial"}
+    assert m.alignment("p") == "radial"
+    m.set_style_kind("p", "stipple")                       # another kind: the alignment carries over
+    assert m.patch_entry("p")["style"] == {"kind": "stipple", "direction": "aligned", "align": "radial"}
+    m.set_alignment("p", None)
+    assert m.patch_entry("p")["style"] == {"kind": "stipple"} and m.alignment("p") is None
+    m.set_style_kind("p", "contour")
+    with pytest.raises(ValueError, match="contour"):
+        m.set_alignment("p", "field")
+    m.set_alignment("p", None)
+    assert m.patch_entry("p")["style"] == {"kind": "contour"}
+    doc = m.to_json()
+    pl.resolve_design(doc, ".")                            # valid against the schema
 
 
 def test_stroke_edits_and_undo():
@@ -102,8 +124,8 @@ def test_a_schema_error_is_refused_on_save(tmp_path):
     m.set_patch("a", "n_paths", 0)          # the schema wants >= 1
     out = tmp_path / "design.json"
     out.write_text("good")
-    with pytest.raises(pl.UserError):
-        pl.save_design(out, m.to_json(), m.dumps())
+    with pytest.raises(pl.UserError, match="n_paths"):
+        pl.design_bytes(out, m.to_json(), m.dumps())
     assert out.read_text() == "good"
 
 

@@ -120,6 +120,20 @@ def test_a_style_change_redraws_only_the_paths(session):
     assert s.model.to_json()["patches"] == {"all": {"n_paths": 4, "style": {"kind": "contour"}}}
 
 
+def test_short_strokes_aligned_radially(session):
+    s, _, _ = session
+    s.set_style_kind("short-stroke")
+    s.set_alignment("radial")
+    s.worker.idle(WAIT)
+    assert s.model.patch_entry("all")["style"] == {"kind": "short-stroke", "alignment": "radial"}
+    assert s.paths.report["style"] == "short-stroke" and len(s.paths.path_offsets) > 3
+    s.set_style_kind("isoline")
+    s.set_alignment("field")                                   # isolines have none: said, not applied
+    s.worker.idle(WAIT)
+    assert s.messages[-1][0] == "error" and "no alignment" in s.messages[-1][1]
+    assert s.model.patch_entry("all")["style"] == {"kind": "isoline"}
+
+
 def test_the_carve_preview_of_the_patch(session):
     s, seen, _ = session
     s.request_preview()

@@ -75,7 +75,10 @@ class StudioApp(ViserView):
             self.patch.on_update(lambda e: _user(e) and self.patch.value in (s.dec.patch_names if s.dec else ())
                                  and s.select_patch(self.patch.value))
             self.style = gui.add_dropdown("Style", pl.style_kinds())
-            self.style.on_update(lambda e: _user(e) and s.set_patch("style", {"kind": self.style.value}))
+            self.style.on_update(lambda e: _user(e) and s.set_style_kind(self.style.value))
+            self.alignment = gui.add_dropdown("Alignment", (DEFAULT, *pl.alignment_maps()))
+            self.alignment.on_update(lambda e: _user(e) and (s.set_alignment(
+                None if self.alignment.value == DEFAULT else self.alignment.value), self._fill_patch_widgets()))
             self.n_paths = gui.add_number("Paths (0: auto)", 0, min=0, step=1)
             self.n_paths.on_update(lambda e: _user(e) and s.set_patch("n_paths", int(self.n_paths.value) or None))
             self.spacing = gui.add_number("Spacing mm (0: auto)", 0.0, min=0.0, step=0.5)
@@ -111,6 +114,7 @@ class StudioApp(ViserView):
         entry = s.model.patch_entry(name)
         style = entry.get("style") or s.model.patch_entry("*").get("style") or {"kind": "isoline"}
         self.style.value = style["kind"]
+        self.alignment.value = s.model.alignment(name) or DEFAULT
         self.n_paths.value = entry.get("n_paths") or 0
         self.spacing.value = entry.get("spacing_mm") or 0.0
         self.tool.value = entry.get("tool", DEFAULT)
@@ -132,6 +136,7 @@ class StudioApp(ViserView):
                 self._draw_strokes()
                 self._draw_paths()
             elif what == "paths":
+                self._fill_patch_widgets()
                 self._draw_paths()
             elif what == "preview":
                 self._draw_preview()

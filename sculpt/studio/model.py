@@ -29,6 +29,9 @@ PATCH_ORDER = ("corners", "corner_tolerance_mm", "distribution", "n_paths", "spa
                "lead_deg", "tilt_deg", "realign")
 #: the patch entry whose settings every patch inherits
 ALL_PATCHES = "*"
+#: the style parameter that aligns the strokes, for the style kinds that have one ($defs.style); a
+#: stipple's scoops follow it only with direction "aligned"
+ALIGNMENT_FIELD = {"short-stroke": "alignment", "stipple": "align"}
 #: edits kept for undo (a design is a few kB; a long session stays small)
 UNDO_DEPTH = 200
 
@@ -217,6 +220,46 @@ class DesignModel:
         """The style of patch ``name``: its kind and only the parameters given (None ones are left out)."""
         style = {"kind": kind, **{k: v for k, v in params.items() if v is not None}}
         self.set_patch(name, "style", style)
+
+    def style(self, name: str) -> dict | None:
+        """The style the user gave patch ``name`` (a copy), or None."""
+        return self.patch_entry(name).get("style")
+
+    def alignment(self, name: str) -> str | None:
+        """The alignment map of patch ``name``'s strokes (radial, contour, field), or None when unset."""
+        style = self.style(name) or {}
+        key = ALIGNMENT_FIELD.get(style.get("kind"))
+        if key is None or (style["kind"] == "stipple" and style.get("direction") != "aligned"):
+            return None
+        return style.get(key)
+
+    def set_style_kind(self, name: str, kind: str) -> None:
+        """The style kind of patch ``name``: the same kind keeps its parameters; another kind starts
+        without any but the alignment, when both kinds have one."""
+        old = self.style(name) or {}
+        if old.get("kind") == kind:
+            return
+        alignment = self.alignment(name)
+        self.set_style(name, kind)
+        if alignment is not None and kind in ALIGNMENT_FIELD:
+            self.set_alignment(name, alignment)
+            self._undo.pop()                    # one edit for the user
+
+    def set_alignment(self, name: str, alignment: str | None) -> None:
+        """The alignment map of patch ``name``'s strokes or scoops; None: the default (random scoops)."""
+        style = self.style(name)
+        kind = (style or {}).get("kind")
+        if kind not in ALIGNMENT_FIELD:
+            if alignment is None:
+                return
+            raise ValueError(f"the style {kind or 'isoline'} has no alignment (short-stroke and stipple have)")
+        key = ALIGNMENT_FIELD[kind]
+        style.pop(key, None)
+        if kind == "stipple":
+            style.pop("direction", None)
+        if alignment is not None:
+            style.update({"direction": "aligned", key: alignment} if kind == "stipple" else {key: alignment})
+        self.set_patch(name, "style", _ordered(style, ("kind",)))
 
     def set_corners(self, name: str, corners) -> None:
         """The four cutting points of a patch (mesh coordinates), or None for the automatic ones."""

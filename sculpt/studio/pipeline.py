@@ -28,7 +28,8 @@ from ..simulate.simulation import carve
 
 __all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "design_bytes",
            "placed_mesh", "decompose_design", "PatchToolpaths", "patch_paths", "CarvePreview", "carve_preview",
-           "ray_hit", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names", "design_tool_width", "style_kinds"]
+           "ray_hit", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names", "design_tool_width", "style_kinds",
+           "alignment_maps"]
 
 #: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
 #: tenth of the stage's default keeps the redraw fast
@@ -67,6 +68,15 @@ def tool_names(cell: dict) -> list[str]:
 def design_tool_width(cell: dict, design: dict) -> float:
     """Width (m) of the design's tool (the cell's first when the design names none)."""
     return select_tool(tools_from_cell(cell), design.get("tool"), field="tool").width
+
+
+def alignment_maps() -> list[str]:
+    """The alignment maps a short-stroke style offers, in the schema's order."""
+    root = load_schema(DESIGN, 1)
+    for case in root["$defs"]["style"]["allOf"]:
+        if case["if"]["properties"]["kind"].get("const") == "short-stroke":
+            return list(case["then"]["properties"]["alignment"]["enum"])
+    raise RuntimeError("the design schema's short-stroke style has no alignment")
 
 
 def style_kinds() -> list[str]:

@@ -313,6 +313,28 @@ class Session:
                 self.model.set_patch(name, key, value)
         self.edited()
 
+    def set_style_kind(self, kind: str) -> None:
+        """The selected patch's style kind (see DesignModel.set_style_kind)."""
+        with self.lock:
+            name = self.selected_patch
+            if name is None:
+                return
+            self.model.set_style_kind(name, kind)
+        self.edited()
+
+    def set_alignment(self, alignment: str | None) -> None:
+        """How the selected patch's strokes or scoops align (None: the style's default)."""
+        with self.lock:
+            name = self.selected_patch
+            if name is None:
+                return
+            try:
+                self.model.set_alignment(name, alignment)
+            except ValueError as e:
+                self.say("error", str(e))
+                return
+        self.edited()
+
     def set_mode(self, mode: str) -> None:
         with self.lock:
             self.mode = mode
