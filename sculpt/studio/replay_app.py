@@ -25,6 +25,8 @@ SPEEDS = ("0.5", "1", "2", "5", "10", "30")
 #: redraws per second while playing
 FRAME_RATE = 10.0
 ROBOT_THICKNESS = 0.01
+#: how far right of the motion's middle the camera looks, in motion widths
+PANEL_SHIFT = 0.2
 
 
 
@@ -84,13 +86,19 @@ class ReplayApp(ViserView):
     # ------------------------------------------------------------------ scene
 
     def _aim_camera(self) -> None:
-        """Look at the workpiece, with the robot's base in view, from the front right."""
+        """The whole motion in view (every joint at every sample and the workpiece), from the front right."""
         r = self.replay
-        centre = 0.25 * r.joints[0, 0] + 0.75 * r.workpiece[0, :3, 3]
-        size = max(float(np.linalg.norm(r.joints[0, 0] - r.workpiece[0, :3, 3])), 0.3)
+        P = np.concatenate([r.joints.reshape(-1, 3), r.workpiece[:, :3, 3]])
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        centre, size = 0.5 * (lo + hi), max(float(np.linalg.norm(hi - lo)), 0.3)
+        back = sc.REPLAY_CAMERA_OFFSET / np.linalg.norm(sc.REPLAY_CAMERA_OFFSET)
+        right = np.cross(-back, [0.0, 0.0, 1.0])
+        # the panel covers the view's right side: look a little right of the middle, so the motion
+        # shows left of the panel
+        aim = centre + PANEL_SHIFT * size * right / np.linalg.norm(right)
         cam = self.server.initial_camera
-        cam.look_at = tuple(centre)
-        cam.position = tuple(centre + sc.REPLAY_CAMERA_OFFSET * size)
+        cam.look_at = tuple(aim)
+        cam.position = tuple(aim + back * size)
         cam.up = (0.0, 0.0, 1.0)
 
     def _draw_static(self) -> None:

@@ -20,7 +20,7 @@ SELECTED = (30, 30, 220)
 PATH_THICKNESS = 0.0006
 #: where the design view's camera starts, from the model's centre, in model sizes (front right, above)
 DESIGN_CAMERA_OFFSET = np.array([0.8, -1.2, 0.8])
-#: where the replay's camera starts, from the middle of the cell, in robot-to-workpiece distances
+#: the direction the replay's camera looks from, at the middle of the motion, as far as the motion is wide
 REPLAY_CAMERA_OFFSET = np.array([0.5, -1.2, 0.7])
 #: segments drawn around a circle
 CIRCLE_SEGMENTS = 96
