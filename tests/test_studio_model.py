@@ -128,15 +128,6 @@ def test_a_schema_error_is_refused_on_save(tmp_path):
         pl.design_bytes(out, m.to_json(), m.dumps())
     assert out.read_text() == "good"
 
-
-def test_ray_hit_lands_on_the_first_face():
-    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]], float)
-    F = np.array([[0, 1, 2], [3, 4, 5]])
-    point, face = pl.ray_hit(V, F, [0.2, 0.2, 5], [0, 0, -1])
-    assert face == 1 and np.allclose(point, [0.2, 0.2, 1])
-    assert pl.ray_hit(V, F, [2, 2, 5], [0, 0, -1]) is None
-
-
 def test_mesh_coordinates_round_trip():
     V, _ = pl.load_mesh(ROOT / "examples/head/head.off")
     design = pl.resolve_design(pl.read_design(ROOT / "examples/head/design.json"), ROOT / "examples/head")

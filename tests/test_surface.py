@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.geometry.surface import SurfaceDistance, barycentric, morton_key
+from sculpt.geometry.surface import SurfaceDistance, barycentric, morton_key, ray_hit
 from tests.conftest import grid_square
 
 
@@ -252,3 +252,11 @@ def test_a_refitted_tree_answers_as_a_tree_built_on_the_moved_mesh():
     np.testing.assert_allclose(sd.closest(P)[0], brute_force_closest(P, V, m.faces).min(axis=1), rtol=0, atol=1e-15)
     with pytest.raises(ValueError):
         sd.refit(V[:-1])
+
+
+def test_ray_hit_lands_on_the_first_face():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]], float)
+    F = np.array([[0, 1, 2], [3, 4, 5]])
+    point, face = ray_hit(V, F, [0.2, 0.2, 5], [0, 0, -1])
+    assert face == 1 and np.allclose(point, [0.2, 0.2, 1])
+    assert ray_hit(V, F, [2, 2, 5], [0, 0, -1]) is None

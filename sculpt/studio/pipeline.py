@@ -22,14 +22,15 @@ from ..decompose import Decomposition, decompose
 from ..frames import Realign, tool_frames
 from ..geometry.curvature import principal_curvatures
 from ..geometry.mesh import apply_transform, load_mesh, workpiece_transform
+from ..geometry.surface import SurfaceDistance, ray_hit
 from ..paths.job import PatchJob, init_paths
 from ..robot.tool import pose_matrices, select_tool, tools_from_cell
 from ..simulate.simulation import carve
 
 __all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "design_bytes",
            "placed_mesh", "decompose_design", "PatchToolpaths", "patch_paths", "CarvePreview", "carve_preview",
-           "ray_hit", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names", "design_tool_width", "style_kinds",
-           "alignment_maps"]
+           "ray_hit", "SurfaceDistance", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names",
+           "design_tool_width", "style_kinds", "alignment_maps"]
 
 #: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
 #: tenth of the stage's default keeps the redraw fast
@@ -105,32 +106,6 @@ def to_workpiece(T: np.ndarray, P) -> np.ndarray:
 
 def to_mesh_coords(T: np.ndarray, P) -> np.ndarray:
     return apply_transform(np.linalg.inv(T), np.asarray(P, dtype=np.float64).reshape(-1, 3))
-
-
-def ray_hit(V: np.ndarray, F: np.ndarray, origin, direction) -> tuple[np.ndarray, int] | None:
-    """First hit of a ray with a triangle mesh (Moeller-Trumbore over every face at once).
-
-    V (n, 3), F (m, 3); origin, direction (3,) in V's frame. Returns (point (3,), face) or None.
-    """
-    o = np.asarray(origin, dtype=np.float64)
-    d = np.asarray(direction, dtype=np.float64)
-    d = d / np.linalg.norm(d)
-    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    e1, e2 = B - A, C - A
-    p = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, p)
-    ok = np.abs(det) > 1e-18
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    s = o - A
-    u = np.einsum("ij,ij->i", s, p) * inv
-    q = np.cross(s, e1)
-    v = (q @ d) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
-    if not hit.any():
-        return None
-    f = int(np.flatnonzero(hit)[np.argmin(t[hit])])
-    return o + t[f] * d, f
 
 
 # ---------------------------------------------------------------------------- decompose

@@ -84,6 +84,7 @@ class Session:
         self.preview: pl.CarvePreview | None = None
         self.preview_seconds = None
         self.saved_text: str | None = None
+        self._query = None                                 # (surface vertices, their SurfaceDistance)
         resolved = pl.resolve_design(model.to_json(), files.folder)
         self.mesh_to_workpiece = pl.placed_mesh(V_raw, resolved)
         self.surface = (pl.to_workpiece(self.mesh_to_workpiece, V_raw), np.asarray(F_raw, dtype=np.int64))
@@ -348,7 +349,7 @@ class Session:
             hit = pl.ray_hit(V, F, origin, direction)
             if hit is None:
                 return None
-            point = hit[0]
+            point = self._snap(hit[0])
             done = {"add point": self._add, "move point": self._move, "delete point": self._delete,
                     "pick corners": self._corner}[self.mode](point)
         if done and done != "picked":
@@ -356,6 +357,13 @@ class Session:
         else:
             self.notify("strokes")
         return done
+
+    def _snap(self, point: np.ndarray) -> np.ndarray:
+        """The surface point closest to ``point``, by the surface query decompose snaps strokes with."""
+        V, F = self.surface
+        if self._query is None or self._query[0] is not V:
+            self._query = (V, pl.SurfaceDistance(V, F))
+        return self._query[1].snap(np.asarray(point, dtype=np.float64).reshape(1, 3))[0][0]
 
     def _mesh_point(self, point: np.ndarray) -> list[float]:
         return [round(float(c), 6) for c in pl.to_mesh_coords(self.mesh_to_workpiece, point)[0]]
