@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from sculpt.geometry.surface import SurfaceDistance, barycentric, morton_key, ray_hit
+from sculpt.geometry.rays import ray_hit
+from sculpt.geometry.surface import SurfaceDistance, barycentric, morton_key
 from tests.conftest import grid_square
 
 

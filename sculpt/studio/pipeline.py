@@ -22,7 +22,8 @@ from ..decompose import Decomposition, decompose
 from ..frames import Realign, tool_frames
 from ..geometry.curvature import principal_curvatures
 from ..geometry.mesh import apply_transform, load_mesh, workpiece_transform
-from ..geometry.surface import SurfaceDistance, ray_hit
+from ..geometry.rays import ray_hit
+from ..geometry.surface import SurfaceDistance
 from ..paths.job import PatchJob, init_paths
 from ..robot.tool import pose_matrices, select_tool, tools_from_cell
 from ..simulate.simulation import carve
@@ -34,7 +35,7 @@ __all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design"
 
 #: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
 #: tenth of the stage's default keeps the redraw fast
-COVERAGE_SAMPLES = 2000
+PREVIEW_COVERAGE_SAMPLES = 2000
 #: rings of the principal-curvature fit (tool-directions' default)
 CURVATURE_RINGS = 3
 
@@ -167,7 +168,7 @@ def patch_paths(dec: Decomposition, design: dict, cell: dict, name: str,
         loops[k].append(np.asarray(loop, dtype=np.int64))
     job = PatchJob(p, name, ps, tool.name, tool.width, tool.depth, f"patches.{name}.")
     res = init_paths(dec.vertices, dec.faces, dec.face_label, dec.patch_faces, loops, dec.patch_is_disk,
-                     dec.mesh_to_workpiece, [job], coverage_samples=COVERAGE_SAMPLES)
+                     dec.mesh_to_workpiece, [job], coverage_samples=PREVIEW_COVERAGE_SAMPLES)
     a = res["arrays"]
     n_paths = len(a["path_patch"])
     curv = (curvature or CurvatureCache()).of(dec.vertices, dec.faces) if len(a["points"]) else None

@@ -201,7 +201,7 @@ class Session:
             self.preview, self.preview_seconds = preview, seconds
         o = preview.figures["overall"]
         self._set_status(f"carve preview of {paths.patch!r} in {seconds:.2f} s: within "
-                         f"{100 * o.get('within_fraction', 0):.1f} % of the target")
+                         f"{100 * o['within_fraction']:.1f} % of the target")
         self.notify("preview")
 
     def _step_failed(self, what: str):
