@@ -83,8 +83,9 @@ def _check_rotations(R: np.ndarray, path, field: str) -> None:
                         f"det {det[bad[0]]:.3g})", file=path, field=field)
 
 
-def _motion(kind: str, art, path, cell: dict, tools: dict):
-    """Tool poses (N, 4, 4), breaks (N,), tool index per pose (N,), tool objects, where the poses came from."""
+def motion(kind: str, art, path, cell: dict, tools: dict):
+    """Tool poses (N, 4, 4), breaks (N,), tool index per pose (N,), tool objects, where the poses came from
+    (the studio's replay carves the same motion)."""
     a = art.arrays
     recorded = art.meta.get("tools", [])
     tool_list = [tools[t["name"]] for t in recorded]
@@ -192,7 +193,7 @@ def run(args) -> int:
     label = np.asarray(patches["face_label"], dtype=np.int64)
     if art.meta.get("patch_names") is not None and list(art.meta["patch_names"]) != names:
         raise UserError(f"patch names differ from those of {args.patches}", file=src_path, field="patch_names")
-    poses, breaks, pose_tool, tool_list, pose_source = _motion(kind, art, src_path, cell, tools)
+    poses, breaks, pose_tool, tool_list, pose_source = motion(kind, art, src_path, cell, tools)
     if not tool_list:
         raise UserError("no tools recorded", file=src_path, field="tools")
     stock_surface, stock_sha = _stock_surface(cell, settings, patches["mesh_to_workpiece"])

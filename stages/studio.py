@@ -11,8 +11,13 @@ stages run on what the studio saves. Prints the app's URL on stdout once it
 serves; Ctrl-C or SIGTERM stops it.
 
 With --replay TIMED the app plays a timed trajectory instead: the robot, the
-turning workpiece, the tool and the cut paths along a timeline (FOLDER gives
-the cell; patches.npz and export-report.json are read from beside TIMED).
+turning workpiece, the tool, the cut paths and the simulated clay as it is
+carved, along a timeline with play/pause and speed (FOLDER gives the cell;
+patches.npz and export-report.json are read from beside TIMED).
+
+Example: make studio EXAMPLE=head (examples/head on port 8080), or
+  sculpt studio examples/mine --port 8081
+  sculpt studio examples/tile --replay build/tile/timed.npz
 """
 
 from __future__ import annotations
@@ -125,8 +130,22 @@ def _replay_app(args):
     cell_path = folder / CELL_FILE if (folder / CELL_FILE).exists() else FALLBACK_CELL
     cell = pl.load_cell(cell_path)
     replay = pl.load_replay(timed, timed.parent / "patches.npz", cell, timed.parent / "export-report.json")
+    carving = replay_carving(replay, timed, cell)
     check_port(args.host, args.port)
-    return ReplayApp(replay, cell, args.host, args.port), lambda: None
+    app = ReplayApp(replay, cell, args.host, args.port)
+    return app, lambda: app.carve(carving)
+
+
+def replay_carving(replay, timed: Path, cell: dict):
+    """The clay the replayed trajectory carves, as it grows (the simulate stage's motion of timed.npz)."""
+    from sculpt.core.artefacts import load_npz
+    from sculpt.robot.tool import tools_from_cell
+    from sculpt.studio import pipeline as pl
+    from stages.simulate import motion
+
+    art = load_npz(timed, "sculpt.timed")
+    poses, breaks, pose_tool, tools, _ = motion("timed", art, timed, cell, tools_from_cell(cell))
+    return pl.replay_carving(replay, art["t"], (poses, breaks, pose_tool, tools), cell)
 
 
 def run(args) -> int:

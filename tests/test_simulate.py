@@ -392,3 +392,30 @@ def test_a_loop_plunged_in_its_own_plane_then_cut_out_gouges_only_as_deep_as_it_
     real = 0.1 * MM + 0.5 * MM                                # the plane's depth plus the wire's radius
     assert deepest > 0.3 * MM                                 # the wire does cut the face
     assert deepest < real + 0.25 * MM, deepest                # as deep as it went, within half a voxel
+
+
+def test_carve_stages_grow_the_groove_along_the_cut_and_end_as_carve():
+    """A straight cut in x along the box top: halfway the groove reaches the middle (where the loop is,
+    within a voxel and the wire) and no farther; the last stage is carve's surface (within a voxel)."""
+    from sculpt.simulate.simulation import carve, carve_stages
+
+    h = 0.5 * MM
+    tool = Tool.from_config({"name": "t"})
+    m = trimesh.creation.box(extents=[0.1, 0.03, 0.02])                   # top at z = 10 mm
+    V, F = np.asarray(m.vertices), np.asarray(m.faces)
+    poses = _straight_cut(0.012)                                          # x from -40 to 40 mm, 41 poses
+    breaks = np.r_[True, np.zeros(len(poses) - 1, bool)]
+    settings = {**DEFAULTS, "voxel_mm": 0.5, "stock_mm": 5.0}
+    half, whole = list(carve_stages(V, F, poses, breaks, np.zeros(len(poses), np.int64), [tool], [21, 41], settings))
+
+    def floor(Vc):
+        """The groove floor's vertices (away from the stock's sides)."""
+        return Vc[(np.abs(Vc[:, 0]) < 0.045) & (np.abs(Vc[:, 1]) < 0.004) & (np.abs(Vc[:, 2] - 0.0115) < h)]
+
+    x = floor(half[0])[:, 0]
+    assert x.min() < -0.035 and abs(x.max() - 0.0) <= h + 0.5e-3, "halfway the groove ends at the loop"
+    sim = carve(V, F, np.zeros(len(F), np.int64), ["all"], poses, breaks, np.zeros(len(poses), np.int64), [tool],
+                settings)
+    d, _, _ = SurfaceDistance(sim.V, sim.F).closest(whole[0])
+    assert np.abs(d).max() <= h
+    assert floor(whole[0])[:, 0].max() > 0.035

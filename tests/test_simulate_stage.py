@@ -235,7 +235,7 @@ def test_trajectory_without_tool_poses_uses_forward_kinematics(job):
     the cell's forward kinematics, per tool."""
     from sculpt.core.artefacts import Artefact
     from sculpt.robot import Cell
-    from stages.simulate import _motion
+    from stages.simulate import motion
 
     cell = load_cell(job / "cell.json")
     tools = tools_from_cell(cell)
@@ -244,7 +244,7 @@ def test_trajectory_without_tool_poses_uses_forward_kinematics(job):
     q = rc.rest_q + rng.uniform(-0.2, 0.2, size=(12, rc.nq))
     ti = np.r_[np.zeros(6, np.int64), np.ones(6, np.int64)]
     art = Artefact(meta={"tools": describe_tools(tools)}, arrays={"q": q, "tool_index": ti})
-    poses, breaks, pose_tool, tool_list, source = _motion("trajectory", art, "traj.npz", cell, tools)
+    poses, breaks, pose_tool, tool_list, source = motion("trajectory", art, "traj.npz", cell, tools)
     assert source == "forward-kinematics" and breaks.sum() == 0
     np.testing.assert_array_equal(pose_tool, ti)
     assert [t.name for t in tool_list] == ["rect-10", "round-10"]

@@ -277,15 +277,18 @@ def test_the_command_prints_its_url_and_stops_on_sigterm(tmp_path):
 
 
 def test_replay_plays_a_timed_trajectory(browser, tmp_path):
-    """Replay of the golden case's timed.npz (a small tile): the page draws the cell, Play advances time."""
+    """Replay of the golden case's timed.npz (a small tile): the page draws the cell, Play advances time,
+    the carved clay grows along it."""
     from sculpt.studio import pipeline as pl
     from sculpt.studio.replay_app import ReplayApp
+    from stages.studio import replay_carving
 
     golden = ROOT / "tests" / "golden"
     cell = pl.load_cell(golden / "case" / "cell.json")
     replay = pl.load_replay(golden / "expected" / "timed.npz", golden / "expected" / "patches.npz", cell,
                             golden / "expected" / "export-report.json")
     app = ReplayApp(replay, cell, "127.0.0.1", 0)
+    app.carve(replay_carving(replay, golden / "expected" / "timed.npz", cell))
     try:
         page = browser.new_page(viewport=VIEWPORT)
         page.set_default_timeout(ACTION_TIMEOUT)
@@ -297,7 +300,9 @@ def test_replay_plays_a_timed_trajectory(browser, tmp_path):
         assert len(np.unique(first.reshape(-1, 3), axis=0)) > 20, "the page is blank"
         app.speed.value = "1"
         page.get_by_role("button", name="Play / pause").click()
-        wait_for(lambda: app.frame > len(replay.t) // 3, timeout=30, what="the playback to advance")
+        wait_for(lambda: app.frame > len(replay.t) // 2, timeout=30, what="the playback to advance")
+        wait_for(lambda: len(app.carved) == pl.CARVING_STAGES, timeout=30, what="the carved clay")
+        assert app._carved_shown >= 0, "no carved clay shown halfway"
         app.playing.clear()          # pause here (a click waits for a busy software renderer)
         time.sleep(1.0)
         later = screenshot(page, tmp_path, "studio-replay")

@@ -113,6 +113,55 @@ def fidelity_thresholds(settings: dict) -> dict:
                 seam_radius=settings["seam_radius_mm"] * MM)
 
 
+@dataclass
+class _Setup:
+    """A simulation ready to sweep: the stock grid, the loop profiles and the sub-steps."""
+
+    cfg: dict
+    target: SurfaceDistance
+    grid: BrickGrid
+    profiles: list
+    steps: object
+    step_tool: np.ndarray
+    near: float
+    cut_depth: float
+    kept: np.ndarray             #: (N,) index of each swept pose in the poses given
+
+
+def _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense) -> _Setup:
+    cfg = {**DEFAULTS, **(settings or {})}
+    h = cfg["voxel_mm"] * MM
+    pose_tool = np.asarray(pose_tool, dtype=np.int64)
+    breaks = np.asarray(breaks, dtype=bool).copy()
+    if len(breaks):
+        breaks[0] = True
+    check_stock(cfg, tools, pose_tool)
+    kept = np.arange(len(poses))
+    if dense and len(poses) > 2:
+        change = breaks | np.r_[True, pose_tool[1:] != pose_tool[:-1]]
+        kept = thin_poses(poses, change,
+                          step=min(cfg["max_step_mm"] * MM, max(THIN_STEP_VOXELS * h, THIN_STEP_MIN_MM * MM)),
+                          turn=np.radians(min(cfg["max_turn_deg"], THIN_TURN_DEG)))
+        log.info(f"simulate: {len(kept)} of {len(poses)} trajectory samples kept")
+        poses, pose_tool, breaks = poses[kept], pose_tool[kept], breaks[kept]     # breaks are always kept
+    check_grid_size(V, F, cfg, min(t.depth for t in tools))
+    target = SurfaceDistance(V, F)
+    log.info("simulate: stock")
+    cut_depth = min(t.depth for t in tools)
+    grid = build_stock(target, h, cfg["stock_mm"] * MM, cfg["below_mm"] * MM,
+                       stock_surface=stock_surface, cut_depth=cut_depth)
+    tool_reach = max(float(np.hypot(t.depth + t.wire_diameter, 0.5 * t.width + t.wire_diameter)) for t in tools)
+    wire = max(0.5 * t.wire_diameter for t in tools)
+    profiles = [LoopProfile.from_tool(t) for t in tools]
+    corners = np.stack([p.corners() for p in profiles])[pose_tool] if len(poses) else np.zeros((0, 8, 3))
+    near = cfg["touch_mm"] * MM + h
+    relevant = segments_near(grid, poses, corners, tool_reach, near + h)
+    steps = substeps(poses, breaks, h, cfg["max_step_mm"] * MM, np.radians(cfg["max_turn_deg"]), tool_reach, wire,
+                     relevant=relevant)
+    step_tool = pose_tool[steps.segment] if len(steps.segment) else np.zeros(0, dtype=np.int64)
+    return _Setup(cfg, target, grid, profiles, steps, step_tool, near, cut_depth, np.asarray(kept))
+
+
 def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: list[str],
           poses: np.ndarray, breaks: np.ndarray, pose_tool: np.ndarray, tools: list[Tool],
           settings: dict | None = None, stock_surface: SurfaceDistance | None = None,
@@ -133,45 +182,40 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
     reach : (reason per face (F,), reason names) of a reach map: the fidelity figures then split
         the untouched area into unreachable and reachable (:func:`~sculpt.simulate.fidelity.reach_figures`)
     """
-    cfg = {**DEFAULTS, **(settings or {})}
-    h = cfg["voxel_mm"] * MM
-    pose_tool = np.asarray(pose_tool, dtype=np.int64)
-    breaks = np.asarray(breaks, dtype=bool).copy()
-    if len(breaks):
-        breaks[0] = True
-    check_stock(cfg, tools, pose_tool)
-    if dense and len(poses) > 2:
-        change = breaks | np.r_[True, pose_tool[1:] != pose_tool[:-1]]
-        keep = thin_poses(poses, change,
-                          step=min(cfg["max_step_mm"] * MM, max(THIN_STEP_VOXELS * h, THIN_STEP_MIN_MM * MM)),
-                          turn=np.radians(min(cfg["max_turn_deg"], THIN_TURN_DEG)))
-        log.info(f"simulate: {len(keep)} of {len(poses)} trajectory samples kept")
-        poses, pose_tool, breaks = poses[keep], pose_tool[keep], breaks[keep]     # breaks are always kept
-    check_grid_size(V, F, cfg, min(t.depth for t in tools))
-    target = SurfaceDistance(V, F)
-    log.info("simulate: stock")
-    cut_depth = min(t.depth for t in tools)
-    grid = build_stock(target, h, cfg["stock_mm"] * MM, cfg["below_mm"] * MM,
-                       stock_surface=stock_surface, cut_depth=cut_depth)
-    tool_reach = max(float(np.hypot(t.depth + t.wire_diameter, 0.5 * t.width + t.wire_diameter)) for t in tools)
-    wire = max(0.5 * t.wire_diameter for t in tools)
-    profiles = [LoopProfile.from_tool(t) for t in tools]
-    corners = np.stack([p.corners() for p in profiles])[pose_tool] if len(poses) else np.zeros((0, 8, 3))
-    near = cfg["touch_mm"] * MM + h
-    relevant = segments_near(grid, poses, corners, tool_reach, near + h)
-    steps = substeps(poses, breaks, h, cfg["max_step_mm"] * MM, np.radians(cfg["max_turn_deg"]), tool_reach, wire,
-                     relevant=relevant)
-    step_tool = pose_tool[steps.segment] if len(steps.segment) else np.zeros(0, dtype=np.int64)
-    log.info(f"simulate: sweeping {len(steps.segment)} sub-steps of {len(poses)} poses")
-    result = sweep(grid, profiles, steps, near=near, tool_of_step=step_tool)
+    su = _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense)
+    cfg, grid, steps, step_tool = su.cfg, su.grid, su.steps, su.step_tool
+    log.info(f"simulate: sweeping {len(steps.segment)} sub-steps of {len(su.kept)} poses")
+    result = sweep(grid, su.profiles, steps, near=su.near, tool_of_step=step_tool)
     log.info("simulate: carved surface")
     Vc, Fc = extract_surface(grid)
     brk = steps.breaks
-    stock_at = _stock_function(target, cfg["stock_mm"] * MM, stock_surface, cut_depth)
-    figures = fidelity(grid, target, face_label, patch_names, result, brk, **fidelity_thresholds(cfg),
+    stock_at = _stock_function(su.target, cfg["stock_mm"] * MM, stock_surface, su.cut_depth)
+    figures = fidelity(grid, su.target, face_label, patch_names, result, brk, **fidelity_thresholds(cfg),
                        stock_at=lambda P: stock_at(P, on_target=True), reach=reach)
     return Simulation(grid=grid, result=result, step_tool=step_tool, breaks_at_step=brk, V=Vc, F=Fc,
-                      figures=figures, poses_used=len(poses), stock_at=stock_at)
+                      figures=figures, poses_used=len(su.kept), stock_at=stock_at)
+
+
+def carve_stages(V: np.ndarray, F: np.ndarray, poses: np.ndarray, breaks: np.ndarray, pose_tool: np.ndarray,
+                 tools: list[Tool], stops, settings: dict | None = None,
+                 stock_surface: SurfaceDistance | None = None, dense: bool = False):
+    """The carved surface as it grows: for each ``stops[j]`` (ascending pose counts), the surface
+    (Vc, Fc) after the motion through ``poses[:stops[j]]``; one sweep, the surface extracted at
+    every stop. Arguments as :func:`carve`."""
+    su = _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense)
+    steps = su.steps
+    # the sub-steps of the motion up to each stop; a motion split at a stop is swept as two, the
+    # loop's extent at the stop closing both (where the tool is at that moment)
+    kept_before = np.searchsorted(su.kept, np.asarray(stops, dtype=np.int64), side="left")
+    ends = np.searchsorted(steps.segment, np.maximum(kept_before - 1, 0), side="left")
+    ends[np.asarray(stops) >= len(poses)] = len(steps.segment)
+    done = 0
+    for end in np.maximum.accumulate(ends).tolist():
+        if end > done:
+            part = type(steps)(steps.start[done:end], steps.end[done:end], steps.segment[done:end])
+            sweep(su.grid, su.profiles, part, near=su.near, tool_of_step=su.step_tool[done:end])
+            done = end
+        yield extract_surface(su.grid)
 
 
 def table_turns(table: np.ndarray, stop: np.ndarray | None = None, step_rad: float | None = None) -> np.ndarray:

@@ -26,12 +26,12 @@ from ..geometry.rays import ray_hit
 from ..geometry.surface import SurfaceDistance
 from ..paths.job import PatchJob, init_paths
 from ..robot.tool import pose_matrices, select_tool, tools_from_cell
-from ..simulate.simulation import carve
+from ..simulate.simulation import carve, carve_stages
 
 __all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "design_bytes",
            "placed_mesh", "decompose_design", "PatchToolpaths", "patch_paths", "CarvePreview", "carve_preview",
            "ray_hit", "SurfaceDistance", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names",
-           "design_tool_width", "style_kinds", "alignment_maps"]
+           "design_tool_width", "style_kinds", "alignment_maps", "load_replay", "replay_carving"]
 
 #: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
 #: tenth of the stage's default keeps the redraw fast
@@ -281,3 +281,22 @@ def load_replay(timed_path, patches_path, cell: dict, report_path=None, max_fram
 def _one(kin, i: int):
     """The forward pass of sample i alone (same type, leading axis of length 1)."""
     return type(kin)(kin.oMi[i:i + 1], None)
+
+
+#: the carved clay of a replay, at this many times along it
+CARVING_STAGES = 12
+
+
+def replay_carving(replay: Replay, t: np.ndarray, motion: tuple, cell: dict, stages: int = CARVING_STAGES):
+    """The clay carved along a timed trajectory: (t_stop, vertices, faces) at ``stages`` times, as
+    they are computed (one sweep; the simulate stage's carving of the same motion).
+
+    t (N,) the trajectory's sample times; motion: its (poses, breaks, pose_tool, tools) as the
+    simulate stage makes them.
+    """
+    poses, breaks, pose_tool, tools = motion
+    V, F = replay.target
+    stops = np.unique(np.linspace(0, len(t), stages + 1).astype(np.int64)[1:])
+    for stop, (Vc, Fc) in zip(stops.tolist(), carve_stages(V, F, poses, breaks, pose_tool, tools, stops,
+                                                            cell["simulate"], dense=True)):
+        yield float(t[stop - 1]), Vc, Fc

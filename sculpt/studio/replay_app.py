@@ -25,6 +25,9 @@ SPEEDS = ("0.5", "1", "2", "5", "10", "30")
 #: redraws per second while playing
 FRAME_RATE = 10.0
 ROBOT_THICKNESS = 0.01
+#: the carved clay's colour, and its opacity (the target shows through where clay is left)
+CLAY = (190, 120, 80)
+CLAY_OPACITY = 0.6
 #: how far right of the motion's middle the camera looks, in motion widths
 PANEL_SHIFT = 0.2
 
@@ -43,6 +46,10 @@ class ReplayApp(ViserView):
         self.replay, self.cell = replay, cell
         self._serve("sculpt replay", host, port)
         self.frame = 0
+        self.carved: list = []               #: (t, vertices, faces) of the carved clay, as computed
+        self._carved_shown = -1
+        self._carving_note = ""
+        self._drawing = threading.Lock()     # the player and the carving both redraw
         self.playing = threading.Event()
         self._stopped = threading.Event()
         self._build_gui()
@@ -51,6 +58,25 @@ class ReplayApp(ViserView):
         self._aim_camera()
         self._player = threading.Thread(target=self._play_loop, name="replay-player", daemon=True)
         self._player.start()
+
+    def carve(self, stages) -> None:
+        """Compute the carved clay along the trajectory off the event loop: ``stages`` yields
+        (t, vertices, faces) as the sweep advances (sculpt.studio.pipeline.replay_carving)."""
+        def run():
+            self._carving_note = "carving the clay ..."
+            try:
+                for stage in stages:
+                    if self._stopped.is_set():
+                        return
+                    self.carved.append(stage)
+                    self._carving_note = f"carved clay: {len(self.carved)} stages"
+                    self.show(self.frame)
+            except Exception as e:          # shown in the panel; the replay plays on without it
+                self._carving_note = f"carving failed: {e}"
+            self.show(self.frame)
+
+        self._carver = threading.Thread(target=run, name="replay-carving", daemon=True)
+        self._carver.start()
 
     def stop(self) -> None:
         self._stopped.set()
@@ -134,6 +160,10 @@ class ReplayApp(ViserView):
 
     def show(self, k: int) -> None:
         """Draw sample k: the turntable's turn, the robot, the tool."""
+        with self._drawing:
+            self._show(k)
+
+    def _show(self, k: int) -> None:
         r = self.replay
         k = int(np.clip(k, 0, len(r.t) - 1))
         self.frame = k
@@ -146,8 +176,24 @@ class ReplayApp(ViserView):
             tool = r.tools[k]
             loop = sc.tool_segments(tool.centreline(), tool.depth + tool.handle_length, r.tool_pose[k])
             self.scene.add_line_segments("/workpiece/tool", loop, (20, 20, 20), thickness=tool.wire_diameter)
+        self._show_carved(float(r.t[k]))
         kind = r.kinds[int(r.segment[k])]
-        self.status.content = f"t = {r.t[k]:.2f} s, {kind}, TCP speed {1e3 * r.speed[k]:.0f} mm/s"
+        self.status.content = (f"t = {r.t[k]:.2f} s, {kind}, TCP speed {1e3 * r.speed[k]:.0f} mm/s"
+                               + (f"  \n{self._carving_note}" if self._carving_note else ""))
+
+    def _show_carved(self, t: float) -> None:
+        """The carved clay of the last stage at or before time t (the target alone before the first)."""
+        stages = list(self.carved)
+        j = max((i for i, (ts, _, _) in enumerate(stages) if ts <= t + 1e-9), default=-1)
+        if j == self._carved_shown:
+            return
+        self._carved_shown = j
+        if j < 0:
+            self.scene.remove_by_name("/workpiece/carved")
+            return
+        _, V, F = stages[j]
+        self.scene.add_mesh_simple("/workpiece/carved", V, F, color=CLAY, side="double", opacity=CLAY_OPACITY,
+                                   cast_shadow=False, receive_shadow=False)
 
     def _play_loop(self) -> None:
         while not self._stopped.is_set():
