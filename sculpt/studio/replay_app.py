@@ -26,8 +26,8 @@ SPEEDS = ("0.5", "1", "2", "5", "10", "30")
 FRAME_RATE = 10.0
 ROBOT_THICKNESS = 0.01
 #: the carved clay's colour, and its opacity (the target shows through where clay is left)
-CLAY = (190, 120, 80)
-CLAY_OPACITY = 0.6
+CARVED_CLAY = (190, 120, 80)
+CARVED_CLAY_OPACITY = 0.6
 #: how far right of the motion's middle the camera looks, in motion widths
 PANEL_SHIFT = 0.2
 
@@ -192,8 +192,8 @@ class ReplayApp(ViserView):
             self.scene.remove_by_name("/workpiece/carved")
             return
         _, V, F = stages[j]
-        self.scene.add_mesh_simple("/workpiece/carved", V, F, color=CLAY, side="double", opacity=CLAY_OPACITY,
-                                   cast_shadow=False, receive_shadow=False)
+        self.scene.add_mesh_simple("/workpiece/carved", V, F, color=CARVED_CLAY, side="double",
+                                   opacity=CARVED_CLAY_OPACITY, cast_shadow=False, receive_shadow=False)
 
     def _play_loop(self) -> None:
         while not self._stopped.is_set():
