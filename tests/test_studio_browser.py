@@ -191,7 +191,7 @@ def test_clicks_on_the_mesh_draw_named_strokes_and_patches(studio, page, tmp_pat
     wait_for(lambda: session.dec is not None and session.dec.patch_names == ["swell", "stroke-1"],
              what="the two patches")
     assert session.dec.patch_is_disk.all() and session.dec_error is None
-    time.sleep(1.0)
+    time.sleep(0.5)
     after = screenshot(page, tmp_path, "studio-design")
     assert canvas_changed(before, after) > 1000, "the strokes and their patches are not drawn"
 
@@ -207,7 +207,7 @@ def test_a_style_change_redraws_the_paths(studio, page, tmp_path):
              what="the style in the model")
     wait_for(lambda: session.paths is not None and session.paths is not first, what="new paths")
     assert session.paths.report["style"] == "contour" and len(session.paths.points) > 10
-    time.sleep(1.0)
+    time.sleep(0.5)
     after = screenshot(page, tmp_path, "studio-paths")
     assert canvas_changed(before, after) > 100, "the new paths are not drawn"
     # the other patch: short strokes aligned radially
@@ -229,7 +229,7 @@ def test_the_carve_preview_colours_the_target(studio, page, tmp_path):
     before = screenshot(page, tmp_path, "before-carve")
     page.get_by_role("button", name="Carve preview").click()
     wait_for(lambda: session.preview is not None, timeout=60, what="the carve preview")
-    time.sleep(1.0)
+    time.sleep(0.5)
     after = screenshot(page, tmp_path, "studio-carve")
     assert canvas_changed(before, after) > 1000, "the deviation colours are not drawn"
 
@@ -295,16 +295,16 @@ def test_replay_plays_a_timed_trajectory(browser, tmp_path):
         page.goto(app.url)
         page.get_by_role("button", name="Play / pause").wait_for()
         page.add_style_tag(content=HIDE_NOTICES)
-        time.sleep(1.0)
+        time.sleep(0.5)
         first = screenshot(page, tmp_path, "replay-start")
         assert len(np.unique(first.reshape(-1, 3), axis=0)) > 20, "the page is blank"
-        app.speed.value = "1"
+        app.speed.value = "2"
         page.get_by_role("button", name="Play / pause").click()
         wait_for(lambda: app.frame > len(replay.t) // 2, timeout=30, what="the playback to advance")
         wait_for(lambda: len(app.carved) == pl.CARVING_STAGES, timeout=30, what="the carved clay")
         assert app._carved_shown >= 0, "no carved clay shown halfway"
         app.playing.clear()          # pause here (a click waits for a busy software renderer)
-        time.sleep(1.0)
+        time.sleep(0.5)
         later = screenshot(page, tmp_path, "studio-replay")
         assert canvas_changed(first, later) > 100, "the robot did not move on the screen"
         page.close()
