@@ -313,3 +313,21 @@ def test_an_output_set_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
         OutputSet(out, inputs={"--x": out})
     with pytest.raises(UserError, match="written with"):
         check_manifest(tmp_path / "r.json", {"outputs_sha256": {"output": "0" * 64}}, out)
+
+
+def test_load_npz_refuses_a_member_whose_npy_header_does_not_parse(tmp_path):
+    """numpy reads the .npy header as a Python literal: a corrupt one (an unclosed bracket, a null
+    byte) is a corrupt file, not a traceback."""
+    import io
+    import struct
+
+    for header in ("{'descr': '<U2', 'fortran_order': False, 'shape': (", "{'descr': '<U2',\x00 'shape': ()}"):
+        text = header.encode("latin1")
+        text += b" " * (-(10 + len(text) + 1) % 64) + b"\n"
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as z:
+            z.writestr("meta.npy", b"\x93NUMPY\x01\x00" + struct.pack("<H", len(text)) + text + b"xx")
+        path = tmp_path / "broken.npz"
+        path.write_bytes(buf.getvalue())
+        with pytest.raises(UserError, match="not a readable NPZ file"):
+            load_npz(path, "sculpt.patches")

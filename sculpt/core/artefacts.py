@@ -36,6 +36,7 @@ import io
 import json
 import math
 import re
+import tokenize
 import zipfile
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -561,7 +562,10 @@ def load_npz(path, schema: str) -> Artefact:
             arrays = {n: z[n] for n in names if n != "meta"}
     except UserError:
         raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, NotImplementedError, KeyError, zlib_error()) as e:
+    # numpy reads a member's .npy header as a Python literal: a corrupt one raises what the
+    # tokenizer and the parser raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, NotImplementedError, KeyError, SyntaxError,
+            tokenize.TokenError, zlib_error()) as e:
         raise UserError(f"not a readable NPZ file (truncated or corrupt?): {e.__class__.__name__}: {e}",
                         file=path) from None
     for name, a in {"meta": meta_entry, **arrays}.items():
