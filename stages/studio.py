@@ -48,9 +48,9 @@ def configure(parser) -> None:
                                                          "(the last two when they exist; only design.json is written)")
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (0.0.0.0: every interface)")
     parser.add_argument("--port", type=int, default=8080, help="TCP port to serve on (0: any free one)")
-    parser.add_argument("--replay", metavar="TIMED", help="replay mode: play timed.npz (from retime) of FOLDER's "
-                                                          "cell; patches.npz and export-report.json are read "
-                                                          "from beside it")
+    parser.add_argument("--replay", metavar="TIMED", help="replay mode: play timed.npz (from retime; or a build "
+                                                          "folder holding it) of FOLDER's cell; patches.npz and "
+                                                          "export-report.json are read from beside it")
 
 
 def files_of(folder: Path):
@@ -127,6 +127,8 @@ def _replay_app(args):
     from sculpt.studio.replay_app import ReplayApp
 
     folder, timed = Path(args.folder), Path(args.replay)
+    if timed.is_dir():                   # a build folder
+        timed = timed / "timed.npz"
     cell_path = folder / CELL_FILE if (folder / CELL_FILE).exists() else FALLBACK_CELL
     cell = pl.load_cell(cell_path)
     replay = pl.load_replay(timed, timed.parent / "patches.npz", cell, timed.parent / "export-report.json")

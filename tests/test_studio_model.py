@@ -134,3 +134,18 @@ def test_mesh_coordinates_round_trip():
     T = pl.placed_mesh(V, design)
     P = V[:5]
     assert np.allclose(pl.to_mesh_coords(T, pl.to_workpiece(T, P)), P)
+
+
+def test_replay_figures_per_program_of_the_golden_case():
+    golden = ROOT / "tests" / "golden"
+    cell = pl.load_cell(golden / "case" / "cell.json")
+    replay = pl.load_replay(golden / "expected" / "timed.npz", golden / "expected" / "patches.npz", cell,
+                            golden / "expected" / "export-report.json", max_frames=100)
+    report = json.loads((golden / "expected" / "export-report.json").read_text())
+    (fig,) = pl.program_figures(replay)
+    (prog,) = report["programs"]
+    timed = np.load(golden / "expected" / "timed.npz")
+    assert fig["targets"] == prog["targets"] and fig["tools"] == prog["tools"]
+    assert fig["start_s"] == pytest.approx(timed["t"][prog["first_sample"]])
+    assert fig["end_s"] == pytest.approx(timed["t"][prog["last_sample"]])
+    assert len(replay.t) <= 100 and replay.sample[0] == 0 and replay.sample[-1] == len(timed["t"]) - 1

@@ -31,7 +31,7 @@ from ..simulate.simulation import carve, carve_stages
 __all__ = ["Decomposition", "UserError", "load_cell", "load_mesh", "read_design", "resolve_design", "design_bytes",
            "placed_mesh", "decompose_design", "PatchToolpaths", "patch_paths", "CarvePreview", "carve_preview",
            "ray_hit", "SurfaceDistance", "cell_pose", "to_mesh_coords", "to_workpiece", "tool_names",
-           "design_tool_width", "style_kinds", "alignment_maps", "load_replay", "replay_carving"]
+           "design_tool_width", "style_kinds", "alignment_maps", "load_replay", "replay_carving", "program_figures"]
 
 #: area samples per patch for the coverage figure: the studio shows paths, not the report, so a
 #: tenth of the stage's default keeps the redraw fast
@@ -230,7 +230,8 @@ class Replay:
     the workpiece; tool_position (K, 3) TCP in the workpiece frame; tool_pose (K, 4, 4) TCP in the
     workpiece frame; workpiece (K, 4, 4) workpiece frame in the world; joints (K, J, 3) the arm's
     joint origins and the TCP in the world; target (V, F) in the workpiece frame; tools: per sample
-    the cell tool; report: export-report.json's figures when given.
+    the cell tool; report: export-report.json's figures when given; sample (K,) the index of each
+    frame among timed.npz's samples.
     """
 
     t: np.ndarray
@@ -244,6 +245,7 @@ class Replay:
     target: tuple
     tools: list
     report: dict | None
+    sample: np.ndarray
 
 
 def load_replay(timed_path, patches_path, cell: dict, report_path=None, max_frames: int = 3000) -> Replay:
@@ -275,7 +277,7 @@ def load_replay(timed_path, patches_path, cell: dict, report_path=None, max_fram
                   np.linalg.norm(np.asarray(a["tool_velocity"])[k], axis=1), np.asarray(a["tool_position"])[k],
                   tool_pose, world_wp, joints,
                   (np.asarray(patches["vertices"], np.float64), np.asarray(patches["faces"], np.int64)),
-                  [recorded[i] for i in tool_index], report)
+                  [recorded[i] for i in tool_index], report, k)
 
 
 def _one(kin, i: int):
@@ -300,3 +302,15 @@ def replay_carving(replay: Replay, t: np.ndarray, motion: tuple, cell: dict, sta
     for stop, (Vc, Fc) in zip(stops.tolist(), carve_stages(V, F, poses, breaks, pose_tool, tools, stops,
                                                             cell["simulate"], dense=True)):
         yield float(t[stop - 1]), Vc, Fc
+
+
+def program_figures(replay: Replay) -> list[dict]:
+    """Per program of the export report: name, start and end time (s), duration (s), targets,
+    patches and tools (empty without a report)."""
+    out = []
+    for p in (replay.report or {}).get("programs") or []:
+        t0, t1 = np.interp([p["first_sample"], p["last_sample"]], replay.sample, replay.t)
+        out.append({"name": p.get("name", p.get("file", "")), "start_s": float(t0), "end_s": float(t1),
+                    "seconds": float(t1 - t0), "targets": p.get("targets"), "patches": p.get("patches", []),
+                    "tools": p.get("tools", [])})
+    return out

@@ -98,16 +98,23 @@ class ReplayApp(ViserView):
         gui.add_markdown(self._figures())
 
     def _figures(self) -> str:
+        """The motion's times by segment kind, the export's tool changes and pauses, and a table of
+        its programs (markdown)."""
         r = self.replay
         kinds = {name: float(np.sum(np.diff(r.t)[r.segment[:-1] == code])) for code, name in r.kinds.items()}
         lines = [f"**{r.t[-1]:.1f} s** of motion: " + ", ".join(f"{n} {s:.1f} s" for n, s in kinds.items())]
         rep = r.report or {}
-        if rep.get("programs") is not None:
-            lines.append(f"programs: {len(rep['programs'])}")
         for key in ("tool_changes", "pauses"):
             if isinstance(rep.get(key), (int, float)):
                 lines.append(f"{key.replace('_', ' ')}: {rep[key]}")
-        return "  \n".join(lines)
+        text = "  \n".join(lines)
+        programs = pl.program_figures(r)
+        if programs:
+            rows = ["| program | from s | time s | targets | patches | tools |", "|---|---|---|---|---|---|"]
+            rows += [f"| {p['name']} | {p['start_s']:.1f} | {p['seconds']:.1f} | {p['targets']} | "
+                     f"{', '.join(str(i) for i in p['patches'])} | {', '.join(p['tools'])} |" for p in programs]
+            text += "\n\n" + "\n".join(rows)
+        return text
 
     # ------------------------------------------------------------------ scene
 
