@@ -170,10 +170,11 @@ def test_bad_folders_and_ports_are_one_line_errors(tmp_path):
             studio.check_port("127.0.0.1", busy.getsockname()[1])
 
 
-def test_a_closed_mesh_gets_a_proposal_of_disk_patches(tmp_path):
+@pytest.mark.parametrize("radius_mm", [40.0, 5.5], ids=["40 mm", "5.5 mm: a tool width across"])
+def test_a_closed_mesh_gets_a_proposal_of_disk_patches(tmp_path, radius_mm):
     import trimesh
 
-    blob = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
+    blob = trimesh.creation.icosphere(subdivisions=3, radius=radius_mm)
     blob.apply_scale([1.0, 0.8, 1.2])
     blob.export(tmp_path / "blob.ply")
     s, _ = start(tmp_path)

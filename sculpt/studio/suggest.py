@@ -4,7 +4,7 @@ A closed scan cannot be one patch (init-paths needs disks). The proposal
 spreads seeds over the surface by farthest-point sampling, as many as the
 area needs for patches about :data:`PATCH_WIDTHS` tool widths across, and
 puts one short stroke at each seed (the seed and a point a tool width
-away), named ``patch-<k>``. The decomposition grows one patch per stroke;
+away, less on a mesh small for the tool), named ``patch-<k>``. The decomposition grows one patch per stroke;
 while some patch is not a disk, the seeds are made denser. The strokes are
 ordinary strokes the user then moves, names, deletes or adds to.
 """
@@ -22,6 +22,8 @@ PATCH_WIDTHS = 8.0
 MAX_ROUNDS = 4
 #: seed density growth per round
 GROWTH = 1.5
+#: longest stroke, in seed spacings (the square root of the area per seed)
+STROKE_SPACING_FRACTION = 0.2
 #: fewest patches of a closed surface (one patch of it is never a disk)
 MIN_CLOSED = 2
 
@@ -77,9 +79,13 @@ def suggest_strokes(V_raw: np.ndarray, F_raw: np.ndarray, design: dict, tool_wid
     n = seed_count(surface_area(V, F), tool_width, closed)
     # start at the highest point: the top of a scan is where a sculptor looks first
     first = int(np.argmax(V[:, 2]))
+    area = surface_area(V, F)
     strokes = []
     for _ in range(MAX_ROUNDS):
-        strokes = strokes_at(V, farthest_points(V, n, first), T, tool_width)
+        # a stroke a tool width long, but far shorter than the seeds' spacing on a small mesh, so
+        # that no two strokes touch (touching strokes would have to name one patch)
+        step = min(tool_width, STROKE_SPACING_FRACTION * np.sqrt(area / n))
+        strokes = strokes_at(V, farthest_points(V, n, first), T, step)
         dec = pl.decompose_design(V_raw, F_raw, {**design, "strokes": strokes})
         if dec.patch_is_disk.all():
             break
