@@ -112,7 +112,7 @@ pipeline: $(B)/program.script $(B)/initial/carved.ply $(B)/final/carved.ply
 # --- the studio: a local web app editing examples/$(EXAMPLE)/design.json
 PORT ?= 8080
 studio: $(STAMP)
-	$(SCULPT) studio $(V) examples/$(EXAMPLE) --port $(PORT)
+	$(Q)$(SCULPT) studio $(V) examples/$(EXAMPLE) --port $(PORT)
 
 # --- benchmarks ---------------------------------------------------------------
 bench: $(STAMP)
