@@ -83,8 +83,6 @@ def test_secondaries_differ_only_in_timings(two_runs):
         if name.endswith(".json"):
             da, db = ({k: v for k, v in without_timings(json.loads((d / name).read_text())).items()
                        if k not in WHERE_KEYS} for d in (a, b))
-            for doc in (da, db):  # the previews' own test says whether they depend on the folder
-                doc.get("outputs_sha256", {}).pop("preview.png", None)
             assert da == db, name
         else:
             assert sha(a / name) == sha(b / name), name
@@ -105,6 +103,4 @@ def test_reports_name_the_set_they_were_written_with(two_runs):
 def test_previews_do_not_depend_on_the_folder(two_runs):
     a, b = two_runs
     differ = [name for name in PREVIEWS if sha(a / name) != sha(b / name)]
-    if differ:
-        pytest.xfail(f"the previews show the output folder's name ({differ}); a folder-independent title is "
-                     "delivered with the preview work")
+    assert not differ, f"the previews differ between the two folders: {differ}"
