@@ -119,7 +119,8 @@ def run(args) -> int:
     tilts = (0.0,) + tuple(float(np.radians(t)) for t in sorted({abs(x) for x in opt["seed_tilt_deg"]} - {0.0}))
     blades = BLADES if rs["blades"] == "both" else BLADES[:1]
     settings = Settings(rolls=int(rs["rolls"]), tilts=tilts, angles=turntable_angles(cell, rs["turntable_step_deg"]),
-                        blades=tuple(blades), margin=rs["margin_mm"] * 1e-3)
+                        blades=tuple(blades), margin=rs["margin_mm"] * 1e-3,
+                        tool_margin=float(cell_cfg["optimise"]["tool_obstacle_margin_m"]))
     table = f"{len(settings.angles)} turntable angles" if cell.has_turntable else "no turntable"
     log.info(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {table}, {settings.rolls} rolls, "
                  f"{len(tilts)} tilts, {len(blades)} blade(s)")
@@ -128,7 +129,8 @@ def run(args) -> int:
     params = {"spacing_mm": spacing * 1e3, "rolls": settings.rolls, "turntable_step_deg": rs["turntable_step_deg"],
               "turntable_angles_deg": [None if a is None else round(float(np.degrees(a)), 9) for a in settings.angles],
               "tilts_deg": [float(np.degrees(t)) for t in tilts], "blades": list(blades),
-              "margin_mm": rs["margin_mm"], "stock_thickness_m": opt["stock_thickness_m"],
+              "margin_mm": rs["margin_mm"], "tool_obstacle_margin_mm": settings.tool_margin * 1e3,
+              "stock_thickness_m": opt["stock_thickness_m"],
               "search": {"max_poses": MAX_POSES, "max_configurations": MAX_CONFIGS, "explain_poses": EXPLAIN_POSES,
                          "poses_per_round": POSES_PER_ROUND, "configurations_per_round": CONFIGS_PER_ROUND,
                          "branches_first": BRANCHES_FIRST}}

@@ -22,6 +22,7 @@ Example: make studio EXAMPLE=head (examples/head on port 8080), or
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import socket
 import sys
@@ -96,7 +97,14 @@ def open_session(folder, notify=None):
 
     files, model = files_of(Path(folder))
     V, F = pl.load_mesh(files.mesh)
-    return Session(files, model, V, F, pl.load_cell(files.cell), write_design, notify=notify)
+    cell = pl.load_cell(files.cell)
+    if not files.design.exists() and "base_height_mm" not in model.doc:
+        h = pl.clear_base_height_mm(cell)
+        model.doc["base_height_mm"] = h
+        note = (f"new design: the model stands on a {h:g} mm clay base (base_height_mm) so that the tools clear "
+                f"the turntable at its bottom")
+        files = dataclasses.replace(files, cell_note="; ".join(n for n in (files.cell_note, note) if n))
+    return Session(files, model, V, F, cell, write_design, notify=notify)
 
 
 def check_port(host: str, port: int) -> None:

@@ -131,8 +131,25 @@ def test_round_trip_through_the_artefact_loader(lollipop, tmp_path):
     assert np.allclose(again["turntable"][ok], again["q"][ok, -1])
 
 
-def test_cube_every_face_reachable_with_the_turntable(tmp_path, run_cli):
+def test_the_turntable_top_is_kept_clear_of_the_loop(tmp_path, run_cli):
+    """The cube standing right on the table: its sides' bottom band, where the loop would come
+    within optimise's tool_obstacle_margin_m (5 mm) of the table, is unreachable for that reason
+    (robot-obstacle), the rest reachable."""
     patches = _decompose(tmp_path, _open_cube())
+    rc, _, err = run_cli("reach", "--patches", patches, "--cell", _cell(tmp_path), *FAST, "-o", tmp_path / "reach.npz")
+    assert rc == 0, err
+    r = load_npz(tmp_path / "reach.npz", "sculpt.reach")
+    p = load_npz(patches, "sculpt.patches")
+    V, F = p["vertices"], p["faces"]
+    low = V[F][:, :, 2].min(axis=1) < 0.004                       # faces reaching into the band
+    high = V[F][:, :, 2].min(axis=1) > 0.012
+    assert (r["reason"][low] == REASONS.index("robot_obstacle")).mean() > 0.5
+    assert r["reachable"][high].mean() > 0.95
+
+
+def test_cube_every_face_reachable_with_the_turntable(tmp_path, run_cli):
+    # on a 15 mm base: the loop keeps optimise's 5 mm from the table at the sides' bottom edge
+    patches = _decompose(tmp_path, _open_cube(), base_height_mm=15.0)
     rc, _, err = run_cli("reach", "--patches", patches, "--cell", _cell(tmp_path), *FAST, "-o", tmp_path / "reach.npz")
     assert rc == 0, err
     r = load_npz(tmp_path / "reach.npz", "sculpt.reach")

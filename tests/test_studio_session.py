@@ -52,9 +52,13 @@ def session(tmp_path):
 
 def test_a_folder_with_only_a_mesh_starts_an_empty_design(session):
     s, seen, folder = session
-    assert s.model.to_json() == {"schema": "sculpt.design", "version": 1, "mesh": "plate.ply"}
+    # the one setting a new design gets: a base under the model deep enough that the tools (the
+    # tile cell's: 10 mm loops at the most) keep the optimiser's 5 mm from the turntable
+    assert s.model.to_json() == {"schema": "sculpt.design", "version": 1, "mesh": "plate.ply",
+                                 "base_height_mm": 15.0}
     assert s.dec.patch_names == ["all"] and s.dec_error is None
     assert any("tile example's cell" in text for _, text in s.messages)
+    assert any("15 mm clay base (base_height_mm)" in text for _, text in s.messages)
     assert "patches" in seen and "paths" in seen
     assert s.paths is not None and len(s.paths.points) > 0
 

@@ -56,13 +56,17 @@ EXPLAIN_POSES = 32
 class Settings:
     """What the search tries: ``rolls`` about the normal, tilt magnitudes (rad, 0 first), turntable
     angles (rad; one None without a turntable), ``blades`` (names, the patch's first), clearance
-    ``margin`` (m)."""
+    ``margin`` (m) of the robot's spheres, and ``tool_margin`` (m), the least clearance of the
+    tool (the TCP body) from the obstacles: the one optimise keeps (``tool_obstacle_margin_m``),
+    so that a face the optimiser holds the tool away from, the turntable's top under a model
+    standing on it, is not called reachable."""
 
     rolls: int
     tilts: tuple
     angles: tuple
     blades: tuple
     margin: float
+    tool_margin: float = 0.0
 
 
 @dataclass
@@ -138,6 +142,11 @@ class _Search:
         self.pending = [[] for _ in range(self.n)]
         self.deferred = [[] for _ in range(self.n)]
         self.body_c, self.body_r = tcp_body(cell, tool)
+        # against the obstacles the wire loop counts too (optimise keeps its samples clear of them);
+        # against the workpiece it is what cuts
+        loop = np.asarray(tool.samples(), float)
+        self.obstacle_c = np.vstack([self.body_c, loop])
+        self.obstacle_r = np.r_[self.body_r, np.full(len(loop), 0.5 * tool.wire_diameter)]
         self.obstacles = [ob for ob in cell.collision.obstacles if cell.flange_joint not in ob.exclude_links]
         self.to_flange = inverse_transform(tool.flange_to_tool)[:3, 3]
         self.workpiece = []
@@ -155,7 +164,7 @@ class _Search:
         self.unlimited.upper = np.where(np.arange(cell.nq) < cell.arm_nq, np.inf, cell.upper)
         self.cutoff = settings.margin + CUTOFF_BEYOND_MARGIN
         # distances past a cutoff are lower bounds: the body's resolved up to its largest sphere more
-        self.body_cutoff = self.cutoff + self.body_r.max()
+        self.body_cutoff = max(self.cutoff, settings.tool_margin + CUTOFF_BEYOND_MARGIN) + self.obstacle_r.max()
         self.levels = []
 
     # ---------------------------------------------------------------- levels
@@ -206,17 +215,17 @@ class _Search:
         others get the bound 3), in one distance query."""
         if not self.obstacles or not picks:
             return picks
-        m, K = len(picks), len(self.body_r)
+        m, K = len(picks), len(self.obstacle_r)
         i, lv, r, a = np.array(picks, dtype=np.int64).T
         P, R = np.empty((m, 3)), np.empty((m, 3, 3))
         for k in np.unique(lv):
             sel = lv == k
             P[sel], R[sel] = self.levels[k].position[i[sel], r[sel]], self.levels[k].rotation[i[sel], r[sel]]
         W = np.array(self.workpiece)[a]                                           # (m, 4, 4)
-        X = np.einsum("mij,kj->mki", W[:, :3, :3] @ R, self.body_c) \
+        X = np.einsum("mij,kj->mki", W[:, :3, :3] @ R, self.obstacle_c) \
             + (np.einsum("mij,mj->mi", W[:, :3, :3], P) + W[:, :3, 3])[:, None]
         D = primitive_distance(self.obstacles, X.reshape(-1, 3), self.body_cutoff, gradient=False)[0].min(axis=1)
-        clear = (D - np.tile(self.body_r, m)).reshape(m, K).min(axis=1) >= self.s.margin
+        clear = (D - np.tile(self.obstacle_r, m)).reshape(m, K).min(axis=1) >= max(self.s.margin, self.s.tool_margin)
         for (i, lv, r, a), ok in zip(picks, clear):
             if not ok:
                 self.levels[lv].ub[i, r, a] = 3

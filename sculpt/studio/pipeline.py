@@ -43,6 +43,17 @@ CURVATURE_RINGS = 3
 # ---------------------------------------------------------------------------- files
 
 
+def clear_base_height_mm(cell: dict) -> float:
+    """A base height (mm) that keeps the tools clear of the turntable at the model's bottom: the
+    widest loop (across a side face near the bottom, the loop spans its width about the cut)
+    plus the margin optimise keeps its samples from the obstacles, rounded up to whole
+    millimetres. A model standing right on the table cannot be cut near its bottom: the
+    optimiser holds the tool off it there (a wavy plate on the table: 15 % of it within 1 mm;
+    on a 15 mm base: all of it)."""
+    width = max(t.width for t in tools_from_cell(cell).values())
+    return float(np.ceil((width + cell["optimise"]["tool_obstacle_margin_m"]) * 1e3 - 1e-9))
+
+
 def read_design(path) -> dict:
     """design.json as written: the stages' loader, without the defaults it fills for them."""
     return load_json(path, DESIGN)
