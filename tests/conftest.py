@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import stages  # noqa: F401  (first: it pins OpenBLAS's threads before numpy loads it, as the command does)
+
 import numpy as np
 import pytest
 
