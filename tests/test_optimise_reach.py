@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sculpt.core.config import load_cell
-from sculpt.optimise.reach import body_clearance, reachable_runs, tcp_body
+from sculpt.optimise.reach import body_clearance, reachable_runs
+from sculpt.robot.clearance import tcp_body
 from sculpt.robot import Cell
 from sculpt.robot.tool import tools_from_cell
 from tests.conftest import ROOT

@@ -30,9 +30,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.trajectory import runs
-from ..robot.clearance import sphere_clearance_arrays
+from ..robot.clearance import sphere_clearance_arrays, tcp_body
 from ..robot.ik import ik_branches_many
-from ..robot.model import inverse_transform
 from ..robot.primitives import primitive_distance
 from ..robot.tool import pose_matrices
 from .layout import lead_poses, tilt_rotations
@@ -45,28 +44,6 @@ N_BRANCHES = 8
 #: m: distances past this are not resolved by the reach tests: only their sign against the
 #: clearance margin (a few millimetres) counts
 RESOLVED_M = 0.01
-
-
-def tcp_body(cell, tool) -> tuple[np.ndarray, np.ndarray]:
-    """Spheres fixed to the TCP of ``tool``: centres (K, 3) in the tool frame (m), radii (K,)."""
-    Pi = inverse_transform(cell.tool_joint_placement[tool.name])
-    parts = [tool.handle_spheres()]
-    S = cell.collision.link_spheres.get(cell.flange_joint)
-    if S is not None:
-        parts.append(np.hstack([S[:, :3] @ Pi[:3, :3].T + Pi[:3, 3], S[:, 3:]]))
-    parent = int(cell.model.parents[cell.flange_joint])
-    S = cell.collision.link_spheres.get(parent)
-    if S is not None and parent > 0:
-        # the parent link's spheres in the flange joint's frame at that joint's zero angle; the
-        # joint turns them about its axis, the flange joint's local z
-        M = np.asarray(cell.model.jointPlacements[cell.flange_joint].inverse().homogeneous)
-        c = S[:, :3] @ M[:3, :3].T + M[:3, 3]
-        rho = np.hypot(c[:, 0], c[:, 1])
-        keep = rho < S[:, 3]
-        axial = np.column_stack([np.zeros(keep.sum()), np.zeros(keep.sum()), c[keep, 2]])
-        parts.append(np.hstack([axial @ Pi[:3, :3].T + Pi[:3, 3], (S[keep, 3] - rho[keep])[:, None]]))
-    B = np.vstack(parts)
-    return B[:, :3], B[:, 3]
 
 
 def body_clearance(cell, tool, clay, position: np.ndarray, rotation: np.ndarray, tilt_deg) -> np.ndarray:

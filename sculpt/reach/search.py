@@ -6,7 +6,7 @@ branch (:func:`sculpt.robot.ik.ik_branches_many`). They are tried in *levels*: t
 untilted, then at each tilt magnitude, then the other blade likewise. Within a level the entries
 (roll, angle) first get cheap tests that need no IK: the flange beyond the arm's reach from the
 shoulder (no IK solution, stage 0), and the spheres fixed to the TCP (the handle and the wrist,
-:func:`sculpt.optimise.reach.tcp_body`) against the workpiece (then the whole robot meets it:
+:func:`sculpt.robot.clearance.tcp_body`) against the workpiece (then the whole robot meets it:
 stage at most 2) and the obstacles (at most 3). The entries that pass are solved in reach order
 (the flange nearest half the arm's reach from the shoulder first) a few per sample and round,
 their branches nearest the rest pose first, and the whole robot's clearance
@@ -27,8 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import UserError
-from ..optimise.reach import tcp_body
-from ..robot.clearance import sphere_clearance_arrays
+from ..robot.clearance import sphere_clearance_arrays, tcp_body
 from ..robot.ik import ik_branches_many
 from ..robot.model import inverse_transform
 from ..robot.primitives import primitive_distance

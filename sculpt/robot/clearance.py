@@ -7,6 +7,7 @@ import numpy as np
 
 from ..geometry.clay import Clay
 from .collision import CLEARANCE_CUTOFF_M, self_clearances
+from .model import inverse_transform
 from .primitives import primitive_distance
 
 
@@ -81,3 +82,24 @@ def sphere_clearance(cell, tool, clay: Clay, q: np.ndarray, cutoff: float = CLEA
     and each other over the configurations q (N, nq): the seed's branch choice uses it."""
     return min(v for v, _ in sphere_clearances(cell, tool, clay, q, cutoff).values())
 
+
+def tcp_body(cell, tool) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres fixed to the TCP of ``tool``: centres (K, 3) in the tool frame (m), radii (K,)."""
+    Pi = inverse_transform(cell.tool_joint_placement[tool.name])
+    parts = [tool.handle_spheres()]
+    S = cell.collision.link_spheres.get(cell.flange_joint)
+    if S is not None:
+        parts.append(np.hstack([S[:, :3] @ Pi[:3, :3].T + Pi[:3, 3], S[:, 3:]]))
+    parent = int(cell.model.parents[cell.flange_joint])
+    S = cell.collision.link_spheres.get(parent)
+    if S is not None and parent > 0:
+        # the parent link's spheres in the flange joint's frame at that joint's zero angle; the
+        # joint turns them about its axis, the flange joint's local z
+        M = np.asarray(cell.model.jointPlacements[cell.flange_joint].inverse().homogeneous)
+        c = S[:, :3] @ M[:3, :3].T + M[:3, 3]
+        rho = np.hypot(c[:, 0], c[:, 1])
+        keep = rho < S[:, 3]
+        axial = np.column_stack([np.zeros(keep.sum()), np.zeros(keep.sum()), c[keep, 2]])
+        parts.append(np.hstack([axial @ Pi[:3, :3].T + Pi[:3, 3], (S[keep, 3] - rho[keep])[:, None]]))
+    B = np.vstack(parts)
+    return B[:, :3], B[:, 3]
