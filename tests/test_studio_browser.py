@@ -235,7 +235,8 @@ def test_the_carve_preview_colours_the_target(studio, page, tmp_path):
 
 
 def test_save_writes_a_design_the_stages_run_on(studio, page, tmp_path):
-    """Save in the browser; decompose and init-paths (the tile's cell, as the studio used) accept it."""
+    """Save in the browser; every stage runs on it (the tile's cell, as the studio used) to a
+    program that carves the plate."""
     from stages.cli import main
 
     app, session, folder = studio
@@ -254,6 +255,20 @@ def test_save_writes_a_design_the_stages_run_on(studio, page, tmp_path):
     report = json.loads((tmp_path / "toolpaths-report.json").read_text())
     assert report["patches"]["swell"]["style"] == "contour"
     assert report["patches"]["stroke-1"]["style"] == "short-stroke"
+    # and on to a program, as make pipeline runs it: the plate on its base is carved
+    assert doc["base_height_mm"] == 15.0
+    t = {name: str(tmp_path / name) for name in ("toolpaths.npz", "poses.npz", "trajectory.npz", "timed.npz",
+                                                   "program.script", "patches.npz")}
+    for argv in (["tool-directions", "--toolpaths", t["toolpaths.npz"], "--design", str(design), "-o", t["poses.npz"]],
+                 ["optimise", "--patches", t["patches.npz"], "--poses", t["poses.npz"], "-o", t["trajectory.npz"]],
+                 ["retime", "--trajectory", t["trajectory.npz"], "-o", t["timed.npz"]],
+                 ["export-urscript", "--timed", t["timed.npz"], "--patches", t["patches.npz"], "-o", t["program.script"]],
+                 ["simulate", "--patches", t["patches.npz"], "--timed", t["timed.npz"],
+                  "-o", str(tmp_path / "final" / "carved.ply")]):
+        assert main([argv[0], "-q", "--cell", str(cell), *argv[1:]]) == 0, argv[0]
+    assert (tmp_path / "program.script").read_text().startswith("def ")
+    fidelity = json.loads((tmp_path / "final" / "fidelity.json").read_text())["overall"]
+    assert fidelity["within_fraction"] > 0.95, fidelity
 
 
 def test_the_command_prints_its_url_and_stops_on_sigterm(tmp_path):
