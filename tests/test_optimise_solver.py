@@ -189,3 +189,82 @@ def test_iterations_are_detail_for_verbose_and_progress_counts_them(capsys):
             assert progress.shown == (level == 0)
     finally:
         log.set_level(0)
+
+
+def _quartic(q, derivatives=True):
+    """E = sum q^4: the residual q^2 per variable. Gauss-Newton halves q each step (q - q^2 / 2q),
+    so the run converges only linearly: its gradient 4 q^3 falls by 8 a step."""
+    asm = Assembly(len(q), 1, bands=1)
+    J = (2.0 * q)[:, None, :, None]                                   # (n, 1, 1, 1)
+    asm.add("quartic", 1.0, Residual(q * q, np.arange(len(q))[:, None], J), QUADRATIC, derivatives)
+    return asm
+
+
+def test_a_quadratic_converges_by_the_gradient_test_within_three_steps():
+    """E = 2 |q - c|^2 (linear residuals): each damped Newton step leaves the fraction
+    mu / (1 + mu) of the way to the minimiser (the damping mu (1 + diag H) starts at 1e-3 and
+    shrinks after full steps), so after three the gradient is zero to round-off (reason gradient)."""
+    c = np.linspace(-1.0, 1.0, T * NQ).reshape(T, NQ)
+
+    def quadratic(q, derivatives=True):
+        asm = Assembly(T, NQ, bands=1)
+        J = np.repeat(np.eye(NQ)[None, None], T, 0)
+        asm.add("spring", 2.0, Residual(q - c, np.arange(T)[:, None], J), QUADRATIC, derivatives)
+        return asm
+
+    r = newton(quadratic, np.zeros((T, NQ)), np.zeros((T, NQ), bool), PARAMS, max_iterations=50)
+    assert (r.status, r.reason) == ("converged", "gradient")
+    assert r.iterations <= 3
+    np.testing.assert_allclose(r.q, c, atol=1e-9)
+    # the model of a quadratic is the energy: its predicted decrease is the decrease
+    energies = [2.0 * float((c * c).sum())] + [h["energy"] for h in r.history]
+    for e0, h in zip(energies, r.history):
+        assert h["predicted"] == pytest.approx(e0 - h["energy"], rel=1e-9, abs=1e-12)
+
+
+def test_each_stopping_test_converges_alone_with_its_reason():
+    """The chain (nonlinear, its minimiser known from scipy), every test but one switched off by a
+    tolerance no run reaches: each stops the run within a few iterations of Newton's quadratic
+    convergence, near the minimiser, and says which test it was."""
+    q0 = np.zeros((T, NQ))
+    fixed = np.zeros((T, NQ), bool)
+    ref = least_squares(energy, q0.ravel(), xtol=1e-15, ftol=1e-15, gtol=1e-15).x.reshape(T, NQ)
+    off = {"grad_tol": 1e-300, "rel_tol": 1e-300, "step_tol_rad": 1e-300}
+    for reason, tol in (("gradient", {"grad_tol": 1e-8}), ("decrease", {"rel_tol": 1e-10}),
+                        ("step", {"step_tol_rad": 1e-6})):
+        r = newton(evaluate, q0, fixed, {**PARAMS, **off, **tol}, max_iterations=50)
+        assert (r.status, r.reason) == ("converged", reason)
+        assert r.iterations < 15
+        np.testing.assert_allclose(r.q, ref, atol=1e-5)
+    # the step test counts whole steps of at most step_tol_rad: the last two were
+    r = newton(evaluate, q0, fixed, {**PARAMS, **off, "step_tol_rad": 1e-6}, max_iterations=50)
+    assert all(h["step"] < 1e-6 and h["alpha"] >= 1.0 for h in r.history[-2:])
+    assert r.history[-3]["step"] >= 1e-6 or r.history[-3]["alpha"] < 1.0
+
+
+def test_a_run_that_cannot_converge_within_its_cap_is_capped():
+    """E = sum q^4 from q = 1: Gauss-Newton roughly halves q a step, so the gradient 4 q^3 reaches
+    grad_tol only after about ten steps and the steps reach step_tol_rad after about fourteen; the
+    relative decrease stays near 15/16 a step. Capped at five iterations, the run says so; with
+    room it converges by the gradient."""
+    q0 = np.ones((4, 1))
+    fixed = np.zeros((4, 1), bool)
+    capped = newton(_quartic, q0, fixed, PARAMS, max_iterations=5)
+    assert (capped.status, capped.reason, capped.iterations) == ("capped", "cap", 5)
+    ratios = [b["energy"] / a["energy"] for a, b in zip(capped.history, capped.history[1:])]
+    assert all(0.03 < x < 0.1 for x in ratios)                   # about (1/2)^4 a step: linear
+    room = newton(_quartic, q0, fixed, PARAMS, max_iterations=60)
+    assert (room.status, room.reason) == ("converged", "gradient") and 5 < room.iterations < 20
+    assert np.abs(room.q).max() < 0.01
+
+
+def test_a_step_that_is_not_settled_does_not_converge():
+    """The decrease and step tests count only where the caller's ``settled`` holds: with it never
+    holding, the chain runs to its cap (the gradient test switched off), though it converges
+    within a few iterations where it holds."""
+    q0 = np.zeros((T, NQ))
+    fixed = np.zeros((T, NQ), bool)
+    params = {**PARAMS, "grad_tol": 1e-300}
+    assert newton(evaluate, q0, fixed, params, max_iterations=30).reason in ("decrease", "step")
+    r = newton(evaluate, q0, fixed, params, max_iterations=30, settled=lambda asm: False)
+    assert (r.status, r.reason, r.iterations) == ("capped", "cap", 30)

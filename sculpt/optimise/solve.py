@@ -37,8 +37,8 @@ SETTLED_VIOLATION_M2 = 1e-8
 
 def phase_doc(name, res) -> dict:
     """The report entry of one Newton run."""
-    return {"phase": name, "status": res.status, "iterations": res.iterations, "evaluations": res.evaluations,
-            "seconds": round(res.seconds, 3),
+    return {"phase": name, "status": res.status, "reason": res.reason, "iterations": res.iterations,
+            "evaluations": res.evaluations, "seconds": round(res.seconds, 3),
             "energy": {k: float(v) for k, v in sorted(res.energy.items())}, "total_energy": res.total}
 
 

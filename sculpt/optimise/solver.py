@@ -7,13 +7,22 @@ then backtracks along dx (quadratic interpolation, safeguarded) until the Armijo
 holds. mu (Levenberg-Marquardt) shrinks after full steps and grows after short or failed ones.
 The trust radius follows the steps taken (:func:`next_radius`): a step the line search had to
 shorten sets it to the length accepted, a full step lets it double, up to ``max_step_rad``.
-Stops as
+Stops by the first of these tests (the reason goes to :attr:`SolveResult.reason`):
 
-- ``converged``: the relative energy decrease of two accepted steps in a row is below
-  ``rel_tol`` (where the caller's ``settled`` holds), or the largest gradient entry is below
-  ``grad_tol``;
-- ``stalled``: no step decreases the energy even with the largest damping;
-- ``capped``: the iteration cap is reached first.
+- ``converged``, reason ``gradient``: before a step, the largest entry of the projected gradient
+  (the free variables not held on a bound) is below ``grad_tol``: a stationary point;
+- ``converged``, reason ``decrease``: the energy's relative decrease (E_old - E) / E of each of
+  the last ``SMALL_STEPS_TO_CONVERGE`` accepted steps is below ``rel_tol``;
+- ``converged``, reason ``step``: each of the last ``SMALL_STEPS_TO_CONVERGE`` accepted steps was
+  taken whole (the line search did not shorten it, so it is the damped Newton step, the model's
+  own estimate of the way to its minimum) and changed no joint by more than ``step_tol_rad``;
+- ``stalled``, reason ``no decrease``: no step decreases the energy even with the largest damping;
+- ``capped``, reason ``cap``: the iteration cap is reached first.
+
+The decrease and step tests count a step only where the caller's ``settled`` holds (the hard
+constraints' penalties all but zero): a run that slows down while a constraint is still violated
+is not converged, it goes on to its cap, where the caller's repair can take over. The gradient
+test needs no such guard: a stationary point stays one, whatever the penalties cost there.
 
 Fixed variables (the rest poses, a quantised turntable) are kept by zeroing
 their rows and columns and putting 1 on the diagonal.
@@ -90,6 +99,7 @@ class SolveResult:
     energy: dict
     history: list = field(default_factory=list)
     evaluations: int = 0          #: energy evaluations (with and without derivatives)
+    reason: str = "cap"           #: the stopping test that ended the run (see the module docstring)
 
     @property
     def total(self) -> float:
@@ -191,7 +201,7 @@ DAMPING_UP, DAMPING_SHORT, DAMPING_DOWN = 10.0, 2.0, 3.0
 #: a line search's next step lies within these fractions of the last (a big overshoot shrinks at once);
 #: a trial with a non-finite energy is cut by NONFINITE_CUT
 BACKTRACK_LOW, BACKTRACK_HIGH, NONFINITE_CUT = 0.25, 0.5, 0.1
-#: two accepted steps in a row with a relative decrease below rel_tol converge
+#: accepted steps in a row that the decrease or the step test must pass to converge
 SMALL_STEPS_TO_CONVERGE = 2
 
 
@@ -205,6 +215,15 @@ def _held_system(HB: np.ndarray, moving: np.ndarray) -> np.ndarray:
         ab[d, :ab.shape[1] - d] *= moving[rows]
     ab[0, ~moving] = 1.0
     return ab
+
+
+def model_decrease(ab: np.ndarray, g: np.ndarray, s: np.ndarray) -> float:
+    """The decrease -(g . s + s . A s / 2) the quadratic model of the energy (its Hessian A in lower
+    banded storage ab, gradient g) predicts for the step s."""
+    quad = float(ab[0] @ (s * s))
+    for d in range(1, ab.shape[0]):
+        quad += 2.0 * float(ab[d, :len(s) - d] @ (s[:len(s) - d] * s[d:]))
+    return -(float(g @ s) + 0.5 * quad)
 
 
 def _line_search(evaluate, x, dx, g, E, project, shape, steps: int):
@@ -281,10 +300,9 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     """Minimise the energy from q0 (T, nq).
 
     evaluate(q, derivatives) -> Assembly; ``fixed`` (T, nq) bool mask of variables held.
-    ``settled(asm) -> bool``: a small relative decrease counts towards convergence only where it
-    holds (e.g. the penalties are all but zero: a run that slows down while a constraint is still
-    violated goes on to its cap, where the caller's repair can take over).
-    params: the optimise section (``rel_tol``, ``grad_tol``, ``lm_damping_initial``,
+    ``settled(asm) -> bool``: a small relative decrease or a short step counts towards convergence
+    only where it holds (see the module docstring).
+    params: the optimise section (``rel_tol``, ``grad_tol``, ``step_tol_rad``, ``lm_damping_initial``,
     ``lm_damping_max``, ``line_search_steps``, ``max_iterations``, ``max_step_rad``).
     ``bounds``: (lower, upper), each broadcastable to (T, nq), kept by projection; the free
     variables of q0 outside them start clipped into them (the joint limits: a penalty on them
@@ -308,10 +326,11 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
 
     mu, mu_max = float(params["lm_damping_initial"]), float(params["lm_damping_max"])
     cap = int(max_iterations if max_iterations is not None else params["max_iterations"])
-    rel_tol, grad_tol = float(params["rel_tol"]), float(params["grad_tol"])
+    rel_tol, grad_tol, step_tol = float(params["rel_tol"]), float(params["grad_tol"]), float(params["step_tol_rad"])
     asm = evaluate(q, True)
     E = asm.total
-    history, status, it, small = [], "capped", 0, 0
+    history, status, reason, it = [], "capped", "cap", 0
+    small_decrease = small_step = 0          # accepted steps in a row that pass the test
     max_step = float(params["max_step_rad"])
     radius = max_step
     while it < cap:
@@ -320,12 +339,13 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         moving = free if box is None else free & ~active_bounds(x, g, *box)
         g = g * moving
         if (float(np.abs(g).max()) if g.size else 0.0) < grad_tol:
-            status = "converged"
+            status, reason = "converged", "gradient"
             break
-        accepted, alpha, dx, mu = _damped_step(_held_system(asm.HB, moving), g, moving, mu, mu_max, radius, search)
+        ab = _held_system(asm.HB, moving)
+        accepted, alpha, dx, mu = _damped_step(ab, g, moving, mu, mu_max, radius, search)
         it += 1
         if not accepted:
-            status = "stalled"
+            status, reason = "stalled", "no decrease"
             history.append({"iteration": it, "energy": E, "step": 0.0, "damping": mu})
             log.info(f"{label} it {it:3d} stalled: no decrease (damping {mu:.2g})")
             break
@@ -334,16 +354,25 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         asm = evaluate(q, True)
         E_old, E = E, asm.total
         step = float(np.abs(step_x).max())
+        predicted = model_decrease(ab, g, step_x)
         history.append({"iteration": it, "energy": E, "step": step, "damping": mu, "alpha": alpha,
-                        "radius": radius})
+                        "radius": radius, "predicted": predicted})
         log.info(f"{label} it {it:3d} E={E:.6g} [{_fmt(asm.energy)}] step={step:.3g} rad alpha={alpha:.3g} "
-                 f"radius={radius:.3g} damping={mu:.2g} {time.perf_counter() - t0:.2f}s")
+                 f"radius={radius:.3g} damping={mu:.2g} decrease={E_old - E:.3g} (model {predicted:.3g}) "
+                 f"{time.perf_counter() - t0:.2f}s")
         if progress is not None:
             progress.update(1, f"E={E:.4g}")
         radius = next_radius(radius, step, alpha >= 1.0, max_step)
         rel = (E_old - E) / max(abs(E_old), TINY_ENERGY)
-        small = small + 1 if rel < rel_tol and (settled is None or settled(asm)) else 0
-        if small >= SMALL_STEPS_TO_CONVERGE:
-            status = "converged"
+        holds = settled is None or settled(asm)
+        small_decrease = small_decrease + 1 if holds and rel < rel_tol else 0
+        small_step = small_step + 1 if holds and alpha >= 1.0 and step < step_tol else 0
+        if small_decrease >= SMALL_STEPS_TO_CONVERGE:
+            status, reason = "converged", "decrease"
             break
-    return SolveResult(q, status, it, time.perf_counter() - t0, dict(asm.energy), history, evaluate.calls)
+        if small_step >= SMALL_STEPS_TO_CONVERGE:
+            status, reason = "converged", "step"
+            break
+    if status != "stalled":
+        log.info(f"{label} {status} ({reason}) after {it} iterations")
+    return SolveResult(q, status, it, time.perf_counter() - t0, dict(asm.energy), history, evaluate.calls, reason)
