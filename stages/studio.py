@@ -78,7 +78,8 @@ def files_of(folder: Path):
         model = DesignModel.empty(mesh.name)
     cell, note = folder / CELL_FILE, None
     if not cell.exists():
-        cell, note = FALLBACK_CELL, f"no cell.json in {folder}: using the tile example's cell ({FALLBACK_CELL})"
+        cell, note = FALLBACK_CELL, (f"no cell.json in {folder.name}/: using the tile example's cell "
+                                     f"(examples/tile/cell.json; copy it there for make pipeline)")
     return StudioFiles(folder, design_path, mesh, cell, note), model
 
 

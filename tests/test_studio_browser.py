@@ -5,8 +5,8 @@ design.json, no cell.json), in the browser only: the page loads and the canvas
 draws the mesh; clicks on the mesh draw two strokes (one named in the panel)
 that the server's model sees, snapped onto the surface, and decompose into two
 disk patches; a style change redraws the paths; the carve preview colours the
-target; Save writes a design.json that ``sculpt decompose`` and ``sculpt
-init-paths`` run on. Replay plays the golden case's timed trajectory. Set
+target; Save writes a design.json that every stage runs on to a program.
+Replay plays the golden case's timed trajectory. Set
 STUDIO_SCREENSHOTS to a folder to keep the screenshots (docs/studio/ holds the
 README's).
 """
