@@ -16,10 +16,11 @@ from toppra.algorithm import TOPPRA
 from toppra.constraint import JointVelocityConstraint
 
 from sculpt.core.errors import InfeasibleError, UserError
+from sculpt.core.joint_path import interval_labels
 from sculpt.retime import (CUT, FREE, INTER, JointPath, Limits, ToolSpeedConstraint, baseline_duration,
     limit_usage, movej_time, retime, slow_cut_runs, split_pieces, summarise, tool_speed_gain, violations)
 from sculpt.retime.algorithm import toppra_profile
-from sculpt.retime.constraints import piece_constraints
+from sculpt.retime.constraints import SpeedBounds, piece_constraints
 
 
 def cartesian(q, tool_index):
@@ -117,7 +118,7 @@ def mixed_trajectory(nq=3):
     q = np.concatenate(parts)[:, :nq]
     seg = np.concatenate(segs).astype(np.int8)
     cut = np.concatenate(cuts).astype(np.int64)
-    patch = np.where(cut >= 0, cut, -1)
+    patch = np.zeros(len(q), np.int64)
     return q, seg, cut, patch, np.zeros(len(q), np.int64)
 
 
@@ -201,10 +202,13 @@ def test_inter_cap_is_its_own():
     q, seg, cut, patch, tool = mixed_trajectory()
     base = make_limits(nq=3, speed=3.0, accel=30.0)
     fast = Limits(**{**base.__dict__, "inter_tool_speed": 0.15})
-    for lim, cap in ((base, 0.08), (fast, 0.15)):
+    # the faster approach slows to the cut's cap before the cut: a controller chord from an
+    # approach sample into the cut's interval is held to the stricter cap, as the export's re-check
+    # holds it; so it runs above the cut's cap, below its own
+    for lim, cap, least in ((base, 0.08, 0.9 * 0.08), (fast, 0.15, 0.08)):
         timed = retime(q, seg, cut, patch, tool, lim, planar_2r)
         v = np.linalg.norm(timed["tool_velocity"], axis=1)[timed["segment"] == INTER]
-        assert 0.9 * cap < v.max() <= cap * (1 + 1e-9)
+        assert least < v.max() <= cap * (1 + 1e-9)
         assert violations(timed, lim) == []
 
 
@@ -218,9 +222,32 @@ def test_joins_are_rest_on_the_waypoints():
     for k, p in zip(first, pieces):
         np.testing.assert_array_equal(timed["q"][k], q[p.first])
         assert np.all(timed["qd"][k] == 0)
-        assert timed["segment"][k] == p.segment and timed["cut_id"][k] == p.cut_id
+        first_interval = interval_labels(seg, cut, patch, tool, p.first, p.last)[0]
+        assert timed["segment"][k] == first_interval[0] and timed["cut_id"][k] == first_interval[1]
     assert np.all(timed["qd"][-1] == 0)
     np.testing.assert_array_equal(timed["q"][-1], q[-1])
+
+
+def test_a_cut_is_entered_and_left_at_the_window_speed():
+    """The approach, the cut and the retract are one piece: the samples are labelled as their
+    waypoint intervals (the cut's samples cut, the leads' inter), the arm rests only at the
+    piece's ends, and the tool enters and leaves the cut inside the window: every cut sample is
+    inside it."""
+    q, seg, cut, patch, tool = mixed_trajectory()
+    lim = make_limits(nq=3, speed=3.0, accel=30.0, margin=0.01)
+    timed = retime(q, seg, cut, patch, tool, lim, planar_2r)
+    piece = split_pieces(seg, cut, patch, tool)[1]
+    assert (piece.segment, piece.cut_id) == (CUT, 0)
+    mine = timed["piece"] == 1
+    assert set(timed["segment"][mine].tolist()) == {INTER, CUT}
+    assert set(timed["cut_id"][mine & (timed["segment"] == INTER)].tolist()) == {-1}
+    speed = np.linalg.norm(timed["tool_velocity"], axis=1)
+    on_cut = np.flatnonzero(mine & (timed["segment"] == CUT))
+    assert np.all(np.diff(on_cut) == 1)
+    assert speed[on_cut].min() >= lim.cut_speed_min and speed[on_cut].max() <= lim.cut_speed_max
+    assert speed[on_cut[0] - 1] > 0.5 * lim.cut_speed_min and speed[on_cut[-1] + 1] > 0.5 * lim.cut_speed_min
+    assert len(timed.pieces[1].relaxed) == 0
+    assert violations(timed, lim) == []
 
 
 def test_split_pieces_gives_connecting_motion_to_the_lower_kind():
@@ -228,8 +255,23 @@ def test_split_pieces_gives_connecting_motion_to_the_lower_kind():
     cut = np.array([-1, -1, 0, 0, 0, -1, -1, -1, -1, 1, 1])
     z = np.zeros_like(seg)
     pieces = split_pieces(seg, cut, z, z)
-    assert [(p.first, p.last, p.segment) for p in pieces] == [
-        (0, 2, FREE), (2, 4, CUT), (4, 7, FREE), (7, 9, INTER), (9, 10, CUT)]
+    # an approach and its cut are one piece, labelled as the cut
+    assert [(p.first, p.last, p.segment, p.cut_id) for p in pieces] == [
+        (0, 2, FREE, -1), (2, 4, CUT, 0), (4, 7, FREE, -1), (7, 10, CUT, 1)]
+    assert interval_labels(seg, cut, z, z, 7, 10)[:, :2].tolist() == [[INTER, -1], [INTER, -1], [CUT, 1]]
+
+
+def test_a_cut_and_its_leads_are_one_piece_but_two_cuts_are_not():
+    # inter, cut 0, inter, cut 1 (no free motion between), inter, free; then another patch's inter
+    seg = np.array([0, 1, 1, 2, 2, 2, 1, 1, 2, 2, 1, 1, 0, 1, 1, 0])
+    cut = np.array([-1, -1, -1, 0, 0, 0, -1, -1, 1, 1, -1, -1, -1, -1, -1, -1])
+    patch = np.array([0] * 13 + [1, 1, 1])
+    z = np.zeros_like(seg)
+    pieces = split_pieces(seg, cut, patch, z)
+    # the step from the inter run onto cut 1 is inter motion: cut 0's piece's
+    assert [(p.first, p.last, p.segment, p.cut_id) for p in pieces] == [
+        (0, 1, FREE, -1), (1, 8, CUT, 0), (8, 11, CUT, 1), (11, 13, FREE, -1), (13, 14, INTER, -1),
+        (14, 15, FREE, -1)]
 
 
 def test_binding_joint_speed_is_reported():
@@ -358,7 +400,7 @@ def test_a_stop_splits_its_run_and_the_arm_rests_there():
     stops[[5, 2]] = True                 # inside the free run 4..7; 2 is a run end already
     pieces = split_pieces(seg, cut, z, z, stops)
     assert [(p.first, p.last, p.segment) for p in pieces] == [
-        (0, 2, FREE), (2, 4, CUT), (4, 5, FREE), (5, 7, FREE), (7, 9, INTER), (9, 10, CUT)]
+        (0, 2, FREE), (2, 4, CUT), (4, 5, FREE), (5, 7, FREE), (7, 10, CUT)]
     assert split_pieces(seg, cut, z, z, np.zeros(len(seg), bool)) == split_pieces(seg, cut, z, z)
 
     q, seg, cut, patch, tool = mixed_trajectory()
@@ -413,7 +455,9 @@ def test_toppra_profile_is_toppras_own():
     paths = [(JointPath(q[p.first:p.last + 1], lim.lower, lim.upper), p.segment)
              for p in split_pieces(seg, cut, patch, tool)] + [(JointPath(wavy), CUT)]
     for path, segment in paths:
-        constraints = piece_constraints(segment, lim, tool_speed_gain(path, planar_2r, 0))
+        # a lone cut starts at rest: the window's lower bound cannot hold next to its ends
+        constraints = piece_constraints(SpeedBounds.uniform(segment, path.length, lim), lim,
+                                        tool_speed_gain(path, planar_2r, 0), relaxed=lambda s: s < np.inf)
         for grid in (path.gridpoints(1), path.gridpoints(3)):
             algo = TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
             _, sd, _ = algo.compute_parameterization(0.0, 0.0)

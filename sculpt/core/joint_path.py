@@ -1,17 +1,25 @@
 """The joint path the robot follows between trajectory waypoints, shared by optimise and retime.
 
-A trajectory is a list of joint waypoints with labels; runs of equal labels are **pieces**
-(:func:`split_pieces`), each executed rest to rest. Within a piece the joints follow a curve
-that is C2 and local: the quintic Hermite interpolant through the waypoints ``q_i`` over their
-cumulative joint-space chord length ``s_i`` (rad; steps ``h_i = |q_{i+1} - q_i|``), with the
-three-point finite-difference velocity and acceleration at each waypoint,
+A trajectory is a list of joint waypoints with labels; runs of equal labels are cut into
+**pieces** (:func:`split_pieces`), each executed rest to rest. A cut and its approach and
+retract (inter runs on either side of it) are one piece: the tool passes the clay's entry and
+exit moving, along the lead-in and lead-out that join the cut tangentially
+(:func:`sculpt.optimise.layout.lead_poses`), so that it cuts at the window's speed from its first
+millimetre to its last (Section 3.3). The arm rests where free motion meets the leads, and where
+the table turns.
+
+Within a piece the joints follow a curve that is C2 and local: the quintic Hermite interpolant
+through the waypoints ``q_i`` over their cumulative joint-space chord length ``s_i`` (rad; steps
+``h_i = |q_{i+1} - q_i|``), with the three-point finite-difference velocity and acceleration at
+each waypoint,
 
     m_i = (h_{i-1} d_i + h_i d_{i-1}) / (h_{i-1} + h_i),   a_i = 2 (d_i - d_{i-1}) / (h_{i-1} + h_i)
 
 (``d_i = (q_{i+1} - q_i) / h_i``), and ``m = d``, ``a = 0`` at the piece's two ends. A piece of
 two waypoints is the straight line between them; quadratics are reproduced. C2, so joint
-accelerations are continuous and toppra's gridpoint constraints hold between gridpoints too;
-over the chord length, ``|dq/ds|`` stays near 1 however unevenly the waypoints are spaced.
+accelerations are continuous (through the clay's entry and exit too) and toppra's gridpoint
+constraints hold between gridpoints too; over the chord length, ``|dq/ds|`` stays near 1 however
+unevenly the waypoints are spaced.
 
 Why this curve: it is *local*. Every point of the interval ``[s_i, s_{i+1}]`` is a combination
 of at most four waypoints, ``q(s_i + f h_i) = sum_k c_k q_{i-1+k}`` (:func:`stencils`), with
@@ -26,6 +34,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .trajectory import CUT, INTER
 
 
 @dataclass(frozen=True)
@@ -61,7 +71,10 @@ def split_pieces(segment, cut_id, patch_id, tool_index, stops=None) -> list[Piec
         Consecutive pieces; piece ``k`` ends on the waypoint where piece ``k+1`` starts, so
         together they cover waypoints ``0..T-1`` once. The waypoint interval between two runs
         belongs to the run of the lower segment kind (the motion from a cut's last point to the
-        next free point is free motion, not cutting); ties go to the earlier run.
+        next free point is free motion, not cutting); ties go to the earlier run. A cut run and
+        the inter runs right before and after it (same patch and tool) are one piece (labelled
+        as the cut: ``segment`` CUT, the cut's ``cut_id``): its labels change inside it, and
+        :func:`interval_labels` gives them per waypoint interval.
     """
     labels = np.stack([np.asarray(a, dtype=np.int64) for a in (segment, cut_id, patch_id, tool_index)], 1)
     T = labels.shape[0]
@@ -77,9 +90,10 @@ def split_pieces(segment, cut_id, patch_id, tool_index, stops=None) -> list[Piec
         bounds.append(int(ends[r]) if to_next else int(starts[r + 1]))
     bounds.append(T - 1)
     pieces = []
-    for r, a in enumerate(starts):
-        s, k, p, t = (int(x) for x in labels[a])
-        pieces.append(Piece(bounds[r], bounds[r + 1], s, k, p, t))
+    for group in _lead_groups(labels[starts]):
+        first, last = bounds[group[0]], bounds[group[-1] + 1]
+        s, k, p, t = (int(x) for x in labels[starts[max(group, key=lambda g: labels[starts[g], 0])]])
+        pieces.append(Piece(first, last, s, k, p, t))
     if stops is None:
         return pieces
     stops = np.flatnonzero(np.asarray(stops, bool))
@@ -89,6 +103,33 @@ def split_pieces(segment, cut_id, patch_id, tool_index, stops=None) -> list[Piec
         for a, b in zip(np.r_[pc.first, cuts], np.r_[cuts, pc.last]):
             out.append(Piece(int(a), int(b), pc.segment, pc.cut_id, pc.patch_id, pc.tool_index))
     return out
+
+
+def _lead_groups(run_labels: np.ndarray) -> list[list[int]]:
+    """The runs (labels (R, 4) of each: segment, cut, patch, tool) grouped into pieces: a cut run
+    with the inter runs next to it (same patch and tool) is one group, every other run its own."""
+    groups: list[list[int]] = []
+    for r, (kind, _, patch, tool) in enumerate(run_labels):
+        if groups:
+            prev = run_labels[groups[-1][-1]]
+            has_cut = any(run_labels[g, 0] == CUT for g in groups[-1])
+            joins = {int(prev[0]), int(kind)} == {INTER, CUT} and prev[2] == patch and prev[3] == tool
+            if joins and not (kind == CUT and has_cut):
+                groups[-1].append(r)
+                continue
+        groups.append([r])
+    return groups
+
+
+def interval_labels(segment, cut_id, patch_id, tool_index, first: int, last: int) -> np.ndarray:
+    """Labels of the waypoint intervals ``first..last`` (one piece): (last - first, 4) int64 rows
+    (segment, cut, patch, tool), each the labels of the interval's end waypoint of the lower
+    segment kind (of its start waypoint on a tie), as :func:`split_pieces` gives intervals
+    between runs to the lower kind."""
+    labels = np.stack([np.asarray(a, dtype=np.int64)[first: last + 1] for a in
+                       (segment, cut_id, patch_id, tool_index)], 1)
+    a, b = labels[:-1], labels[1:]
+    return np.where((b[:, 0] < a[:, 0])[:, None], b, a)
 
 
 #: Quintic Hermite basis on [0, 1] as polynomial coefficients (rows: the weights of

@@ -1,11 +1,21 @@
 """Time-optimal retiming of a joint trajectory with toppra, sampled at the controller period.
 
-For each piece of the trajectory (``path.split_pieces``; rest at every join,
-see :mod:`sculpt.retime.path` for why) toppra's TOPPRA finds the fastest
-path-speed profile ``sd(s)`` under joint speed, joint acceleration and tool
-speed limits (:mod:`sculpt.retime.constraints`) on EXPLICIT gridpoints (the
-waypoints, each interval subdivided: on toppra's automatic grid the samples
+For each piece of the trajectory (``path.split_pieces``: a cut with its approach
+and retract, or a free run; rest at every join, see :mod:`sculpt.retime.path` for
+why) toppra's TOPPRA finds the fastest path-speed profile ``sd(s)`` under joint
+speed, joint acceleration and tool speed bounds (:mod:`sculpt.retime.constraints`:
+on cut intervals the cut-speed window, its lower bound too) on EXPLICIT gridpoints
+(the waypoints, each interval subdivided: on toppra's automatic grid the samples
 overshoot the limits by 0.4-4 %).
+
+Where no timing within the joint limits keeps the tool at the window's lower bound
+(toppra finds the bounded problem infeasible), the piece is timed under the upper
+bounds alone. That profile is the largest feasible one at every gridpoint (TOPPRA's
+greedy forward pass takes the top of the reachable and controllable set at every
+stage, and every feasible profile lies in those sets), so it is the best timing of
+the piece, and its gridpoints below the window are exactly those where the lower
+bound cannot hold: they are kept (``PieceTiming.relaxed``) and reported with the
+joint limit that binds there (:func:`sculpt.retime.checks.window_relaxations`).
 
 toppra's discretisation has a constant path acceleration ``u_i`` on each grid
 interval, so ``sd^2`` is linear in ``s`` there; the profile is evaluated
@@ -46,8 +56,8 @@ from toppra.solverwrapper import seidelWrapper
 
 from ..core import log
 from ..core.errors import InfeasibleError, UserError
-from .constraints import Limits, ToolJacobians, joint_constraints, piece_constraints, tool_speed_gain
-from .path import KIND_NAMES, JointPath, Piece, split_pieces
+from .constraints import Limits, SpeedBounds, ToolJacobians, joint_constraints, piece_constraints, tool_speed_gain
+from .path import KIND_NAMES, JointPath, Piece, path_interval_labels, split_pieces
 
 #: Relative slack of the sample check (floating point only; the plan keeps ``margin``).
 CHECK_RTOL = 1e-9
@@ -85,6 +95,11 @@ class PieceTiming:
     n_periods : int, duration = n_periods * control period
     fix_scalings : int, how many times samples broke a limit and the piece was slowed
     refinements : int, how many times gridpoints were added where samples broke a limit
+    bounds : SpeedBounds, the piece's tool speed bounds
+    labels : (n, 4) int64, labels (segment, cut, patch, tool) of the path's waypoint intervals
+    relaxed : (R,) int64, gridpoints where no timing within the joint limits meets the window's
+        lower bound (indices into ``s``); the profile there is the fastest the limits allow
+    relaxed_speed : (R,) m/s, the tool speed of toppra's profile there (before scaling)
     """
 
     piece: Piece
@@ -98,6 +113,10 @@ class PieceTiming:
     n_periods: int = 0
     fix_scalings: int = 0
     refinements: int = 0
+    bounds: SpeedBounds | None = None
+    labels: np.ndarray | None = None
+    relaxed: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    relaxed_speed: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def sample(self, local_t: np.ndarray):
         """Path position, speed, acceleration at times ``local_t`` (s, scaled) -> 3 x (M,)."""
@@ -113,27 +132,31 @@ class PieceTiming:
 
 def time_piece(piece: Piece, path: JointPath, limits: Limits, kinematics: ToolJacobians,
                joint: list | None = None, grid: np.ndarray | None = None,
-               gain_values: np.ndarray | None = None) -> PieceTiming:
+               gain_values: np.ndarray | None = None, bounds: SpeedBounds | None = None) -> PieceTiming:
     """toppra's time-optimal rest-to-rest profile of one piece.
 
     ``joint``: prebuilt joint constraints; ``grid``: gridpoints (default: the
     path's waypoints, subdivided as ``limits.grid_subdivisions`` says);
     ``gain_values``: the tool-speed gain (:func:`.constraints.tool_speed_gain`) at
     those gridpoints when already known (:func:`retime` computes them for many pieces
-    in one kinematics call).
+    in one kinematics call); ``bounds``: the tool speed bounds along the path (default:
+    the piece's kind's all along). Where the window's lower bound cannot be met, the
+    profile under the upper bounds alone (the module docstring says why that is the best).
     """
+    bounds = SpeedBounds.uniform(piece.segment, path.length, limits) if bounds is None else bounds
     if path.length == 0.0:
         z = np.zeros(2)
-        return PieceTiming(piece, path, np.zeros(2), z, np.zeros(1), z.copy(), 0.0)
+        return PieceTiming(piece, path, np.zeros(2), z, np.zeros(1), z.copy(), 0.0, bounds=bounds)
     first = path.gridpoints(limits.grid_subdivisions) if grid is None else grid
     gain = tool_speed_gain(path, kinematics, piece.tool_index)
     if gain_values is not None:
         gain = _known_gain(gain, first, gain_values)
-    constraints = piece_constraints(piece.segment, limits, gain, joint)
-    for grid in (first, None):  # a finer grid once if toppra's forward pass fails numerically
-        if grid is None:
-            grid = path.gridpoints(RETRY_GRID_FACTOR * limits.grid_subdivisions)
-        sd, code = toppra_profile(constraints, path, grid)
+    # with the window's lower bound on the first grid only: where it fails, it is infeasible, not
+    # numerically stuck (the upper bounds alone have a timing from rest on any grid)
+    tries = [(None, False), (_no_lower, True)] if bounds.has_lower else [(None, True)]
+    for relaxed, retry in tries:
+        constraints = piece_constraints(bounds, limits, gain, joint, relaxed)
+        grid, sd, code = _profile(constraints, path, first, limits, retry)
         if sd is not None:
             break
     else:
@@ -142,12 +165,36 @@ def time_piece(piece: Piece, path: JointPath, limits: Limits, kinematics: ToolJa
             f"({KIND_NAMES[piece.segment]}, cut {piece.cut_id}): {code}",
             field="q")
     sd = np.maximum(np.asarray(sd, dtype=np.float64), 0.0)
+    below, speed = np.zeros(0, np.int64), np.zeros(0)
+    if relaxed is not None:
+        v_min = constraints[-1].bounds(grid)[0]
+        speed = sd * gain(grid)
+        below = np.flatnonzero((v_min > 0.0) & (speed < v_min * (1.0 - CHECK_RTOL)))
+        speed = speed[below]
     ds = np.diff(grid)
     dt = 2.0 * ds / np.maximum(sd[:-1] + sd[1:], 1e-300)
     t = np.r_[0.0, np.cumsum(dt)]
     # u consistent with the stored x = sd^2 (toppra nudges x after each step)
     u = (sd[1:] ** 2 - sd[:-1] ** 2) / (2.0 * ds)
-    return PieceTiming(piece, path, grid, sd, u, t, float(t[-1]))
+    return PieceTiming(piece, path, grid, sd, u, t, float(t[-1]), bounds=bounds, relaxed=below,
+                       relaxed_speed=speed)
+
+
+def _no_lower(s):
+    """Every gridpoint relaxed: the lower bound dropped along the whole piece."""
+    return np.ones(len(s), bool)
+
+
+def _profile(constraints: list, path: JointPath, grid: np.ndarray, limits: Limits, retry: bool = True):
+    """:func:`toppra_profile` on ``grid``, and (``retry``) once more on a finer grid where it fails
+    (toppra's forward pass can fail numerically): ``(grid, sd, None)`` or ``(grid, None, return code)``."""
+    for g in (grid, None) if retry else (grid,):
+        if g is None:
+            g = path.gridpoints(RETRY_GRID_FACTOR * limits.grid_subdivisions)
+        sd, code = toppra_profile(constraints, path, g)
+        if sd is not None:
+            return g, sd, None
+    return g, None, code
 
 
 def _known_gain(gain, s_known: np.ndarray, values: np.ndarray):
@@ -242,6 +289,12 @@ class Retimed:
         return float(self.arrays["t"][-1]) if len(self.arrays["t"]) else 0.0
 
 
+def sample_intervals(pt: PieceTiming, s: np.ndarray) -> np.ndarray:
+    """The waypoint interval of the piece's path that each path position ``s`` (M,) lies in (a
+    sample on a waypoint: the interval that starts there; the path's end: its last)."""
+    return pt.bounds.intervals_at(s)[1]
+
+
 def _path_samples(pt: PieceTiming, limits: Limits):
     """Samples of one piece at k * period, k = 0..n_periods: path position s and q, qd, qdd."""
     dt = limits.control_period_s
@@ -266,7 +319,7 @@ def _sample_pieces(pts: list, limits: Limits, kinematics: ToolJacobians) -> list
 
 
 def _chord_scale(q, J, limits: Limits, cap) -> np.ndarray:
-    """Per sample (K,): the time scaling that brings the motion the controller makes of the
+    """Per sample (K,), ``cap`` the tool speed cap at each sample (K,) or of all: the time scaling that brings the motion the controller makes of the
     samples inside the limits (<= 1: inside). The controller moves linearly in joint space from
     one sample to the next: at the constant joint speed dq / dt of the chord, the tool at
     ``|J dq / dt|`` (J at either end), the speed changing by the chords' second difference at a
@@ -280,8 +333,12 @@ def _chord_scale(q, J, limits: Limits, cap) -> np.ndarray:
         return need
     dt = limits.control_period_s
     dq = np.diff(q, axis=0) / dt                                                  # (K-1, nq)
+    # a chord's cap is the stricter of its two samples' (the re-check's: the strictest kind of
+    # motion an interval touches)
+    cap = np.broadcast_to(np.asarray(cap, dtype=np.float64), (K,))
     tool = np.maximum(np.linalg.norm(np.einsum("kij,kj->ki", J[:-1, :3, :], dq), axis=1),
-                      np.linalg.norm(np.einsum("kij,kj->ki", J[1:, :3, :], dq), axis=1)) / cap
+                      np.linalg.norm(np.einsum("kij,kj->ki", J[1:, :3, :], dq), axis=1)) \
+        / np.minimum(cap[:-1], cap[1:])
     joint = np.max(np.abs(dq) / limits.joint_speed, axis=1)
     per_chord = np.maximum(tool, joint)
     need[:-1] = per_chord
@@ -367,9 +424,11 @@ def _refined(grid: np.ndarray, s_bad: np.ndarray) -> np.ndarray:
     return np.unique(np.r_[grid, new.ravel()])
 
 
-def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: ToolJacobians, joint, file) -> list:
+def _time_pieces(pieces: list, paths: list, bounds: list, limits: Limits, kinematics: ToolJacobians, joint,
+                 file) -> list:
     """Time every piece, sample it at the control period, and make every sample respect the limits.
 
+    ``bounds``: the tool speed bounds of each piece (:class:`.constraints.SpeedBounds`).
     Returns ``[(PieceTiming, s_k, (q, qd, qdd, poses, v))]``, one per piece. Where samples
     between gridpoints exceed a speed or acceleration limit (by more than ``REFINE_ABOVE``),
     gridpoints are added around them and toppra runs again (up to ``MAX_REFINES`` times); what
@@ -394,7 +453,8 @@ def _time_pieces(pieces: list, paths: list, limits: Limits, kinematics: ToolJaco
         timed = {}
         for k in active:
             try:
-                pt = time_piece(pieces[k], paths[k], limits, kinematics, joint, grid_of.get(k), gain_of.get(k))
+                pt = time_piece(pieces[k], paths[k], limits, kinematics, joint, grid_of.get(k), gain_of.get(k),
+                                bounds[k])
             except InfeasibleError as e:
                 errors[k] = e.located(file=file)
                 continue
@@ -448,7 +508,7 @@ def _sampled(timings: dict, limits: Limits, kinematics: ToolJacobians) -> dict:
     acceleration there (:func:`_needed_scale`) and by the controller's chords (:func:`_chord_scale`)."""
     out = {}
     for (k, pt), (s_k, *samples) in zip(timings.items(), _sample_pieces(list(timings.values()), limits, kinematics)):
-        cap = limits.tool_speed_cap(pt.piece.segment)
+        cap = pt.bounds.interval_max[sample_intervals(pt, s_k)]
         *samples, J = samples
         out[k] = (pt, s_k, samples, _needed_scale(samples[1], samples[2], samples[4], limits, cap),
                   _chord_scale(samples[0], J, limits, cap))
@@ -499,7 +559,7 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
     timings, chunks = [], []
     joint = joint_constraints(limits)
     at_stop = np.zeros(len(q), bool) if stops is None else np.asarray(stops, bool)
-    paths = []
+    paths, bounds, interval_labels = [], [], []
     for piece in pieces:
         q_piece = q[piece.first: piece.last + 1]
         if at_stop[piece.last] and piece.last > piece.first:
@@ -507,25 +567,34 @@ def retime(q, segment, cut_id, patch_id, tool_index, limits: Limits, kinematics:
             # table turns after, the next piece starting on its new angle
             q_piece = q_piece.copy()
             q_piece[-1, -1] = q_piece[-2, -1]
-        paths.append(JointPath(q_piece, limits.lower, limits.upper))
-    for k, (pt, s_k, (q_k, qd_k, qdd_k, poses, v)) in enumerate(_time_pieces(pieces, paths, limits, kinematics,
-                                                                             joint, file)):
+        path = JointPath(q_piece, limits.lower, limits.upper)
+        paths.append(path)
+        interval_labels.append(path_interval_labels(piece, path, labels))
+        bounds.append(SpeedBounds(path.s_waypoints, interval_labels[-1][:, 0], limits) if path.length > 0.0
+                      else SpeedBounds.uniform(piece.segment, 0.0, limits))
+    for k, (pt, s_k, (q_k, qd_k, qdd_k, poses, v)) in enumerate(_time_pieces(pieces, paths, bounds, limits,
+                                                                             kinematics, joint, file)):
+        pt.labels = interval_labels[k]
         keep = slice(None) if k == len(pieces) - 1 else slice(0, -1)
         if pt.n_periods == 0:
             keep = slice(0, 1) if k == len(pieces) - 1 else slice(0, 0)
-        chunks.append((k, q_k[keep], qd_k[keep], qdd_k[keep], poses[keep], v[keep], s_k[keep]))
+        sample_labels = pt.labels[sample_intervals(pt, s_k[keep])]
+        chunks.append((k, q_k[keep], qd_k[keep], qdd_k[keep], poses[keep], v[keep], s_k[keep], sample_labels))
         timings.append(pt)
-    timed = Retimed(arrays=_joined_samples(pieces, chunks, dt), pieces=timings, limits=limits, path_s=np.concatenate([c[6] for c in chunks]))
+    timed = Retimed(arrays=_joined_samples(chunks, dt), pieces=timings, limits=limits,
+                    path_s=np.concatenate([c[6] for c in chunks]))
     _check_positions(timed, limits, file)
     return timed
 
 
-def _joined_samples(pieces: list, chunks: list, dt: float) -> dict:
+def _joined_samples(chunks: list, dt: float) -> dict:
     """The arrays of :class:`Retimed` from the pieces' samples ``chunks`` [(piece, q, qd, qdd,
-    poses, v, s)] in order, labelled by their pieces, at t = k * dt."""
+    poses, v, s, labels (M, 4))] in order, each sample labelled as its waypoint interval, at
+    t = k * dt."""
     n = [len(c[1]) for c in chunks]
     piece_of = np.repeat(np.arange(len(chunks), dtype=np.int64), n)
     K = int(sum(n))
+    labels = np.concatenate([c[7] for c in chunks]).astype(np.int64).reshape(-1, 4)
     return {
         "t": np.arange(K, dtype=np.float64) * dt,
         "q": np.concatenate([c[1] for c in chunks]),
@@ -535,10 +604,10 @@ def _joined_samples(pieces: list, chunks: list, dt: float) -> dict:
         "tool_rotation": np.concatenate([c[4][:, :3, :3] for c in chunks]),
         "tool_velocity": np.concatenate([c[5] for c in chunks]),
         "piece": piece_of,
-        "segment": np.array([p.segment for p in pieces], dtype=np.int8)[piece_of],
-        "cut_id": np.array([p.cut_id for p in pieces], dtype=np.int64)[piece_of],
-        "patch_id": np.array([p.patch_id for p in pieces], dtype=np.int64)[piece_of],
-        "tool_index": np.array([p.tool_index for p in pieces], dtype=np.int64)[piece_of],
+        "segment": labels[:, 0].astype(np.int8),
+        "cut_id": labels[:, 1].copy(),
+        "patch_id": labels[:, 2].copy(),
+        "tool_index": labels[:, 3].copy(),
     }
 
 

@@ -1,11 +1,13 @@
 """Checks and figures of a retimed trajectory's samples: the use of every limit, the samples that
-break one, and the stretches of cut slower than the cut-speed window with the limit that binds
-there (Section 3.3)."""
+break one, the stretches of cut slower than the cut-speed window with the limit that binds
+there, where no timing could meet the window, and each cut's time in the window and speeds at
+the clay's entry and exit (Section 3.3)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..core.trajectory import runs as label_runs
 from .algorithm import CHECK_RTOL, POSITION_TOL, PieceTiming, Retimed
 from .constraints import Limits
 from .path import CUT, FREE, INTER
@@ -103,11 +105,16 @@ def slow_cut_runs(timed: Retimed, limits: Limits) -> list[dict]:
     new_stretch = np.r_[True, (np.diff(idx) > 1) | (np.diff(piece[idx]) != 0)]
     first_of_piece = np.r_[0, np.flatnonzero(np.diff(piece)) + 1]
     last_of_piece = np.r_[first_of_piece[1:] - 1, len(piece) - 1]
+    cut_runs = label_runs(seg == CUT, piece * (1 << 32) + timed["cut_id"])
+    cut_first = np.array([a for a, _ in cut_runs], np.int64)
+    cut_last = np.array([b - 1 for _, b in cut_runs], np.int64)
     runs = []
     for run in np.split(idx, np.flatnonzero(new_stretch)[1:]):
         p = int(piece[run[0]])
         pt = timed.pieces[p]
-        at_start, at_end = run[0] == first_of_piece[p], run[-1] == last_of_piece[p]
+        c = int(np.searchsorted(cut_first, run[0], side="right") - 1)
+        at_start, at_end = run[0] == cut_first[c], run[-1] == cut_last[c]
+        from_rest, to_rest = cut_first[c] == first_of_piece[p], cut_last[c] == last_of_piece[p]
         where = "whole" if at_start and at_end else "start" if at_start else "end" if at_end else "interior"
         use = grid_use(pt, limits, timed.path_s[run])
         best = np.argmax(use, axis=1)
@@ -126,7 +133,11 @@ def slow_cut_runs(timed: Retimed, limits: Limits) -> list[dict]:
             u = float(best_use[binding == b].max())
             why = f"the {kind.replace('_', ' ')} limit of {limits.joint_names[j]} binds ({100 * u:.1f} % used)"
             if where in ("start", "end") and kind == "joint_accel":
-                why = f"{'accelerating from' if where == 'start' else 'braking to'} rest at the cut's {where}: " + why
+                rest = from_rest if where == "start" else to_rest
+                if rest:
+                    why = f"{'accelerating from' if where == 'start' else 'braking to'} rest at the cut's {where}: " + why
+                else:
+                    why = f"{'entering' if where == 'start' else 'leaving'} the clay: " + why
             bind = {"limit": kind, "joint": limits.joint_names[j], "use": u}
         else:
             free = np.flatnonzero(binding < 0)
@@ -145,3 +156,70 @@ def slow_cut_runs(timed: Retimed, limits: Limits) -> list[dict]:
             "where": where, "binding": bind, "bindings": dict(sorted(counts.items())), "why": why,
         })
     return runs
+
+
+def cut_speed_figures(segment, cut_id, patch_id, speed, weight, v_min: float, v_max: float,
+                      rtol: float = CHECK_RTOL) -> list[dict]:
+    """Per cut (each run of consecutive cut samples of one cut): its time, the fraction of it with
+    the tool inside the window, and its speeds at the clay's entry and exit.
+
+    Parameters
+    ----------
+    segment, cut_id, patch_id : (K,) sample labels
+    speed : (K,) tool speed relative to the workpiece, m/s
+    weight : (K,) time each sample stands for, s
+    v_min, v_max : the window, m/s; ``rtol`` its relative slack
+
+    The entry speed is the speed of the run's first sample; the exit speed that of the sample
+    after its last (where the tool has passed the cut's last point; the last sample when there
+    is none). A cut timed rest to rest enters and leaves at 0.
+    """
+    segment, speed, weight = np.asarray(segment), np.asarray(speed, float), np.asarray(weight, float)
+    cut_id, patch_id = np.asarray(cut_id), np.asarray(patch_id)
+    inside = (speed >= v_min * (1 - rtol)) & (speed <= v_max * (1 + rtol))
+    out = []
+    for a, b in label_runs(segment == CUT, cut_id):
+        time = float(weight[a:b].sum())
+        out.append({
+            "cut_id": int(cut_id[a]), "patch_id": int(patch_id[a]), "samples": [int(a), int(b - 1)],
+            "time_s": time,
+            "time_in_window_fraction": float(weight[a:b][inside[a:b]].sum() / time) if time > 0 else 1.0,
+            "entry_speed_mm_s": float(speed[a] * 1000.0),
+            "exit_speed_mm_s": float(speed[min(b, len(speed) - 1)] * 1000.0),
+        })
+    return out
+
+
+def window_relaxations(timed: Retimed, limits: Limits) -> list[dict]:
+    """Where no timing within the joint limits meets the cut window's lower bound, so retime relaxed
+    it there (``PieceTiming.relaxed``): per stretch of consecutive relaxed gridpoints of a piece,
+    the cut and patch, the trajectory waypoints and times it spans, the fastest speed the limits
+    allow there, and the joint limit that binds (highest use at those gridpoints, :func:`grid_use`).
+    """
+    out = []
+    first_of_piece = np.r_[0, np.flatnonzero(np.diff(timed["piece"])) + 1] if len(timed["piece"]) else []
+    dt = limits.control_period_s
+    nq = limits.nq
+    for k, pt in enumerate(timed.pieces):
+        if not len(pt.relaxed):
+            continue
+        t0 = first_of_piece[k] * dt
+        for run, fastest in zip(*(np.split(a, np.flatnonzero(np.diff(pt.relaxed) > 1) + 1)
+                                  for a in (pt.relaxed, pt.relaxed_speed))):
+            s = pt.s[run]
+            # the limit that binds may be at a neighbouring gridpoint (the one the profile brakes for)
+            around = pt.s[np.clip(np.r_[run[0] - 1, run, run[-1] + 1], 0, len(pt.s) - 1)]
+            use = grid_use(pt, limits, around).max(axis=0)
+            b = int(np.argmax(use))
+            kind = "joint_speed" if b < nq else "joint_accel"
+            way = pt.piece.first + pt.path.waypoint_index[np.clip(
+                np.searchsorted(pt.path.s_waypoints, s, side="right") - 1, 0, len(pt.path.waypoint_index) - 1)]
+            out.append({
+                "cut_id": pt.piece.cut_id, "patch_id": pt.piece.patch_id,
+                "waypoints": [int(way.min()), int(way.max())],
+                "t_s": [float(t0 + pt.t[run[0]] * pt.scale), float(t0 + pt.t[run[-1]] * pt.scale)],
+                "max_speed_mm_s": float(fastest.max() / pt.scale * 1000.0),
+                "binding": {"limit": kind, "joint": limits.joint_names[b % nq], "use": float(use[b])},
+            })
+    return out
+

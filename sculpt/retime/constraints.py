@@ -7,19 +7,20 @@ Joint speed and acceleration are toppra's own
 :class:`~toppra.constraint.JointAccelerationConstraint`. The tool speed is a
 first-order constraint of the same kind: the TCP moves relative to the
 workpiece at ``v = J_v(q(s)) q'(s) sd`` (J_v: the linear rows of the tool
-Jacobian), so ``||v|| <= v_max`` is the bound
+Jacobian), so ``v_min <= ||v|| <= v_max`` is the bound
 
-    x = sd^2 <= (v_max / ||J_v(q(s)) q'(s)||)^2
+    (v_min / ||J_v(q(s)) q'(s)||)^2 <= x = sd^2 <= (v_max / ||J_v(q(s)) q'(s)||)^2
 
 at every gridpoint, which :class:`ToolSpeedConstraint` hands to toppra as
 an ``xbound`` (a :class:`~toppra.constraint.LinearConstraint` with no
 ``a, b, c, F, g`` part, exactly like toppra's joint velocity constraint).
-On cut pieces ``v_max`` is the upper bound of the cut-speed window (Section
-3.3: 3-8 cm/s), on inter pieces (approach and retract next to the clay) the
-inter cap (default: the window's upper bound), on free pieces the free-motion
-cap. The window's lower bound is
-not a constraint (a rest-to-rest piece must start at zero speed); it is
-checked and reported.
+The bounds hold per gridpoint (:class:`SpeedBounds`), by the kind of the waypoint
+interval there: on cut intervals the cut-speed window (Section 3.3: 3-8 cm/s, both
+bounds: a piece holds a cut with its approach and retract, so the tool reaches the
+window before it touches the clay), on inter intervals (approach and retract next to
+the clay) the inter cap (default: the window's upper bound), on free ones the
+free-motion cap. Where no timing within the joint limits meets the window's lower
+bound, retime relaxes it there (:func:`sculpt.retime.algorithm.time_piece`).
 """
 
 from __future__ import annotations
@@ -159,29 +160,98 @@ def tool_speed_gain(path, kinematics: ToolJacobians, tool_index: int) -> Callabl
     return gain
 
 
+class SpeedBounds:
+    """Tool speed bounds (m/s) along one piece, from the kinds of its waypoint intervals.
+
+    Parameters
+    ----------
+    s_waypoints : (n + 1,) path positions of the piece's waypoints (``JointPath.s_waypoints``)
+    kinds : (n,) segment kind of each waypoint interval
+    limits : Limits
+
+    A gridpoint inside an interval takes that interval's bounds; one on a waypoint between two
+    intervals the tighter upper bound of both, and the window's lower bound when either is a
+    cut (the clay's entry and exit). An inter interval next to a cut interval takes the cut's
+    upper bound too: the sample before the entry is checked against the window (the export
+    checks every control interval that touches a cut against it). The piece's two ends (at
+    rest) have no lower bound.
+    """
+
+    def __init__(self, s_waypoints: np.ndarray, kinds: np.ndarray, limits: Limits):
+        self.s_waypoints = np.asarray(s_waypoints, dtype=np.float64)
+        self.kinds = np.asarray(kinds, dtype=np.int64)
+        cap = np.array([limits.tool_speed_cap(k) for k in (FREE, INTER, CUT)])[self.kinds]
+        cut = self.kinds == CUT
+        near_cut = cut | np.r_[cut[1:], False] | np.r_[False, cut[:-1]]
+        self.interval_max = np.where(near_cut, np.minimum(cap, limits.cut_speed_max), cap)
+        self.interval_min = np.where(cut, limits.cut_speed_min, 0.0)
+
+    @classmethod
+    def uniform(cls, segment: int, length: float, limits: Limits) -> "SpeedBounds":
+        """Bounds of a piece of one kind and path length ``length``."""
+        return cls(np.array([0.0, length]), np.array([segment]), limits)
+
+    @property
+    def has_lower(self) -> bool:
+        return bool(np.any(self.interval_min > 0.0))
+
+    def intervals_at(self, s: np.ndarray):
+        """The waypoint intervals before and after path positions ``s`` (N,): two (N,) int arrays
+        (the same interval inside one)."""
+        n = len(self.kinds)
+        s = np.asarray(s, dtype=np.float64)
+        left = np.clip(np.searchsorted(self.s_waypoints, s, side="left") - 1, 0, n - 1)
+        right = np.clip(np.searchsorted(self.s_waypoints, s, side="right") - 1, 0, n - 1)
+        return left, right
+
+    def __call__(self, s: np.ndarray):
+        """``(v_min, v_max)`` (N,) each at path positions ``s`` (N,), m/s."""
+        left, right = self.intervals_at(s)
+        v_max = np.minimum(self.interval_max[left], self.interval_max[right])
+        v_min = np.maximum(self.interval_min[left], self.interval_min[right])
+        s = np.asarray(s, dtype=np.float64)
+        v_min[(s <= self.s_waypoints[0]) | (s >= self.s_waypoints[-1])] = 0.0
+        return v_min, v_max
+
+
 class ToolSpeedConstraint(LinearConstraint):
-    """``||J_v q'|| sd <= v_max`` as toppra bounds on ``x = sd^2`` per gridpoint.
+    """``v_min <= ||J_v q'|| sd <= v_max`` as toppra bounds on ``x = sd^2`` per gridpoint.
 
     Parameters
     ----------
     gain : callable ``s (N,) -> (N,)``
         Tool speed per unit path speed (:func:`tool_speed_gain`), m/s.
-    v_max : float, m/s
+    v_max : float, or callable ``s (N,) -> (v_min (N,), v_max (N,))`` (a :class:`SpeedBounds`,
+        scaled), m/s
+    relaxed : callable ``s (N,) -> (N,) bool``, optional
+        Gridpoints where the lower bound is dropped (no timing within the joint limits meets it).
+
+    Where the tool does not move along the path (``gain * sqrt(X_UNBOUNDED) <= v``) no bound
+    applies: the joint limits bound ``sd`` there.
     """
 
-    def __init__(self, gain: Callable[[np.ndarray], np.ndarray], v_max: float):
+    def __init__(self, gain: Callable[[np.ndarray], np.ndarray], v_max, relaxed=None):
         super().__init__()
-        self.gain, self.v_max = gain, float(v_max)
+        self.gain = gain
+        self.bounds = v_max if callable(v_max) else (lambda s, v=float(v_max): (np.zeros(len(s)), np.full(len(s), v)))
+        self.relaxed = relaxed
         self.dof = -1  # any path
-        self._format_string = f"    Tool speed limit: {self.v_max} m/s\n"
+        self._format_string = "    Tool speed bounds\n" if callable(v_max) else f"    Tool speed limit: {v_max} m/s\n"
 
     def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
-        g = np.asarray(self.gain(np.asarray(gridpoints)), dtype=np.float64)
-        moving = g * np.sqrt(X_UNBOUNDED) > self.v_max
+        s = np.asarray(gridpoints)
+        g = np.asarray(self.gain(s), dtype=np.float64)
+        v_min, v_max = self.bounds(s)
+        reach = g * np.sqrt(X_UNBOUNDED)
         x_max = np.full(g.shape, X_UNBOUNDED)
-        x_max[moving] = (self.v_max / g[moving]) ** 2
-        xbound = np.stack([np.zeros_like(x_max), x_max], axis=1)
-        return None, None, None, None, None, None, xbound
+        x_min = np.zeros(g.shape)
+        moving = reach > v_max
+        x_max[moving] = (v_max[moving] / g[moving]) ** 2
+        low = (v_min > 0.0) & (reach > v_min)
+        if self.relaxed is not None:
+            low &= ~self.relaxed(s)
+        x_min[low] = (v_min[low] / g[low]) ** 2
+        return None, None, None, None, None, None, np.stack([x_min, x_max], axis=1)
 
 
 def joint_constraints(limits: Limits) -> list:
@@ -194,7 +264,20 @@ def joint_constraints(limits: Limits) -> list:
     return [JointVelocityConstraint(limits.joint_speed * f), JointAccelerationConstraint(limits.joint_accel * f)]
 
 
-def piece_constraints(segment: int, limits: Limits, gain, joint: list | None = None) -> list:
-    """toppra constraints of one piece: joint limits and its tool-speed cap, lowered by ``limits.margin``."""
+def planned_bounds(bounds: SpeedBounds, limits: Limits):
+    """``bounds`` as toppra plans them: the upper ones lowered by ``limits.margin``, the lower ones
+    raised by it (the rounding of a piece's duration to whole control periods slows it a little)."""
+    up, down = 1.0 - limits.margin, 1.0 + limits.margin
+
+    def planned(s):
+        v_min, v_max = bounds(s)
+        return v_min * down, v_max * up
+
+    return planned
+
+
+def piece_constraints(bounds: SpeedBounds, limits: Limits, gain, joint: list | None = None, relaxed=None) -> list:
+    """toppra constraints of one piece: joint limits and its tool-speed bounds (:func:`planned_bounds`),
+    the lower bound dropped where ``relaxed`` (s (N,) -> (N,) bool) says."""
     joint = joint_constraints(limits) if joint is None else joint
-    return [*joint, ToolSpeedConstraint(gain, limits.tool_speed_cap(segment) * (1.0 - limits.margin))]
+    return [*joint, ToolSpeedConstraint(gain, planned_bounds(bounds, limits), relaxed)]

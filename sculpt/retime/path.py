@@ -37,7 +37,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator, PPoly
 from toppra.interpolator import AbstractGeometricPath
 
-from ..core.joint_path import LIMIT_CHECK_POINTS, Piece, polynomial_coefficients, split_pieces
+from ..core.joint_path import LIMIT_CHECK_POINTS, Piece, interval_labels, polynomial_coefficients, split_pieces
 from ..core.trajectory import CUT, FREE, INTER, KIND_NAMES
 
 #: Segment kinds, as stored in ``segment`` arrays.
@@ -47,7 +47,22 @@ DUPLICATE_TOL = 1e-12
 #: Slack of that check (rad).
 LIMIT_TOL = 1e-9
 
-__all__ = ["CUT", "FREE", "INTER", "KIND_NAMES", "JointPath", "Piece", "split_pieces"]
+__all__ = ["CUT", "FREE", "INTER", "KIND_NAMES", "JointPath", "Piece", "path_interval_labels", "split_pieces"]
+
+
+def path_interval_labels(piece: Piece, path: "JointPath", labels) -> np.ndarray:
+    """Labels (segment, cut, patch, tool) of the waypoint intervals of ``path`` (the piece's curve,
+    repeated waypoints dropped): (n, 4) int64, n = its intervals (1 for a path that does not move).
+
+    ``labels``: the trajectory's (segment, cut_id, patch_id, tool_index) arrays (T,). A path
+    interval that spans repeated waypoints takes the labels of the last of them, where the
+    motion is (:func:`sculpt.core.joint_path.interval_labels`)."""
+    rows = interval_labels(*labels, piece.first, piece.last)
+    if len(rows) == 0:
+        return np.array([[piece.segment, piece.cut_id, piece.patch_id, piece.tool_index]], np.int64)
+    if len(path.s_waypoints) < 2:
+        return rows[-1:]
+    return rows[path.waypoint_index[1:] - 1]
 
 
 class JointPath(AbstractGeometricPath):

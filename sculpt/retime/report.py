@@ -7,7 +7,7 @@ from collections import Counter
 import numpy as np
 
 from .algorithm import Retimed
-from .checks import limit_usage, slow_cut_runs, violations
+from .checks import cut_speed_figures, limit_usage, slow_cut_runs, violations, window_relaxations
 from .constraints import Limits
 from .path import CUT, FREE, INTER, KIND_NAMES
 
@@ -28,6 +28,7 @@ def summarise(timed: Retimed, limits: Limits, baseline: dict, patch_names=()) ->
     cut_time = float(weight[cut].sum())
     inside = cut & (speed >= limits.cut_speed_min) & (speed <= limits.cut_speed_max * (1 + 1e-9))
     runs = slow_cut_runs(timed, limits)
+    cuts = cut_speed_figures(seg, timed["cut_id"], patch, speed, weight, limits.cut_speed_min, limits.cut_speed_max)
     reasons: Counter[str] = Counter()
     for r in runs:
         for name, n in r["bindings"].items():
@@ -59,6 +60,10 @@ def summarise(timed: Retimed, limits: Limits, baseline: dict, patch_names=()) ->
             "slow_samples": int(sum(r["n_samples"] for r in runs)),
             "slow_samples_by_reason": dict(sorted(reasons.items())),
             "slow_runs": runs,
+            "cuts": cuts,
+            "entered_at_speed": sum(c["entry_speed_mm_s"] >= limits.cut_speed_min * 1000.0 * (1 - 1e-9) for c in cuts),
+            "left_at_speed": sum(c["exit_speed_mm_s"] >= limits.cut_speed_min * 1000.0 * (1 - 1e-9) for c in cuts),
+            "window_relaxed": window_relaxations(timed, limits),
         },
         "free_peak_tool_speed_mm_s": float(np.max(speed[seg == FREE], initial=0.0) * 1000.0),
         "inter_peak_tool_speed_mm_s": float(np.max(speed[seg == INTER], initial=0.0) * 1000.0),
