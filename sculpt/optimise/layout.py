@@ -5,7 +5,7 @@ Per patch: rest -> free -> inter (approach) -> cut 0 -> inter (retract) -> free
 segment kind (:data:`..core.trajectory.FREE`, ``INTER``, ``CUT``, as in trajectory.npz),
 the cut it belongs to (-1 on free motion; = path index in poses.npz for inter and cut
 points), and, on cut and inter points, a reference tool pose (the input toolpath for cut
-points, a straight lead-in / lead-out for inter points).
+points, a lead-in / lead-out joining the cut tangentially for inter points: :func:`lead_poses`).
 
 The first step of a patch solve: the cuts' poses resampled (:func:`resample_path`), their leads
 added (:func:`lead_poses`) and laid out in order (:func:`build_layout`). The seed
@@ -117,20 +117,45 @@ def resample_path(position: np.ndarray, rotation: np.ndarray, spacing_m: float):
 
 
 def lead_poses(position: np.ndarray, rotation: np.ndarray, n: int, lift_m: float, lead_m: float,
-               into: bool) -> tuple[np.ndarray, np.ndarray]:
-    """n inter poses on a straight line to (``into``) or from a cut end, excluding the end itself.
+               into: bool, tangent: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """n inter poses on a lead-in to (``into``) or a lead-out from a cut end, excluding the end itself.
 
-    The far end of the line is ``lift_m`` along the tool's incline axis (up out of the clay) and
-    ``lead_m`` along its facing axis (before the start / past the end of the cut). Rotation is the
-    cut end's, held.
+    The lead is the parabola ``p(f) = end -+ f lead_m t + f^2 lift_m n`` (0 < f < 1 from the cut
+    end outward): it leaves the cut end along the cut's direction of travel ``t`` (``tangent``,
+    unit; default: the tool's facing axis) and rises along ``n``, the tool's incline axis (up out of
+    the clay) made orthogonal to ``t``, to its far end ``lift_m`` up and ``lead_m`` before the start
+    / past the end of the cut. Why a parabola and not the straight line to the far end: it joins
+    the cut tangentially, as a CAM lead-in arc does, so the tool reaches the clay already moving
+    along the cut and passes the entry (and the exit) without a corner, at the cut-speed window
+    (Section 3.3), and the joint curve through the lead and the cut (one piece, C2) bends no more
+    there than along the cut; it rises quadratically, steeper than any surface the cut's loop
+    follows curves away, so it stays above the clay it does not cut, and the stroke keeps the ends
+    the sculptor designed. Rotation is the cut end's, held. The points are even in ``f``: their
+    spacing grows from ``lead_m / (n + 1)`` at the cut, about the cut's own point spacing.
     """
     u, z = rotation[:, 0], rotation[:, 2]
-    far = position + lift_m * z + (-lead_m if into else lead_m) * u
-    s = np.arange(1, n + 1) / (n + 1)                 # 0 < s < 1, from the cut end outward
+    t = u if tangent is None else np.asarray(tangent, dtype=np.float64)
+    t = t / np.linalg.norm(t)
+    up = z - (z @ t) * t
+    up = up / np.linalg.norm(up)
+    f = np.arange(1, n + 1) / (n + 1)                 # 0 < f < 1, from the cut end outward
     if into:
-        s = s[::-1]
-    P = position + s[:, None] * (far - position)
+        f = f[::-1]
+    P = position + f[:, None] * ((-lead_m if into else lead_m) * t) + (f ** 2)[:, None] * (lift_m * up)
     return P, np.repeat(rotation[None], n, axis=0)
+
+
+def end_tangents(position: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cut's direction of travel (3,) at its first and last point: along its first and last
+    step, or the facing axis where the cut has a single point."""
+    if len(position) < 2:
+        return rotation[0][:, 0], rotation[-1][:, 0]
+    steps = np.diff(position, axis=0)
+    length = np.linalg.norm(steps, axis=1)
+    moving = np.flatnonzero(length > REPEATED_POSE_M)
+    if not len(moving):
+        return rotation[0][:, 0], rotation[-1][:, 0]
+    return steps[moving[0]] / length[moving[0]], steps[moving[-1]] / length[moving[-1]]
 
 
 def build_layout(paths: list, params: dict) -> Layout:
@@ -146,8 +171,11 @@ def build_layout(paths: list, params: dict) -> Layout:
     rows.free()
     for k, pos, rot in paths:
         rows.free()
-        a_p, a_r = lead_poses(pos[0], rot[0], n_inter, params["inter_lift_m"], params["inter_lead_m"], into=True)
-        b_p, b_r = lead_poses(pos[-1], rot[-1], n_inter, params["inter_lift_m"], params["inter_lead_m"], into=False)
+        t_in, t_out = end_tangents(pos, rot)
+        a_p, a_r = lead_poses(pos[0], rot[0], n_inter, params["inter_lift_m"], params["inter_lead_m"], into=True,
+                              tangent=t_in)
+        b_p, b_r = lead_poses(pos[-1], rot[-1], n_inter, params["inter_lift_m"], params["inter_lead_m"],
+                              into=False, tangent=t_out)
         rows.run(k, [INTER] * n_inter + [CUT] * len(pos) + [INTER] * n_inter, [k] * (2 * n_inter + len(pos)),
                  [*a_p, *pos, *b_p], [*a_r, *rot, *b_r])
     rows.free()
