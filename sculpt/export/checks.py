@@ -52,6 +52,7 @@ import numpy as np
 from ..core.errors import InfeasibleError, UserError
 from ..core.trajectory import CUT, FREE, INTER, Timed
 from ..core.trajectory import turn_configurations as held_arm_turns
+from ..retime.checks import cut_speed_figures
 from .plan import ARM_DOF, Plan, joint_accel_limit, speed_caps, turntable_settings
 
 #: absolute slack of the position and angle comparisons (rad): float noise, not a tolerance
@@ -472,6 +473,8 @@ def timed_figures(timed: Timed, cell, cell_cfg: dict, tools: dict) -> dict:
         "peak_free_speed_mm_s": float(speed[~cut].max() * 1e3) if (~cut).any() else 0.0,
         "cut_time_s": cut_time,
         "cut_time_in_window_fraction": float(dt[inside].sum() / cut_time) if cut_time > 0 else 1.0,
+        "cuts": cut_speed_figures(timed.segment, timed.cut_id, timed.patch_id, speed, dt, vcut_min,
+                                  lim["cut_speed_max_mm_s"] * 1e-3, tol),
     }
 
 
