@@ -6,7 +6,8 @@ a clean ``build/<name>/`` with every stage going through ``bench.record``
 trajectory points per patch, optimiser iterations and status, fidelity, and
 fabrication time (and its ratio to the paper's movej baseline). Writes
 ``bench/results/<name>.json`` and, from the same run, ``bench/results/optimise-<name>.json``
-(per patch: points, iterations, seconds, final energies, constraint figures, peak memory), and
+(per patch: points, iterations, seconds, final energies, constraint figures, peak memory), the
+cut speed against the window beside fidelity (``cut_speed``: :mod:`bench.bench_cut_speed`), and
 prints one table.
 
 Run: ``python -m bench.bench_examples [name ...]`` (``make bench`` runs it with
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from bench._harness import write_result
+from bench.bench_cut_speed import figures as cut_speed_figures
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -98,6 +100,8 @@ def run_example(name: str) -> dict:
         fid = _load(build / which / "fidelity.json")
         if fid:
             doc[f"fidelity_{which}"] = fid.get("overall", fid)
+    # the cut speed against the window (Section 3.3) beside fidelity, from timed.npz alone
+    doc["cut_speed"] = cut_speed_figures(build, ROOT / "examples" / name / "cell.json")
     return doc
 
 
