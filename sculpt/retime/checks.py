@@ -91,8 +91,9 @@ def slow_cut_runs(timed: Retimed, limits: Limits) -> list[dict]:
     limit with the highest use at the toppra gridpoints around it
     (:func:`grid_use`), when that use is at least ``BINDING_FRACTION * (1 -
     margin)``. For each stretch: the cut/patch, sample and time range, the
-    slowest speed, where in its piece it lies (``start``: the ramp from rest,
-    ``end``: the ramp to rest, ``interior``, or the ``whole`` piece), the
+    slowest speed, where in its cut it lies (``start``: from the cut's first
+    sample, where the tool enters the clay; ``end``: to its last, where it
+    leaves; ``interior``; or the ``whole`` cut), the
     limit binding at most of its samples, the count of samples per binding
     limit, and a sentence saying why.
     """

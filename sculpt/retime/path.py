@@ -3,32 +3,32 @@
 A trajectory (``trajectory.npz``) is one list of joint waypoints ``q`` (T, nq)
 with a label per waypoint (segment kind 0 free / 1 inter / 2 cut, cut id,
 patch id, tool index). Runs of equal labels become **pieces**
-(:func:`sculpt.core.joint_path.split_pieces`); each piece is its own curve ``q(s)``
-and is retimed rest to rest (zero speed at both ends). The curve is the
-C2 quintic interpolant of :mod:`sculpt.core.joint_path`, over the waypoint
-chord length: the same curve the optimiser checks between its points, so the
-motion retimed here is the motion that was checked.
+(:func:`sculpt.core.joint_path.split_pieces`): a free run, or a cut with its
+approach and retract (the inter runs beside it). Each piece is its own curve
+``q(s)``, retimed rest to rest (zero speed at both ends). The curve is the C2
+quintic interpolant of :mod:`sculpt.core.joint_path`, over the waypoint chord
+length: the same curve the optimiser checks between its points, so the motion
+retimed here is the motion that was checked. The labels change inside a cut's
+piece; every waypoint interval keeps its own (:func:`path_interval_labels`),
+which give its samples their labels and its tool speed bounds
+(:class:`sculpt.retime.constraints.SpeedBounds`).
 
-Why one curve per piece with rest at the joins, and not one curve over the
-whole trajectory with per-gridpoint limits:
+Why the cut and its leads are one piece, resting only where free motion meets
+them:
 
-- A single curve through every waypoint lets the free motion's waypoints
-  bend the cut's path near the join (it overshoots at the corner where the
-  approach turns into the cut), so the tool would leave the optimised,
-  collision-checked path exactly where it enters the clay.
-- Joins are corners: optimise's approach (inter) descends along the tool's
-  incline and facing axes onto the cut start, then the cut runs along the
-  surface. Passing a corner at non-zero speed needs unbounded acceleration,
-  so any single-path method slows to (nearly) zero there anyway, and rounds
-  the corner into the clay on the way.
-- Each piece then has one constant tool-speed cap (cut window, inter cap or
-  free cap), and pieces are small independent toppra problems.
+- The tool must be inside the cut-speed window (Section 3.3) where it touches
+  the clay and where it leaves it: a piece that starts or ends on the cut's end
+  starts or ends there at rest. The approach and retract join the cut
+  tangentially (:func:`sculpt.optimise.layout.lead_poses`), so the C2 curve
+  through them passes the entry and exit without a corner to round into the clay.
+- A single curve through the free motion too would let the free motion's
+  waypoints bend the approach near the join, off the optimised, collision-checked
+  path; the far ends of the leads are out of the clay, where a rest costs nothing
+  in surface quality. Joins there are corners (free motion arrives from anywhere),
+  which no timing passes at speed.
+- Each piece is a small independent toppra problem.
 
-The price is a short acceleration ramp at the start and end of each cut,
-where the tool is slower than the cut window's lower bound (at the UR5's
-3 rad/s^2 about 40 ms and well under a millimetre); retime reports those
-samples (``algorithm.slow_cut_runs``) with the limit that binds. The paper's
-own movej program stops at every waypoint.
+The paper's own movej program stops at every waypoint.
 """
 
 from __future__ import annotations
