@@ -19,7 +19,7 @@ from sculpt.core.errors import InfeasibleError, UserError
 from sculpt.core.joint_path import interval_labels
 from sculpt.retime import (CUT, FREE, INTER, JointPath, Limits, ToolSpeedConstraint, baseline_duration,
     limit_usage, movej_time, retime, slow_cut_runs, split_pieces, summarise, tool_speed_gain, violations)
-from sculpt.retime.algorithm import toppra_profile
+from sculpt.retime.profile import toppra_profile
 from sculpt.retime.constraints import SpeedBounds, piece_constraints
 
 

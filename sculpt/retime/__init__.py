@@ -3,7 +3,7 @@
 ``path`` cuts a labelled waypoint list into pieces, each on its joint curve
 (``sculpt.core.joint_path``),
 ``constraints`` holds the limits and their toppra constraints (the tool-speed
-constraint from the tool Jacobian), ``algorithm`` runs toppra per piece,
+constraint from the tool Jacobian), ``profile`` runs toppra on one piece, ``algorithm`` times the pieces,
 samples at the control period and makes every sample respect the limits,
 ``checks`` measures the samples' use of each limit, ``baseline`` is the
 paper's movej-at-1-rad/s timing, ``report`` sums it all up.

@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.trajectory import runs as label_runs
-from .algorithm import CHECK_RTOL, POSITION_TOL, PieceTiming, Retimed
+from .algorithm import CHECK_RTOL, POSITION_TOL, Retimed
+from .profile import PieceTiming
 from .constraints import Limits
 from .path import CUT, FREE, INTER
 

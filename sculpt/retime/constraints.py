@@ -20,7 +20,7 @@ bounds: a piece holds a cut with its approach and retract, so the tool reaches t
 window before it touches the clay), on inter intervals (approach and retract next to
 the clay) the inter cap (default: the window's upper bound), on free ones the
 free-motion cap. Where no timing within the joint limits meets the window's lower
-bound, retime relaxes it there (:func:`sculpt.retime.algorithm.time_piece`).
+bound, retime relaxes it there (:func:`sculpt.retime.profile.time_piece`).
 """
 
 from __future__ import annotations
