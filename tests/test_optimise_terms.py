@@ -445,3 +445,30 @@ def test_stencil_terms_of_a_subset_of_the_samples():
         for width in (chain.NQ, 0):
             a, b = build(Xs, JXs[..., :width]), build(Xc, JXc[..., :width])
             assert np.array_equal(a.r, b.r) and np.array_equal(a.idx, b.idx) and np.array_equal(a.J, b.J)
+
+
+def test_joint_curve_per_length():
+    """The three-point second difference on an uneven grid is exact on a parabola (its q''), the
+    two-point one on a line; both rows' Jacobians against finite differences, active or not."""
+    T, nq = Q0.shape
+    rng = np.random.default_rng(11)
+    h = rng.uniform(0.002, 0.004, T - 1)
+    s = np.r_[0.0, np.cumsum(h)]
+    curv = np.array([3.0, -40.0, 7.0, 0.5])
+    parabola = 0.5 * curv[None] * s[:, None] ** 2 + 0.1 * s[:, None]
+    rows = np.arange(1, T - 1)
+    bound = np.array([10.0, 20.0, 5.0, 100.0])
+    res = terms.joint_curvature_per_length(parabola, rows, h[rows - 1], h[rows], bound)
+    np.testing.assert_allclose(res.r[:, 0], np.tile(1.0 - np.abs(curv) / bound, len(rows)), rtol=1e-9)
+    line = 0.3 + s[:, None] * np.array([1.0, -2.0, 0.5, 4.0])[None]
+    steps = np.arange(1, T)
+    res = terms.joint_rate_per_length(line, steps, h, np.array([2.0, 2.0, 1.0, 8.0]))
+    np.testing.assert_allclose(res.r[:, 0], np.tile([0.5, 0.0, 0.5, 0.5], T - 1), atol=1e-12)
+
+    # bounds at which some rows are past them and some not
+    q0 = Q0 + 0.01 * rng.standard_normal(Q0.shape)
+    bound = np.full(nq, 2000.0)
+    check_term(lambda q: terms.joint_curvature_per_length(q, rows, h[rows - 1], h[rows], bound), q0,
+               Activation("one_sided", 0.2))
+    check_term(lambda q: terms.joint_rate_per_length(q, steps, h, np.array([2.0, 2.0, 1.0, 8.0])), q0,
+               Activation("one_sided", 0.2), bands=1)

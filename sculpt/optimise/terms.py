@@ -19,6 +19,9 @@ Which term is which equation:
 - :func:`orthogonal` -- eq. 6, :func:`smoothness` -- eq. 7, :func:`joint_step` -- eqs. 8-9,
   :func:`tool_step` -- eq. 10, :func:`tool_regularisation` -- eq. 11,
   :func:`joint_hold` -- holds a joint (the turntable) still within a cut.
+- :func:`joint_curvature_per_length`, :func:`joint_rate_per_length` -- residuals for P_lambda on
+  the joint curve's second and first derivative per metre of tool travel (what the joint
+  acceleration and speed limits allow at the cut-speed window's lower bound).
 """
 
 from __future__ import annotations
@@ -513,3 +516,53 @@ def joint_hold(q: np.ndarray, rows: np.ndarray, joint: int) -> Residual:
     J[:, 1, 0, joint] = 1.0
     r = (q[rows, joint] - q[rows - 1, joint])[:, None]
     return Residual(r, np.stack([rows - 1, rows], axis=1), J)
+
+
+# ----------------------------------------------------------------------------- the joint curve per tool length
+
+
+def joint_curvature_per_length(q: np.ndarray, rows: np.ndarray, h_before: np.ndarray, h_after: np.ndarray,
+                               bound: np.ndarray) -> Residual:
+    """Residual ``1 - |q''(s)| / bound`` per (point, joint), q''(s) the joint curve's second
+    derivative with respect to the tool's arc length s, by the three-point difference on an
+    uneven grid: ``2 / (h0 + h1) ((q_i+1 - q_i) / h1 - (q_i - q_i-1) / h0)``.
+
+    rows (M,) the middle points; h_before, h_after (M,) the arc length (m) of the steps
+    i-1 -> i and i -> i+1, fixed (the plan's); bound (nq,) rad/m^2, positive. Negative where
+    the curve bends more than ``bound``: for P_lambda. Linear in q up to the sign of q'', so
+    its Jacobian is exact away from q'' = 0 (where no row is active).
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    h0 = np.asarray(h_before, dtype=np.float64)[:, None]
+    h1 = np.asarray(h_after, dtype=np.float64)[:, None]
+    T, nq = q.shape
+    c = 2.0 / (h0 + h1)
+    coef = np.concatenate([c / h0, -c / h0 - c / h1, c / h1], axis=1)        # (M, 3)
+    x = coef[:, 0, None] * q[rows - 1] + coef[:, 1, None] * q[rows] + coef[:, 2, None] * q[rows + 1]
+    return _per_joint_bound(x, coef, np.stack([rows - 1, rows, rows + 1], axis=1), bound)
+
+
+def joint_rate_per_length(q: np.ndarray, rows: np.ndarray, h: np.ndarray, bound: np.ndarray) -> Residual:
+    """Residual ``1 - |q'(s)| / bound`` per (step, joint), q'(s) = (q_i - q_i-1) / h the joint
+    curve's rate per metre of tool travel over the step onto ``rows`` (M,) of fixed arc length
+    ``h`` (M,) m; bound (nq,) rad/m, positive. For P_lambda, as :func:`joint_curvature_per_length`."""
+    rows = np.asarray(rows, dtype=np.int64)
+    h = np.asarray(h, dtype=np.float64)[:, None]
+    coef = np.concatenate([-1.0 / h, 1.0 / h], axis=1)
+    x = (q[rows] - q[rows - 1]) / h
+    return _per_joint_bound(x, coef, np.stack([rows - 1, rows], axis=1), bound)
+
+
+def _per_joint_bound(x: np.ndarray, coef: np.ndarray, points: np.ndarray, bound: np.ndarray) -> Residual:
+    """Rows ``1 - |x_mj| / bound_j`` of the linear stencil x_m = sum_k coef_mk q_points_mk (per
+    joint): residual (M nq, 1), points (M nq, K), Jacobian (M nq, K, 1, nq)."""
+    M, nq = x.shape
+    K = points.shape[1]
+    bound = np.broadcast_to(np.asarray(bound, dtype=np.float64), (nq,))
+    r = 1.0 - np.abs(x) / bound
+    slope = -np.sign(x) / bound                                                # d r / d x, (M, nq)
+    J = np.zeros((M, nq, K, 1, nq))
+    k = np.arange(nq)
+    for s in range(K):
+        J[:, k, s, 0, k] = slope * coef[:, s, None]
+    return Residual(r.reshape(-1, 1), np.repeat(points, nq, axis=0), J.reshape(M * nq, K, 1, nq))

@@ -10,7 +10,7 @@ Modules:
 - :mod:`.between` -- the configurations between points the energy checks, and their stencils.
 - :mod:`.figures` -- the constraint figures of one evaluation.
 - the terms, one module per family: :mod:`.matching` (pose, surface match), :mod:`.limits`
-  (joint limits at and between points), :mod:`.collision` (robot spheres, tool vs obstacles,
+  (joint limits at and between points, and what the joint limits allow a cut), :mod:`.collision` (robot spheres, tool vs obstacles,
   workpiece and target, the table's turns), :mod:`.between_rows` (the clearances between
   points), :mod:`.secondary` (orthogonal, smooth, joint step, interpolation, tool step,
   regularisation, turntable hold).
@@ -38,6 +38,8 @@ interpolation      P_lambda on r_k (1 - cos(beta / 2)) (8, 5)      consecutive i
 tool_step          P_{-delta}(-|c_i - c_i-1|) (10)                 consecutive pairs
 regularisation     |c_i - c_i-1|^2 (11)                            consecutive pairs
 turntable_hold     (theta_i - theta_i-1)^2                          within each cut's run
+cut_timing         P_lambda on 1 - |q''(s)| / (a_max / v_min^2) and   cut runs' points and steps
+                   1 - |q'(s)| / (qd_max / v_min), s tool travel    touching a cut point
 =================  ==============================================  =============================
 
 To add a term: a frozen dataclass with ``add(model, data, asm, fig)`` in the module of its

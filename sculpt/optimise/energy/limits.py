@@ -65,3 +65,28 @@ class LimitsBetween:
         asm.add("limits", self.weight, rows, Activation("one_sided", self.margin), D)
         if fig is not None:
             fig.put("joint_limit_margin_between_rad", margin, figure_points(model, start))
+
+
+@dataclass(frozen=True)
+class CutTiming:
+    """``cut_timing``: P_lambda on how far the joint curve bends and runs per metre of tool travel
+    on the cuts, against what the joint acceleration and speed limits allow at the cut-speed
+    window's lower bound (:meth:`..patch_geometry.PatchGeometry._cut_timing` says where and why).
+    A row is ``1 - |x| / bound``, ``x`` a joint's q''(s) at a point or q'(s) over a step; it
+    enters below ``margin``: the fraction of the bound kept clear, since retime plans below the
+    limits and follows a C2 curve between the points, which bends more there than the
+    differences over the points say."""
+
+    weight: float
+    margin: float
+
+    def add(self, model, data, asm, fig):
+        q, D = data.q, data.derivatives
+        act = Activation("one_sided", self.margin)
+        if len(model.timing_points):
+            res = terms.joint_curvature_per_length(q, model.timing_points, model.timing_before_m,
+                                                   model.timing_after_m, model.curvature_per_length)
+            asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)
+        if len(model.timing_steps):
+            res = terms.joint_rate_per_length(q, model.timing_steps, model.timing_step_m, model.rate_per_length)
+            asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)

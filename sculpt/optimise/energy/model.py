@@ -20,7 +20,7 @@ import numpy as np
 
 from ..residuals import Assembly
 from .collision import RobotSpheres, TableTurns, ToolObstacles, ToolWorkpiece
-from .limits import JointLimits, LimitsBetween
+from .limits import CutTiming, JointLimits, LimitsBetween
 from .matching import PoseMatch, SurfaceMatch
 from .secondary import Interpolation, JointStep, Orthogonal, Regularisation, Smooth, ToolStep, TurntableHold
 from .between import BetweenPlan, plan_between, stencils
@@ -78,6 +78,8 @@ def build_terms(g: PatchGeometry, w: Weights) -> tuple:
     if len(g.pieces):
         out.append(BetweenClearance(wc))
     out.append(LimitsBetween(p["joint_limit_weight_per_rad2"], p["joint_limit_margin_rad"]))
+    if p["cut_timing_weight"] > 0 and (len(g.timing_points) or len(g.timing_steps)):
+        out.append(CutTiming(p["cut_timing_weight"], p["cut_timing_margin"]))
     n_sec = len(g.secondary)
     if len(g.orth_rows) and p["orthogonal_weight_per_m"] > 0:
         out.append(Orthogonal(p["orthogonal_weight_per_m"] / n_sec, g.orth_rows,

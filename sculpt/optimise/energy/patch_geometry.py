@@ -20,6 +20,8 @@ EXACT_SLACK_M = 1e-3
 #: the gouge penalty's lambda as a fraction of the tolerance the hard check allows: the sweep
 #: between the points dips deeper than they do, so the penalty starts well short of the limit
 GOUGE_LAMBDA_FRACTION = 0.25
+#: m: steps of a cut's run shorter than this are repeated poses, no travel to time
+MIN_TIMED_STEP_M = 1e-9
 #: the distance cutoff exceeds every margin (plus the penalty band) by this factor: distances are
 #: exact only within it
 CUTOFF_OVER_MARGINS = 1.5
@@ -50,6 +52,7 @@ class PatchGeometry:
         self._tool_samples(tool, params)
         self._motion(layout, params)
         self._point_rows(cell, layout, params)
+        self._cut_timing(cell, layout)
         self._collision_sets(cell, tool)
         self.turn_rows = free_motion.turn_rows(layout) if cell.has_turntable and q_turns is not None else []
         self.turns = [(t, float(q_turns[a, -1]), float(q_turns[b, -1])) for t, a, b in self.turn_rows]
@@ -112,6 +115,35 @@ class PatchGeometry:
         # would add a constant to every energy
         self.step_radius = np.repeat(self.radius[None], len(steps), axis=0)
         self.step_radius[np.isin(steps, self.stops), -1] = 0.0
+
+    def _cut_timing(self, cell, layout):
+        """Where the joint curve must let retime hold the tool at the cut-speed window's lower
+        bound v_min, and how far it may bend and run per metre of tool travel s there.
+
+        At tool speed v, qdd = q''(s) v^2 + q'(s) s_dd and qd = q'(s) v: through a cut at v_min
+        (s_dd = 0) the joint limits hold where |q''(s)| <= a_max / v_min^2 and |q'(s)| <=
+        qd_max / v_min, per joint. Faster than v_min is retime's choice, capped by the window's
+        upper bound and these limits; it needs nothing more of the curve. The steps and the
+        triples of points are those of a cut's run (its approach, cut and retract) that touch a
+        cut point: the entry and the exit are where the window starts to bind. The arc length of
+        a step is the plan's (the reference tool positions of the layout): the tool step terms
+        keep the points to that spacing, and with the spacing fixed the finite differences are
+        linear in q, their Gauss-Newton model exact and free of the kinematics."""
+        seg, cid, T = layout.segment, layout.cut_id, layout.T
+        v_min = float(cell.config["limits"]["cut_speed_min_mm_s"]) / 1000.0
+        self.rate_per_length = np.asarray(cell.velocity_limit, float) / v_min
+        self.curvature_per_length = np.asarray(cell.acceleration_limit, float) / v_min ** 2
+        h = np.linalg.norm(np.diff(layout.ref_position, axis=0), axis=1) if T > 1 else np.zeros(0)
+        engaged = (seg != FREE) & (cid >= 0)
+        # step onto point i is h[i - 1]; a step within one cut's run of a measurable length
+        within = engaged[1:] & engaged[:-1] & (cid[1:] == cid[:-1]) & (np.nan_to_num(h) > MIN_TIMED_STEP_M)
+        cut = seg == CUT
+        steps = np.flatnonzero(within & (cut[1:] | cut[:-1])) + 1
+        self.timing_steps, self.timing_step_m = steps, h[steps - 1]
+        mid = np.arange(1, T - 1)
+        keep = within[mid - 1] & within[mid] & (cut[mid - 1] | cut[mid] | cut[mid + 1]) if T > 2 else mid > 0
+        self.timing_points = mid[keep]
+        self.timing_before_m, self.timing_after_m = h[self.timing_points - 1], h[self.timing_points]
 
     def _collision_sets(self, cell, tool):
         self.pairs = cell.collision.self_pairs(tool)
