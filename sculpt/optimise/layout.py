@@ -26,10 +26,6 @@ SPACING_SLACK = 1.0001
 #: m: steps shorter than this are repeated poses, dropped before interpolating by arc length
 #: (the interpolation needs strictly increasing arc lengths)
 REPEATED_POSE_M = 1e-12
-#: rad: the most a lead turns the tool on its way (continuing the cut's turn at its end, easing
-#: off to the far end): a cut that turns faster at an end (a wrist flip on its first step) does
-#: not swing the loop through the clay beside the stroke before it touches it
-MAX_LEAD_TURN_RAD = 0.5
 
 
 @dataclass
@@ -121,8 +117,7 @@ def resample_path(position: np.ndarray, rotation: np.ndarray, spacing_m: float):
 
 
 def lead_poses(position: np.ndarray, rotation: np.ndarray, n: int, lift_m: float, lead_m: float,
-               into: bool, tangent: np.ndarray | None = None,
-               turn_rate: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               into: bool, tangent: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """n inter poses on a lead-in to (``into``) or a lead-out from a cut end, excluding the end itself.
 
     The lead is the parabola ``p(f) = end -+ f lead_m t + f^2 lift_m n`` (0 < f < 1 from the cut
@@ -135,17 +130,8 @@ def lead_poses(position: np.ndarray, rotation: np.ndarray, n: int, lift_m: float
     (Section 3.3), and the joint curve through the lead and the cut (one piece, C2) bends no more
     there than along the cut; it rises quadratically, steeper than any surface the cut's loop
     follows curves away, so it stays above the clay it does not cut, and the stroke keeps the ends
-    the sculptor designed. The points are even in ``f``: their spacing grows from
-    ``lead_m / (n + 1)`` at the cut, about the cut's own point spacing.
-
-    The rotation is the cut end's, turned on as the cut turns there: ``turn_rate`` (3,) rad/m is
-    the cut's turn per metre of travel at this end, a rotation vector in the tool frame
-    (:func:`end_turn_rates`); the lead turns at that rate where it joins the cut and eases off to
-    its far end, ``R(f) = R_end Exp(-+ turn_rate lead_m (f - f^2 / 2))`` (at most
-    ``MAX_LEAD_TURN_RAD`` in all). So the wrist already turns as the cut needs when the tool
-    touches the clay: a lead that held the end's rotation would have the wrist start turning at
-    the entry, a jump in the joints' rate per millimetre that only a stop passes within their
-    acceleration limits. Without ``turn_rate`` the end's rotation is held.
+    the sculptor designed. Rotation is the cut end's, held. The points are even in ``f``: their
+    spacing grows from ``lead_m / (n + 1)`` at the cut, about the cut's own point spacing.
     """
     u, z = rotation[:, 0], rotation[:, 2]
     t = u if tangent is None else np.asarray(tangent, dtype=np.float64)
@@ -156,32 +142,7 @@ def lead_poses(position: np.ndarray, rotation: np.ndarray, n: int, lift_m: float
     if into:
         f = f[::-1]
     P = position + f[:, None] * ((-lead_m if into else lead_m) * t) + (f ** 2)[:, None] * (lift_m * up)
-    if turn_rate is None:
-        return P, np.repeat(rotation[None], n, axis=0)
-    from scipy.spatial.transform import Rotation
-
-    w = np.asarray(turn_rate, dtype=np.float64) * (-lead_m if into else lead_m)
-    total = 0.5 * np.linalg.norm(w)                   # the turn at the far end, f = 1
-    if total > MAX_LEAD_TURN_RAD:
-        w = w * (MAX_LEAD_TURN_RAD / total)
-    turns = Rotation.from_rotvec((f - 0.5 * f ** 2)[:, None] * w[None, :]).as_matrix()
-    return P, rotation[None] @ turns
-
-
-def end_turn_rates(position: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The cut's turn per metre of travel (3,) rad/m at its first and last point, rotation vectors
-    in the tool frame (``R_0^T R_1`` over the first step, ``R_{n-2}^T R_{n-1}`` over the last);
-    zero where the cut has a single point."""
-    from scipy.spatial.transform import Rotation
-
-    length = np.linalg.norm(np.diff(position, axis=0), axis=1)
-    moving = np.flatnonzero(length > REPEATED_POSE_M)
-    if not len(moving):
-        return np.zeros(3), np.zeros(3)
-    a, b = moving[0], moving[-1]
-    w_in = Rotation.from_matrix(rotation[a].T @ rotation[a + 1]).as_rotvec() / length[a]
-    w_out = Rotation.from_matrix(rotation[b].T @ rotation[b + 1]).as_rotvec() / length[b]
-    return w_in, w_out
+    return P, np.repeat(rotation[None], n, axis=0)
 
 
 def end_tangents(position: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -211,11 +172,10 @@ def build_layout(paths: list, params: dict) -> Layout:
     for k, pos, rot in paths:
         rows.free()
         t_in, t_out = end_tangents(pos, rot)
-        w_in, w_out = end_turn_rates(pos, rot)
         a_p, a_r = lead_poses(pos[0], rot[0], n_inter, params["inter_lift_m"], params["inter_lead_m"], into=True,
-                              tangent=t_in, turn_rate=w_in)
+                              tangent=t_in)
         b_p, b_r = lead_poses(pos[-1], rot[-1], n_inter, params["inter_lift_m"], params["inter_lead_m"],
-                              into=False, tangent=t_out, turn_rate=w_out)
+                              into=False, tangent=t_out)
         rows.run(k, [INTER] * n_inter + [CUT] * len(pos) + [INTER] * n_inter, [k] * (2 * n_inter + len(pos)),
                  [*a_p, *pos, *b_p], [*a_r, *rot, *b_r])
     rows.free()
