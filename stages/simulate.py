@@ -11,6 +11,9 @@ untouched area, tool entries/exits per cm^2, Section 3.2) and preview.png
 The tool poses come from poses.npz (tool-directions: seconds, while a style
 is tuned), trajectory.npz (optimise) or timed.npz (retime: before
 fabrication); every motion in them is simulated, approaches included.
+With --cut-speed-colours (timed.npz only) the preview's third panel shows
+where the tool cut below, inside or above the cell's cut-speed window
+(sculpt.simulate.cut_speed) instead of the deviation.
 """
 
 from __future__ import annotations
@@ -26,7 +29,9 @@ from sculpt.core.config import load_cell, public
 from sculpt.core.errors import UserError
 from sculpt.simulate.simulation import carve, table_turns
 from sculpt.geometry.mesh_out import encode_ply
-from sculpt.simulate.preview import render_preview
+from sculpt.core.trajectory import CUT
+from sculpt.simulate.cut_speed import CutSpeedField
+from sculpt.simulate.preview import CutSpeedColours, render_preview
 from sculpt.robot.tool import pose_matrices
 from sculpt.robot.tool import check_tools, tools_from_cell
 from sculpt.export.plan import turntable_settings
@@ -54,6 +59,9 @@ def configure(parser) -> None:
               "into what the cell cannot reach (by reason) and what it reaches but was not carved, and the preview "
               "hatches the unreachable target", required=False)
     add_output(parser, "carved.ply to write (binary PLY, m); fidelity.json and preview.png go beside it")
+    parser.add_argument("--cut-speed-colours", action="store_true",
+                        help="with --timed: colour the preview's third panel by the cut speed the tool had there "
+                             "(below, inside or above cell.json's cut-speed window) instead of the deviation")
 
 
 def _reach(path, mesh_sha: str, n_faces: int):
@@ -160,6 +168,17 @@ def _stock_surface(cell: dict, settings: dict, mesh_to_workpiece: np.ndarray):
     return SurfaceDistance(V, np.asarray(m.faces, dtype=np.int64)), sha
 
 
+def _cut_speed_colours(art, poses, pose_tool, tool_list, cell: dict, settings: dict) -> CutSpeedColours:
+    """The preview's cut-speed colours of a timed trajectory: its tool speeds on the cut samples
+    against the cell's window; a target point takes the nearest cutting wire point's speed
+    within the stock's thickness (farther, no wire cut the clay over it)."""
+    speed = np.linalg.norm(art.arrays["tool_velocity"], axis=1)
+    field = CutSpeedField(poses, speed, art.arrays["segment"] == CUT, pose_tool, tool_list,
+                          reach=float(settings["stock_mm"]) * 1e-3)
+    lim = cell["limits"]
+    return CutSpeedColours(field, lim["cut_speed_min_mm_s"] * 1e-3, lim["cut_speed_max_mm_s"] * 1e-3)
+
+
 def _colour_scale(o: dict, settings: dict) -> float:
     """Half-range (mm) of the deviation colours: the larger of the leftover's 95th percentile and
     the deepest gouge, at least within_mm (so that a good carving looks pale), at most the stock."""
@@ -193,6 +212,8 @@ def run(args) -> int:
     label = np.asarray(patches["face_label"], dtype=np.int64)
     if art.meta.get("patch_names") is not None and list(art.meta["patch_names"]) != names:
         raise UserError(f"patch names differ from those of {args.patches}", file=src_path, field="patch_names")
+    if args.cut_speed_colours and kind != "timed":
+        raise UserError(f"--cut-speed-colours needs --timed (the {kind} have no timing)", file=src_path)
     poses, breaks, pose_tool, tool_list, pose_source = motion(kind, art, src_path, cell, tools)
     if not tool_list:
         raise UserError("no tools recorded", file=src_path, field="tools")
@@ -213,7 +234,9 @@ def run(args) -> int:
     title = f"{Path(patches.meta['params'].get('mesh') or 'model').stem}: predicted carving from {kind}"
     png = render_preview(V, F, sim.V, sim.F, lambda P: sim.deviation(P, on_target=True), incline, o, title, width_px=int(settings["preview_px"]),
                          scale_mm=_colour_scale(o, settings),
-                         within_mm=settings["within_mm"], unreachable=None if reach is None else reach[0] > 0)
+                         within_mm=settings["within_mm"], unreachable=None if reach is None else reach[0] > 0,
+                         cut_speed=_cut_speed_colours(art, poses, pose_tool, tool_list, cell, settings)
+                         if args.cut_speed_colours else None)
 
     inputs = {"patches": patches.sha256, "cell": cell["_sha256"], kind: art.sha256}
     if stock_sha is not None:

@@ -419,3 +419,25 @@ def test_carve_stages_grow_the_groove_along_the_cut_and_end_as_carve():
     d, _, _ = SurfaceDistance(sim.V, sim.F).closest(whole[0])
     assert np.abs(d).max() <= h
     assert floor(whole[0])[:, 0].max() > 0.035
+
+
+def test_cut_speed_field_takes_the_nearest_cutting_wire_point():
+    """A straight cut along x, slow on its first half and fast on its second: points beside the
+    wire take the speed of the pose that passed there; the free poses and far points none."""
+    from sculpt.robot.tool import Tool
+    from sculpt.simulate.cut_speed import ABOVE, BELOW, INSIDE, NOT_CUT, CutSpeedField, speed_class
+
+    tool = Tool.from_config({"name": "rect-10"})
+    x = np.linspace(-0.03, 0.03, 61)
+    poses = np.repeat(np.eye(4)[None], len(x), axis=0)
+    poses[:, 0, 3] = x
+    speed = np.where(x < 0.0, 0.01, 0.1)
+    cutting = np.abs(x) < 0.025
+    field = CutSpeedField(poses, speed, cutting, np.zeros(len(x), np.int64), [tool], reach=0.003)
+    wire = tool.wire_points(24)
+    bottom = wire[len(wire) // 2]                        # the middle of the bottom blade
+    P = np.array([[-0.015, *bottom[1:]], [0.015, *bottom[1:]], [0.04, *bottom[1:]], [0.0, 0.5, 0.5]])
+    P[:2, 2] += 0.001                                    # a millimetre off the wire
+    s = field(P)
+    assert s[0] == 0.01 and s[1] == 0.1 and np.isnan(s[2]) and np.isnan(s[3])
+    np.testing.assert_array_equal(speed_class(np.r_[s, 0.05], 0.03, 0.08), [BELOW, ABOVE, NOT_CUT, NOT_CUT, INSIDE])

@@ -320,3 +320,39 @@ def test_reach_map_of_another_mesh_is_refused(job, box_reach, tmp_path, run_cli)
                          "--poses", poses, "--reach", other, "-o", tmp_path / "carved.ply")
     assert rc == 2 and "other.npz" in err and "mesh_sha256" in err
     assert not (tmp_path / "carved.ply").exists() and not (tmp_path / "fidelity.json").exists()
+
+
+def test_cut_speed_colours(job, tmp_path, run_cli):
+    """--cut-speed-colours: the preview's third panel by cut speed, from a timed trajectory only;
+    the carving and its figures are those of the deviation preview."""
+    x = np.linspace(-0.03, 0.03, 601)
+    K = len(x)
+    tools = tools_from_cell(load_cell(job / "cell.json"))
+    patches = load_npz(job / "patches.npz", "sculpt.patches")
+    meta = make_meta("sculpt.timed", 1, {}, {}, joint_names=[f"j{i}" for i in range(6)],
+                     tools=describe_tools(tools), patch_names=patches.meta["patch_names"], control_period_s=0.008,
+                     mesh_sha256=patches.meta["mesh_sha256"], cell_sha256="0" * 64, limits={})
+    # 0.0125 m/s on the first half (below the window), 0.05 m/s on the second (inside)
+    v = np.where(x < 0.0, 0.0125, 0.05)
+    save_npz(tmp_path / "timed.npz", meta, {
+        "t": 0.008 * np.arange(K), "q": np.zeros((K, 6)), "qd": np.zeros((K, 6)), "qdd": np.zeros((K, 6)),
+        "segment": np.full(K, 2, np.int8), "cut_id": np.zeros(K, np.int64), "patch_id": np.zeros(K, np.int64),
+        "tool_index": np.zeros(K, np.int64), "piece": np.zeros(K, np.int64),
+        "tool_position": np.stack([x, np.zeros(K), np.full(K, 0.0214)], axis=1),
+        "tool_rotation": np.repeat(np.eye(3)[None], K, axis=0),
+        "tool_velocity": np.stack([v, np.zeros(K), np.zeros(K)], axis=1)})
+    res = {}
+    for name, extra in (("deviation", ()), ("speed", ("--cut-speed-colours",))):
+        out = tmp_path / name / "carved.ply"
+        rc, _, err = run_cli("simulate", "-q", "--patches", job / "patches.npz", "--cell", job / "cell.json",
+                             "--timed", tmp_path / "timed.npz", "-o", out, *extra)
+        assert rc == 0, err
+        res[name] = (json.loads((out.parent / "fidelity.json").read_text()), (out.parent / "preview.png").read_bytes())
+    assert res["speed"][0]["overall"] == res["deviation"][0]["overall"]
+    assert res["speed"][1] != res["deviation"][1]
+    poses = write_poses(tmp_path / "poses.npz", job, *_top_cuts())
+    out = tmp_path / "bad" / "carved.ply"
+    rc, _, err = run_cli("simulate", "--patches", job / "patches.npz", "--cell", job / "cell.json",
+                         "--poses", poses, "-o", out, "--cut-speed-colours")
+    assert rc == 2 and "--cut-speed-colours needs --timed" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()

@@ -8,7 +8,8 @@ model of :mod:`sculpt.geometry` that paths, optimise and export share: the stock
 (:mod:`.sweep`), the carved surface by marching cubes
 (:mod:`sculpt.geometry.mesh_out`), fidelity figures against the target including
 the seam aggregation of tool entries and exits (Section 3.2, :mod:`.fidelity`),
-and a picture (:mod:`.preview`).
+and a picture (:mod:`.preview`), whose third panel can show the cut speed
+against the window instead of the deviation (:mod:`.cut_speed`).
 """
 
 from .simulation import DEFAULTS, Simulation, carve

@@ -241,14 +241,15 @@ def row_heights(dirs: list[np.ndarray], points: np.ndarray, panel: int) -> list[
 
 def row_images(view: View, target_V, target_F, carved_V, carved_F, deviation, norm, cmap, unreachable=None):
     """The three (H, W, 3) images of one view: the target, the predicted carving, and the
-    deviation of the visible target points (warm = clay left above the target); the faces
-    ``unreachable`` (F,) bool marks are hatched in the deviation."""
+    deviation of the visible target points (warm = clay left above the target), or, where
+    ``deviation`` is a :class:`CutSpeedColours`, their cut speed's class; the faces
+    ``unreachable`` (F,) bool marks are hatched in the third panel."""
     ft, Pt, Nt, mt = view.render(target_V, target_F)
     img_t = view.shade(Nt, mt, TARGET)
     _, _, Nc, mc = view.render(carved_V, carved_F)
     img_c = view.shade(Nc, mc, CLAY)
     dev = np.zeros(mt.shape)
-    dev[mt] = -deviation(Pt[mt]) * 1e3
+    dev[mt] = deviation.value(Pt[mt]) if isinstance(deviation, CutSpeedColours) else -deviation(Pt[mt]) * 1e3
     lum = DEVIATION_AMBIENT + DEVIATION_FACING * np.clip(Nt @ (-view.R[2]), 0.0, 1.0)
     img_d = cmap(norm(dev))[..., :3] * lum[..., None]
     if unreachable is not None:
@@ -259,10 +260,36 @@ def row_images(view: View, target_V, target_F, carved_V, carved_F, deviation, no
     return img_t, img_c, img_d
 
 
+class CutSpeedColours:
+    """The third panel's colours by cut speed: ``field`` (points (N, 3) -> speed m/s, NaN where
+    not cut; :class:`sculpt.simulate.cut_speed.CutSpeedField`) against the window [v_min, v_max]
+    (m/s): below, inside, above it, or not cut."""
+
+    NAMES = ("below", "inside", "above", "not cut")
+    COLOURS = ("#3b6fb6", "#4dac26", "#d7301f", "#d9d9d9")
+
+    def __init__(self, field, v_min: float, v_max: float):
+        self.field, self.v_min, self.v_max = field, v_min, v_max
+
+    def value(self, P: np.ndarray) -> np.ndarray:
+        from .cut_speed import speed_class
+
+        return speed_class(self.field(P), self.v_min, self.v_max).astype(np.float64)
+
+    def scale(self):
+        """(norm, cmap) of the four classes."""
+        from matplotlib import colors
+
+        return colors.BoundaryNorm(np.arange(-0.5, 4.0), 4), colors.ListedColormap(self.COLOURS)
+
+    def label(self) -> str:
+        return f"cut speed against the window {self.v_min * 1e3:g}-{self.v_max * 1e3:g} mm/s"
+
+
 def _draw_row(fig, images, d: np.ndarray, first_row: bool, y0: float, ph: int, panel: int,
-              width_px: int, fig_h: float, small: bool) -> None:
+              width_px: int, fig_h: float, small: bool, third: str = "deviation") -> None:
     """One row of panels at figure height y0 (fraction), with its view's azimuth and elevation."""
-    for c, (img, name) in enumerate(zip(images, ("target", "predicted carving", "deviation"))):
+    for c, (img, name) in enumerate(zip(images, ("target", "predicted carving", third))):
         ax = fig.add_axes([(LEFT_PX + c * panel) / width_px, y0, panel / width_px, ph / (fig_h * DPI)])
         ax.imshow(img, interpolation="lanczos" if c < 2 else "nearest")
         ax.set_axis_off()
@@ -275,7 +302,7 @@ def _draw_row(fig, images, d: np.ndarray, first_row: bool, y0: float, ph: int, p
 
 
 def _draw_header(fig, norm, cmap, title: str, lines: list[str], header: int, panel: int, width_px: int,
-                 fig_h: float, small: bool) -> None:
+                 fig_h: float, small: bool, speed: CutSpeedColours | None = None) -> None:
     """The colour bar right of the panels, the title and the caption above them."""
     from matplotlib import cm
 
@@ -283,7 +310,12 @@ def _draw_header(fig, norm, cmap, title: str, lines: list[str], header: int, pan
     cax = fig.add_axes([(LEFT_PX + 3 * panel + 20) / width_px, 0.08, 16 / width_px, top - 0.1])
     cb = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax)
     cb.ax.tick_params(labelsize=_pt("scale", small))
-    cb.set_label("clay left above target (+) / cut below it (-), mm", fontsize=_pt("scale", small))
+    if speed is None:
+        cb.set_label("clay left above target (+) / cut below it (-), mm", fontsize=_pt("scale", small))
+    else:
+        cb.set_ticks(np.arange(4.0))
+        cb.set_ticklabels(list(CutSpeedColours.NAMES))
+        cb.set_label(speed.label(), fontsize=_pt("scale", small))
     fig.text(0.5, 1.0 - 24 / (fig_h * DPI), title, ha="center", va="center", fontsize=_pt("title", small))
     fig.text(0.5, 1.0 - 44 / (fig_h * DPI), "\n".join(lines), ha="center", va="top",
              fontsize=_pt("caption", small), color="0.2", linespacing=1.3)
@@ -291,7 +323,8 @@ def _draw_header(fig, norm, cmap, title: str, lines: list[str], header: int, pan
 
 def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndarray, carved_F: np.ndarray,
                    deviation, incline: np.ndarray, figures: dict, title: str, width_px: int,
-                   scale_mm: float, within_mm: float, unreachable: np.ndarray | None = None) -> bytes:
+                   scale_mm: float, within_mm: float, unreachable: np.ndarray | None = None,
+                   cut_speed: CutSpeedColours | None = None) -> bytes:
     """The preview picture as PNG bytes; the same arguments give the same bytes.
 
     Parameters
@@ -306,6 +339,7 @@ def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndar
     scale_mm : half-range of the deviation colour scale (mm)
     within_mm : the fidelity threshold (for the caption)
     unreachable : (F,) bool, target faces the reach map says the cell cannot reach (hatched), or None
+    cut_speed : the third panel shows the cut speed's class instead of the deviation
     """
     import matplotlib
 
@@ -322,14 +356,18 @@ def render_preview(target_V: np.ndarray, target_F: np.ndarray, carved_V: np.ndar
     heights = row_heights(dirs, both, panel)
     fig_h = (sum(heights) + header + BOTTOM_PX) / DPI
     fig = plt.figure(figsize=(width_px / DPI, fig_h), dpi=DPI)
-    norm = colors.Normalize(vmin=-scale_mm, vmax=scale_mm)
-    cmap = matplotlib.colormaps["RdBu_r"]
+    if cut_speed is None:
+        norm, cmap = colors.Normalize(vmin=-scale_mm, vmax=scale_mm), matplotlib.colormaps["RdBu_r"]
+    else:
+        norm, cmap = cut_speed.scale()
+    shown = deviation if cut_speed is None else cut_speed
     for r, d in enumerate(dirs):
         view = View(d, both, panel, heights[r])
-        images = row_images(view, target_V, target_F, carved_V, carved_F, deviation, norm, cmap, unreachable)
+        images = row_images(view, target_V, target_F, carved_V, carved_F, shown, norm, cmap, unreachable)
         y0 = 1.0 - (header + sum(heights[:r + 1])) / (fig_h * DPI)
-        _draw_row(fig, images, d, r == 0, y0, heights[r], panel, width_px, fig_h, small)
-    _draw_header(fig, norm, cmap, title, lines, header, panel, width_px, fig_h, small)
+        _draw_row(fig, images, d, r == 0, y0, heights[r], panel, width_px, fig_h, small,
+                  "deviation" if cut_speed is None else "cut speed")
+    _draw_header(fig, norm, cmap, title, lines, header, panel, width_px, fig_h, small, cut_speed)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
     plt.close(fig)
