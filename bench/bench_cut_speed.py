@@ -5,8 +5,8 @@ differences at the sample period, so independent of retime's own velocities and 
 fraction of cut time with the tool inside the cell's cut-speed window, the share of it above
 the window, how many cuts enter and leave the clay at the window's lower bound or faster, and
 the median cut speed; from ``final/fidelity.json``: the fraction of the target within 1 mm and
-the deepest gouge. Build folders side by side (``--before`` / ``--after``) give the comparison
-issue 28 asks for.
+the deepest gouge; from ``optimise-report.json`` the optimiser's time. Build folders side by
+side (``--before`` / ``--after``) compare two versions of the pipeline on the same examples.
 
 Run: ``python -m bench.bench_cut_speed [--before DIR] [--after DIR] [name ...]`` (DIR holds one
 folder per example, as ``build/``; default: ``build/`` as after, no before). Writes
@@ -85,11 +85,15 @@ def figures(build: Path, cell_path: Path) -> dict | None:
         overall = json.loads(fid.read_text()).get("overall", {})
         out["within_1mm_fraction"] = overall.get("within_fraction")
         out["gouge_max_mm"] = overall.get("gouge_max_mm")
+    rep = build / "optimise-report.json"
+    if rep.exists():
+        out["optimise_s"] = json.loads(rep.read_text()).get("seconds")
     return out
 
 
 def table(doc: dict) -> str:
-    cols = ["in window", "above", "entering", "leaving", "median mm/s", "within 1 mm", "gouge mm", "fab s"]
+    cols = ["in window", "above", "entering", "leaving", "median mm/s", "within 1 mm", "gouge mm", "fab s",
+            "optimise s"]
     rows = ["| example | run | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
     for name, runs in doc["examples"].items():
         for which, f in runs.items():
@@ -101,7 +105,8 @@ def table(doc: dict) -> str:
             rows.append(f"| {name} | {which} | {100 * f['cut_time_in_window_fraction']:.1f} % | "
                         f"{100 * f['cut_time_above_window_fraction']:.2f} % | "
                         f"{f['cuts_entering_at_speed']}/{f['cuts']} | {f['cuts_leaving_at_speed']}/{f['cuts']} | "
-                        f"{f['median_cut_speed_mm_s']:.0f} | {within} | {gouge} | {f['fabrication_s']:.1f} |")
+                        f"{f['median_cut_speed_mm_s']:.0f} | {within} | {gouge} | {f['fabrication_s']:.1f} | "
+                        f"{'-' if f.get('optimise_s') is None else format(f['optimise_s'], '.0f')} |")
     return "\n".join(rows)
 
 
@@ -109,12 +114,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", type=Path, help="folder of the examples' build folders to compare against")
     ap.add_argument("--after", type=Path, default=ROOT / "build", help="folder of the examples' build folders")
+    ap.add_argument("--note", action="append", default=[],
+                    help="a line recorded with the results (what before and after are, the machine's load)")
     ap.add_argument("names", nargs="*")
     args = ap.parse_args(argv)
     names = args.names or sorted(p.name for p in (args.after.iterdir() if args.after.is_dir() else [])
                                  if (p / "timed.npz").exists() and (ROOT / "examples" / p.name).is_dir())
     runs = [("before", args.before), ("after", args.after)] if args.before else [("after", args.after)]
-    doc = {"examples": {}}
+    doc = {"examples": {}, "notes": args.note}
     for name in names:
         cell = ROOT / "examples" / name / "cell.json"
         doc["examples"][name] = {which: figures(base / name, cell) for which, base in runs}
