@@ -27,6 +27,7 @@ from sculpt.core import log
 from sculpt.core.artefacts import load_npz, make_meta, sha256_arrays
 from sculpt.core.config import load_cell, public
 from sculpt.core.errors import UserError
+from sculpt.simulate.fidelity import untouched_text
 from sculpt.simulate.simulation import carve, table_turns
 from sculpt.geometry.mesh_out import encode_ply
 from sculpt.core.trajectory import CUT
@@ -268,12 +269,7 @@ def _log_figures(o: dict, settings: dict, out: Path) -> None:
     if "within_fraction" not in o:  # a target without area
         log.progress(f"simulate: the target has no area; wrote {out}, {FIDELITY}, {PREVIEW}")
         return
-    untouched = f"untouched {100 * o['untouched_fraction']:.1f} %"
-    if "reach" in o:
-        r = o["reach"]
-        untouched += (f" ({100 * r['untouched_unreachable_fraction']:.1f} % unreachable by the cell, "
-                      f"{100 * r['untouched_reachable_fraction']:.1f} % reachable; within {settings['within_mm']:g} mm "
-                      f"on {100 * r['within_reachable_fraction']:.1f} % of the reachable target)")
+    untouched = untouched_text(o, settings["within_mm"])
     log.progress(f"simulate: within {settings['within_mm']:g} mm on {100 * o['within_fraction']:.1f} % of "
                  f"the target, leftover mean {o['leftover_mean_mm']:.2f} mm, gouge max "
                  f"{o['gouge_max_mm']:.2f} mm, {untouched}; wrote {out}, {FIDELITY}, {PREVIEW}")

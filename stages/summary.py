@@ -11,6 +11,7 @@ from pathlib import Path
 
 from sculpt.core.artefacts import load_json
 from sculpt.core.errors import UserError
+from sculpt.simulate.fidelity import untouched_text
 from stages._outputs import check_manifest
 
 NAME = "summary"
@@ -73,12 +74,7 @@ def format_summary(folder: Path, reports: dict) -> list[str]:
                      f"{100 * r['cut']['time_in_window_fraction']:.0f} %")
     if "fidelity" in reports:
         o = reports["fidelity"]["overall"]
-        untouched = f"{100 * o['untouched_fraction']:.1f} % untouched"
-        if "reach" in o:
-            r = o["reach"]
-            untouched += (f" ({100 * r['untouched_unreachable_fraction']:.1f} % unreachable by the cell, "
-                          f"{100 * r['untouched_reachable_fraction']:.1f} % reachable; "
-                          f"{100 * r['within_reachable_fraction']:.1f} % of the reachable target within tolerance)")
+        untouched = untouched_text(o, reports["fidelity"]["params"]["within_mm"])
         lines.append(f"simulated carving: {100 * o['within_fraction']:.1f} % within tolerance, {untouched}, "
                      f"deepest gouge {o['gouge_max_mm']:.2f} mm")
     width = max(len(label) for label, _ in OUTPUTS) + 1

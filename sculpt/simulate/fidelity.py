@@ -123,6 +123,22 @@ def reach_figures(dev: np.ndarray, untouched: np.ndarray, w: np.ndarray, reason:
     }
 
 
+def untouched_text(o: dict, within_mm: float | None = None, hatched: bool = False) -> str:
+    """The untouched area of figures ``o`` in words, split by the reach map where they have one
+    (``reach``): what the cell cannot reach (``hatched`` in the preview) and what it reaches but
+    the tool never came near; with ``within_mm``, the reachable target's fraction within it."""
+    text = f"untouched {100 * o['untouched_fraction']:.1f} %"
+    if "reach" not in o:
+        return text
+    r = o["reach"]
+    text += (f" ({100 * r['untouched_unreachable_fraction']:.1f} % unreachable by the cell"
+             + (", hatched" if hatched else "")
+             + f"; {100 * r['untouched_reachable_fraction']:.1f} % reachable, not carved)")
+    if within_mm is not None:
+        text += f"; within {within_mm:g} mm on {100 * r['within_reachable_fraction']:.1f} % of the reachable target"
+    return text
+
+
 def _figures(dev, touch, w, within, gouge_at, touch_at, below, n_events, hotspot, reach=None) -> dict:
     """Figures of one set of samples: deviation dev, tool distance touch, weights w (m, m^2);
     ``reach``: (reason per sample, reason names) of a reach map, or None."""

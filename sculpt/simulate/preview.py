@@ -16,6 +16,7 @@ import io
 import numpy as np
 
 from ..geometry.surface import vertex_normals
+from .fidelity import untouched_text
 
 CLAY = np.array([0.78, 0.60, 0.47])     #: base colour of the predicted carving: terracotta clay
 TARGET = np.array([0.66, 0.70, 0.76])   #: base colour of the target: a cool grey, unlike clay
@@ -205,15 +206,6 @@ class View:
         return img
 
 
-def _untouched(o: dict) -> str:
-    """The untouched area, split by the reach map where there is one."""
-    if "reach" not in o:
-        return f"untouched {100 * o['untouched_fraction']:.1f} %"
-    r = o["reach"]
-    return (f"untouched {100 * o['untouched_fraction']:.1f} % ({100 * r['untouched_unreachable_fraction']:.1f} % "
-            f"unreachable by the cell, hatched; {100 * r['untouched_reachable_fraction']:.1f} % reachable, not carved)")
-
-
 def caption_lines(figures: dict, within_mm: float, width_px: int) -> list[str]:
     """The overall fidelity figures as at most :data:`MAX_CAPTION_LINES` lines of text."""
     o = figures
@@ -222,7 +214,7 @@ def caption_lines(figures: dict, within_mm: float, width_px: int) -> list[str]:
     parts = [f"within {within_mm:g} mm: {100 * o['within_fraction']:.1f} % of {o['area_cm2']:.0f} cm^2",
              f"leftover mean {o['leftover_mean_mm']:.2f} mm, p95 {o['leftover_p95_mm']:.2f} mm",
              f"gouge max {o['gouge_max_mm']:.2f} mm",
-             _untouched(o),
+             untouched_text(o, hatched=True),
              f"tool entries+exits {o['seam_events']} (most in one spot {o['seam_hotspot']})"]
     per_line = max(-(-len(parts) // MAX_CAPTION_LINES), int(width_px // FIGURE_TEXT_PX))
     return ["   ".join(parts[i:i + per_line]) for i in range(0, len(parts), per_line)]
