@@ -10,7 +10,8 @@ differences and exits 1 when there are any.
 
 The chain is the Makefile's (decompose, init-paths, tool-directions, optimise,
 retime, export-urscript, simulate of the initial poses and of the timed
-trajectory), run in-process through :func:`stages.cli.main`.
+trajectory), run in-process through :func:`stages.cli.main`, without the reach
+map (its own tests have analytic oracles; simulate's split by it is tested apart).
 """
 
 from __future__ import annotations
