@@ -53,6 +53,26 @@ def write_poses(path, d, position, rotation, offsets, tool=0, mesh_sha=None):
     return path
 
 
+def write_timed_cut(path, job, speed):
+    """A timed artefact of one straight cut along +x over the box top (601 samples, 8 ms apart,
+    the bottom blade 1.4 mm above it), its recorded tool speed along x ``speed`` (601,) m/s."""
+    x = np.linspace(-0.03, 0.03, 601)
+    K = len(x)
+    tools = tools_from_cell(load_cell(job / "cell.json"))
+    patches = load_npz(job / "patches.npz", "sculpt.patches")
+    meta = make_meta("sculpt.timed", 1, {}, {}, joint_names=[f"j{i}" for i in range(6)],
+                     tools=describe_tools(tools), patch_names=patches.meta["patch_names"], control_period_s=0.008,
+                     mesh_sha256=patches.meta["mesh_sha256"], cell_sha256="0" * 64, limits={})
+    save_npz(path, meta, {
+        "t": 0.008 * np.arange(K), "q": np.zeros((K, 6)), "qd": np.zeros((K, 6)), "qdd": np.zeros((K, 6)),
+        "segment": np.full(K, 2, np.int8), "cut_id": np.zeros(K, np.int64), "patch_id": np.zeros(K, np.int64),
+        "tool_index": np.zeros(K, np.int64), "piece": np.zeros(K, np.int64),
+        "tool_position": np.stack([x, np.zeros(K), np.full(K, 0.0214)], axis=1),
+        "tool_rotation": np.repeat(np.eye(3)[None], K, axis=0),
+        "tool_velocity": np.stack([speed, np.zeros(K), np.zeros(K)], axis=1)})
+    return path
+
+
 def _sha(p):
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
@@ -133,19 +153,9 @@ def test_timed_samples_give_same_result_as_poses(job, tmp_path, run_cli):
     trajectory with the same tool poses exactly like them."""
     pos, rot, off = _top_cuts(ys=(0.0,))
     poses = write_poses(tmp_path / "poses.npz", job, pos, rot, off)
-    x = np.linspace(-0.03, 0.03, 601)
-    K = len(x)
+    write_timed_cut(tmp_path / "timed.npz", job, np.zeros(601))
     tools = tools_from_cell(load_cell(job / "cell.json"))
     patches = load_npz(job / "patches.npz", "sculpt.patches")
-    meta = make_meta("sculpt.timed", 1, {}, {}, joint_names=[f"j{i}" for i in range(6)],
-                     tools=describe_tools(tools), patch_names=patches.meta["patch_names"], control_period_s=0.008,
-                     mesh_sha256=patches.meta["mesh_sha256"], cell_sha256="0" * 64, limits={})
-    save_npz(tmp_path / "timed.npz", meta, {
-        "t": 0.008 * np.arange(K), "q": np.zeros((K, 6)), "qd": np.zeros((K, 6)), "qdd": np.zeros((K, 6)),
-        "segment": np.full(K, 2, np.int8), "cut_id": np.zeros(K, np.int64), "patch_id": np.zeros(K, np.int64),
-        "tool_index": np.zeros(K, np.int64), "piece": np.zeros(K, np.int64),
-        "tool_position": np.stack([x, np.zeros(K), np.full(K, 0.0214)], axis=1),
-        "tool_rotation": np.repeat(np.eye(3)[None], K, axis=0), "tool_velocity": np.zeros((K, 3))})
     n = len(pos)
     meta = make_meta("sculpt.trajectory", 1, {}, {}, joint_names=[f"j{i}" for i in range(6)],
                      tools=describe_tools(tools), patch_names=patches.meta["patch_names"],
@@ -325,22 +335,9 @@ def test_reach_map_of_another_mesh_is_refused(job, box_reach, tmp_path, run_cli)
 def test_cut_speed_colours(job, tmp_path, run_cli):
     """--cut-speed-colours: the preview's third panel by cut speed, from a timed trajectory only;
     the carving and its figures are those of the deviation preview."""
-    x = np.linspace(-0.03, 0.03, 601)
-    K = len(x)
-    tools = tools_from_cell(load_cell(job / "cell.json"))
-    patches = load_npz(job / "patches.npz", "sculpt.patches")
-    meta = make_meta("sculpt.timed", 1, {}, {}, joint_names=[f"j{i}" for i in range(6)],
-                     tools=describe_tools(tools), patch_names=patches.meta["patch_names"], control_period_s=0.008,
-                     mesh_sha256=patches.meta["mesh_sha256"], cell_sha256="0" * 64, limits={})
     # 0.0125 m/s on the first half (below the window), 0.05 m/s on the second (inside)
-    v = np.where(x < 0.0, 0.0125, 0.05)
-    save_npz(tmp_path / "timed.npz", meta, {
-        "t": 0.008 * np.arange(K), "q": np.zeros((K, 6)), "qd": np.zeros((K, 6)), "qdd": np.zeros((K, 6)),
-        "segment": np.full(K, 2, np.int8), "cut_id": np.zeros(K, np.int64), "patch_id": np.zeros(K, np.int64),
-        "tool_index": np.zeros(K, np.int64), "piece": np.zeros(K, np.int64),
-        "tool_position": np.stack([x, np.zeros(K), np.full(K, 0.0214)], axis=1),
-        "tool_rotation": np.repeat(np.eye(3)[None], K, axis=0),
-        "tool_velocity": np.stack([v, np.zeros(K), np.zeros(K)], axis=1)})
+    x = np.linspace(-0.03, 0.03, 601)
+    write_timed_cut(tmp_path / "timed.npz", job, np.where(x < 0.0, 0.0125, 0.05))
     res = {}
     for name, extra in (("deviation", ()), ("speed", ("--cut-speed-colours",))):
         out = tmp_path / name / "carved.ply"

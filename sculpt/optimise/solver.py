@@ -367,11 +367,10 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         holds = settled is None or settled(asm)
         small_decrease = small_decrease + 1 if holds and rel < rel_tol else 0
         small_step = small_step + 1 if holds and alpha >= 1.0 and step < step_tol else 0
-        if small_decrease >= SMALL_STEPS_TO_CONVERGE:
-            status, reason = "converged", "decrease"
-            break
-        if small_step >= SMALL_STEPS_TO_CONVERGE:
-            status, reason = "converged", "step"
+        passed = next((name for name, n in (("decrease", small_decrease), ("step", small_step))
+                       if n >= SMALL_STEPS_TO_CONVERGE), None)
+        if passed is not None:
+            status, reason = "converged", passed
             break
     if status != "stalled":
         log.info(f"{label} {status} ({reason}) after {it} iterations")

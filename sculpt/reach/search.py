@@ -65,7 +65,7 @@ class Settings:
     angles: tuple
     blades: tuple
     margin: float
-    tool_margin: float = 0.0
+    tool_margin: float
 
 
 @dataclass
