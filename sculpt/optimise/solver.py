@@ -11,8 +11,10 @@ Stops by the first of these tests (the reason goes to :attr:`SolveResult.reason`
 
 - ``converged``, reason ``gradient``: before a step, the largest entry of the projected gradient
   (the free variables not held on a bound) is below ``grad_tol``: a stationary point;
-- ``converged``, reason ``decrease``: the energy's relative decrease (E_old - E) / E of each of
-  the last ``SMALL_STEPS_TO_CONVERGE`` accepted steps is below ``rel_tol``;
+- ``converged``, reason ``decrease``: the energy's relative decrease (E_old - E) / V_old of each
+  of the last ``SMALL_STEPS_TO_CONVERGE`` accepted steps is below ``rel_tol``, V the part of the
+  energy a step can change (:attr:`Assembly.variable`: the target samples out of the tool's reach
+  cost a constant that would otherwise make every decrease look small);
 - ``converged``, reason ``step``: each of the last ``SMALL_STEPS_TO_CONVERGE`` accepted steps was
   taken whole (the line search did not shorten it, so it is the damped Newton step, the model's
   own estimate of the way to its minimum) and changed no joint by more than ``step_tol_rad``;
@@ -228,18 +230,22 @@ def model_decrease(ab: np.ndarray, g: np.ndarray, s: np.ndarray) -> float:
 
 def _line_search(evaluate, x, dx, g, E, project, shape, steps: int):
     """Backtrack along dx from x (energy E, gradient g) until the Armijo condition holds:
-    (accepted, alpha)."""
+    (accepted, alpha, trial point, its evaluation with derivatives or None).
+
+    The whole step is evaluated with derivatives: most steps are taken whole, and the next
+    iteration then starts from that evaluation instead of computing the point again."""
     slope = float(g @ dx)
     alpha = 1.0
     for _ in range(steps):
         trial = project(x + alpha * dx)
-        E_new = evaluate(trial.reshape(shape), False).total
+        asm = evaluate(trial.reshape(shape), alpha >= 1.0)
+        E_new = asm.total
         # Armijo along the projected step: its first-order decrease g . (trial - x). A step
         # that changes nothing passes it when its predicted decrease is below the energy's
         # round-off: taken whole, the point is a minimum to round-off; shortened, the line
         # search would run into round-off on a direction that does not descend
         if np.isfinite(E_new) and E_new <= E + ARMIJO * float(g @ (trial - x)) and (E_new < E or alpha >= 1.0):
-            return True, alpha
+            return True, alpha, trial, asm if alpha >= 1.0 else None
         # backtrack to the minimiser of the quadratic through E, the slope and E(alpha)
         if np.isfinite(E_new):
             curv = E_new - E - slope * alpha
@@ -247,12 +253,13 @@ def _line_search(evaluate, x, dx, g, E, project, shape, steps: int):
             alpha = float(np.clip(a_q, BACKTRACK_LOW * alpha, BACKTRACK_HIGH * alpha))
         else:
             alpha *= NONFINITE_CUT
-    return False, alpha
+    return False, alpha, None, None
 
 
 def _damped_step(ab, g, moving, mu: float, mu_max: float, radius: float, search):
-    """A step the line search ``search(dx) -> (accepted, alpha)`` accepts, the damping mu raised
-    until one is found (or past mu_max): (accepted, alpha, dx, mu after it)."""
+    """A step the line search ``search(dx) -> (accepted, alpha, trial, evaluation)`` accepts, the
+    damping mu raised until one is found (or past mu_max): (accepted, alpha, dx, mu after it,
+    the accepted point, its evaluation with derivatives or None)."""
     while True:
         A = ab.copy()
         A[0, moving] += mu * (1.0 + A[0, moving])
@@ -261,15 +268,15 @@ def _damped_step(ab, g, moving, mu: float, mu_max: float, radius: float, search)
         except (LinAlgError, ValueError):
             mu *= DAMPING_UP
             if mu > mu_max:
-                return False, 0.0, None, mu
+                return False, 0.0, None, mu, None, None
             continue
-        accepted, alpha = search(dx)
+        accepted, alpha, trial, asm = search(dx)
         if accepted:
             mu = max(mu / DAMPING_DOWN, MIN_DAMPING) if alpha >= 1.0 else min(mu * DAMPING_SHORT, mu_max)
-            return True, alpha, dx, mu
+            return True, alpha, dx, mu, trial, asm
         mu *= DAMPING_UP
         if mu > mu_max:
-            return False, alpha, dx, mu
+            return False, alpha, dx, mu, None, None
 
 
 class _Counted:
@@ -328,7 +335,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     cap = int(max_iterations if max_iterations is not None else params["max_iterations"])
     rel_tol, grad_tol, step_tol = float(params["rel_tol"]), float(params["grad_tol"]), float(params["step_tol_rad"])
     asm = evaluate(q, True)
-    E = asm.total
+    E, variable = asm.total, asm.variable
     history, status, reason, it = [], "capped", "cap", 0
     small_decrease = small_step = 0          # accepted steps in a row that pass the test
     max_step = float(params["max_step_rad"])
@@ -342,17 +349,17 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             status, reason = "converged", "gradient"
             break
         ab = _held_system(asm.HB, moving)
-        accepted, alpha, dx, mu = _damped_step(ab, g, moving, mu, mu_max, radius, search)
+        accepted, alpha, dx, mu, trial, asm_trial = _damped_step(ab, g, moving, mu, mu_max, radius, search)
         it += 1
         if not accepted:
             status, reason = "stalled", "no decrease"
             history.append({"iteration": it, "energy": E, "step": 0.0, "damping": mu})
             log.info(f"{label} it {it:3d} stalled: no decrease (damping {mu:.2g})")
             break
-        step_x = project(x + alpha * dx) - x
-        q = (x + step_x).reshape(T, nq)
-        asm = evaluate(q, True)
-        E_old, E = E, asm.total
+        step_x = trial - x
+        q = trial.reshape(T, nq)
+        asm = asm_trial if asm_trial is not None else evaluate(q, True)
+        (E_old, V_old), (E, variable) = (E, variable), (asm.total, asm.variable)
         step = float(np.abs(step_x).max())
         predicted = model_decrease(ab, g, step_x)
         history.append({"iteration": it, "energy": E, "step": step, "damping": mu, "alpha": alpha,
@@ -363,7 +370,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         if progress is not None:
             progress.update(1, f"E={E:.4g}")
         radius = next_radius(radius, step, alpha >= 1.0, max_step)
-        rel = (E_old - E) / max(abs(E_old), TINY_ENERGY)
+        rel = (E_old - E) / max(abs(V_old), TINY_ENERGY)
         holds = settled is None or settled(asm)
         small_decrease = small_decrease + 1 if holds and rel < rel_tol else 0
         small_step = small_step + 1 if holds and alpha >= 1.0 and step < step_tol else 0
