@@ -8,9 +8,9 @@ the median cut speed; from ``final/fidelity.json``: the fraction of the target w
 the deepest gouge; from ``optimise-report.json`` the optimiser's time. Build folders side by
 side (``--before`` / ``--after``) compare two versions of the pipeline on the same examples.
 
-Run: ``python -m bench.bench_cut_speed [--before DIR] [--after DIR] [name ...]`` (DIR holds one
-folder per example, as ``build/``; default: ``build/`` as after, no before). Writes
-``bench/results/cut-speed.json`` and prints one table. :func:`figures` is what
+Run: ``python -m bench.bench_cut_speed [--before DIR] [--after DIR] [--result NAME] [name ...]``
+(DIR holds one folder per example, as ``build/``; default: ``build/`` as after, no before). Writes
+``bench/results/NAME.json`` (default ``cut-speed``) and prints one table. :func:`figures` is what
 ``bench.bench_examples`` records per example.
 """
 
@@ -85,9 +85,17 @@ def figures(build: Path, cell_path: Path) -> dict | None:
         overall = json.loads(fid.read_text()).get("overall", {})
         out["within_1mm_fraction"] = overall.get("within_fraction")
         out["gouge_max_mm"] = overall.get("gouge_max_mm")
+        reach = overall.get("reach")
+        if reach:
+            out["reachable_fraction"] = reach["reachable_fraction"]
+            out["within_1mm_of_reachable_fraction"] = reach["within_reachable_fraction"]
     rep = build / "optimise-report.json"
     if rep.exists():
-        out["optimise_s"] = json.loads(rep.read_text()).get("seconds")
+        doc = json.loads(rep.read_text())
+        out["optimise_s"] = doc.get("seconds")
+        status = [p["status"] for p in doc.get("patches", [])]
+        out["patches"] = len(status)
+        out["patches_by_status"] = {s: status.count(s) for s in sorted(set(status))}
     return out
 
 
@@ -116,6 +124,9 @@ def main(argv=None) -> int:
     ap.add_argument("--after", type=Path, default=ROOT / "build", help="folder of the examples' build folders")
     ap.add_argument("--note", action="append", default=[],
                     help="a line recorded with the results (what before and after are, the machine's load)")
+    ap.add_argument("--result", default="cut-speed",
+                    help="name of the results file under bench/results (a comparison of other versions "
+                         "beside the one recorded)")
     ap.add_argument("names", nargs="*")
     args = ap.parse_args(argv)
     names = args.names or sorted(p.name for p in (args.after.iterdir() if args.after.is_dir() else [])
@@ -125,7 +136,7 @@ def main(argv=None) -> int:
     for name in names:
         cell = ROOT / "examples" / name / "cell.json"
         doc["examples"][name] = {which: figures(base / name, cell) for which, base in runs}
-    write_result("cut-speed", doc)
+    write_result(args.result, doc)
     print(table(doc))
     return 0
 
