@@ -291,12 +291,18 @@ def test_a_run_that_cannot_converge_within_its_cap_is_capped():
 
 
 def test_a_step_that_is_not_settled_does_not_converge():
-    """The decrease and step tests count only where the caller's ``settled`` holds: with it never
-    holding, the chain runs to its cap (the gradient test switched off), though it converges
-    within a few iterations where it holds."""
+    """The decrease and step tests converge only where the caller's ``settled`` holds: with it
+    never holding, the run ends where the decrease test would have ended it, but stalled (reason
+    unsettled: the energy stopped falling with a penalty still violated, for the repair to take
+    over), and the step test never ends it."""
     q0 = np.zeros((T, NQ))
     fixed = np.zeros((T, NQ), bool)
     params = {**PARAMS, "grad_tol": 1e-300}
     assert newton(evaluate, q0, fixed, params, max_iterations=30).reason in ("decrease", "step")
+    by_decrease = newton(evaluate, q0, fixed, {**params, "step_tol_rad": 1e-300}, max_iterations=30)
+    assert (by_decrease.status, by_decrease.reason) == ("converged", "decrease")
     r = newton(evaluate, q0, fixed, params, max_iterations=30, settled=lambda asm: False)
-    assert (r.status, r.reason, r.iterations) == ("capped", "cap", 30)
+    assert (r.status, r.reason, r.iterations) == ("stalled", "unsettled", by_decrease.iterations)
+    # a step test that every step passes does not end it either
+    loose = newton(evaluate, q0, fixed, {**params, "step_tol_rad": 10.0}, max_iterations=30, settled=lambda asm: False)
+    assert (loose.status, loose.reason, loose.iterations) == ("stalled", "unsettled", by_decrease.iterations)

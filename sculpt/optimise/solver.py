@@ -19,6 +19,9 @@ Stops by the first of these tests (the reason goes to :attr:`SolveResult.reason`
   taken whole (the line search did not shorten it, so it is the damped Newton step, the model's
   own estimate of the way to its minimum) and changed no joint by more than ``step_tol_rad``;
 - ``stalled``, reason ``no decrease``: no step decreases the energy even with the largest damping;
+- ``stalled``, reason ``unsettled``: the decrease test passes while the caller's ``settled`` does
+  not hold: the energy has stopped falling with a hard constraint's penalty still violated, and
+  more steps of these weights will not clear it (the caller's repair raises them);
 - ``capped``, reason ``cap``: the iteration cap is reached first.
 
 The decrease and step tests count a step only where the caller's ``settled`` holds (the hard
@@ -337,7 +340,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     asm = evaluate(q, True)
     E, variable = asm.total, asm.variable
     history, status, reason, it = [], "capped", "cap", 0
-    small_decrease = small_step = 0          # accepted steps in a row that pass the test
+    in_row = {}          # test -> accepted steps in a row that pass it
     max_step = float(params["max_step_rad"])
     radius = max_step
     while it < cap:
@@ -370,15 +373,15 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         if progress is not None:
             progress.update(1, f"E={E:.4g}")
         radius = next_radius(radius, step, alpha >= 1.0, max_step)
-        rel = (E_old - E) / max(abs(V_old), TINY_ENERGY)
         holds = settled is None or settled(asm)
-        small_decrease = small_decrease + 1 if holds and rel < rel_tol else 0
-        small_step = small_step + 1 if holds and alpha >= 1.0 and step < step_tol else 0
-        passed = next((name for name, n in (("decrease", small_decrease), ("step", small_step))
-                       if n >= SMALL_STEPS_TO_CONVERGE), None)
+        small = {"decrease": holds and (E_old - E) < rel_tol * max(abs(V_old), TINY_ENERGY),
+                 "step": holds and alpha >= 1.0 and step < step_tol,
+                 "unsettled": not holds and (E_old - E) < rel_tol * max(abs(V_old), TINY_ENERGY)}
+        in_row = {k: in_row.get(k, 0) + 1 if v else 0 for k, v in small.items()}
+        passed = next((k for k, n in in_row.items() if n >= SMALL_STEPS_TO_CONVERGE), None)
         if passed is not None:
-            status, reason = "converged", passed
+            status, reason = ("stalled" if passed == "unsettled" else "converged"), passed
             break
-    if status != "stalled":
+    if reason != "no decrease":
         log.info(f"{label} {status} ({reason}) after {it} iterations")
     return SolveResult(q, status, it, time.perf_counter() - t0, dict(asm.energy), history, evaluate.calls, reason)
