@@ -43,20 +43,28 @@ def run(args) -> int:
         result = decompose(V_raw, F_raw, design)
     except UserError as e:
         # errors with a design field (strokes[...], fit_size) are in design.json; the rest is the mesh's
-        in_design = (e.field or "").split("[")[0].split(".")[0] in ("strokes",) + DESIGN_FIELDS
+        in_design = (e.field or "").split("[")[0].split(".")[0] in ("strokes", "pedestal") + DESIGN_FIELDS
         raise e.located(file=args.design if in_design else mesh_path) from None
     params = {k: design[k] for k in DESIGN_FIELDS}
     params["mesh"] = mesh_path.name
+    stem = {}
+    if result.pedestal is not None:
+        params["pedestal"] = design["pedestal"]
+        stem["pedestal"] = result.pedestal.to_meta(result.vertices, result.faces, result.pedestal_join)
     meta = artefacts.make_meta(
         "sculpt.patches", 1, inputs={"design": design["_sha256"], "mesh": mesh_sha}, params=params,
         patch_names=result.patch_names,
         mesh_sha256=artefacts.sha256_arrays(result.vertices, result.faces),
-        hygiene=result.hygiene, strokes=result.summary)
+        hygiene=result.hygiene, strokes=result.summary, **stem)
     outputs.npz(args.output, meta, arrays_of(result))
     outputs.commit()
     n_disk = int(result.patch_is_disk.sum())
     log.progress(f"decompose: {len(result.patch_names)} patches ({n_disk} disks) on {len(result.faces)} faces "
                  f"-> {args.output}")
+    if result.pedestal is not None:
+        log.progress(f"decompose: the model stands on a {result.pedestal.shape} stem "
+                     f"{2e3 * result.pedestal.half_width:g} mm wide, its join {1e3 * result.pedestal.join_z:g} mm up; "
+                     f"{stem['pedestal']['join_faces']} faces joined to it are in no patch")
     for p, name in enumerate(result.patch_names):
         n_core = int((result.face_label == p).sum())
         log.info(f"  {name}: {n_core} core faces, {len(result.patch_faces[p])} with overlap, "

@@ -20,6 +20,7 @@ from sculpt.core.artefacts import canonical_json, load_npz, load_schema, make_me
 from sculpt.core.config import load_cell
 from sculpt.core.errors import UserError
 from sculpt.geometry.clay import Clay
+from sculpt.geometry.pedestal import Pedestal
 from sculpt.robot.tool import check_tools, tools_from_cell
 
 from stages._common import add_input, add_output
@@ -89,7 +90,8 @@ def _target(patches_path, mesh_sha, cell_cfg: dict, timed_path: Path):
                         f"{str(patches.meta.get('mesh_sha256'))[:12]} vs {mesh_sha[:12]})",
                         file=patches_path, field="mesh_sha256")
     mesh = (patches.arrays["vertices"], patches.arrays["faces"])
-    return mesh, Clay(*mesh, cell_cfg["optimise"]["stock_thickness_m"]), patches.sha256
+    clay = Clay(*mesh, cell_cfg["optimise"]["stock_thickness_m"], Pedestal.from_meta(patches.meta))
+    return mesh, clay, patches.sha256
 
 
 def run(args) -> int:

@@ -36,6 +36,7 @@ from sculpt.core import log
 from sculpt.core.artefacts import load_json, load_npz, sha256_arrays
 from sculpt.core.config import load_cell
 from sculpt.core.errors import InfeasibleError, UserError
+from sculpt.geometry.pedestal import Pedestal
 from sculpt.optimise.merge import Part, merge_parts, patches_with_paths, reuse_difference
 from sculpt.optimise.output import (JobInputs, empty_trajectory_arrays, failure_summary, job_poses,
                                     trajectory_arrays)
@@ -112,7 +113,8 @@ def run(args) -> int:
     if args.reuse and patch is not None and _reuse(out, patch, job_in):
         return 0
     job = optimise_patches(cell, job_in.V, job_in.F, job_in.face_label, job_in.patch_faces, names, job_in.poses,
-                           job_in.params, None if patch is None else [names.index(patch)])
+                           job_in.params, None if patch is None else [names.index(patch)],
+                           pedestal=Pedestal.from_meta(patches.meta))
     return _write(args, out, patch, job_in, job, trajectory_arrays(cell, list(tools), job))
 
 

@@ -24,6 +24,7 @@ from sculpt.core.artefacts import load_npz, make_meta, schema_defaults, sha256_a
 from sculpt.core.config import load_cell, load_design, patch_settings
 from sculpt.core.errors import UserError
 from sculpt.geometry.clay import Clay
+from sculpt.geometry.pedestal import Pedestal
 from sculpt.reach.picture import render_reach
 from sculpt.reach.poses import turntable_angles
 from sculpt.reach.reach_map import PatchTooling, reach_map, summary
@@ -124,7 +125,8 @@ def run(args) -> int:
     table = f"{len(settings.angles)} turntable angles" if cell.has_turntable else "no turntable"
     log.info(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {table}, {settings.rolls} rolls, "
                  f"{len(tilts)} tilts, {len(blades)} blade(s)")
-    rm = reach_map(cell, Clay(V, F, opt["stock_thickness_m"]), V, F, label, tooling, spacing, settings)
+    clay = Clay(V, F, opt["stock_thickness_m"], Pedestal.from_meta(patches.meta))
+    rm = reach_map(cell, clay, V, F, label, tooling, spacing, settings)
     figures = summary(rm, label, names)
     params = {"spacing_mm": spacing * 1e3, "rolls": settings.rolls, "turntable_step_deg": rs["turntable_step_deg"],
               "turntable_angles_deg": [None if a is None else round(float(np.degrees(a)), 9) for a in settings.angles],

@@ -30,6 +30,7 @@ from sculpt.core.errors import UserError
 from sculpt.simulate.fidelity import untouched_text
 from sculpt.simulate.simulation import carve, table_turns
 from sculpt.geometry.mesh_out import encode_ply
+from sculpt.geometry.pedestal import Pedestal
 from sculpt.core.trajectory import CUT
 from sculpt.simulate.cut_speed import CutSpeedField
 from sculpt.simulate.preview import CutSpeedColours, render_preview
@@ -223,7 +224,8 @@ def run(args) -> int:
 
     try:
         sim = carve(V, F, label, names, poses, breaks, pose_tool, tool_list, settings,
-                    stock_surface=stock_surface, dense=(kind == "timed"), reach=reach)
+                    stock_surface=stock_surface, dense=(kind == "timed"), reach=reach,
+                    pedestal=Pedestal.from_meta(patches.meta))
     except UserError as e:
         raise e.located(file=args.cell)
     ply = encode_ply(sim.V, sim.F)

@@ -129,9 +129,9 @@ def test_a_schema_error_is_refused_on_save(tmp_path):
     assert out.read_text() == "good"
 
 def test_mesh_coordinates_round_trip():
-    V, _ = pl.load_mesh(ROOT / "examples/head/head.off")
+    V, F = pl.load_mesh(ROOT / "examples/head/head.off")
     design = pl.resolve_design(pl.read_design(ROOT / "examples/head/design.json"), ROOT / "examples/head")
-    T = pl.placed_mesh(V, design)
+    T = pl.placed_mesh(V, F, design)
     P = V[:5]
     assert np.allclose(pl.to_mesh_coords(T, pl.to_workpiece(T, P)), P)
 

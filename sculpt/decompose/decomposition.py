@@ -12,6 +12,7 @@ from ..core.artefacts import ragged
 from ..core.errors import UserError
 from ..geometry.geodesic import distance_fields
 from ..geometry.mesh import apply_transform, clean_mesh, workpiece_transform
+from ..geometry.pedestal import Pedestal, stand_on_stem
 from ..geometry.surface import SurfaceDistance
 from .graph import MeshGraph
 from .growth import grow_core_patches, largest_disk_overlap, overlap_patches
@@ -60,6 +61,8 @@ class Decomposition:
     stroke_patch: np.ndarray
     summary: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    pedestal: Pedestal | None = None
+    pedestal_join: np.ndarray | None = None    #: (F,) bool: the faces the stem joins (in no patch)
 
 
 @dataclass
@@ -100,10 +103,10 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     Raises ``UserError`` (field paths into design.json) for stroke points off
     the surface, touching strokes of different names, or faces no stroke reaches.
     """
-    T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
-                            design["placement"], design["base_height_mm"] * 1e-3)
+    T, stem = placement(V_raw, F_raw, design)
     clean = clean_mesh(apply_transform(T, V_raw), F_raw, hole_fraction=design["fill_holes_fraction"])
     V, F = clean.vertices, clean.faces
+    join = stem.join_faces(V, F) if stem is not None else np.zeros(len(F), bool)
     log.debug("decompose: mesh cleaned")
     graph = MeshGraph(V, F)
     log.debug("decompose: mesh graph built")
@@ -112,8 +115,9 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     warnings = hygiene_warnings(clean.hygiene)
     strokes_in = design.get("strokes", [])
     core = core_patches(V, F, T, graph, strokes_in, design) if strokes_in else whole_mesh_patch(V, F)
+    core.label[join] = -1
     warnings += unused_settings_warnings(design, core.names)
-    shapes = patch_shapes(graph, core, int(design["overlap_rings"]), warnings)
+    shapes = patch_shapes(graph, core, int(design["overlap_rings"]), warnings, excluded=join)
     log.debug("decompose: topology done")
     summary = {
         "count": len(strokes_in),
@@ -134,7 +138,26 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
         core_is_disk=np.asarray(shapes.core_is_disk, dtype=bool),
         core_euler=np.asarray(shapes.core_euler, dtype=np.int64), patch_rings=shapes.rings,
         patch_names=list(core.names), hygiene=clean.hygiene, strokes=core.strokes,
-        stroke_patch=core.stroke_group.astype(np.int64), summary=summary, warnings=warnings)
+        stroke_patch=core.stroke_group.astype(np.int64), summary=summary, warnings=warnings,
+        pedestal=stem, pedestal_join=join if stem is not None else None)
+
+
+def placement(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> tuple[np.ndarray, Pedestal | None]:
+    """``mesh_to_workpiece`` (4, 4) of the design's units, scale, up and placement, and its stem
+    (:mod:`sculpt.geometry.pedestal`) when it has a ``pedestal``: then the model stands on the
+    stem instead of on the block, which needs placement base and no base_height_mm."""
+    ped = design.get("pedestal")
+    if ped is None:
+        return workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
+                                   design["placement"], design["base_height_mm"] * 1e-3), None
+    if design["placement"] != "base":
+        raise UserError("a pedestal places the model on its stem: expected placement 'base', found "
+                        f"{design['placement']!r}", field="placement")
+    if design["base_height_mm"] != 0:
+        raise UserError(f"a pedestal replaces the clay block: expected base_height_mm 0 with it, found "
+                        f"{design['base_height_mm']:g}", field="base_height_mm")
+    T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"], "none")
+    return stand_on_stem(V_raw, np.asarray(F_raw, dtype=np.int64), T, ped)
 
 
 def hygiene_warnings(hy: dict) -> list[str]:
@@ -216,12 +239,14 @@ def unused_settings_warnings(design: dict, patch_names: list) -> list[str]:
     return warnings
 
 
-def patch_shapes(graph: MeshGraph, core: CorePatches, rings: int, warnings: list) -> PatchShapes:
+def patch_shapes(graph: MeshGraph, core: CorePatches, rings: int, warnings: list,
+                 excluded: np.ndarray | None = None) -> PatchShapes:
     """Steps 6-7: every core patch grown by ``rings`` rings of overlap (fewer where that keeps a
-    disk core a disk), and the topology of each; appends what a person should know to ``warnings``."""
+    disk core a disk), never onto the ``excluded`` (F,) faces (the pedestal's join), and the
+    topology of each; appends what a person should know to ``warnings``."""
     label, names, G = core.label, core.names, len(core.names)
     shapes = PatchShapes(faces=[], rings=np.full(G, rings, dtype=np.int64))
-    shapes.faces = overlap_patches(graph, label, G, shapes.rings, protected=core.strokes.face)
+    shapes.faces = overlap_patches(graph, label, G, shapes.rings, protected=core.strokes.face, excluded=excluded)
     log.debug("decompose: overlap grown")
     for p in range(G):
         loops, chi, disk = graph.topology(shapes.faces[p])
@@ -229,7 +254,8 @@ def patch_shapes(graph: MeshGraph, core: CorePatches, rings: int, warnings: list
         if cdisk and not disk:
             # the overlap wraps the patch around a hole of the mesh (or closes it up): use as
             # many rings as keep it a disk; the core itself is one
-            r, faces_r, loops_r, chi_r, disk_r = largest_disk_overlap(graph, label == p, rings, core.strokes.face)
+            r, faces_r, loops_r, chi_r, disk_r = largest_disk_overlap(graph, label == p, rings, core.strokes.face,
+                                                                      excluded)
             warnings.append(f"patch {names[p]!r}: {rings} overlap rings would make it a non-disk "
                             f"({len(loops)} boundary loops, Euler characteristic {chi}: it wraps around a "
                             f"hole or closes up); using {r} rings for this patch")

@@ -48,7 +48,8 @@ def grow_core_patches(F: np.ndarray, distance: np.ndarray, seed_face: np.ndarray
 
 
 def overlap_patches(graph: MeshGraph, face_label: np.ndarray, n_patches: int, rings,
-                    protected: np.ndarray | None = None, close: bool = True) -> list[np.ndarray]:
+                    protected: np.ndarray | None = None, close: bool = True,
+                    excluded: np.ndarray | None = None) -> list[np.ndarray]:
     """Sorted face ids (per patch) of each core patch grown by ``rings`` face rings.
 
     ``rings`` is one count for all patches or a sequence with one per patch.
@@ -59,7 +60,8 @@ def overlap_patches(graph: MeshGraph, face_label: np.ndarray, n_patches: int, ri
     closed: pieces of the rest of the mesh that hold no ``protected`` face
     (the faces the strokes of the patches cross) are filled in, and every
     vertex where the set meets itself only at that vertex gets its whole fan
-    of faces; repeated until nothing changes.
+    of faces; repeated until nothing changes. ``excluded`` (F,) faces (the pedestal's join)
+    belong to no patch: they are taken out of every grown set.
     """
     per_patch = np.broadcast_to(np.asarray(rings, dtype=np.int64), (n_patches,))
     out = []
@@ -67,17 +69,20 @@ def overlap_patches(graph: MeshGraph, face_label: np.ndarray, n_patches: int, ri
         inside = graph.grow(face_label == p, int(per_patch[p]))
         if per_patch[p] > 0 and close:
             inside = graph.close(inside, protected)
+        if excluded is not None:
+            inside = inside & ~excluded
         out.append(np.flatnonzero(inside).astype(np.int64))
     return out
 
 
-def largest_disk_overlap(graph: MeshGraph, core: np.ndarray, rings: int, protected: np.ndarray | None):
+def largest_disk_overlap(graph: MeshGraph, core: np.ndarray, rings: int, protected: np.ndarray | None,
+                         excluded: np.ndarray | None = None):
     """Rings r < ``rings`` of overlap that keep the disk ``core`` (F,) bool a disk, with r + 1 not.
 
     The core (r = 0) is a disk and ``rings`` rings are not; bisection between
     the two finds such an r (the largest one when disk-ness only changes
     once with r, the usual case of an overlap that starts to wrap around a
-    hole). Returns (r, faces, loops, euler, is_disk).
+    hole). ``excluded`` faces are in no set (:func:`overlap_patches`). Returns (r, faces, loops, euler, is_disk).
     """
     sets = [core]
     for _ in range(rings - 1):
@@ -85,6 +90,8 @@ def largest_disk_overlap(graph: MeshGraph, core: np.ndarray, rings: int, protect
 
     def attempt(r):
         inside = graph.close(sets[r], protected) if r > 0 else sets[0]
+        if excluded is not None:
+            inside = inside & ~excluded
         faces = np.flatnonzero(inside).astype(np.int64)
         return (r, faces) + graph.topology(faces)
 

@@ -4,7 +4,8 @@ The workpiece model (Section 5, "Model description"): W is the target offset out
 thickness s where no earlier patch has carved, and the target itself where one has: the stock
 left by the roughing pass (Section 6.1) minus what earlier patches removed. Between the two the
 stock falls off over a ramp of width s, so that d_W is continuous (see :meth:`Clay.query`). The
-optimiser, the reach search and the export's re-checks all ask this one model.
+optimiser, the reach search and the export's re-checks all ask this one model. A pedestal's stem
+(:mod:`.pedestal`) is part of both: clay at its final shape, with no stock on it.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 from ..core.jit import njit
 from ..core.smooth import smooth_step
 from .mesh import close_base
+from .pedestal import Pedestal
 from .surface import SurfaceDistance
 
 
@@ -24,6 +26,8 @@ class Clay:
     ----------
     V, F : the target mesh in the workpiece frame (m)
     stock_m : stock thickness s left on faces not yet carved
+    pedestal : the stem the model stands on, or None; T and W are then the union of their solids
+        with the stem's (d = min(d, d_stem)), which is never carved
 
     The target is closed first by the clay block it stands on (:func:`sculpt.geometry.mesh.close_base`:
     a bust's cut-off base or a relief's rim walled down to the turntable top z = 0 and capped),
@@ -39,11 +43,12 @@ class Clay:
     kind, and a Newton step across such a jump is rejected at any length.
     """
 
-    def __init__(self, V: np.ndarray, F: np.ndarray, stock_m: float):
+    def __init__(self, V: np.ndarray, F: np.ndarray, stock_m: float, pedestal: Pedestal | None = None):
         # the block the target stands on closes its base: an open rim's signs flip (close_base)
         Vc, Fc, _ = close_base(V, F, floor_z=0.0)
         self.sd = SurfaceDistance(Vc, Fc)
         self.stock = float(stock_m)
+        self.pedestal = pedestal
         self.carved = np.zeros(len(Fc), bool)   # the block's faces (after F's) are never carved
         self.uncut = None             # SurfaceDistance of the faces not carved, while some are
         self.lo, self.hi = self.sd.V.min(axis=0), self.sd.V.max(axis=0)
@@ -143,12 +148,32 @@ class Clay:
                 P0[k], d0[k] = P[k], dT[k]
             if len(k):
                 self._cache[key][2][k] = face
+        if self.pedestal is not None:
+            near = self._join_stem(P, cut, dT, dW, g, gW, near)
         out = (dT, dW, g, gW, near)
         for arr in out:
             arr.setflags(write=False)
         if key is not None:
             self._last[key] = (P.copy(), cut_in.copy(), out)
         return out
+
+
+    def _join_stem(self, P, cut, dT, dW, g, gW, near) -> np.ndarray:
+        """The stem joined to T and W in place (the smaller distance and its gradient); the
+        points answered exactly: those of the mesh's answer, and those the stem is nearer
+        than the cutoff."""
+        dS, gS = self.pedestal.signed(P)
+        for d, grad in ((dT, g), (dW, gW)):
+            k = dS < d
+            d[k] = dS[k]
+            grad[k] = gS[k]
+        return near | (dS < cut)
+
+    def stem_distance(self, P: np.ndarray) -> np.ndarray:
+        """Signed distance (N,) of points P (N, 3) to the stem alone (inf without a pedestal)."""
+        if self.pedestal is None:
+            return np.full(len(P), np.inf)
+        return self.pedestal.signed(P)[0]
 
 
 _NO_POINTS, _NO_VALUES = np.zeros((0, 3)), np.zeros(0)

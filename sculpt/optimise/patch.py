@@ -240,16 +240,18 @@ def _patch_paths(poses: dict, pid: int, name: str, cell):
 
 
 def optimise_patches(cell, V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces: list,
-                     patch_names: list, poses: dict, params: dict, only: list | None = None) -> JobResult:
+                     patch_names: list, poses: dict, params: dict, only: list | None = None,
+                     pedestal=None) -> JobResult:
     """Optimise every patch that has paths, in patch-id order, carving the workpiece after each.
 
     poses : dict with position (N, 3), rotation (N, 3, 3), path_offsets (P+1,), path_patch (P,),
         path_tool_name (list of P tool names), optionally path_offset (P,) m (roughing paths > 0:
         optimised without surface matching)
     only : patch ids to optimise (others are assumed cut in order before them and skipped)
+    pedestal : the stem the model stands on (:class:`sculpt.geometry.pedestal.Pedestal`), part of the clay
     """
     t0 = time.perf_counter()
-    clay = Clay(V, F, params["stock_thickness_m"])
+    clay = Clay(V, F, params["stock_thickness_m"], pedestal)
     rows_q, rows_seg, rows_cut, rows_patch, rows_tool, rows_stop, reports = [], [], [], [], [], [], []
     feasible = True
     for pid in sorted(set(int(x) for x in poses["path_patch"])):

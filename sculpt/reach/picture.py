@@ -53,7 +53,7 @@ def render_reach(V: np.ndarray, F: np.ndarray, reason: np.ndarray, fractions: di
         ax.set_axis_off()
         ax.text(6, PANEL_PX - 8, f"view az {az:.0f} deg, el {el:.0f} deg", fontsize=7, color="0.35")
     handles = [Patch(facecolor=REASON_COLOURS[k], label=f"{name.replace('_', ' ')}: {100 * fractions[name]:.1f} %")
-               for k, name in enumerate(REASONS)]
+               for k, name in enumerate(REASONS) if name != "pedestal_join" or fractions[name] > 0]
     fig.legend(handles=handles, loc="center left", bbox_to_anchor=(2 * PANEL_PX / width, 0.5), fontsize=9,
                frameon=False, title="area by reason", title_fontsize=9)
     fig.text(0.5, 1.0 - 22 / height, title, ha="center", va="center", fontsize=12)

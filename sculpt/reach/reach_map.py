@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .poses import Samples, face_samples
-from .reasons import area_summary, reason_of_stage
+from .reasons import PEDESTAL_JOIN, area_summary, reason_of_stage
 from .search import Settings, Verdict, search
 
 
@@ -44,7 +44,8 @@ def reach_map(cell, clay, V: np.ndarray, F: np.ndarray, face_label: np.ndarray, 
               spacing: float, settings: Settings) -> ReachMap:
     """The reach map of the target V (n, 3), F (m, 3) (workpiece frame, m) on ``clay`` (its Clay)
     for patches ``face_label`` (m,) cut with ``tooling`` (a :class:`PatchTooling` per patch),
-    samples ``spacing`` (m) apart."""
+    samples ``spacing`` (m) apart. Faces of no patch (label -1: a pedestal's join) are not
+    searched; their reason is ``pedestal_join``."""
     smp = face_samples(V, F, spacing)
     patch = np.asarray(face_label, dtype=np.int64)[smp.face]
     verdict = Verdict.empty(len(smp.face), cell.nq)
@@ -64,6 +65,7 @@ def reach_map(cell, clay, V: np.ndarray, F: np.ndarray, face_label: np.ndarray, 
         verdict.take(rows, got)
     per_face = smp.face_sample
     reason = reason_of_stage(verdict.stage)[per_face]
+    reason[np.asarray(face_label) < 0] = PEDESTAL_JOIN
     return ReachMap(samples=smp, verdict=verdict, reachable=reason == 0, reason=reason, q=verdict.q[per_face],
                     angle=verdict.angle[per_face], blade=verdict.blade[per_face])
 

@@ -6,7 +6,9 @@ the workpiece, of the obstacles (the table, the turntable, the robot's base), an
 Its *stage* is how many checks it passes in a row (5: all, the tool is held there clear). A face
 is reachable when some configuration tried reaches stage 5; otherwise its reason is the check
 that the configurations that got furthest fail: out of reach only when no configuration has an
-IK solution, joint limits when some have one but none inside the limits, and so on.
+IK solution, joint limits when some have one but none inside the limits, and so on. The faces a
+pedestal's stem joins (:mod:`sculpt.geometry.pedestal`) are no target: they are not searched and
+have a reason of their own, ``pedestal_join``.
 """
 
 from __future__ import annotations
@@ -14,7 +16,10 @@ from __future__ import annotations
 import numpy as np
 
 #: reason codes (index = code stored in reach.npz ``reason``)
-REASONS = ("reachable", "out_of_reach", "joint_limits", "tool_workpiece", "robot_obstacle", "self_collision")
+REASONS = ("reachable", "out_of_reach", "joint_limits", "tool_workpiece", "robot_obstacle", "self_collision",
+           "pedestal_join")
+#: reason code of the faces a pedestal joins
+PEDESTAL_JOIN = REASONS.index("pedestal_join")
 #: checks a configuration passes in all (its stage then)
 ALL_CHECKS = 5
 #: stage of a configuration whose IK solutions lie outside the joint limits, and of one inside them
@@ -27,6 +32,7 @@ REASON_COLOURS = np.array([
     [0.90, 0.35, 0.25],   # tool-workpiece: red
     [0.95, 0.70, 0.20],   # robot-obstacle: amber
     [0.30, 0.55, 0.90],   # self-collision: blue
+    [0.60, 0.45, 0.32],   # the pedestal's join: clay brown
 ])
 
 

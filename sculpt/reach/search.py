@@ -199,7 +199,9 @@ class _Search:
         # clay passes (a bound, the whole robot's measurement catches it), one near it fails
         need = np.tile(self.clay.stock + self.s.margin + self.body_r, m)
         d = self.clay.sd.closest(X.reshape(-1, 3), within=need)[0]
-        clear_w = (d >= need).reshape(m, K).all(axis=1)
+        # a pedestal's stem carries no stock: its own distance against radius + margin
+        clear = (d >= need) & (self.clay.stem_distance(X.reshape(-1, 3)) >= need - self.clay.stock)
+        clear_w = clear.reshape(m, K).all(axis=1)
         flange = P + R @ self.to_flange
         ub = np.empty((m, len(self.workpiece)), np.int8)
         score = np.empty((m, len(self.workpiece)))

@@ -181,7 +181,7 @@ def carved_at(grid: BrickGrid, P: np.ndarray, stock_at=None) -> np.ndarray:
 def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, patch_names: list[str],
              result: SweepResult, breaks_at_step: np.ndarray, *, below: float, within: float,
              gouge: float, touch: float, sample: float, seam_radius: float, stock_at=None,
-             reach: tuple[np.ndarray, tuple[str, ...]] | None = None) -> dict:
+             reach: tuple[np.ndarray, tuple[str, ...]] | None = None, join: np.ndarray | None = None) -> dict:
     """Fidelity figures (lengths in mm, areas in cm^2), overall and per patch.
 
     Parameters
@@ -197,6 +197,9 @@ def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, p
         (:func:`sculpt.simulate.simulation.fidelity_thresholds`)
     reach : (face reason (F,) int, reason names) of a reach map (reason 0: reachable), or None;
         with it every set of figures gets ``reach`` (:func:`reach_figures`)
+    join : (F,) bool, the faces a pedestal's stem joins, or None: they are no target, so the
+        overall figures leave them out and give their share of the area
+        (``pedestal_join_fraction``, ``pedestal_join_area_cm2``) instead
 
     Returns
     -------
@@ -226,7 +229,12 @@ def fidelity(grid: BrickGrid, target: SurfaceDistance, face_label: np.ndarray, p
                        hotspot=int(ev_near[evs].max()) if evs.any() else 0,
                        reach=None if reach is None else (sample_reason[sel], tuple(reach[1])), **args)
         patches.append({"name": name, **fig})
-    overall = _figures(dev, tch, w, n_events=len(ev_pts), hotspot=int(ev_near.max()) if len(ev_near) else 0,
-                       reach=None if reach is None else (sample_reason, tuple(reach[1])), **args)
+    on = np.ones(len(P), bool) if join is None else ~np.asarray(join)[face]
+    overall = _figures(dev[on], tch[on], w[on], n_events=len(ev_pts),
+                       hotspot=int(ev_near.max()) if len(ev_near) else 0,
+                       reach=None if reach is None else (sample_reason[on], tuple(reach[1])), **args)
+    if join is not None:
+        overall["pedestal_join_area_cm2"] = float(w[~on].sum() * 1e4)
+        overall["pedestal_join_fraction"] = float(w[~on].sum() / w.sum()) if w.sum() > 0 else 0.0
     removed = float(result.removed.sum()) * grid.voxel ** 3
     return {"overall": overall, "patches": patches, "samples": int(len(P)), "removed_volume_cm3": removed * 1e6}

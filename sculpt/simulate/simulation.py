@@ -17,6 +17,7 @@ from ..core.config import CELL
 from ..core.errors import UserError
 from ..geometry.grid import BrickGrid
 from ..geometry.mesh_out import extract_surface
+from ..geometry.pedestal import Pedestal, StemAndTarget
 from ..geometry.stock import BRICK, build_stock
 from ..geometry.surface import SurfaceDistance, face_normals
 from ..robot.tool import Tool
@@ -126,9 +127,10 @@ class _Setup:
     near: float
     cut_depth: float
     kept: np.ndarray             #: (N,) index of each swept pose in the poses given
+    solid: object                #: the stock's solid: the target, or the target and a pedestal's stem
 
 
-def _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense) -> _Setup:
+def _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense, pedestal=None) -> _Setup:
     cfg = {**DEFAULTS, **(settings or {})}
     h = cfg["voxel_mm"] * MM
     pose_tool = np.asarray(pose_tool, dtype=np.int64)
@@ -148,7 +150,9 @@ def _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense
     target = SurfaceDistance(V, F)
     log.info("simulate: stock")
     cut_depth = min(t.depth for t in tools)
-    grid = build_stock(target, h, cfg["stock_mm"] * MM, cfg["below_mm"] * MM,
+    # a pedestal's stem is clay of the stock too, at its final shape
+    solid = target if pedestal is None else StemAndTarget(target, pedestal, cfg["stock_mm"] * MM)
+    grid = build_stock(solid, h, cfg["stock_mm"] * MM, cfg["below_mm"] * MM,
                        stock_surface=stock_surface, cut_depth=cut_depth)
     tool_reach = max(float(np.hypot(t.depth + t.wire_diameter, 0.5 * t.width + t.wire_diameter)) for t in tools)
     wire = max(0.5 * t.wire_diameter for t in tools)
@@ -159,13 +163,14 @@ def _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense
     steps = substeps(poses, breaks, h, cfg["max_step_mm"] * MM, np.radians(cfg["max_turn_deg"]), tool_reach, wire,
                      relevant=relevant)
     step_tool = pose_tool[steps.segment] if len(steps.segment) else np.zeros(0, dtype=np.int64)
-    return _Setup(cfg, target, grid, profiles, steps, step_tool, near, cut_depth, np.asarray(kept))
+    return _Setup(cfg, target, grid, profiles, steps, step_tool, near, cut_depth, np.asarray(kept), solid)
 
 
 def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: list[str],
           poses: np.ndarray, breaks: np.ndarray, pose_tool: np.ndarray, tools: list[Tool],
           settings: dict | None = None, stock_surface: SurfaceDistance | None = None,
-          dense: bool = False, reach: tuple[np.ndarray, tuple[str, ...]] | None = None) -> Simulation:
+          dense: bool = False, reach: tuple[np.ndarray, tuple[str, ...]] | None = None,
+          pedestal: Pedestal | None = None) -> Simulation:
     """Simulate the carving of the target (V, F) by the tool poses.
 
     Parameters
@@ -181,17 +186,20 @@ def carve(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_names: lis
     dense : the poses are densely sampled (a timed trajectory): thin them first
     reach : (reason per face (F,), reason names) of a reach map: the fidelity figures then split
         the untouched area into unreachable and reachable (:func:`~sculpt.simulate.fidelity.reach_figures`)
+    pedestal : the stem the model stands on (its clay is in the stock); the faces it joins (label
+        -1) are reported apart in the fidelity figures
     """
-    su = _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense)
+    su = _setup(V, F, poses, breaks, pose_tool, tools, settings, stock_surface, dense, pedestal)
     cfg, grid, steps, step_tool = su.cfg, su.grid, su.steps, su.step_tool
     log.info(f"simulate: sweeping {len(steps.segment)} sub-steps of {len(su.kept)} poses")
     result = sweep(grid, su.profiles, steps, near=su.near, tool_of_step=step_tool)
     log.info("simulate: carved surface")
     Vc, Fc = extract_surface(grid)
     brk = steps.breaks
-    stock_at = _stock_function(su.target, cfg["stock_mm"] * MM, stock_surface, su.cut_depth)
+    stock_at = _stock_function(su.solid, cfg["stock_mm"] * MM, stock_surface, su.cut_depth)
     figures = fidelity(grid, su.target, face_label, patch_names, result, brk, **fidelity_thresholds(cfg),
-                       stock_at=lambda P: stock_at(P, on_target=True), reach=reach)
+                       stock_at=lambda P: stock_at(P, on_target=True), reach=reach,
+                       join=None if pedestal is None else np.asarray(face_label) < 0)
     return Simulation(grid=grid, result=result, step_tool=step_tool, breaks_at_step=brk, V=Vc, F=Fc,
                       figures=figures, poses_used=len(su.kept), stock_at=stock_at)
 

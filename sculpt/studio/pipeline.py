@@ -18,7 +18,7 @@ import numpy as np
 from ..core.artefacts import fill_defaults, load_json, load_schema, read_json, sha256_arrays, validate
 from ..core.config import DESIGN, load_cell, patch_settings, pose_matrix
 from ..core.errors import UserError
-from ..decompose import Decomposition, decompose
+from ..decompose import Decomposition, decompose, placement
 from ..frames import Realign, tool_frames
 from ..geometry.curvature import principal_curvatures
 from ..geometry.mesh import apply_transform, load_mesh, workpiece_transform
@@ -101,10 +101,10 @@ def style_kinds() -> list[str]:
 # ---------------------------------------------------------------------------- frames
 
 
-def placed_mesh(V_raw: np.ndarray, design: dict) -> np.ndarray:
-    """mesh_to_workpiece (4, 4) of a resolved design: its units, scale, up and placement."""
-    return workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
-                               design["placement"], design["base_height_mm"] * 1e-3)
+def placed_mesh(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> np.ndarray:
+    """mesh_to_workpiece (4, 4) of a resolved design: its units, scale, up and placement (on its
+    pedestal's stem when it has one), as decompose places it."""
+    return placement(V_raw, F_raw, design)[0]
 
 
 def cell_pose(pose: dict | None) -> np.ndarray:
@@ -224,7 +224,7 @@ def carve_preview(dec: Decomposition, paths: PatchToolpaths, cell: dict) -> Carv
     breaks = np.zeros(n, bool)
     breaks[off[:-1][np.diff(off) > 0]] = True
     sim = carve(dec.vertices, dec.faces, dec.face_label, list(dec.patch_names), poses, breaks,
-                np.zeros(n, np.int64), [paths.tool], cell["simulate"])
+                np.zeros(n, np.int64), [paths.tool], cell["simulate"], pedestal=dec.pedestal)
     # deviation is negative inside the clay left over: flip it so that leftover reads positive
     dev = -sim.deviation(dec.vertices, on_target=True) * 1e3
     return CarvePreview(sim.V, sim.F, dev, sim.figures)

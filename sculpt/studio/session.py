@@ -86,7 +86,7 @@ class Session:
         self.saved_text: str | None = None
         self._query = None                                 # (surface vertices, their SurfaceDistance)
         resolved = pl.resolve_design(model.to_json(), files.folder)
-        self.mesh_to_workpiece = pl.placed_mesh(V_raw, resolved)
+        self.mesh_to_workpiece = pl.placed_mesh(V_raw, F_raw, resolved)
         self.surface = (pl.to_workpiece(self.mesh_to_workpiece, V_raw), np.asarray(F_raw, dtype=np.int64))
         if files.cell_note:
             self.say("note", files.cell_note)
