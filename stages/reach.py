@@ -20,19 +20,18 @@ from pathlib import Path
 import numpy as np
 
 from sculpt.core import log
-from sculpt.core.artefacts import load_npz, make_meta, schema_defaults, sha256_arrays
-from sculpt.core.config import load_cell, load_design, patch_settings
+from sculpt.core.artefacts import load_npz, make_meta, sha256_arrays
+from sculpt.core.config import load_cell, load_design
 from sculpt.core.errors import UserError
 from sculpt.geometry.clay import Clay
 from sculpt.geometry.pedestal import Pedestal
 from sculpt.reach.picture import render_reach
-from sculpt.reach.poses import turntable_angles
-from sculpt.reach.reach_map import PatchTooling, reach_map, summary
+from sculpt.reach.reach_map import patch_tooling, reach_map, sample_spacing, search_settings, summary
 from sculpt.reach.reasons import ALL_CHECKS, REASONS
 from sculpt.reach.search import (BRANCHES_FIRST, CONFIGS_PER_ROUND, EXPLAIN_POSES, MAX_CONFIGS, MAX_POSES,
-                                 POSES_PER_ROUND, Settings)
+                                 POSES_PER_ROUND)
 from sculpt.robot import Cell
-from sculpt.robot.tool import BLADE_INDEX, BLADES, describe_tools, select_tool, tools_from_cell
+from sculpt.robot.tool import BLADES, describe_tools, tools_from_cell
 
 from stages._common import add_input, add_output
 from stages._outputs import OutputSet
@@ -66,17 +65,6 @@ def configure(parser) -> None:
                    help="try the other blade where the patch's blade reaches nowhere clear, or only the patch's "
                         "(None: cell.json reach.blades, both)")
     add_output(parser, "reach.npz to write; reach-report.json and reach.png go beside it")
-
-
-def _tooling(names: list, design: dict | None, tools: dict, design_path) -> list:
-    """A :class:`PatchTooling` per patch name, from the design's patch settings (or the schema's)."""
-    out = []
-    for name in names:
-        st = patch_settings(design, name) if design is not None else schema_defaults("sculpt.design", 1, "patch")
-        tool = select_tool(tools, st.get("tool"), file=design_path, field=f"patches.{name}.tool")
-        out.append(PatchTooling(tool, BLADE_INDEX[st["blade"]], float(np.radians(st["lead_deg"])),
-                                float(np.radians(st["tilt_deg"]))))
-    return out
 
 
 #: the search settings a command-line option overrides: (option's attribute, cell.json reach key)
@@ -114,14 +102,11 @@ def run(args) -> int:
     F = np.asarray(patches["faces"], dtype=np.int64)
     label = np.asarray(patches["face_label"], dtype=np.int64)
     names = list(patches.meta["patch_names"])
-    tooling = _tooling(names, design, tools, args.design)
-    spacing = rs["spacing_mm"] * 1e-3 if rs["spacing_mm"] else 0.5 * min(t.tool.width for t in tooling)
+    tooling = patch_tooling(names, design, tools, args.design)
+    spacing = sample_spacing(rs, tooling)
     opt = cell_cfg["optimise"]
-    tilts = (0.0,) + tuple(float(np.radians(t)) for t in sorted({abs(x) for x in opt["seed_tilt_deg"]} - {0.0}))
-    blades = BLADES if rs["blades"] == "both" else BLADES[:1]
-    settings = Settings(rolls=int(rs["rolls"]), tilts=tilts, angles=turntable_angles(cell, rs["turntable_step_deg"]),
-                        blades=tuple(blades), margin=rs["margin_mm"] * 1e-3,
-                        tool_margin=float(cell_cfg["optimise"]["tool_obstacle_margin_m"]))
+    settings = search_settings(cell, rs, opt)
+    tilts, blades = settings.tilts, settings.blades
     table = f"{len(settings.angles)} turntable angles" if cell.has_turntable else "no turntable"
     log.info(f"reach: {len(F)} faces, samples {spacing * 1e3:.1f} mm apart, {table}, {settings.rolls} rolls, "
                  f"{len(tilts)} tilts, {len(blades)} blade(s)")

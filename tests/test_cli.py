@@ -11,7 +11,7 @@ import pytest
 from sculpt import __version__
 from stages.cli import build_parser, stage_modules
 
-EXPECTED_STAGES = ["decompose", "reach", "init-paths", "tool-directions", "cell-check", "optimise", "retime",
+EXPECTED_STAGES = ["orient", "decompose", "reach", "init-paths", "tool-directions", "cell-check", "optimise", "retime",
                    "export-urscript", "simulate", "summary", "studio"]
 
 

@@ -11,8 +11,8 @@ from ..core import log
 from ..core.artefacts import ragged
 from ..core.errors import UserError
 from ..geometry.geodesic import distance_fields
-from ..geometry.mesh import apply_transform, clean_mesh, workpiece_transform
-from ..geometry.pedestal import Pedestal, stand_on_stem
+from ..geometry.mesh import apply_transform, clean_mesh
+from ..geometry.pedestal import Pedestal, place_model
 from ..geometry.surface import SurfaceDistance
 from .graph import MeshGraph
 from .growth import grow_core_patches, largest_disk_overlap, overlap_patches
@@ -103,7 +103,7 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     Raises ``UserError`` (field paths into design.json) for stroke points off
     the surface, touching strokes of different names, or faces no stroke reaches.
     """
-    T, stem = placement(V_raw, F_raw, design)
+    T, stem = place_model(V_raw, F_raw, design)
     clean = clean_mesh(apply_transform(T, V_raw), F_raw, hole_fraction=design["fill_holes_fraction"])
     V, F = clean.vertices, clean.faces
     join = stem.join_faces(V, F) if stem is not None else np.zeros(len(F), bool)
@@ -140,24 +140,6 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
         patch_names=list(core.names), hygiene=clean.hygiene, strokes=core.strokes,
         stroke_patch=core.stroke_group.astype(np.int64), summary=summary, warnings=warnings,
         pedestal=stem, pedestal_join=join if stem is not None else None)
-
-
-def placement(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> tuple[np.ndarray, Pedestal | None]:
-    """``mesh_to_workpiece`` (4, 4) of the design's units, scale, up and placement, and its stem
-    (:mod:`sculpt.geometry.pedestal`) when it has a ``pedestal``: then the model stands on the
-    stem instead of on the block, which needs placement base and no base_height_mm."""
-    ped = design.get("pedestal")
-    if ped is None:
-        return workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
-                                   design["placement"], design["base_height_mm"] * 1e-3), None
-    if design["placement"] != "base":
-        raise UserError("a pedestal places the model on its stem: expected placement 'base', found "
-                        f"{design['placement']!r}", field="placement")
-    if design["base_height_mm"] != 0:
-        raise UserError(f"a pedestal replaces the clay block: expected base_height_mm 0 with it, found "
-                        f"{design['base_height_mm']:g}", field="base_height_mm")
-    T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"], "none")
-    return stand_on_stem(V_raw, np.asarray(F_raw, dtype=np.int64), T, ped)
 
 
 def hygiene_warnings(hy: dict) -> list[str]:

@@ -5,7 +5,8 @@ stands on a stem instead of on the turntable or on a whole uncarved block, so th
 reaches its underside. The stem is a vertical prism (a cylinder, or a box of square section)
 from the turntable top z = 0 up into the model. Its axis goes through the *join*: the lowest
 point of the model on the vertical through the design's ``join_point`` (mesh coordinates), or
-through the model's lowest vertex by default. The model is placed with the join over the
+under the model's lowest point by default (the middle of its lowest vertices: a flat bottom's
+centre). The model is placed with the join over the
 turntable's axis, ``height_mm`` above its top; the stem reaches up to where its whole footprint
 is inside the model (the highest point of the model's underside over the footprint), so that it
 is one piece of clay with it.
@@ -23,9 +24,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import UserError
+from .mesh import workpiece_transform
 
 #: shapes of the stem's section
 SHAPES = ("cylinder", "box")
+#: vertices within this fraction of the model's height of its lowest are its lowest: their middle
+#: is the default join (a flat bottom's centre, not one of its corners)
+LOWEST_FRACTION = 1e-3
 #: rings and spokes of the footprint's samples whose rays up must all meet the model
 FOOTPRINT_RINGS, FOOTPRINT_SPOKES = 4, 24
 
@@ -140,6 +145,24 @@ def footprint_samples(shape: str, centre: np.ndarray, half_width: float) -> np.n
     return np.concatenate(pts) + centre
 
 
+def place_model(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> tuple[np.ndarray, Pedestal | None]:
+    """``mesh_to_workpiece`` (4, 4) of a design's (defaults filled) units, scale, up and
+    placement, and its stem when it has a ``pedestal``: then the model stands on the stem
+    instead of on the block, which needs placement base and no base_height_mm."""
+    ped = design.get("pedestal")
+    if ped is None:
+        return workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
+                                   design["placement"], design["base_height_mm"] * 1e-3), None
+    if design["placement"] != "base":
+        raise UserError("a pedestal places the model on its stem: expected placement 'base', found "
+                        f"{design['placement']!r}", field="placement")
+    if design["base_height_mm"] != 0:
+        raise UserError(f"a pedestal replaces the clay block: expected base_height_mm 0 with it, found "
+                        f"{design['base_height_mm']:g}", field="base_height_mm")
+    T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"], "none")
+    return stand_on_stem(V_raw, np.asarray(F_raw, dtype=np.int64), T, ped)
+
+
 def stand_on_stem(V_raw: np.ndarray, F: np.ndarray, T: np.ndarray, settings: dict) -> tuple[np.ndarray, Pedestal]:
     """The model (V_raw (n, 3) in its own coordinates, F) on the stem of ``settings`` (design.json
     ``pedestal``, defaults filled): ``mesh_to_workpiece`` (4, 4), T's turn and scale with the
@@ -150,7 +173,8 @@ def stand_on_stem(V_raw: np.ndarray, F: np.ndarray, T: np.ndarray, settings: dic
     R = T[:3, :3]
     P = np.asarray(V_raw, dtype=np.float64) @ R.T
     if settings.get("join_point") is None:
-        axis_xy = P[int(np.argmin(P[:, 2])), :2]
+        low = P[:, 2] <= P[:, 2].min() + LOWEST_FRACTION * float(np.ptp(P[:, 2]))
+        axis_xy = 0.5 * (P[low, :2].min(axis=0) + P[low, :2].max(axis=0))
     else:
         axis_xy = (np.asarray(settings["join_point"], dtype=np.float64) @ R.T)[:2]
     half = 0.5 * settings["diameter_mm"] * 1e-3

@@ -10,7 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .poses import Samples, face_samples
+from ..core.artefacts import schema_defaults
+from ..core.config import patch_settings
+from ..robot.tool import BLADE_INDEX, BLADES, select_tool
+from .poses import Samples, face_samples, turntable_angles
 from .reasons import PEDESTAL_JOIN, area_summary, reason_of_stage
 from .search import Settings, Verdict, search
 
@@ -23,6 +26,35 @@ class PatchTooling:
     blade: int
     lead: float
     tilt: float
+
+
+def patch_tooling(names: list, design: dict | None, tools: dict, design_path=None) -> list:
+    """A :class:`PatchTooling` per patch name, from the design's patch settings (or the schema's
+    without a design); an unknown tool is refused naming ``design_path``."""
+    out = []
+    for name in names:
+        st = patch_settings(design, name) if design is not None else schema_defaults("sculpt.design", 1, "patch")
+        tool = select_tool(tools, st.get("tool"), file=design_path, field=f"patches.{name}.tool")
+        out.append(PatchTooling(tool, BLADE_INDEX[st["blade"]], float(np.radians(st["lead_deg"])),
+                                float(np.radians(st["tilt_deg"]))))
+    return out
+
+
+def search_settings(cell, reach: dict, optimise: dict) -> Settings:
+    """The search on ``cell`` of cell.json's ``reach`` settings (rolls, turntable_step_deg,
+    blades, margin_mm) and its ``optimise`` section: the seed's tilt magnitudes
+    (seed_tilt_deg, 0 first) and the tool's margin from the obstacles (tool_obstacle_margin_m)."""
+    tilts = (0.0,) + tuple(float(np.radians(t)) for t in sorted({abs(x) for x in optimise["seed_tilt_deg"]} - {0.0}))
+    blades = BLADES if reach["blades"] == "both" else BLADES[:1]
+    return Settings(rolls=int(reach["rolls"]), tilts=tilts, angles=turntable_angles(cell, reach["turntable_step_deg"]),
+                    blades=tuple(blades), margin=reach["margin_mm"] * 1e-3,
+                    tool_margin=float(optimise["tool_obstacle_margin_m"]))
+
+
+def sample_spacing(reach: dict, tooling: list) -> float:
+    """Distance (m) between the samples searched: ``reach['spacing_mm']``, or half the narrowest
+    tool's width when it is null."""
+    return reach["spacing_mm"] * 1e-3 if reach["spacing_mm"] else 0.5 * min(t.tool.width for t in tooling)
 
 
 @dataclass

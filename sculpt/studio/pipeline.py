@@ -18,10 +18,11 @@ import numpy as np
 from ..core.artefacts import fill_defaults, load_json, load_schema, read_json, sha256_arrays, validate
 from ..core.config import DESIGN, load_cell, patch_settings, pose_matrix
 from ..core.errors import UserError
-from ..decompose import Decomposition, decompose, placement
+from ..decompose import Decomposition, decompose
 from ..frames import Realign, tool_frames
 from ..geometry.curvature import principal_curvatures
-from ..geometry.mesh import apply_transform, load_mesh, workpiece_transform
+from ..geometry.mesh import apply_transform, load_mesh
+from ..geometry.pedestal import place_model
 from ..geometry.rays import ray_hit
 from ..geometry.surface import SurfaceDistance
 from ..paths.job import PatchJob, init_paths
@@ -104,7 +105,7 @@ def style_kinds() -> list[str]:
 def placed_mesh(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> np.ndarray:
     """mesh_to_workpiece (4, 4) of a resolved design: its units, scale, up and placement (on its
     pedestal's stem when it has one), as decompose places it."""
-    return placement(V_raw, F_raw, design)[0]
+    return place_model(V_raw, F_raw, design)[0]
 
 
 def cell_pose(pose: dict | None) -> np.ndarray:
