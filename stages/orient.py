@@ -7,8 +7,8 @@ decompose places it and mapped by the reach search (sculpt reach's, coarse: --sp
 face. The figure compared is the reachable area as a fraction of the target outside the
 pedestal's join. Writes a copy of design.json with the best mounting (up, pedestal; the strokes
 stay as they are: they are in the mesh's own coordinates) and orient-report.json beside it
-(every candidate's figures, by reason). Deterministic: of equal figures the earlier candidate,
-the design's own first, wins.
+(every candidate's figures, by reason). Deterministic: of equal figures the design's own wins,
+then the lowest stem, then the earlier candidate.
 """
 
 from __future__ import annotations

@@ -87,13 +87,15 @@ def test_orient_is_deterministic(bar):
     assert a["candidates"] == b["candidates"] and a["chosen"] == b["chosen"]
 
 
-def test_the_best_is_the_first_of_equals_and_never_a_refused_one():
-    def o(f, refused=None):
-        return Outcome(Mounting("z"), {}, {}, f, refused)
+def test_the_best_of_equals_is_the_own_then_the_lowest_stem_and_never_a_refused_one():
+    def o(f, refused=None, h=20.0, own=False):
+        return Outcome(Mounting("z", None if own else h, own), {}, {}, f, refused)
 
-    assert best([o(0.5), o(0.7), o(0.7)]) == 1
-    assert best([o(0.0, "no"), o(0.2), o(0.9, "no")]) == 1
-    assert best([o(0.4), o(0.0, "no")]) == 0
+    assert best([o(0.5, own=True), o(0.7), o(0.7)]) == 1
+    assert best([o(0.5, own=True), o(0.7, h=60.0), o(0.7, h=40.0), o(0.7, h=40.0)]) == 2
+    assert best([o(0.7, own=True), o(0.7, h=20.0)]) == 0
+    assert best([o(0.0, "no", own=True), o(0.2), o(0.9, "no")]) == 1
+    assert best([o(0.0, "no", own=True), o(0.0, "no")]) == 0
 
 
 @pytest.mark.parametrize("option, value, word", [("--ups", "z,up", "--ups"), ("--heights-mm", "20,-5", "--heights-mm"),

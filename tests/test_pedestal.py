@@ -191,6 +191,30 @@ def test_the_design_round_trips_and_patches_record_the_stem(sphere, tmp_path):
         (first.shape, first.half_width, first.join_z, first.top, first.band)
 
 
+def test_a_footprint_beside_the_underside_is_refused():
+    """A post 8 mm wide under a plate 40 mm up (a T): a 20 mm stem's verticals beside the post meet
+    the plate, not the post's underside, and it is refused; a 6 mm stem joins the post's bottom."""
+    from sculpt.core.artefacts import fill_defaults, load_schema
+    from sculpt.core.errors import UserError
+    from sculpt.geometry.pedestal import place_model
+
+    post, plate = trimesh.creation.box(extents=[8, 8, 40]), trimesh.creation.box(extents=[40, 40, 5])
+    V = np.vstack([post.vertices + [0, 0, 20], plate.vertices + [0, 0, 42.5]])
+    F = np.vstack([post.faces, plate.faces + len(post.vertices)])
+    root = load_schema("sculpt.design", 1)
+
+    def design(d):
+        return fill_defaults({"schema": "sculpt.design", "version": 1, "mesh": "t.ply",
+                              "pedestal": {"diameter_mm": d, "height_mm": 10}}, root)
+
+    with pytest.raises(UserError) as e:
+        place_model(V, F, design(20.0))
+    assert e.value.field == "pedestal.diameter_mm"
+    T, stem = place_model(V, F, design(6.0))
+    assert stem.top == pytest.approx(0.010) and stem.join_z == pytest.approx(0.010)
+    assert np.allclose(T[:3, 3], [0, 0, 0.010])
+
+
 def test_a_join_point_moves_the_stem(tmp_path):
     from stages.cli import main
 
@@ -252,3 +276,22 @@ def test_fidelity_reports_the_join_apart(sphere_reach, tmp_path):
     assert o["untouched_fraction"] == pytest.approx(1.0)
     assert o["area_cm2"] == pytest.approx(area[~join].sum() * 1e4, rel=0.02)
     assert o["reach"]["untouched_by_reason"]["pedestal_join"] == 0.0
+
+
+def test_a_join_takes_in_the_islands_it_cuts_off():
+    """On a grid, a join ringing one pair of faces (one grid cell) takes that cell in; the rest of
+    the patch, its largest piece, stays."""
+    from sculpt.decompose import MeshGraph
+    from sculpt.decompose.decomposition import join_islands
+    from tests.conftest import grid_square
+
+    V, F = grid_square(10, 0.1)
+    c = V[F].mean(axis=1)
+    cell = (np.abs(c[:, 0] - 0.055) < 0.005) & (np.abs(c[:, 1] - 0.055) < 0.005)
+    ring = (np.abs(c[:, 0] - 0.055) < 0.015) & (np.abs(c[:, 1] - 0.055) < 0.015) & ~cell
+    label = np.zeros(len(F), np.int64)
+    out = join_islands(MeshGraph(V, F), label, ring, np.zeros(0, np.int64))
+    assert cell.sum() == 2 and np.array_equal(out, ring | cell)
+    # a stroke on the cell keeps it in its patch
+    kept = join_islands(MeshGraph(V, F), label, ring, np.flatnonzero(cell)[:1])
+    assert np.array_equal(kept, ring)

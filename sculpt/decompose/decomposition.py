@@ -115,6 +115,8 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     warnings = hygiene_warnings(clean.hygiene)
     strokes_in = design.get("strokes", [])
     core = core_patches(V, F, T, graph, strokes_in, design) if strokes_in else whole_mesh_patch(V, F)
+    if stem is not None:
+        join = join_islands(graph, core.label, join, core.strokes.face)
     core.label[join] = -1
     warnings += unused_settings_warnings(design, core.names)
     shapes = patch_shapes(graph, core, int(design["overlap_rings"]), warnings, excluded=join)
@@ -140,6 +142,25 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
         patch_names=list(core.names), hygiene=clean.hygiene, strokes=core.strokes,
         stroke_patch=core.stroke_group.astype(np.int64), summary=summary, warnings=warnings,
         pedestal=stem, pedestal_join=join if stem is not None else None)
+
+
+def join_islands(graph: MeshGraph, label: np.ndarray, join: np.ndarray, strokes: np.ndarray) -> np.ndarray:
+    """The pedestal's ``join`` (F,) with the islands it cuts off: its faces are chosen one by one
+    (by centroid), so its rim is ragged, and a core patch's face may be left joined to the rest of
+    its patch through a vertex only. A piece of a core patch outside the join that holds none of
+    the patch's stroke faces, is not its largest and is no larger than the join is taken into it."""
+    out = join.copy()
+    for p in np.unique(label[label >= 0]).tolist():
+        core = (label == p) & ~join
+        n, piece = graph.pieces(core)
+        if n < 2:
+            continue
+        ids, size = np.unique(piece[core], return_counts=True)
+        anchored = set(piece[strokes[label[strokes] == p]].tolist()) | {int(ids[np.argmax(size)])}
+        for i, s in zip(ids.tolist(), size.tolist()):
+            if i not in anchored and s <= join.sum():
+                out |= core & (piece == i)
+    return out
 
 
 def hygiene_warnings(hy: dict) -> list[str]:

@@ -8,7 +8,8 @@ point of the model on the vertical through the design's ``join_point`` (mesh coo
 under the model's lowest point by default (the middle of its lowest vertices: a flat bottom's
 centre). The model is placed with the join over the
 turntable's axis, ``height_mm`` above its top; the stem reaches up to where its whole footprint
-is inside the model (the highest point of the model's underside over the footprint), so that it
+is inside the model (the underside over the footprint may rise at most the stem's half width
+above the join: a vertical beside the underside would meet the model's far side) (the highest point of the model's underside over the footprint), so that it
 is one piece of clay with it.
 
 The stem is clay that is neither cut nor hit: the workpiece model (:class:`.clay.Clay`) and the
@@ -184,11 +185,14 @@ def stand_on_stem(V_raw: np.ndarray, F: np.ndarray, T: np.ndarray, settings: dic
         raise UserError("the vertical through the join point misses the model", field="pedestal.join_point")
     xy = footprint_samples(settings["shape"], axis_xy, half)
     z = lowest_hits(P, F, xy)
-    if not np.all(np.isfinite(z)):
-        miss = np.round(xy[np.argmax(~np.isfinite(z))] * 1e3, 1).tolist()
-        raise UserError(f"the stem's footprint reaches beyond the model's underside at the join (nothing above "
-                        f"{miss} mm, x and y turned up but unplaced); choose a smaller diameter_mm or another "
-                        f"join_point", field="pedestal.diameter_mm")
+    # a vertical beside the underside may meet the model higher up (a ring's far side): the
+    # underside over the footprint rises no more than the stem's half width (45 degrees on average)
+    off = ~(z <= z_join + half)
+    if off.any():
+        miss = np.round(xy[np.argmax(off)] * 1e3, 1).tolist()
+        raise UserError(f"the stem's footprint reaches beyond the model's underside at the join (nothing within "
+                        f"{half * 1e3:g} mm above the join over {miss} mm, x and y turned up but unplaced); choose a "
+                        f"smaller diameter_mm or another join_point", field="pedestal.diameter_mm")
     shift = np.array([-axis_xy[0], -axis_xy[1], height - z_join])
     low = float(P[:, 2].min()) + shift[2]
     if low <= 0.0:

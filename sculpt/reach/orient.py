@@ -12,8 +12,8 @@ one keeps the comparison fast, and only the figures' ranking is asked of it.
 A stem's diameter is the first of the ones given whose footprint fits under the model at its
 lowest point; a mounting none fits, or in which the model would reach down to the turntable
 beside the stem, is refused and reported with decompose's reason. The best mounting has the
-largest figure; of equal figures the earlier wins (the design's own first), so the choice is
-deterministic.
+largest figure; of equal figures the design's own wins, then the lowest stem (the stiffest), then
+the earlier candidate, so the choice is deterministic.
 """
 
 from __future__ import annotations
@@ -131,14 +131,16 @@ def _try_diameters(V_raw, F_raw, design, cell, stock, tooling, spacing, settings
 
 
 def best(outcomes: list[Outcome]) -> int:
-    """Index of the outcome with the largest target reachable fraction (the first of equals); the
-    design's own (index 0) when every other is refused."""
-    k = 0
-    for i, o in enumerate(outcomes):
-        if o.refused is None and (outcomes[k].refused is not None or o.target_reachable_fraction >
-                                  outcomes[k].target_reachable_fraction):
-            k = i
-    return k
+    """Index of the outcome with the largest target reachable fraction; of equals the design's own,
+    then the lowest stem, then the first. The first outcome when every one is refused."""
+    ok = [i for i, o in enumerate(outcomes) if o.refused is None]
+    if not ok:
+        return 0
+
+    def rank(i):
+        o = outcomes[i]
+        return (-o.target_reachable_fraction, not o.mounting.own, o.mounting.height_mm or 0.0, i)
+    return min(ok, key=rank)
 
 
 def describe(o: Outcome) -> str:
