@@ -113,7 +113,7 @@ def run(args) -> int:
         provenance["mesh"] = mesh_sha
 
     ex = export_urscript(timed, cell, cell_cfg, tools, provenance, file=timed_path,
-                         clay=None if target is None else target.sd, target=target)
+                         clay=None if target is None else target.solid, target=target)
     files = part_files(out, len(ex.programs))
     index = ex.index([f.name for f in files], provenance)
     tt = turntable_settings(cell_cfg)

@@ -15,7 +15,7 @@ import numpy as np
 from ..core.jit import njit
 from ..core.smooth import smooth_step
 from .mesh import close_base
-from .pedestal import Pedestal
+from .pedestal import Pedestal, StemAndTarget
 from .surface import SurfaceDistance
 
 
@@ -49,6 +49,8 @@ class Clay:
         self.sd = SurfaceDistance(Vc, Fc)
         self.stock = float(stock_m)
         self.pedestal = pedestal
+        #: T's signed distance alone (``signed(P)[0]``, its gradient ``[3]``), the stem joined to it
+        self.solid = self.sd if pedestal is None else StemAndTarget(self.sd, pedestal, 0.0)
         self.carved = np.zeros(len(Fc), bool)   # the block's faces (after F's) are never carved
         self.uncut = None             # SurfaceDistance of the faces not carved, while some are
         self.lo, self.hi = self.sd.V.min(axis=0), self.sd.V.max(axis=0)
