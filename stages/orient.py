@@ -46,20 +46,21 @@ def configure(parser) -> None:
     add_input(parser, "--cell", "cell.json: robot, turntable, obstacles, tools, reach and optimise "
                                 "(seed_tilt_deg, stock_thickness_m, tool_obstacle_margin_m)")
     d = schema_defaults("sculpt.orient-report", 1, "settings")
-    g = parser.add_argument_group("candidates and search")
+    g = parser.add_argument_group("candidates and search (None: the default of orient-report.json's settings)")
     g.add_argument("--ups", default=None, metavar="AXES",
-                   help=f"comma-separated up axes tried (default {','.join(d['ups'])})")
+                   help=f"comma-separated up axes tried (None: {','.join(d['ups'])})")
+    heights = ",".join(f"{h:g}" for h in d["heights_mm"])
     g.add_argument("--heights-mm", default=None, metavar="MM,...",
-                   help=f"pedestal heights tried with every axis (default {','.join(f'{h:g}' for h in d['heights_mm'])})")
+                   help=f"pedestal heights tried with every axis (None: {heights})")
     g.add_argument("--diameters-mm", default=None, metavar="MM,...",
                    help="stem diameters tried in order until one fits under the model, the design's pedestal's "
-                        f"first (default {','.join(f'{h:g}' for h in d['diameters_mm'])})")
+                        f"first (None: {','.join(f'{h:g}' for h in d['diameters_mm'])})")
     g.add_argument("--spacing-mm", type=float, default=None, metavar="MM",
-                   help=f"distance between the surface samples searched (default {d['spacing_mm']:g}: coarse)")
+                   help=f"distance between the surface samples searched (None: {d['spacing_mm']:g}, coarse)")
     g.add_argument("--rolls", type=int, default=None, metavar="N",
-                   help=f"rolls of the tool about the normal tried (default {d['rolls']})")
+                   help=f"rolls of the tool about the normal tried (None: {d['rolls']})")
     g.add_argument("--turntable-step-deg", type=float, default=None, metavar="DEG",
-                   help=f"turntable angles tried, every this many degrees (default {d['turntable_step_deg']:g})")
+                   help=f"turntable angles tried, every this many degrees (None: {d['turntable_step_deg']:g})")
     add_output(parser, "design.json to write, with the chosen up and pedestal; orient-report.json goes beside it")
 
 

@@ -268,7 +268,8 @@ def test_fidelity_reports_the_join_apart(sphere_reach, tmp_path):
     pose[:3, 3] = [0.3, 0.3, 0.3]                                    # far from the clay
     r = load_npz(sphere_reach / "reach.npz", "sculpt.reach")
     sim = carve(V, F, label, list(p.meta["patch_names"]), pose[None], np.array([True]), np.zeros(1, np.int64),
-                [next(iter(tools.values()))], {"voxel_mm": 1.0}, reach=(r["reason"], tuple(REASONS)), pedestal=Pedestal.from_meta(p.meta))
+                [next(iter(tools.values()))], {"voxel_mm": 1.0}, reach=(r["reason"], tuple(REASONS)),
+                pedestal=Pedestal.from_meta(p.meta))
     o = sim.figures["overall"]
     _, area = face_normals(V, F)
     join = label < 0

@@ -8,9 +8,9 @@ point of the model on the vertical through the design's ``join_point`` (mesh coo
 under the model's lowest point by default (the middle of its lowest vertices: a flat bottom's
 centre). The model is placed with the join over the
 turntable's axis, ``height_mm`` above its top; the stem reaches up to where its whole footprint
-is inside the model (the underside over the footprint may rise at most the stem's half width
-above the join: a vertical beside the underside would meet the model's far side) (the highest point of the model's underside over the footprint), so that it
-is one piece of clay with it.
+is inside the model (the highest point of the model's underside over the footprint), so that it
+is one piece of clay with it. That underside may rise at most the stem's half width above the
+join: a vertical beside it would meet the model's far side (a ring's, through its hole).
 
 The stem is clay that is neither cut nor hit: the workpiece model (:class:`.clay.Clay`) and the
 stock of the simulated carving take it in, by its exact signed distance (:meth:`Pedestal.signed`).
