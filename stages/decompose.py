@@ -14,7 +14,7 @@ from pathlib import Path
 
 from sculpt.core import artefacts, log
 from sculpt.core.config import design_mesh_path, load_design
-from sculpt.decompose import DESIGN_FIELDS, arrays_of, decompose
+from sculpt.decompose import DESIGN_FIELDS, OPTIONAL_FIELDS, arrays_of, decompose
 from sculpt.core.errors import UserError
 from sculpt.geometry.mesh import load_mesh
 
@@ -43,13 +43,13 @@ def run(args) -> int:
         result = decompose(V_raw, F_raw, design)
     except UserError as e:
         # errors with a design field (strokes[...], fit_size) are in design.json; the rest is the mesh's
-        in_design = (e.field or "").split("[")[0].split(".")[0] in ("strokes", "pedestal") + DESIGN_FIELDS
+        in_design = (e.field or "").split("[")[0].split(".")[0] in ("strokes",) + DESIGN_FIELDS + OPTIONAL_FIELDS
         raise e.located(file=args.design if in_design else mesh_path) from None
     params = {k: design[k] for k in DESIGN_FIELDS}
+    params.update((k, design[k]) for k in OPTIONAL_FIELDS if design.get(k) is not None)
     params["mesh"] = mesh_path.name
     stem = {}
     if result.pedestal is not None:
-        params["pedestal"] = design["pedestal"]
         stem["pedestal"] = result.pedestal.to_meta(result.vertices, result.faces, result.pedestal_join)
     meta = artefacts.make_meta(
         "sculpt.patches", 1, inputs={"design": design["_sha256"], "mesh": mesh_sha}, params=params,

@@ -1,14 +1,15 @@
 """Propose the way up and the pedestal height that let the cell reach most of the target.
 
-Compares the design's own mounting with every --ups axis standing on a pedestal of every
---heights-mm (the first of --diameters-mm whose footprint fits under the model): each placed as
-decompose places it and mapped by the reach search (sculpt reach's, coarse: --spacing-mm,
---rolls, --turntable-step-deg) with the tooling of the design's patches['*'] settings on every
-face. The figure compared is the reachable area as a fraction of the target outside the
-pedestal's join. Writes a copy of design.json with the best mounting (up, pedestal; the strokes
-stay as they are: they are in the mesh's own coordinates) and orient-report.json beside it
-(every candidate's figures, by reason). Deterministic: of equal figures the design's own wins,
-then the lowest stem, then the earlier candidate.
+Compares the design's own mounting with every --ups axis (untilted, and tilted by each of
+--tilts-deg both ways about x and y) standing on a pedestal of every --heights-mm (the first of
+--diameters-mm whose footprint fits under the model): each placed as decompose places it and
+mapped by the reach search (sculpt reach's, coarse: --spacing-mm, --rolls, --turntable-step-deg)
+with the tooling of the design's patches['*'] settings on every face. The figure compared is the
+reachable area as a fraction of the target outside the pedestal's join. Writes a copy of
+design.json with the best mounting (up, up_tilt_deg, pedestal; the strokes stay as they are:
+they are in the mesh's own coordinates) and orient-report.json beside it (every candidate's
+figures, by reason). Deterministic: of equal figures the design's own wins, then the lowest
+stem, then the least tilt, then the earlier candidate.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ ORDER = 5
 
 REPORT = "orient-report.json"
 #: the settings a command-line option overrides (their defaults: orient-report schema, $defs settings)
-LISTS = {"ups": str, "heights_mm": float, "diameters_mm": float}
+LISTS = {"ups": str, "heights_mm": float, "diameters_mm": float, "tilts_deg": float}
 NUMBERS = {"spacing_mm": float, "rolls": int, "turntable_step_deg": float}
 
 
@@ -52,6 +53,9 @@ def configure(parser) -> None:
     heights = ",".join(f"{h:g}" for h in d["heights_mm"])
     g.add_argument("--heights-mm", default=None, metavar="MM,...",
                    help=f"pedestal heights tried with every axis (None: {heights})")
+    g.add_argument("--tilts-deg", default=None, metavar="DEG,...",
+                   help="tilts tried with every axis, each both ways about the workpiece's x and y (design.json "
+                        f"up_tilt_deg; None: {','.join(f'{h:g}' for h in d['tilts_deg']) or 'none'})")
     g.add_argument("--diameters-mm", default=None, metavar="MM,...",
                    help="stem diameters tried in order until one fits under the model, the design's pedestal's "
                         f"first (None: {','.join(f'{h:g}' for h in d['diameters_mm'])})")
@@ -79,9 +83,10 @@ def _settings(args) -> dict:
                             field=flag) from None
         if not s[key]:
             raise UserError("expected at least one value", field=flag)
-        bad = [x for x in s[key] if (x not in UPS if kind is str else not x > 0)]
+        bad = [x for x in s[key] if (x not in UPS if kind is str else
+                                     not (0 < x <= 90 if key == "tilts_deg" else x > 0))]
         if bad:
-            raise UserError(f"expected {'axes among ' + ', '.join(UPS) if kind is str else 'positive numbers'}, "
+            raise UserError(f"expected {'axes among ' + ', '.join(UPS) if kind is str else 'numbers in range'}, "
                             f"found {bad[0]!r}", field=flag)
     for key, kind in NUMBERS.items():
         v = getattr(args, key)
@@ -99,6 +104,9 @@ def _design_bytes(path: Path, design_path: Path, mesh_path: Path, fields: dict, 
     doc["mesh"] = os.path.relpath(mesh_path.resolve(), path.resolve().parent)
     if not own:
         doc["up"] = fields["up"]
+        doc.pop("up_tilt_deg", None)
+        if fields["up_tilt_deg"] is not None:
+            doc["up_tilt_deg"] = fields["up_tilt_deg"]
         doc["pedestal"] = fields["pedestal"]
         doc.pop("base_height_mm", None)
         if "placement" in doc:
@@ -122,7 +130,7 @@ def run(args) -> int:
     settings = search_settings(cell, rs, cell_cfg["optimise"])
     own_d = (design.get("pedestal") or {}).get("diameter_mm")
     diameters = list(dict.fromkeys(([own_d] if own_d else []) + s["diameters_mm"]))
-    mountings = candidates(s["ups"], s["heights_mm"])
+    mountings = candidates(s["ups"], s["heights_mm"], s["tilts_deg"])
     log.info(f"orient: {len(mountings)} mountings, samples {s['spacing_mm']:g} mm apart, {settings.rolls} rolls, "
              f"{len(settings.angles)} turntable angles")
     outcomes = compare(V_raw, F_raw, design, cell, cell_cfg["optimise"]["stock_thickness_m"], tooling,

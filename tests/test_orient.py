@@ -114,3 +114,32 @@ def test_bad_options_are_one_error_line(tmp_path, run_cli, option, value, word):
 def test_help_explains(run_cli):
     with pytest.raises(SystemExit):
         run_cli("orient", "--help")
+
+
+def test_a_tilt_turns_the_model_about_x_then_y():
+    """Oracle: up z tilted 90 deg about x is up y (Rx(+90): y -> z), tilted -90 about y is up x."""
+    from sculpt.geometry.mesh import workpiece_transform
+
+    V = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 2.0], [0.0, -1.0, 7.0]])
+    for tilt, up in (((90.0, 0.0), "y"), ((0.0, -90.0), "x")):
+        T = workpiece_transform(V, up="z", placement="base", tilt_deg=tilt)
+        assert np.allclose(T, workpiece_transform(V, up=up, placement="base"), atol=1e-15)
+    T = workpiece_transform(V, up="z", placement="none", tilt_deg=(30.0, 0.0))
+    a = np.radians(30.0)
+    assert np.allclose(T[:3, :3] / 1e-3, [[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def test_tilted_candidates_and_the_written_tilt(tmp_path):
+    from sculpt.reach.orient import candidates
+    from stages.cli import main
+
+    c = candidates(["z", "x"], [20.0, 40.0], [30.0])
+    assert len(c) == 1 + 2 * 5 * 2 and c[0].own
+    assert {m.tilt_deg for m in c[1:]} == {(0.0, 0.0), (30.0, 0.0), (-30.0, 0.0), (0.0, 30.0), (0.0, -30.0)}
+    # a bar tilted 90 deg about y stands on its end like up x
+    _bar_folder(tmp_path)
+    assert main(["orient", "-q", "--design", str(tmp_path / "design.json"), "--cell", str(tmp_path / "cell.json"),
+                 "--ups", "z", "--tilts-deg", "90", "--heights-mm", "20", "--diameters-mm", "12", "--spacing-mm", "8",
+                 "-o", str(tmp_path / "out.json")]) == 0
+    d = load_design(tmp_path / "out.json")
+    assert d["up"] == "z" and d["up_tilt_deg"] in ([0.0, 90.0], [0.0, -90.0])

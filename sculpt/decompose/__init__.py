@@ -44,6 +44,6 @@ order, and the arrays of patches.npz).
 """
 
 from ..geometry.mesh import boundary_loops  # noqa: F401
-from .decomposition import DESIGN_FIELDS, WHOLE_MESH, Decomposition, arrays_of, decompose  # noqa: F401
+from .decomposition import DESIGN_FIELDS, OPTIONAL_FIELDS, WHOLE_MESH, Decomposition, arrays_of, decompose  # noqa: F401
 from .graph import MeshGraph, patch_topology  # noqa: F401
 from .strokes import Strokes  # noqa: F401

@@ -24,6 +24,8 @@ WHOLE_MESH = "all"
 #: design.json fields that shape the decomposition (recorded in params)
 DESIGN_FIELDS = ("units", "scale", "fit_size", "up", "placement", "base_height_mm", "fill_holes_fraction",
                  "overlap_rings", "snap_tolerance_mm", "geodesic")
+#: optional design.json fields that shape it (recorded in params where given; absent: none)
+OPTIONAL_FIELDS = ("up_tilt_deg", "pedestal")
 
 #: Strokes are sampled every this many mean edge lengths, so (nearly) every face a stroke crosses
 #: holds a sample.

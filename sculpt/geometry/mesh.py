@@ -86,8 +86,11 @@ def up_rotation(up: str) -> np.ndarray:
 
 def workpiece_transform(V_raw: np.ndarray, units: str = "mm", scale: float = 1.0,
                         fit_size: float | None = None, up: str = "z", placement: str = "base",
-                        base_height: float = 0.0) -> np.ndarray:
+                        base_height: float = 0.0, tilt_deg=(0.0, 0.0)) -> np.ndarray:
     """4x4 ``mesh_to_workpiece``: raw mesh coordinates -> workpiece frame (m).
+
+    The ``up`` axis is turned onto +z, then the model tilted by ``tilt_deg`` (a, b): a degrees
+    about the workpiece's x axis, then b about its y axis.
 
     ``fit_size`` (in ``units``) replaces ``scale``: the largest bounding-box
     extent of the raw mesh becomes ``fit_size``. ``placement='base'`` centres
@@ -104,7 +107,10 @@ def workpiece_transform(V_raw: np.ndarray, units: str = "mm", scale: float = 1.0
     else:
         s = float(scale)
     T = np.eye(4)
-    T[:3, :3] = UNIT_METRES[units] * s * up_rotation(up)
+    a, b = np.radians(np.asarray(tilt_deg, dtype=np.float64))
+    tilt = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]]) @ \
+        np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    T[:3, :3] = UNIT_METRES[units] * s * tilt @ up_rotation(up)
     if placement == "base":
         P = V_raw @ T[:3, :3].T
         lo, hi = P.min(axis=0), P.max(axis=0)

@@ -147,20 +147,22 @@ def footprint_samples(shape: str, centre: np.ndarray, half_width: float) -> np.n
 
 
 def place_model(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> tuple[np.ndarray, Pedestal | None]:
-    """``mesh_to_workpiece`` (4, 4) of a design's (defaults filled) units, scale, up and
+    """``mesh_to_workpiece`` (4, 4) of a design's (defaults filled) units, scale, up, tilt and
     placement, and its stem when it has a ``pedestal``: then the model stands on the stem
     instead of on the block, which needs placement base and no base_height_mm."""
     ped = design.get("pedestal")
+    tilt = design.get("up_tilt_deg") or (0.0, 0.0)
     if ped is None:
         return workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
-                                   design["placement"], design["base_height_mm"] * 1e-3), None
+                                   design["placement"], design["base_height_mm"] * 1e-3, tilt), None
     if design["placement"] != "base":
         raise UserError("a pedestal places the model on its stem: expected placement 'base', found "
                         f"{design['placement']!r}", field="placement")
     if design["base_height_mm"] != 0:
         raise UserError(f"a pedestal replaces the clay block: expected base_height_mm 0 with it, found "
                         f"{design['base_height_mm']:g}", field="base_height_mm")
-    T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"], "none")
+    T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"], "none",
+                            tilt_deg=tilt)
     return stand_on_stem(V_raw, np.asarray(F_raw, dtype=np.int64), T, ped)
 
 

@@ -1,9 +1,9 @@
 """Which way up, and how high on a pedestal, a model is best carved in a given cell.
 
-Each candidate *mounting* (the design's ``up`` axis and a pedestal of a given height, or the
-design's own mounting) places the model as decompose does (:func:`sculpt.geometry.pedestal.
-place_model`), cleans it, and maps the cell's reach on it (:func:`.reach_map.reach_map`, on
-the workpiece with the stem). A candidate's figure is its *target reachable fraction*: the area
+Each candidate *mounting* (the design's ``up`` axis, a tilt of it (``up_tilt_deg``) and a
+pedestal of a given height, or the design's own mounting) places the model as decompose does
+(:func:`sculpt.geometry.pedestal.place_model`), cleans it, and maps the cell's reach on it
+(:func:`.reach_map.reach_map`, on the workpiece with the stem). A candidate's figure is its *target reachable fraction*: the area
 the cell reaches as a fraction of the target outside the stem's join (the join is no target).
 Every face is searched with the tooling of the design's ``patches['*']`` settings (the strokes'
 patches are not grown for the comparison), at the sample spacing the caller gives: a coarse
@@ -13,7 +13,7 @@ A stem's diameter is the first of the ones given whose footprint fits under the 
 lowest point; a mounting none fits, or in which the model would reach down to the turntable
 beside the stem, is refused and reported with decompose's reason. The best mounting has the
 largest figure; of equal figures the design's own wins, then the lowest stem (the stiffest), then
-the earlier candidate, so the choice is deterministic.
+the least tilt, then the earlier candidate, so the choice is deterministic.
 """
 
 from __future__ import annotations
@@ -40,12 +40,14 @@ UPS = ("z", "-z", "x", "-x", "y", "-y")
 
 @dataclass(frozen=True)
 class Mounting:
-    """A candidate: the ``up`` axis and the stem's ``height_mm``, or the design's own mounting
-    (``own``: its up, placement and pedestal as they are)."""
+    """A candidate: the ``up`` axis, its ``tilt_deg`` (design.json ``up_tilt_deg``) and the stem's
+    ``height_mm``, or the design's own mounting (``own``: its up, tilt, placement and pedestal as
+    they are)."""
 
     up: str
     height_mm: float | None = None
     own: bool = False
+    tilt_deg: tuple = (0.0, 0.0)
 
 
 @dataclass
@@ -63,14 +65,16 @@ class Outcome:
 
 
 def mounting_fields(design: dict, mounting: Mounting, diameter_mm: float | None) -> dict:
-    """The design fields (defaults filled) that a mounting sets: the design's own, or ``up`` and a
-    pedestal of ``height_mm`` and ``diameter_mm`` (the design's pedestal's other fields, else the
-    schema's) standing the model with placement base."""
+    """The design fields (defaults filled) that a mounting sets: the design's own, or ``up``, its
+    tilt (None: none) and a pedestal of ``height_mm`` and ``diameter_mm`` (the design's pedestal's
+    other fields, else the schema's) standing the model with placement base."""
     if mounting.own:
-        return {k: copy.deepcopy(design.get(k)) for k in ("up", "placement", "base_height_mm", "pedestal")}
+        return {k: copy.deepcopy(design.get(k)) for k in ("up", "up_tilt_deg", "placement", "base_height_mm",
+                                                          "pedestal")}
     ped = {**schema_defaults("sculpt.design", 1, "pedestal"), **copy.deepcopy(design.get("pedestal") or {})}
     ped.update(height_mm=float(mounting.height_mm), diameter_mm=float(diameter_mm))
-    return {"up": mounting.up, "placement": "base", "base_height_mm": 0.0, "pedestal": ped}
+    tilt = [float(t) for t in mounting.tilt_deg] if any(mounting.tilt_deg) else None
+    return {"up": mounting.up, "up_tilt_deg": tilt, "placement": "base", "base_height_mm": 0.0, "pedestal": ped}
 
 
 def mounted_reach(V_raw: np.ndarray, F_raw: np.ndarray, design: dict, cell, stock: float, tooling: PatchTooling,
@@ -91,9 +95,12 @@ def mounted_reach(V_raw: np.ndarray, F_raw: np.ndarray, design: dict, cell, stoc
     return figures
 
 
-def candidates(ups, heights_mm) -> list[Mounting]:
-    """The design's own mounting first, then every up axis on a stem of every height."""
-    return [Mounting("own", own=True)] + [Mounting(u, float(h)) for u in ups for h in heights_mm]
+def candidates(ups, heights_mm, tilts_deg=()) -> list[Mounting]:
+    """The design's own mounting first, then every up axis, untilted and tilted by each of
+    ``tilts_deg`` both ways about x and about y, on a stem of every height."""
+    tilts = [(0.0, 0.0)] + [t for a in tilts_deg if a for t in ((a, 0.0), (-a, 0.0), (0.0, a), (0.0, -a))]
+    return [Mounting("own", own=True)] + [Mounting(u, float(h), tilt_deg=(float(t[0]), float(t[1])))
+                                          for u in ups for t in tilts for h in heights_mm]
 
 
 def compare(V_raw: np.ndarray, F_raw: np.ndarray, design: dict, cell, stock: float, tooling: PatchTooling,
@@ -139,7 +146,8 @@ def best(outcomes: list[Outcome]) -> int:
 
     def rank(i):
         o = outcomes[i]
-        return (-o.target_reachable_fraction, not o.mounting.own, o.mounting.height_mm or 0.0, i)
+        return (-o.target_reachable_fraction, not o.mounting.own, o.mounting.height_mm or 0.0,
+                float(np.hypot(*o.mounting.tilt_deg)), i)
     return min(ok, key=rank)
 
 
@@ -150,5 +158,10 @@ def describe(o: Outcome) -> str:
     if o.mounting.own:
         mount = (f"on a {ped['height_mm']:g} mm {ped['shape']} stem" if ped else
                  f"placement {f['placement']}, base {f['base_height_mm']:g} mm")
-        return f"as designed (up {f['up']}, {mount})"
-    return f"up {f['up']} on a {ped['height_mm']:g} mm {ped['shape']} stem {ped['diameter_mm']:g} mm wide"
+        return f"as designed (up {f['up']}{_tilt(f)}, {mount})"
+    return f"up {f['up']}{_tilt(f)} on a {ped['height_mm']:g} mm {ped['shape']} stem {ped['diameter_mm']:g} mm wide"
+
+
+def _tilt(fields: dict) -> str:
+    t = fields.get("up_tilt_deg")
+    return f" tilted {t[0]:g}, {t[1]:g} deg" if t else ""

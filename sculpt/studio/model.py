@@ -20,9 +20,9 @@ import json
 from dataclasses import dataclass, field
 
 #: top-level fields of design.json in the schema's order (schemas/design.v1.schema.json)
-TOP_LEVEL_ORDER = ("schema", "version", "mesh", "units", "scale", "fit_size", "up", "placement", "base_height_mm",
-                   "pedestal", "fill_holes_fraction", "overlap_rings", "snap_tolerance_mm", "geodesic", "strokes",
-                   "patches", "patch_order", "tool")
+TOP_LEVEL_ORDER = ("schema", "version", "mesh", "units", "scale", "fit_size", "up", "up_tilt_deg", "placement",
+                   "base_height_mm", "pedestal", "fill_holes_fraction", "overlap_rings", "snap_tolerance_mm",
+                   "geodesic", "strokes", "patches", "patch_order", "tool")
 #: per-patch fields in the schema's order ($defs.patch)
 PATCH_ORDER = ("corners", "corner_tolerance_mm", "distribution", "n_paths", "spacing_mm", "min_overlap", "step_mm",
                "max_normal_turn_deg", "max_frame_turn_deg_per_mm", "path_order", "style", "blade", "tool",
