@@ -31,6 +31,7 @@ from sculpt.simulate.fidelity import untouched_text
 from sculpt.simulate.simulation import carve, table_turns
 from sculpt.geometry.mesh_out import encode_ply
 from sculpt.geometry.pedestal import Pedestal
+from sculpt.reach.reasons import PEDESTAL_JOIN
 from sculpt.core.trajectory import CUT
 from sculpt.simulate.cut_speed import CutSpeedField
 from sculpt.simulate.preview import CutSpeedColours, render_preview
@@ -237,7 +238,8 @@ def run(args) -> int:
     title = f"{Path(patches.meta['params'].get('mesh') or 'model').stem}: predicted carving from {kind}"
     png = render_preview(V, F, sim.V, sim.F, lambda P: sim.deviation(P, on_target=True), incline, o, title, width_px=int(settings["preview_px"]),
                          scale_mm=_colour_scale(o, settings),
-                         within_mm=settings["within_mm"], unreachable=None if reach is None else reach[0] > 0,
+                         within_mm=settings["within_mm"],
+                         unreachable=None if reach is None else (reach[0] > 0) & (reach[0] != PEDESTAL_JOIN),
                          cut_speed=_cut_speed_colours(art, poses, pose_tool, tool_list, cell, settings)
                          if args.cut_speed_colours else None)
 

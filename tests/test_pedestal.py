@@ -296,3 +296,28 @@ def test_a_join_takes_in_the_islands_it_cuts_off():
     # a stroke on the cell keeps it in its patch
     kept = join_islands(MeshGraph(V, F), label, ring, np.flatnonzero(cell)[:1])
     assert np.array_equal(kept, ring)
+
+
+def test_the_stages_carry_the_stem_to_the_simulated_carving(sphere_reach):
+    """decompose -> init-paths -> tool-directions -> simulate --reach on the sphere: fidelity.json
+    reports the join apart, the carved clay holds the stem under the sphere."""
+    from stages.cli import main
+
+    d = sphere_reach
+    (d / "design-paths.json").write_text(json.dumps({**json.loads((d / "design.json").read_text()),
+                                                     "patches": {"*": {"n_paths": 6}}, "tool": "rect-10"}))
+    common = ["--design", str(d / "design-paths.json"), "--cell", str(d / "cell.json")]
+    assert main(["init-paths", "-q", "--patches", str(d / "patches.npz"), *common, "-o", str(d / "tp.npz")]) == 0
+    assert main(["tool-directions", "-q", "--toolpaths", str(d / "tp.npz"), *common, "-o", str(d / "poses.npz")]) == 0
+    assert main(["simulate", "-q", "--patches", str(d / "patches.npz"), "--cell", str(d / "cell.json"), "--poses",
+                 str(d / "poses.npz"), "--reach", str(d / "reach.npz"), "-o", str(d / "sim" / "carved.ply")]) == 0
+    o = load_json(d / "sim" / "fidelity.json", "sculpt.fidelity")["overall"]
+    p = load_npz(d / "patches.npz", "sculpt.patches")
+    _, area = face_normals(p["vertices"], p["faces"])
+    join = p["face_label"] < 0
+    assert o["pedestal_join_fraction"] == pytest.approx(area[join].sum() / area.sum(), rel=0.05)
+    assert o["area_cm2"] == pytest.approx(area[~join].sum() * 1e4, rel=0.02)
+    carved = trimesh.load(d / "sim" / "carved.ply")
+    # the stem's clay, from the turntable top up to the sphere, is in the carved solid
+    mid = carved.vertices[np.abs(carved.vertices[:, 2] - 0.012) < 0.001]
+    assert len(mid) and np.hypot(mid[:, 0], mid[:, 1]).max() == pytest.approx(0.5 * STEM_D_MM * 1e-3, abs=6e-4)
