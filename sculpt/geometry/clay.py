@@ -159,7 +159,6 @@ class Clay:
             self._last[key] = (P.copy(), cut_in.copy(), out)
         return out
 
-
     def _join_stem(self, P, cut, dT, dW, g, gW, near) -> np.ndarray:
         """The stem joined to T and W in place (the smaller distance and its gradient); the
         points answered exactly: those of the mesh's answer, and those the stem is nearer
