@@ -107,7 +107,8 @@ def run(args) -> int:
                        patches.meta["mesh_sha256"], cell_cfg["_sha256"], poses.sha256,
                        np.asarray(patches["vertices"], np.float64), np.asarray(patches["faces"], np.int64),
                        np.asarray(patches["face_label"]), patches.ragged("patch_faces"),
-                       job_poses(poses, [poses.meta["tools"][int(i)]["name"] for i in poses["path_tool"]]))
+                       job_poses(poses, [poses.meta["tools"][int(i)]["name"] for i in poses["path_tool"]]),
+                       patches.meta.get("pedestal"))
     if args.merge is not None:
         return _merge(args, out, job_in, patches_with_paths(poses["path_patch"]), cell.nq)
     if args.reuse and patch is not None and _reuse(out, patch, job_in):

@@ -321,3 +321,19 @@ def test_the_stages_carry_the_stem_to_the_simulated_carving(sphere_reach):
     # the stem's clay, from the turntable top up to the sphere, is in the carved solid
     mid = carved.vertices[np.abs(carved.vertices[:, 2] - 0.012) < 0.001]
     assert len(mid) and np.hypot(mid[:, 0], mid[:, 1]).max() == pytest.approx(0.5 * STEM_D_MM * 1e-3, abs=6e-4)
+
+
+def test_a_patchs_fingerprint_holds_the_stem(sphere):
+    """optimise --reuse keeps a part only for the same clay: the stem is in its fingerprint (and a
+    model without one keeps the fingerprint it had)."""
+    from sculpt.optimise.merge import patch_inputs_sha256
+
+    p = load_npz(sphere / "patches.npz", "sculpt.patches")
+    poses = {"path_offsets": np.array([0, 2]), "path_patch": np.array([0]), "path_tool_name": ["rect-10"],
+             "position": np.zeros((2, 3)), "rotation": np.tile(np.eye(3), (2, 1, 1))}
+    args = (p["vertices"], p["faces"], p["face_label"], p.ragged("patch_faces")[0], 0, "all", poses, {}, "v")
+    bare = patch_inputs_sha256(*args)
+    assert patch_inputs_sha256(*args, None) == bare
+    stem = dict(p.meta["pedestal"])
+    assert patch_inputs_sha256(*args, stem) != bare
+    assert patch_inputs_sha256(*args, {**stem, "shape": "box"}) != patch_inputs_sha256(*args, stem)

@@ -67,7 +67,8 @@ def patches_with_paths(path_patch: np.ndarray) -> list[int]:
 
 
 def patch_inputs_sha256(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, patch_faces: np.ndarray,
-                        patch_id: int, patch_name: str, poses: dict, cell: dict, sculpt_version: str) -> str:
+                        patch_id: int, patch_name: str, poses: dict, cell: dict, sculpt_version: str,
+                        pedestal: dict | None = None) -> str:
     """sha256 of everything the optimisation of patch ``patch_id`` alone reads.
 
     That is what :func:`.patch.optimise_patches` with ``only=[patch_id]`` reads: the mesh (V (V, 3) m,
@@ -76,7 +77,8 @@ def patch_inputs_sha256(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, pa
     ``patch_faces`` (its row of the patches.npz CSR); the indices, TCP poses, roughing offsets and
     tool names of its paths (``poses`` as for ``optimise_patches``); ``cell``, the loaded cell.json
     with its defaults filled (robot, tools, obstacles, settings; without the loader's private keys);
-    the sculpt version. Two runs with the same value write the same trajectory, whatever else in
+    the sculpt version; a pedestal's stem (patches.npz ``meta.pedestal``, part of the clay), when
+    the model stands on one. Two runs with the same value write the same trajectory, whatever else in
     the poses (the other patches' paths) changed.
     """
     off, pp = np.asarray(poses["path_offsets"]), np.asarray(poses["path_patch"])
@@ -93,6 +95,8 @@ def patch_inputs_sha256(V: np.ndarray, F: np.ndarray, face_label: np.ndarray, pa
            "cut_before": [p for p in patches_with_paths(pp) if p < patch_id],
            "tools": [poses["path_tool_name"][k] for k in ks], "cell": cell,
            "sculpt_version": sculpt_version}
+    if pedestal is not None:
+        doc["pedestal"] = pedestal
     return hashlib.sha256(canonical_json(doc).encode()).hexdigest()
 
 

@@ -39,7 +39,8 @@ class JobInputs:
     filled); cell_cfg : the loaded cell.json; joint_names, tools (:func:`..robot.tool.describe_tools`),
     patch_names : as the trajectory meta lists them; mesh_sha256, cell_sha256, poses_sha256 : the
     inputs' fingerprints; V (V, 3) m, F (F, 3), face_label (F,), patch_faces (per patch its faces),
-    poses (:func:`job_poses`) : what a patch's optimisation reads, for its part's fingerprint.
+    poses (:func:`job_poses`) : what a patch's optimisation reads, for its part's fingerprint;
+    pedestal : patches.npz ``meta.pedestal`` (the stem in the clay), or None.
     """
 
     inputs: dict
@@ -56,6 +57,7 @@ class JobInputs:
     face_label: np.ndarray
     patch_faces: list
     poses: dict
+    pedestal: dict | None = None
 
     def trajectory_meta(self, patch_name: str | None, feasible: bool, patches_optimised: list) -> dict:
         """The meta of a trajectory of these inputs: the whole job's when ``patch_name`` is None,
@@ -65,7 +67,7 @@ class JobInputs:
             pid = self.patch_names.index(patch_name)
             part = {"patch_inputs_sha256": patch_inputs_sha256(
                 self.V, self.F, self.face_label, self.patch_faces[pid], pid, patch_name, self.poses,
-                public(self.cell_cfg), __version__)}
+                public(self.cell_cfg), __version__, self.pedestal)}
         return make_meta("sculpt.trajectory", 1, self.inputs, {"optimise": self.params, "patch": patch_name},
                          joint_names=list(self.joint_names), tools=self.tools, patch_names=self.patch_names,
                          mesh_sha256=self.mesh_sha256, cell_sha256=self.cell_sha256,
