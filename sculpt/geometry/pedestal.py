@@ -6,11 +6,11 @@ reaches its underside. The stem is a vertical prism (a cylinder, or a box of squ
 from the turntable top z = 0 up into the model. Its axis goes through the *join*: the lowest
 point of the model on the vertical through the design's ``join_point`` (mesh coordinates), or
 under the model's lowest point by default (the middle of its lowest vertices: a flat bottom's
-centre). The model is placed with the join over the
-turntable's axis, ``height_mm`` above its top; the stem reaches up to where its whole footprint
-is inside the model (the highest point of the model's underside over the footprint), so that it
-is one piece of clay with it. That underside may rise at most the stem's half width above the
-join: a vertical beside it would meet the model's far side (a ring's, through its hole).
+centre). The model is placed with the join over the turntable's axis, ``height_mm`` above its
+top; the stem reaches up to where its whole footprint is inside the model (the highest point of
+the model's underside over the footprint), so that it is one piece of clay with it. That
+underside may rise at most the stem's half width above the join: a vertical beside it would
+meet the model's far side (a ring's, through its hole).
 
 The stem is clay that is neither cut nor hit: the workpiece model (:class:`.clay.Clay`) and the
 stock of the simulated carving take it in, by its exact signed distance (:meth:`Pedestal.signed`).
@@ -26,9 +26,8 @@ import numpy as np
 
 from ..core.errors import UserError
 from .mesh import workpiece_transform
+from .rays import ray_hit
 
-#: shapes of the stem's section
-SHAPES = ("cylinder", "box")
 #: vertices within this fraction of the model's height of its lowest are its lowest: their middle
 #: is the default join (a flat bottom's centre, not one of its corners)
 LOWEST_FRACTION = 1e-3
@@ -116,22 +115,15 @@ class Pedestal:
 
 def lowest_hits(V: np.ndarray, F: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Height (N,) of the lowest point of the mesh (V, F) on the vertical line through each point
-    of xy (N, 2); NaN where the line misses it. The faces are tested in x, y by barycentric
-    coordinates (edge-on faces are skipped), all faces per point."""
+    of xy (N, 2): the first hit of a ray up from below the mesh (:func:`.rays.ray_hit`); NaN where
+    the line misses it."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    e1, e2 = (B - A)[:, :2], (C - A)[:, :2]
-    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    ok = np.abs(det) > 1e-24
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    below = float(V[:, 2].min()) - 1.0
     out = np.full(len(xy), np.nan)
-    for i, p in enumerate(xy):
-        s = p - A[:, :2]
-        u = (s[:, 0] * e2[:, 1] - s[:, 1] * e2[:, 0]) * inv
-        v = (e1[:, 0] * s[:, 1] - e1[:, 1] * s[:, 0]) * inv
-        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
-        if hit.any():
-            out[i] = float(np.min(A[hit, 2] + u[hit] * (B[hit, 2] - A[hit, 2]) + v[hit] * (C[hit, 2] - A[hit, 2])))
+    for i, (x, y) in enumerate(xy.tolist()):
+        hit = ray_hit(V, F, (x, y, below), (0.0, 0.0, 1.0))
+        if hit is not None:
+            out[i] = float(hit[0][2])
     return out
 
 
