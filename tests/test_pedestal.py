@@ -337,3 +337,14 @@ def test_a_patchs_fingerprint_holds_the_stem(sphere):
     stem = dict(p.meta["pedestal"])
     assert patch_inputs_sha256(*args, stem) != bare
     assert patch_inputs_sha256(*args, {**stem, "shape": "box"}) != patch_inputs_sha256(*args, stem)
+
+
+@pytest.mark.parametrize("shape, volume", [("cylinder", np.pi * 0.005 ** 2 * 0.025), ("box", 0.01 ** 2 * 0.025)])
+def test_the_studio_draws_the_stem_as_a_closed_solid(shape, volume):
+    from sculpt.studio.scene import stem_mesh
+
+    V, F = stem_mesh(Pedestal(shape, np.array([0.01, 0.0]), 0.005, 0.02, 0.025, 0.002))
+    m = trimesh.Trimesh(V, F)
+    assert m.is_watertight
+    assert abs(m.volume) == pytest.approx(volume, rel=2e-3)           # 96 segments round the cylinder
+    assert np.allclose(V.min(axis=0), [0.005, -0.005, 0.0]) and np.allclose(V.max(axis=0), [0.015, 0.005, 0.025])

@@ -190,6 +190,8 @@ class StudioApp(ViserView):
         else:
             parts = [(f"/target/patch-{k}", F[s.dec.face_label == k], sc.patch_colour(k))
                      for k in range(len(s.dec.patch_names))]
+            parts.append(("/target/pedestal-join", F[s.dec.face_label < 0], sc.CLAY))
+            self._draw_stem(s.dec.pedestal)
             self.patch.options = tuple(s.dec.patch_names)
             if s.selected_patch:
                 self.patch.value = s.selected_patch
@@ -206,6 +208,14 @@ class StudioApp(ViserView):
             h = self.scene.add_mesh_simple(name, V, faces, color=colour, side="double", **NO_SHADOWS)
             h.on_click(self._clicked)
             self._patch_handles.append(h)
+
+    def _draw_stem(self, stem) -> None:
+        """A pedestal's stem under the model (none without one)."""
+        if stem is None:
+            self.scene.remove_by_name("/target/stem")
+            return
+        Vs, Fs = sc.stem_mesh(stem)
+        self.scene.add_mesh_simple("/target/stem", Vs, Fs, color=sc.CLAY, side="double", **NO_SHADOWS)
 
     def _clicked(self, event) -> None:
         self.session.click(np.asarray(event.ray_origin), np.asarray(event.ray_direction))

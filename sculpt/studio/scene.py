@@ -14,6 +14,8 @@ PALETTE = np.array([[141, 211, 199], [255, 255, 179], [190, 186, 218], [251, 128
                     [204, 235, 197], [255, 237, 111]], dtype=np.uint8)
 #: the target before it is decomposed
 NEUTRAL = (200, 200, 200)
+#: a pedestal's stem and the target faces it joins (no patch)
+CLAY = (176, 132, 96)
 STROKE = (220, 30, 30)
 SELECTED = (30, 30, 220)
 #: thickness of drawn toolpaths (m)
@@ -83,6 +85,21 @@ def cylinder(radius: float, z0: float, z1: float) -> tuple[np.ndarray, np.ndarra
     bottom = np.stack([np.full(n, 2 * n), j, i], 1)
     top = np.stack([np.full(n, 2 * n + 1), n + i, n + j], 1)
     return V, np.concatenate([side, bottom, top])
+
+
+def stem_mesh(stem) -> tuple[np.ndarray, np.ndarray]:
+    """A pedestal's stem (:class:`sculpt.geometry.pedestal.Pedestal`, workpiece frame) as a closed
+    mesh from the turntable top to the stem's top: vertices (n, 3), faces (m, 3)."""
+    if stem.shape == "cylinder":
+        V, F = cylinder(stem.half_width, 0.0, stem.top)
+    else:
+        h = stem.half_width
+        V = np.array([[x, y, z] for z in (0.0, stem.top) for x, y in ((-h, -h), (h, -h), (h, h), (-h, h))])
+        i = np.arange(4)
+        j = (i + 1) % 4
+        F = np.concatenate([np.stack([i, j, 4 + j], 1), np.stack([i, 4 + j, 4 + i], 1),
+                            [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7]]])
+    return V + [stem.centre[0], stem.centre[1], 0.0], F
 
 
 def box_segments(lo, hi) -> np.ndarray:
