@@ -11,7 +11,8 @@ from ..core import log
 from ..core.artefacts import ragged
 from ..core.errors import UserError
 from ..geometry.geodesic import distance_fields
-from ..geometry.mesh import apply_transform, clean_mesh, workpiece_transform
+from ..geometry.mesh import apply_transform, clean_mesh
+from ..geometry.pedestal import Pedestal, place_model
 from ..geometry.surface import SurfaceDistance
 from .graph import MeshGraph
 from .growth import grow_core_patches, largest_disk_overlap, overlap_patches
@@ -23,6 +24,8 @@ WHOLE_MESH = "all"
 #: design.json fields that shape the decomposition (recorded in params)
 DESIGN_FIELDS = ("units", "scale", "fit_size", "up", "placement", "base_height_mm", "fill_holes_fraction",
                  "overlap_rings", "snap_tolerance_mm", "geodesic")
+#: optional design.json fields that shape it (recorded in params where given; absent: none)
+OPTIONAL_FIELDS = ("up_tilt_deg", "pedestal")
 
 #: Strokes are sampled every this many mean edge lengths, so (nearly) every face a stroke crosses
 #: holds a sample.
@@ -60,6 +63,8 @@ class Decomposition:
     stroke_patch: np.ndarray
     summary: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    pedestal: Pedestal | None = None
+    pedestal_join: np.ndarray | None = None    #: (F,) bool: the faces the stem joins (in no patch)
 
 
 @dataclass
@@ -100,10 +105,10 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     Raises ``UserError`` (field paths into design.json) for stroke points off
     the surface, touching strokes of different names, or faces no stroke reaches.
     """
-    T = workpiece_transform(V_raw, design["units"], design["scale"], design["fit_size"], design["up"],
-                            design["placement"], design["base_height_mm"] * 1e-3)
+    T, stem = place_model(V_raw, F_raw, design)
     clean = clean_mesh(apply_transform(T, V_raw), F_raw, hole_fraction=design["fill_holes_fraction"])
     V, F = clean.vertices, clean.faces
+    join = stem.join_faces(V, F) if stem is not None else np.zeros(len(F), bool)
     log.debug("decompose: mesh cleaned")
     graph = MeshGraph(V, F)
     log.debug("decompose: mesh graph built")
@@ -112,8 +117,11 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
     warnings = hygiene_warnings(clean.hygiene)
     strokes_in = design.get("strokes", [])
     core = core_patches(V, F, T, graph, strokes_in, design) if strokes_in else whole_mesh_patch(V, F)
+    if stem is not None:
+        join = join_islands(graph, core.label, join, core.strokes.face)
+    core.label[join] = -1
     warnings += unused_settings_warnings(design, core.names)
-    shapes = patch_shapes(graph, core, int(design["overlap_rings"]), warnings)
+    shapes = patch_shapes(graph, core, int(design["overlap_rings"]), warnings, excluded=join)
     log.debug("decompose: topology done")
     summary = {
         "count": len(strokes_in),
@@ -134,7 +142,27 @@ def decompose(V_raw: np.ndarray, F_raw: np.ndarray, design: dict) -> Decompositi
         core_is_disk=np.asarray(shapes.core_is_disk, dtype=bool),
         core_euler=np.asarray(shapes.core_euler, dtype=np.int64), patch_rings=shapes.rings,
         patch_names=list(core.names), hygiene=clean.hygiene, strokes=core.strokes,
-        stroke_patch=core.stroke_group.astype(np.int64), summary=summary, warnings=warnings)
+        stroke_patch=core.stroke_group.astype(np.int64), summary=summary, warnings=warnings,
+        pedestal=stem, pedestal_join=join if stem is not None else None)
+
+
+def join_islands(graph: MeshGraph, label: np.ndarray, join: np.ndarray, strokes: np.ndarray) -> np.ndarray:
+    """The pedestal's ``join`` (F,) with the islands it cuts off: its faces are chosen one by one
+    (by centroid), so its rim is ragged, and a core patch's face may be left joined to the rest of
+    its patch through a vertex only. A piece of a core patch outside the join that holds none of
+    the patch's stroke faces, is not its largest and is no larger than the join is taken into it."""
+    out = join.copy()
+    for p in np.unique(label[label >= 0]).tolist():
+        core = (label == p) & ~join
+        n, piece = graph.pieces(core)
+        if n < 2:
+            continue
+        ids, size = np.unique(piece[core], return_counts=True)
+        anchored = set(piece[strokes[label[strokes] == p]].tolist()) | {int(ids[np.argmax(size)])}
+        for i, s in zip(ids.tolist(), size.tolist()):
+            if i not in anchored and s <= join.sum():
+                out |= core & (piece == i)
+    return out
 
 
 def hygiene_warnings(hy: dict) -> list[str]:
@@ -216,12 +244,14 @@ def unused_settings_warnings(design: dict, patch_names: list) -> list[str]:
     return warnings
 
 
-def patch_shapes(graph: MeshGraph, core: CorePatches, rings: int, warnings: list) -> PatchShapes:
+def patch_shapes(graph: MeshGraph, core: CorePatches, rings: int, warnings: list,
+                 excluded: np.ndarray | None = None) -> PatchShapes:
     """Steps 6-7: every core patch grown by ``rings`` rings of overlap (fewer where that keeps a
-    disk core a disk), and the topology of each; appends what a person should know to ``warnings``."""
+    disk core a disk), never onto the ``excluded`` (F,) faces (the pedestal's join), and the
+    topology of each; appends what a person should know to ``warnings``."""
     label, names, G = core.label, core.names, len(core.names)
     shapes = PatchShapes(faces=[], rings=np.full(G, rings, dtype=np.int64))
-    shapes.faces = overlap_patches(graph, label, G, shapes.rings, protected=core.strokes.face)
+    shapes.faces = overlap_patches(graph, label, G, shapes.rings, protected=core.strokes.face, excluded=excluded)
     log.debug("decompose: overlap grown")
     for p in range(G):
         loops, chi, disk = graph.topology(shapes.faces[p])
@@ -229,7 +259,8 @@ def patch_shapes(graph: MeshGraph, core: CorePatches, rings: int, warnings: list
         if cdisk and not disk:
             # the overlap wraps the patch around a hole of the mesh (or closes it up): use as
             # many rings as keep it a disk; the core itself is one
-            r, faces_r, loops_r, chi_r, disk_r = largest_disk_overlap(graph, label == p, rings, core.strokes.face)
+            r, faces_r, loops_r, chi_r, disk_r = largest_disk_overlap(graph, label == p, rings, core.strokes.face,
+                                                                      excluded)
             warnings.append(f"patch {names[p]!r}: {rings} overlap rings would make it a non-disk "
                             f"({len(loops)} boundary loops, Euler characteristic {chi}: it wraps around a "
                             f"hole or closes up); using {r} rings for this patch")
