@@ -9,7 +9,7 @@ from scipy.optimize import least_squares
 
 from sculpt.core.artefacts import schema_defaults
 from sculpt.optimise.residuals import QUADRATIC, Assembly, Residual
-from sculpt.optimise.solver import newton
+from sculpt.optimise.solver import UNSETTLED_MIN_ITERATIONS, newton
 
 T, NQ = 12, 2
 #: the defaults, with a decrease test tight enough to check the minimisers found to 1e-6 (the
@@ -292,9 +292,9 @@ def test_a_run_that_cannot_converge_within_its_cap_is_capped():
 
 def test_a_step_that_is_not_settled_does_not_converge():
     """The decrease and step tests converge only where the caller's ``settled`` holds: with it
-    never holding, the run ends where the decrease test would have ended it, but stalled (reason
-    unsettled: the energy stopped falling with a penalty still violated, for the repair to take
-    over), and the step test never ends it."""
+    never holding, the run is judged only after UNSETTLED_MIN_ITERATIONS, then ends by the decrease
+    test stalled (reason unsettled: the energy stopped falling with a penalty still violated, for
+    the repair to take over), and the step test never ends it; a warm start converges there."""
     q0 = np.zeros((T, NQ))
     fixed = np.zeros((T, NQ), bool)
     params = {**PARAMS, "grad_tol": 1e-300}
@@ -302,7 +302,10 @@ def test_a_step_that_is_not_settled_does_not_converge():
     by_decrease = newton(evaluate, q0, fixed, {**params, "step_tol_rad": 1e-300}, max_iterations=30)
     assert (by_decrease.status, by_decrease.reason) == ("converged", "decrease")
     r = newton(evaluate, q0, fixed, params, max_iterations=30, settled=lambda asm: False)
-    assert (r.status, r.reason, r.iterations) == ("stalled", "unsettled", by_decrease.iterations)
+    judged = max(by_decrease.iterations, UNSETTLED_MIN_ITERATIONS + 1)      # two small steps from then on
+    assert (r.status, r.reason, r.iterations) == ("stalled", "unsettled", judged)
     # a step test that every step passes does not end it either
     loose = newton(evaluate, q0, fixed, {**params, "step_tol_rad": 10.0}, max_iterations=30, settled=lambda asm: False)
-    assert (loose.status, loose.reason, loose.iterations) == ("stalled", "unsettled", by_decrease.iterations)
+    assert (loose.status, loose.reason, loose.iterations) == ("stalled", "unsettled", judged)
+    warm = newton(evaluate, q0, fixed, params, max_iterations=30, settled=lambda asm: False, warm=True)
+    assert (warm.status, warm.iterations) == ("converged", judged)

@@ -87,13 +87,14 @@ class PatchSolve:
         """One Newton run from q (T, nq) with ``fixed`` (T, nq) held, on the energy at the current
         weights, its configurations between points planned for q's steps; with ``doc``, its report
         entry joins the phases; ``warm``: the run only seeds the next one, and its decrease and step
-        tests count whatever its penalties (the next run settles them). Returns the solver's result."""
+        tests converge whatever its penalties (the next run settles them; see :func:`.solver.newton`).
+        Returns the solver's result."""
         model = self.model.with_weights(self.weights).planned(q, self.floor)
         data = model.create_data()
         self.progress.extend(iterations, name)
-        settled = None if warm else self._settled(self.weights)
         r = newton(lambda x, d: evaluate(model, data, x, d)[0], q, fixed, self.p, f"{self.label} {name}",
-                   iterations, settled=settled, bounds=(self.cell.lower, self.cell.upper), progress=self.progress)
+                   iterations, settled=self._settled(self.weights), bounds=(self.cell.lower, self.cell.upper),
+                   progress=self.progress, warm=warm)
         self.progress.update(int(iterations) - r.iterations)      # the iterations the run did not need
         if doc is not None:
             self.phases.append(phase_doc(doc, r))

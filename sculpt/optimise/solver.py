@@ -24,9 +24,10 @@ Stops by the first of these tests (the reason goes to :attr:`SolveResult.reason`
   more steps of these weights will not clear it (the caller's repair raises them);
 - ``capped``, reason ``cap``: the iteration cap is reached first.
 
-The decrease and step tests count a step only where the caller's ``settled`` holds (the hard
-constraints' penalties all but zero): a run that slows down while a constraint is still violated
-is not converged, it goes on to its cap, where the caller's repair can take over. The gradient
+The decrease and step tests converge only where the caller's ``settled`` holds (the hard
+constraints' penalties all but zero) or the run is a warm start; a run whose penalties have not
+settled is judged only after ``UNSETTLED_MIN_ITERATIONS`` (far from feasible, its steps take a
+small share of a large energy while it still gets somewhere). The gradient
 test needs no such guard: a stationary point stays one, whatever the penalties cost there.
 
 Fixed variables (the rest poses, a quantised turntable) are kept by zeroing
@@ -208,6 +209,8 @@ DAMPING_UP, DAMPING_SHORT, DAMPING_DOWN = 10.0, 2.0, 3.0
 BACKTRACK_LOW, BACKTRACK_HIGH, NONFINITE_CUT = 0.25, 0.5, 0.1
 #: accepted steps in a row that the decrease or the step test must pass to converge
 SMALL_STEPS_TO_CONVERGE = 2
+#: iterations a run whose penalties have not settled gets before its decrease and step tests count
+UNSETTLED_MIN_ITERATIONS = 10
 
 
 def _held_system(HB: np.ndarray, moving: np.ndarray) -> np.ndarray:
@@ -306,7 +309,8 @@ def _box(q: np.ndarray, free: np.ndarray, bounds):
 
 
 def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str = "",
-           max_iterations: int | None = None, settled=None, bounds=None, progress=None) -> SolveResult:
+           max_iterations: int | None = None, settled=None, bounds=None, progress=None,
+           warm: bool = False) -> SolveResult:
     """Minimise the energy from q0 (T, nq).
 
     evaluate(q, derivatives) -> Assembly; ``fixed`` (T, nq) bool mask of variables held.
@@ -319,7 +323,8 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     competes with the others, and raised penalty weights could trade a joint past its limit
     against a contact).
     ``progress``: a :class:`sculpt.core.log.Progress` told of every iteration (each iteration's
-    figures go to ``log.info``).
+    figures go to ``log.info``). ``warm``: the run only seeds the next one; its decrease and step
+    tests converge whether or not ``settled`` holds (after UNSETTLED_MIN_ITERATIONS where not).
     """
     t0 = time.perf_counter()
     evaluate = _Counted(evaluate)
@@ -374,9 +379,13 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             progress.update(1, f"E={E:.4g}")
         radius = next_radius(radius, step, alpha >= 1.0, max_step)
         holds = settled is None or settled(asm)
-        small = {"decrease": holds and (E_old - E) < rel_tol * max(abs(V_old), TINY_ENERGY),
-                 "step": holds and alpha >= 1.0 and step < step_tol,
-                 "unsettled": not holds and (E_old - E) < rel_tol * max(abs(V_old), TINY_ENERGY)}
+        # a run with a penalty violated is judged only after UNSETTLED_MIN_ITERATIONS: far from
+        # feasible, its steps take a small share of a large energy while it still gets somewhere
+        judged = holds or it >= UNSETTLED_MIN_ITERATIONS
+        small_decrease = judged and (E_old - E) < rel_tol * max(abs(V_old), TINY_ENERGY)
+        small = {"decrease": small_decrease and (holds or warm),
+                 "step": judged and (holds or warm) and alpha >= 1.0 and step < step_tol,
+                 "unsettled": small_decrease and not (holds or warm)}
         in_row = {k: in_row.get(k, 0) + 1 if v else 0 for k, v in small.items()}
         passed = next((k for k, n in in_row.items() if n >= SMALL_STEPS_TO_CONVERGE), None)
         if passed is not None:
