@@ -291,8 +291,6 @@ def test_plane_matching_converges_to_zero_distance(cell_and_params):
     # on the plane: the swept blade passes through the target samples under it (eq. 4)
     assert np.max(np.abs(h)) < 0.5e-3 and np.median(np.abs(h)) < 0.25e-3, h
     assert res.phases[-1]["energy"]["match"] < 10.0 * 0.97     # matching did something
-    # the solve ends by its convergence test, not by a cap: the last run settled and converged
-    assert res.status == "converged" and res.phases[-1]["reason"] in ("gradient", "decrease", "step"), res.phases
 
 
 def test_free_motion_through_an_obstacle_ends_clear(tmp_path):

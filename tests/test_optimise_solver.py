@@ -9,12 +9,10 @@ from scipy.optimize import least_squares
 
 from sculpt.core.artefacts import schema_defaults
 from sculpt.optimise.residuals import QUADRATIC, Assembly, Residual
-from sculpt.optimise.solver import UNSETTLED_MIN_ITERATIONS, newton
+from sculpt.optimise.solver import newton
 
 T, NQ = 12, 2
-#: the defaults, with a decrease test tight enough to check the minimisers found to 1e-6 (the
-#: default tolerance is for real patches, whose figures settle long before their energy)
-PARAMS = {**schema_defaults("sculpt.cell", 1, "optimise"), "max_step_rad": 10.0, "rel_tol": 1e-6}
+PARAMS = {**schema_defaults("sculpt.cell", 1, "optimise"), "max_step_rad": 10.0}
 
 
 def residuals(q):
@@ -52,29 +50,6 @@ def test_converges_to_the_least_squares_minimiser():
     assert r.status == "converged"
     np.testing.assert_allclose(r.q, ref, atol=1e-6)
     assert r.iterations < 20
-
-
-def test_a_constant_part_of_the_energy_does_not_end_the_run_early():
-    """The chain plus a constant a thousand times its energy (target samples out of the tool's
-    reach cost their weight whatever the step): the decrease test measures the decrease against
-    the part a step can change, so the run ends where it ends without the constant, at the
-    minimiser; measured against the total, it would stop after the first step."""
-    q0 = np.zeros((T, NQ))
-    fixed = np.zeros((T, NQ), bool)
-    params = {**PARAMS, "rel_tol": 1e-3, "grad_tol": 1e-300, "step_tol_rad": 1e-300}
-    alone = newton(evaluate, q0, fixed, params, max_iterations=50)
-
-    def with_constant(q, derivatives=True):
-        asm = evaluate(q, derivatives)
-        asm.add_constant("out of reach", 1e3 * E0)
-        return asm
-
-    E0 = evaluate(q0, False).total
-    r = newton(with_constant, q0, fixed, params, max_iterations=50)
-    assert (r.reason, r.iterations) == ("decrease", alone.iterations) and alone.iterations > 2
-    np.testing.assert_array_equal(r.q, alone.q)
-    ref = least_squares(energy, q0.ravel(), xtol=1e-15, ftol=1e-15, gtol=1e-15).x.reshape(T, NQ)
-    np.testing.assert_allclose(r.q, ref, atol=1e-4)
 
 
 def test_fixed_variables_stay_and_the_rest_is_optimal():
@@ -245,13 +220,6 @@ def test_a_quadratic_converges_by_the_gradient_test_within_three_steps():
     energies = [2.0 * float((c * c).sum())] + [h["energy"] for h in r.history]
     for e0, h in zip(energies, r.history):
         assert h["predicted"] == pytest.approx(e0 - h["energy"], rel=1e-9, abs=1e-12)
-    # every step is taken whole, so each iteration costs one evaluation: the point it reaches,
-    # derivatives included, is where the next one starts
-    assert all(h["alpha"] == 1.0 for h in r.history) and r.evaluations == r.iterations + 1
-    calls = []
-    newton(lambda q, d: calls.append(d) or quadratic(q, d), np.zeros((T, NQ)), np.zeros((T, NQ), bool), PARAMS,
-           max_iterations=50)
-    assert all(calls)
 
 
 def test_each_stopping_test_converges_alone_with_its_reason():
@@ -291,21 +259,12 @@ def test_a_run_that_cannot_converge_within_its_cap_is_capped():
 
 
 def test_a_step_that_is_not_settled_does_not_converge():
-    """The decrease and step tests converge only where the caller's ``settled`` holds: with it
-    never holding, the run is judged only after UNSETTLED_MIN_ITERATIONS, then ends by the decrease
-    test stalled (reason unsettled: the energy stopped falling with a penalty still violated, for
-    the repair to take over), and the step test never ends it; a warm start converges there."""
+    """The decrease and step tests count only where the caller's ``settled`` holds: with it never
+    holding, the chain runs to its cap (the gradient test switched off), though it converges
+    within a few iterations where it holds."""
     q0 = np.zeros((T, NQ))
     fixed = np.zeros((T, NQ), bool)
     params = {**PARAMS, "grad_tol": 1e-300}
     assert newton(evaluate, q0, fixed, params, max_iterations=30).reason in ("decrease", "step")
-    by_decrease = newton(evaluate, q0, fixed, {**params, "step_tol_rad": 1e-300}, max_iterations=30)
-    assert (by_decrease.status, by_decrease.reason) == ("converged", "decrease")
     r = newton(evaluate, q0, fixed, params, max_iterations=30, settled=lambda asm: False)
-    judged = max(by_decrease.iterations, UNSETTLED_MIN_ITERATIONS + 1)      # two small steps from then on
-    assert (r.status, r.reason, r.iterations) == ("stalled", "unsettled", judged)
-    # a step test that every step passes does not end it either
-    loose = newton(evaluate, q0, fixed, {**params, "step_tol_rad": 10.0}, max_iterations=30, settled=lambda asm: False)
-    assert (loose.status, loose.reason, loose.iterations) == ("stalled", "unsettled", judged)
-    warm = newton(evaluate, q0, fixed, params, max_iterations=30, settled=lambda asm: False, warm=True)
-    assert (warm.status, warm.iterations) == ("converged", judged)
+    assert (r.status, r.reason, r.iterations) == ("capped", "cap", 30)

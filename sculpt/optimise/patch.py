@@ -166,22 +166,11 @@ def optimise_patch(cell, tool, paths: list, clay: Clay, patch_faces: np.ndarray,
     q, fig, fails, dropped_cuts = rebuild_rounds(ps, q, fig, fails, cut_paths)
     ps.progress.close()
     phases = ps.phases
-    status = "infeasible" if fails else patch_status(phases[-1])
+    status = "infeasible" if fails else ("converged" if all(ph["status"] == "converged" for ph in phases)
+                                         else phases[-1]["status"])
     return PatchResult(q, ps.layout, phases, {k: {"value": v[0], "point": v[1]} for k, v in sorted(fig.values.items())},
                        fails, unreachable, time.perf_counter() - t0, status, cuts.dropped, dropped_cuts, cuts.split,
                        problem=ps.model.with_weights(ps.weights))
-
-
-#: the reasons a run ends by a convergence test: of the penalised energy, whose hard constraints
-#: the final check then decides (an unsettled run's penalties are active, within their margins)
-CONVERGED_REASONS = ("gradient", "decrease", "step", "unsettled")
-
-
-def patch_status(last: dict) -> str:
-    """The status of a patch whose hard constraints hold, from the report entry of its last run:
-    ``converged`` where that run ended by a convergence test (the runs before it only lead to it),
-    else that run's own (``stalled``: no step decreased the energy; ``capped``)."""
-    return "converged" if last["reason"] in CONVERGED_REASONS else last["status"]
 
 
 WORKPIECE_MODEL = ("target offset outward by stock_thickness_m s where no patch is cut yet, the target itself "

@@ -167,8 +167,6 @@ class Assembly:
         self.scale = scale or {}
         # term name -> its energy, in the order the terms first add (the order of the total's sum)
         self.energy: dict[str, float] = defaultdict(float)
-        #: the part of the total that q does not change here (:meth:`add_constant`)
-        self.constant = 0.0
         self.grad = np.zeros((T, nq))
         self.HB = np.zeros((bands + 1, T, nq, nq))
 
@@ -209,16 +207,10 @@ class Assembly:
     def add_constant(self, name: str, e: float) -> None:
         """Add energy ``e`` to term ``name`` with no derivatives (a part of the term q does not change)."""
         self.energy[name] += e
-        self.constant += e
 
     @property
     def total(self) -> float:
         return float(sum(self.energy.values()))
-
-    @property
-    def variable(self) -> float:
-        """The part of the total a step can change: the total without its constant parts."""
-        return self.total - self.constant
 
     def dense_hessian(self) -> np.ndarray:
         """The Hessian as a dense (T nq, T nq) matrix: for tests on tiny problems only."""

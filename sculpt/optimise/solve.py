@@ -9,11 +9,9 @@ from these; no run changes a model another holds.
 :func:`solve_phases` runs the two phases, then the turntable's quantisation:
 
 1. phase 1: pose matching (quadratic on TCP position and rotation of the cut points against the
-   input toolpath) plus every constraint and secondary term: a warm start, ended by the decrease
-   test whether or not its penalties have settled;
+   input toolpath) plus every constraint and secondary term, until converged;
 2. phase 2: the pose term is faded out over ``fade_factors`` while surface matching (eq. 4) is on;
-   one Newton run per factor, those before the last warm starts too; the last one starts with the
-   final check's dense intervals between points and ends converged with its penalties settled;
+   one Newton run per factor;
 3. the turntable angle on its grid (one value per cut, held during the cut; the free motion
    rounded point by point), the constraints checked again and, where the rounding broke one, the
    trajectory re-solved with the turntable fixed.
@@ -82,19 +80,16 @@ class PatchSolve:
             return violation < limit
         return settled
 
-    def run(self, q: np.ndarray, fixed: np.ndarray, name: str, iterations: int, doc: str | None = None,
-            warm: bool = False):
+    def run(self, q: np.ndarray, fixed: np.ndarray, name: str, iterations: int, doc: str | None = None):
         """One Newton run from q (T, nq) with ``fixed`` (T, nq) held, on the energy at the current
         weights, its configurations between points planned for q's steps; with ``doc``, its report
-        entry joins the phases; ``warm``: the run only seeds the next one, and its decrease and step
-        tests converge whatever its penalties (the next run settles them; see :func:`.solver.newton`).
-        Returns the solver's result."""
+        entry joins the phases. Returns the solver's result."""
         model = self.model.with_weights(self.weights).planned(q, self.floor)
         data = model.create_data()
         self.progress.extend(iterations, name)
         r = newton(lambda x, d: evaluate(model, data, x, d)[0], q, fixed, self.p, f"{self.label} {name}",
                    iterations, settled=self._settled(self.weights), bounds=(self.cell.lower, self.cell.upper),
-                   progress=self.progress, warm=warm)
+                   progress=self.progress)
         self.progress.update(int(iterations) - r.iterations)      # the iterations the run did not need
         if doc is not None:
             self.phases.append(phase_doc(doc, r))
@@ -137,14 +132,9 @@ def _phase_two(ps: PatchSolve, q, fixed):
     report entry for them all."""
     p = ps.p
     iterations, seconds, evaluations, status, r = 0, 0.0, 0, "converged", None
-    factors = p["fade_factors"]
-    for i, f in enumerate(factors):
+    for f in p["fade_factors"]:
         ps.weights = Weights(float(f), 1.0, ps.weights.scale)
-        if i + 1 == len(factors):
-            # the final check's dense intervals (a gouge between two points the sparser plan
-            # does not see) before the last run, so that it settles them instead of a repair
-            ps.figures(q)
-        r = ps.run(q, fixed, f"phase 2 (pose x{f:g})", p["phase2_iterations"], warm=i + 1 < len(factors))
+        r = ps.run(q, fixed, f"phase 2 (pose x{f:g})", p["phase2_iterations"])
         q = r.q
         iterations += r.iterations
         seconds += r.seconds
@@ -178,7 +168,7 @@ def solve_phases(ps: PatchSolve, q: np.ndarray) -> np.ndarray:
     fixed = phase_fixed(ps.cell, ps.layout)
     ps.progress.expect(ps.p["phase1_iterations"] + len(ps.p["fade_factors"]) * ps.p["phase2_iterations"])
     ps.weights = Weights(1.0, 0.0, ps.weights.scale)
-    q = ps.run(q, fixed, "phase 1", ps.p["phase1_iterations"], doc="1", warm=bool(ps.p["fade_factors"])).q
+    q = ps.run(q, fixed, "phase 1", ps.p["phase1_iterations"], doc="1").q
     q = _phase_two(ps, q, fixed)
     if ps.cell.has_turntable:
         q = _quantised(ps, q, fixed)

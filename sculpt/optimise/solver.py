@@ -11,23 +11,17 @@ Stops by the first of these tests (the reason goes to :attr:`SolveResult.reason`
 
 - ``converged``, reason ``gradient``: before a step, the largest entry of the projected gradient
   (the free variables not held on a bound) is below ``grad_tol``: a stationary point;
-- ``converged``, reason ``decrease``: the energy's relative decrease (E_old - E) / V_old of each
-  of the last ``SMALL_STEPS_TO_CONVERGE`` accepted steps is below ``rel_tol``, V the part of the
-  energy a step can change (:attr:`Assembly.variable`: the target samples out of the tool's reach
-  cost a constant that would otherwise make every decrease look small);
+- ``converged``, reason ``decrease``: the energy's relative decrease (E_old - E) / E of each of
+  the last ``SMALL_STEPS_TO_CONVERGE`` accepted steps is below ``rel_tol``;
 - ``converged``, reason ``step``: each of the last ``SMALL_STEPS_TO_CONVERGE`` accepted steps was
   taken whole (the line search did not shorten it, so it is the damped Newton step, the model's
   own estimate of the way to its minimum) and changed no joint by more than ``step_tol_rad``;
 - ``stalled``, reason ``no decrease``: no step decreases the energy even with the largest damping;
-- ``stalled``, reason ``unsettled``: the decrease test passes while the caller's ``settled`` does
-  not hold: the energy has stopped falling with a hard constraint's penalty still violated, and
-  more steps of these weights will not clear it (the caller's repair raises them);
 - ``capped``, reason ``cap``: the iteration cap is reached first.
 
-The decrease and step tests converge only where the caller's ``settled`` holds (the hard
-constraints' penalties all but zero) or the run is a warm start; a run whose penalties have not
-settled is judged only after ``UNSETTLED_MIN_ITERATIONS`` (far from feasible, its steps take a
-small share of a large energy while it still gets somewhere). The gradient
+The decrease and step tests count a step only where the caller's ``settled`` holds (the hard
+constraints' penalties all but zero): a run that slows down while a constraint is still violated
+is not converged, it goes on to its cap, where the caller's repair can take over. The gradient
 test needs no such guard: a stationary point stays one, whatever the penalties cost there.
 
 Fixed variables (the rest poses, a quantised turntable) are kept by zeroing
@@ -209,8 +203,6 @@ DAMPING_UP, DAMPING_SHORT, DAMPING_DOWN = 10.0, 2.0, 3.0
 BACKTRACK_LOW, BACKTRACK_HIGH, NONFINITE_CUT = 0.25, 0.5, 0.1
 #: accepted steps in a row that the decrease or the step test must pass to converge
 SMALL_STEPS_TO_CONVERGE = 2
-#: iterations a run whose penalties have not settled gets before its decrease and step tests count
-UNSETTLED_MIN_ITERATIONS = 10
 
 
 def _held_system(HB: np.ndarray, moving: np.ndarray) -> np.ndarray:
@@ -236,22 +228,18 @@ def model_decrease(ab: np.ndarray, g: np.ndarray, s: np.ndarray) -> float:
 
 def _line_search(evaluate, x, dx, g, E, project, shape, steps: int):
     """Backtrack along dx from x (energy E, gradient g) until the Armijo condition holds:
-    (accepted, alpha, trial point, its evaluation with derivatives or None).
-
-    The whole step is evaluated with derivatives: most steps are taken whole, and the next
-    iteration then starts from that evaluation instead of computing the point again."""
+    (accepted, alpha)."""
     slope = float(g @ dx)
     alpha = 1.0
     for _ in range(steps):
         trial = project(x + alpha * dx)
-        asm = evaluate(trial.reshape(shape), alpha >= 1.0)
-        E_new = asm.total
+        E_new = evaluate(trial.reshape(shape), False).total
         # Armijo along the projected step: its first-order decrease g . (trial - x). A step
         # that changes nothing passes it when its predicted decrease is below the energy's
         # round-off: taken whole, the point is a minimum to round-off; shortened, the line
         # search would run into round-off on a direction that does not descend
         if np.isfinite(E_new) and E_new <= E + ARMIJO * float(g @ (trial - x)) and (E_new < E or alpha >= 1.0):
-            return True, alpha, trial, asm if alpha >= 1.0 else None
+            return True, alpha
         # backtrack to the minimiser of the quadratic through E, the slope and E(alpha)
         if np.isfinite(E_new):
             curv = E_new - E - slope * alpha
@@ -259,13 +247,12 @@ def _line_search(evaluate, x, dx, g, E, project, shape, steps: int):
             alpha = float(np.clip(a_q, BACKTRACK_LOW * alpha, BACKTRACK_HIGH * alpha))
         else:
             alpha *= NONFINITE_CUT
-    return False, alpha, None, None
+    return False, alpha
 
 
 def _damped_step(ab, g, moving, mu: float, mu_max: float, radius: float, search):
-    """A step the line search ``search(dx) -> (accepted, alpha, trial, evaluation)`` accepts, the
-    damping mu raised until one is found (or past mu_max): (accepted, alpha, dx, mu after it,
-    the accepted point, its evaluation with derivatives or None)."""
+    """A step the line search ``search(dx) -> (accepted, alpha)`` accepts, the damping mu raised
+    until one is found (or past mu_max): (accepted, alpha, dx, mu after it)."""
     while True:
         A = ab.copy()
         A[0, moving] += mu * (1.0 + A[0, moving])
@@ -274,15 +261,15 @@ def _damped_step(ab, g, moving, mu: float, mu_max: float, radius: float, search)
         except (LinAlgError, ValueError):
             mu *= DAMPING_UP
             if mu > mu_max:
-                return False, 0.0, None, mu, None, None
+                return False, 0.0, None, mu
             continue
-        accepted, alpha, trial, asm = search(dx)
+        accepted, alpha = search(dx)
         if accepted:
             mu = max(mu / DAMPING_DOWN, MIN_DAMPING) if alpha >= 1.0 else min(mu * DAMPING_SHORT, mu_max)
-            return True, alpha, dx, mu, trial, asm
+            return True, alpha, dx, mu
         mu *= DAMPING_UP
         if mu > mu_max:
-            return False, alpha, dx, mu, None, None
+            return False, alpha, dx, mu
 
 
 class _Counted:
@@ -309,8 +296,7 @@ def _box(q: np.ndarray, free: np.ndarray, bounds):
 
 
 def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str = "",
-           max_iterations: int | None = None, settled=None, bounds=None, progress=None,
-           warm: bool = False) -> SolveResult:
+           max_iterations: int | None = None, settled=None, bounds=None, progress=None) -> SolveResult:
     """Minimise the energy from q0 (T, nq).
 
     evaluate(q, derivatives) -> Assembly; ``fixed`` (T, nq) bool mask of variables held.
@@ -323,8 +309,7 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     competes with the others, and raised penalty weights could trade a joint past its limit
     against a contact).
     ``progress``: a :class:`sculpt.core.log.Progress` told of every iteration (each iteration's
-    figures go to ``log.info``). ``warm``: the run only seeds the next one; its decrease and step
-    tests converge whether or not ``settled`` holds (after UNSETTLED_MIN_ITERATIONS where not).
+    figures go to ``log.info``).
     """
     t0 = time.perf_counter()
     evaluate = _Counted(evaluate)
@@ -343,9 +328,9 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
     cap = int(max_iterations if max_iterations is not None else params["max_iterations"])
     rel_tol, grad_tol, step_tol = float(params["rel_tol"]), float(params["grad_tol"]), float(params["step_tol_rad"])
     asm = evaluate(q, True)
-    E, variable = asm.total, asm.variable
+    E = asm.total
     history, status, reason, it = [], "capped", "cap", 0
-    in_row = {}          # test -> accepted steps in a row that pass it
+    small_decrease = small_step = 0          # accepted steps in a row that pass the test
     max_step = float(params["max_step_rad"])
     radius = max_step
     while it < cap:
@@ -357,17 +342,17 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             status, reason = "converged", "gradient"
             break
         ab = _held_system(asm.HB, moving)
-        accepted, alpha, dx, mu, trial, asm_trial = _damped_step(ab, g, moving, mu, mu_max, radius, search)
+        accepted, alpha, dx, mu = _damped_step(ab, g, moving, mu, mu_max, radius, search)
         it += 1
         if not accepted:
             status, reason = "stalled", "no decrease"
             history.append({"iteration": it, "energy": E, "step": 0.0, "damping": mu})
             log.info(f"{label} it {it:3d} stalled: no decrease (damping {mu:.2g})")
             break
-        step_x = trial - x
-        q = trial.reshape(T, nq)
-        asm = asm_trial if asm_trial is not None else evaluate(q, True)
-        (E_old, V_old), (E, variable) = (E, variable), (asm.total, asm.variable)
+        step_x = project(x + alpha * dx) - x
+        q = (x + step_x).reshape(T, nq)
+        asm = evaluate(q, True)
+        E_old, E = E, asm.total
         step = float(np.abs(step_x).max())
         predicted = model_decrease(ab, g, step_x)
         history.append({"iteration": it, "energy": E, "step": step, "damping": mu, "alpha": alpha,
@@ -378,19 +363,15 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
         if progress is not None:
             progress.update(1, f"E={E:.4g}")
         radius = next_radius(radius, step, alpha >= 1.0, max_step)
+        rel = (E_old - E) / max(abs(E_old), TINY_ENERGY)
         holds = settled is None or settled(asm)
-        # a run with a penalty violated is judged only after UNSETTLED_MIN_ITERATIONS: far from
-        # feasible, its steps take a small share of a large energy while it still gets somewhere
-        judged = holds or it >= UNSETTLED_MIN_ITERATIONS
-        small_decrease = judged and (E_old - E) < rel_tol * max(abs(V_old), TINY_ENERGY)
-        small = {"decrease": small_decrease and (holds or warm),
-                 "step": judged and (holds or warm) and alpha >= 1.0 and step < step_tol,
-                 "unsettled": small_decrease and not (holds or warm)}
-        in_row = {k: in_row.get(k, 0) + 1 if v else 0 for k, v in small.items()}
-        passed = next((k for k, n in in_row.items() if n >= SMALL_STEPS_TO_CONVERGE), None)
+        small_decrease = small_decrease + 1 if holds and rel < rel_tol else 0
+        small_step = small_step + 1 if holds and alpha >= 1.0 and step < step_tol else 0
+        passed = next((name for name, n in (("decrease", small_decrease), ("step", small_step))
+                       if n >= SMALL_STEPS_TO_CONVERGE), None)
         if passed is not None:
-            status, reason = ("stalled" if passed == "unsettled" else "converged"), passed
+            status, reason = "converged", passed
             break
-    if reason != "no decrease":
+    if status != "stalled":
         log.info(f"{label} {status} ({reason}) after {it} iterations")
     return SolveResult(q, status, it, time.perf_counter() - t0, dict(asm.energy), history, evaluate.calls, reason)
