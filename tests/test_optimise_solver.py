@@ -220,6 +220,13 @@ def test_a_quadratic_converges_by_the_gradient_test_within_three_steps():
     energies = [2.0 * float((c * c).sum())] + [h["energy"] for h in r.history]
     for e0, h in zip(energies, r.history):
         assert h["predicted"] == pytest.approx(e0 - h["energy"], rel=1e-9, abs=1e-12)
+    # every step is taken whole, so each iteration costs one evaluation: the point it reaches,
+    # derivatives included, is where the next one starts
+    assert all(h["alpha"] == 1.0 for h in r.history) and r.evaluations == r.iterations + 1
+    calls = []
+    newton(lambda q, d: calls.append(d) or quadratic(q, d), np.zeros((T, NQ)), np.zeros((T, NQ), bool), PARAMS,
+           max_iterations=50)
+    assert all(calls)
 
 
 def test_each_stopping_test_converges_alone_with_its_reason():

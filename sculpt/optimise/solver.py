@@ -228,18 +228,22 @@ def model_decrease(ab: np.ndarray, g: np.ndarray, s: np.ndarray) -> float:
 
 def _line_search(evaluate, x, dx, g, E, project, shape, steps: int):
     """Backtrack along dx from x (energy E, gradient g) until the Armijo condition holds:
-    (accepted, alpha)."""
+    (accepted, alpha, trial point, its evaluation with derivatives or None).
+
+    The whole step is evaluated with derivatives: most steps are taken whole, and the next
+    iteration then starts from that evaluation instead of computing the point again."""
     slope = float(g @ dx)
     alpha = 1.0
     for _ in range(steps):
         trial = project(x + alpha * dx)
-        E_new = evaluate(trial.reshape(shape), False).total
+        asm = evaluate(trial.reshape(shape), alpha >= 1.0)
+        E_new = asm.total
         # Armijo along the projected step: its first-order decrease g . (trial - x). A step
         # that changes nothing passes it when its predicted decrease is below the energy's
         # round-off: taken whole, the point is a minimum to round-off; shortened, the line
         # search would run into round-off on a direction that does not descend
         if np.isfinite(E_new) and E_new <= E + ARMIJO * float(g @ (trial - x)) and (E_new < E or alpha >= 1.0):
-            return True, alpha
+            return True, alpha, trial, asm if alpha >= 1.0 else None
         # backtrack to the minimiser of the quadratic through E, the slope and E(alpha)
         if np.isfinite(E_new):
             curv = E_new - E - slope * alpha
@@ -247,12 +251,13 @@ def _line_search(evaluate, x, dx, g, E, project, shape, steps: int):
             alpha = float(np.clip(a_q, BACKTRACK_LOW * alpha, BACKTRACK_HIGH * alpha))
         else:
             alpha *= NONFINITE_CUT
-    return False, alpha
+    return False, alpha, None, None
 
 
 def _damped_step(ab, g, moving, mu: float, mu_max: float, radius: float, search):
-    """A step the line search ``search(dx) -> (accepted, alpha)`` accepts, the damping mu raised
-    until one is found (or past mu_max): (accepted, alpha, dx, mu after it)."""
+    """A step the line search ``search(dx) -> (accepted, alpha, trial, evaluation)`` accepts, the
+    damping mu raised until one is found (or past mu_max): (accepted, alpha, dx, mu after it,
+    the accepted point, its evaluation with derivatives or None)."""
     while True:
         A = ab.copy()
         A[0, moving] += mu * (1.0 + A[0, moving])
@@ -261,15 +266,15 @@ def _damped_step(ab, g, moving, mu: float, mu_max: float, radius: float, search)
         except (LinAlgError, ValueError):
             mu *= DAMPING_UP
             if mu > mu_max:
-                return False, 0.0, None, mu
+                return False, 0.0, None, mu, None, None
             continue
-        accepted, alpha = search(dx)
+        accepted, alpha, trial, asm = search(dx)
         if accepted:
             mu = max(mu / DAMPING_DOWN, MIN_DAMPING) if alpha >= 1.0 else min(mu * DAMPING_SHORT, mu_max)
-            return True, alpha, dx, mu
+            return True, alpha, dx, mu, trial, asm
         mu *= DAMPING_UP
         if mu > mu_max:
-            return False, alpha, dx, mu
+            return False, alpha, dx, mu, None, None
 
 
 class _Counted:
@@ -342,16 +347,16 @@ def newton(evaluate, q0: np.ndarray, fixed: np.ndarray, params: dict, label: str
             status, reason = "converged", "gradient"
             break
         ab = _held_system(asm.HB, moving)
-        accepted, alpha, dx, mu = _damped_step(ab, g, moving, mu, mu_max, radius, search)
+        accepted, alpha, dx, mu, trial, asm_trial = _damped_step(ab, g, moving, mu, mu_max, radius, search)
         it += 1
         if not accepted:
             status, reason = "stalled", "no decrease"
             history.append({"iteration": it, "energy": E, "step": 0.0, "damping": mu})
             log.info(f"{label} it {it:3d} stalled: no decrease (damping {mu:.2g})")
             break
-        step_x = project(x + alpha * dx) - x
-        q = (x + step_x).reshape(T, nq)
-        asm = evaluate(q, True)
+        step_x = trial - x
+        q = trial.reshape(T, nq)
+        asm = asm_trial if asm_trial is not None else evaluate(q, True)
         E_old, E = E, asm.total
         step = float(np.abs(step_x).max())
         predicted = model_decrease(ab, g, step_x)
