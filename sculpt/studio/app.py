@@ -190,7 +190,7 @@ class StudioApp(ViserView):
         else:
             parts = [(f"/target/patch-{k}", F[s.dec.face_label == k], sc.patch_colour(k))
                      for k in range(len(s.dec.patch_names))]
-            parts.append(("/target/pedestal-join", F[s.dec.face_label < 0], sc.CLAY))
+            parts.append(("/target/pedestal-join", F[s.dec.face_label < 0], sc.PEDESTAL))
             self._draw_stem(s.dec.pedestal)
             self.patch.options = tuple(s.dec.patch_names)
             if s.selected_patch:
@@ -215,7 +215,7 @@ class StudioApp(ViserView):
             self.scene.remove_by_name("/target/stem")
             return
         Vs, Fs = sc.stem_mesh(stem)
-        self.scene.add_mesh_simple("/target/stem", Vs, Fs, color=sc.CLAY, side="double", **NO_SHADOWS)
+        self.scene.add_mesh_simple("/target/stem", Vs, Fs, color=sc.PEDESTAL, side="double", **NO_SHADOWS)
 
     def _clicked(self, event) -> None:
         self.session.click(np.asarray(event.ray_origin), np.asarray(event.ray_direction))

@@ -15,7 +15,7 @@ PALETTE = np.array([[141, 211, 199], [255, 255, 179], [190, 186, 218], [251, 128
 #: the target before it is decomposed
 NEUTRAL = (200, 200, 200)
 #: a pedestal's stem and the target faces it joins (no patch)
-CLAY = (176, 132, 96)
+PEDESTAL = (176, 132, 96)
 STROKE = (220, 30, 30)
 SELECTED = (30, 30, 220)
 #: thickness of drawn toolpaths (m)
