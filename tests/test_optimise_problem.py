@@ -18,6 +18,7 @@ from sculpt.optimise.energy import EnergyModel, Weights, densify, plan_between
 from sculpt.robot.clearance import sphere_clearance
 from sculpt.core.trajectory import CUT, FREE, INTER
 from sculpt.optimise.layout import build_layout, lead_poses, resample_path
+from sculpt.optimise.residuals import Activation
 from sculpt.optimise.seed import seed
 from sculpt.robot import Cell
 from tests.conftest import ROOT
@@ -106,7 +107,12 @@ def test_whole_energy_gradient_with_turntable(cell_and_params):
     through the turntable joint, at a perturbed configuration where many terms are active."""
     cell, p = cell_and_params
     assert cell.has_turntable and cell.joint_names[-1] == "turntable"
-    p = {**p, "gouge_tolerance_m": 0.0, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.01}
+    # a margin of nearly the whole bound makes the cut-timing rows (at and between points) active;
+    # one configuration between points: a robot sphere's distance to the slab's mesh is smooth only
+    # piecewise (its closest face changes), and at a second configuration one of the directions
+    # below crosses such a seam (a 0.4 % error of that direction's derivative)
+    p = {**p, "gouge_tolerance_m": 0.0, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.01,
+         "cut_timing_margin": 0.999, "swept_samples": 1}
     prob, q, lay = _tiny_problem(cell, p, dip=0.005)
     prob = prob.with_weights(Weights(0.3, 1.0))
     rng = np.random.default_rng(1)
@@ -202,7 +208,7 @@ def test_free_motion_is_checked_densely_between_points(cell_and_params):
     tool = cell.tools["rect-10"]
     least = {}
     for spacing in (0.0, 0.004, 0.001):
-        prob, q, lay = _tiny_problem(cell, {**p, "between_spacing_m": spacing})
+        prob, q, lay = _tiny_problem(cell, {**p, "between_spacing_m": spacing, "swept_samples": 1})
         least[spacing] = prob.planned(q).figures(q).values["free_tool_workpiece_between_m"][0]
     seg, zeros = lay.segment, np.zeros(lay.T, np.int64)
     dense = np.inf
@@ -228,6 +234,8 @@ def test_between_plan_is_dense_only_near_the_clay_and_where_the_check_failed(cel
     from sculpt.optimise.energy import BETWEEN_JOINT_STEP_RAD, MAX_BETWEEN
 
     cell, p = cell_and_params
+    # one configuration per interval where nothing asks for more: the rules below raise it
+    p = {**p, "swept_samples": 1}
     prob, q, lay = _tiny_problem(cell, p)
     plans = {"floor": {}}
 
@@ -414,6 +422,9 @@ def test_eye_socket_bowl_with_bump_ends_collision_free(cell_and_params):
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     R = np.stack([t, np.cross(nrm, t), nrm], axis=2)
     faces = np.flatnonzero(V[F][:, :, 2].min(axis=1) > 0.015)
+    # without the cut-timing term: over this bump it lifts the blade by up to 0.6 mm more, for a
+    # curve the wrists can run at the window's speed (a trade the examples' fidelity measures)
+    p = {**p, "cut_timing_weight": 0.0}
     res = optimise_patch(cell, cell.tools["rect-10"], [(0, np.stack([x, y, z], 1), R)], clay, faces, p,
                          label="socket")
     assert not res.failures, res.failures
@@ -1602,7 +1613,9 @@ def test_each_energy_term_on_its_own_against_finite_differences(cell_and_params,
     centre = cell0.tool_world_poses(q[t:t + 1], cell0.tools["rect-10"])[0, :3, 3]
     ball = {"name": "ball", "kind": "sphere", "size_m": [0.02], "pose": {"xyz_m": centre.tolist()}}
     cell, p = make_cell(tmp_path, obstacles=[ball])
-    p = {**p, "gouge_tolerance_m": 0.0, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.01}
+    # a margin of nearly the whole bound makes the cut-timing rows (at and between points) active
+    p = {**p, "gouge_tolerance_m": 0.0, "clearance_margin_m": 0.03, "free_workpiece_margin_m": 0.01,
+         "cut_timing_margin": 0.999}
     prob, _, _ = _tiny_problem(cell, p, dip=0.005)
     prob = prob.with_weights(Weights(0.3, 1.0)).planned(q)
     data = prob.create_data()
@@ -1630,4 +1643,36 @@ def test_each_energy_term_on_its_own_against_finite_differences(cell_and_params,
         Hd = asm.dense_hessian()
         assert np.allclose(Hd, Hd.T), type(term).__name__
         assert np.linalg.eigvalsh(Hd).min() > -1e-6 * max(np.abs(Hd).max(), 1e-300), type(term).__name__
-    assert len(active) >= 8 and "ToolObstacles" in active, active
+    assert len(active) >= 8 and "ToolObstacles" in active and "CutTiming" in active, active
+
+
+def test_cut_timing_between_points_against_finite_differences(cell_and_params):
+    """The cut-timing rows inside the steps of a cut's run (on the joint curve, the tool's travel
+    its own): five per step, and their gradient through the four stencil points against central
+    differences of their own energy, wherever it is largest."""
+    from sculpt.optimise.energy.limits import between_bend
+    from sculpt.optimise.residuals import Assembly
+
+    cell, p = cell_and_params
+    prob, q, lay = _tiny_problem(cell, {**p, "cut_timing_margin": 0.999}, dip=0.005)
+    q = q + 0.01 * np.random.default_rng(4).standard_normal(q.shape)
+    prob = prob.with_weights(Weights(0.3, 1.0)).planned(q)
+    data = prob.create_data()
+    assert len(prob.timing_between[0]) == 5 * len(prob.timing_steps)
+
+    def energy(x, D):
+        asm = Assembly(prob.T, prob.nq, bands=3)
+        data.compute(prob, x, D, False)
+        res = between_bend(prob, data, data.pose[:, :3, 3], data.Jt[:, :3] if D else None)
+        asm.add("cut_timing", 1.0, res.select(res.r[:, 0] < 0.999), Activation("one_sided", 0.999), D)
+        return asm
+
+    asm = energy(q, True)
+    assert asm.total > 0.0
+    g, h = asm.grad, 1e-6
+    for flat in np.argsort(np.abs(g).ravel())[::-1][:12]:
+        t, j = np.unravel_index(flat, g.shape)
+        e = np.zeros_like(q)
+        e[t, j] = h
+        fd = (energy(q + e, False).total - energy(q - e, False).total) / (2 * h)
+        assert abs(fd - g[t, j]) <= 1e-4 * abs(g).max(), (t, j, fd, g[t, j])

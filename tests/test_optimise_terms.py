@@ -448,27 +448,51 @@ def test_stencil_terms_of_a_subset_of_the_samples():
 
 
 def test_joint_curve_per_length():
-    """The three-point second difference on an uneven grid is exact on a parabola (its q''), the
-    two-point one on a line; both rows' Jacobians against finite differences, active or not."""
+    """The three-point second difference on the uneven grid of the tool's travel is exact on a
+    parabola in arc length (its q''), the two-point one on a line; a step shorter than its floor
+    counts as the floor; both rows' Jacobians (through the tool's travel too) against finite
+    differences, active or not, and the value-only form gives the same rows."""
     T, nq = Q0.shape
     rng = np.random.default_rng(11)
     h = rng.uniform(0.002, 0.004, T - 1)
     s = np.r_[0.0, np.cumsum(h)]
+    # the tool runs along a line at these arc lengths: only the steps' lengths matter
+    p = 0.1 + s[:, None] * np.array([0.6, 0.0, 0.8])[None]
     curv = np.array([3.0, -40.0, 7.0, 0.5])
     parabola = 0.5 * curv[None] * s[:, None] ** 2 + 0.1 * s[:, None]
     rows = np.arange(1, T - 1)
+    floors = np.full((len(rows), 2), 1e-4)
     bound = np.array([10.0, 20.0, 5.0, 100.0])
-    res = terms.joint_curvature_per_length(parabola, rows, h[rows - 1], h[rows], bound)
+    res = terms.joint_curvature_per_length(parabola, rows, p, None, bound, floors)
     np.testing.assert_allclose(res.r[:, 0], np.tile(1.0 - np.abs(curv) / bound, len(rows)), rtol=1e-9)
+    assert res.J.shape[-1] == 0
     line = 0.3 + s[:, None] * np.array([1.0, -2.0, 0.5, 4.0])[None]
     steps = np.arange(1, T)
-    res = terms.joint_rate_per_length(line, steps, h, np.array([2.0, 2.0, 1.0, 8.0]))
+    rate_bound = np.array([2.0, 2.0, 1.0, 8.0])
+    res = terms.joint_rate_per_length(line, steps, p, None, rate_bound, np.full(T - 1, 1e-4))
     np.testing.assert_allclose(res.r[:, 0], np.tile([0.5, 0.0, 0.5, 0.5], T - 1), atol=1e-12)
+    # the tool standing still over a step while the joints move: the step counts as its floor
+    still = p.copy()
+    still[2] = still[1]
+    res = terms.joint_rate_per_length(line, np.array([2]), still, None, rate_bound, np.array([1e-3]))
+    np.testing.assert_allclose(res.r[:, 0], 1.0 - np.abs(line[2] - line[1]) / 1e-3 / rate_bound, rtol=1e-12)
 
-    # bounds at which some rows are past them and some not
+    # on the chain's own tool travel, with bounds at which some rows are past them and some not
     q0 = Q0 + 0.01 * rng.standard_normal(Q0.shape)
-    bound = np.full(nq, 2000.0)
-    check_term(lambda q: terms.joint_curvature_per_length(q, rows, h[rows - 1], h[rows], bound), q0,
+
+    def live(q):
+        p_, _, Jv, _ = chain.pose(q)
+        return p_, Jv
+
+    step = np.linalg.norm(np.diff(live(q0)[0], axis=0), axis=1)
+    floors = 0.25 * np.stack([step[rows - 1], step[rows]], axis=1)
+    bend = 1.0 - terms.joint_curvature_per_length(q0, rows, live(q0)[0], None, np.ones(nq), floors).r[:, 0]
+    bound = np.full(nq, 2.0 * np.median(bend))
+    check_term(lambda q: terms.joint_curvature_per_length(q, rows, *live(q), bound, floors), q0,
                Activation("one_sided", 0.2))
-    check_term(lambda q: terms.joint_rate_per_length(q, steps, h, np.array([2.0, 2.0, 1.0, 8.0])), q0,
+    value_only = terms.joint_curvature_per_length(q0, rows, live(q0)[0], None, bound, floors)
+    np.testing.assert_array_equal(value_only.r,
+                                  terms.joint_curvature_per_length(q0, rows, *live(q0), bound, floors).r)
+    rate_bound = np.full(nq, 2.0 * np.median(np.abs(np.diff(q0, axis=0)) / step[:, None]))
+    check_term(lambda q: terms.joint_rate_per_length(q, steps, *live(q), rate_bound, 0.25 * step), q0,
                Activation("one_sided", 0.2), bands=1)

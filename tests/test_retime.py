@@ -232,7 +232,7 @@ def test_a_cut_is_entered_and_left_at_the_window_speed():
     """The approach, the cut and the retract are one piece: the samples are labelled as their
     waypoint intervals (the cut's samples cut, the leads' inter), the arm rests only at the
     piece's ends, and the tool enters and leaves the cut inside the window: every cut sample is
-    inside it."""
+    inside it, and so are the samples of the leads' steps next to the cut."""
     q, seg, cut, patch, tool = mixed_trajectory()
     lim = make_limits(nq=3, speed=3.0, accel=30.0, margin=0.01)
     timed = retime(q, seg, cut, patch, tool, lim, planar_2r)
@@ -245,7 +245,9 @@ def test_a_cut_is_entered_and_left_at_the_window_speed():
     on_cut = np.flatnonzero(mine & (timed["segment"] == CUT))
     assert np.all(np.diff(on_cut) == 1)
     assert speed[on_cut].min() >= lim.cut_speed_min and speed[on_cut].max() <= lim.cut_speed_max
-    assert speed[on_cut[0] - 1] > 0.5 * lim.cut_speed_min and speed[on_cut[-1] + 1] > 0.5 * lim.cut_speed_min
+    # the leads' steps next to the clay hold the window too: the tool gathers speed before them
+    assert speed[on_cut[0] - 1] >= lim.cut_speed_min * (1 - 1e-6)
+    assert speed[on_cut[-1] + 1] >= lim.cut_speed_min * (1 - 1e-6)
     assert len(timed.pieces[1].relaxed) == 0
     assert violations(timed, lim) == []
 
@@ -485,3 +487,17 @@ def test_pieces_are_timed_as_if_alone_in_few_kinematics_calls():
         keep = slice(None) if k == len(pieces) - 1 else slice(0, -1)   # the join is the next piece's
         for name in ("q", "qd", "qdd", "tool_position", "tool_velocity"):
             np.testing.assert_array_equal(timed[name][mine], alone[name][keep])
+
+
+def test_the_window_holds_on_the_leads_steps_next_to_the_clay():
+    """SpeedBounds: the window's lower bound on the cut's intervals and on the approach's last and
+    the retract's first interval (the wire meets the clay a little before the cut's first point
+    and leaves it a little after its last), none farther out on the leads or at the piece's ends;
+    the window's upper bound on the same intervals."""
+    lim = make_limits(nq=3, speed=3.0, accel=30.0)
+    kinds = np.array([INTER, INTER, CUT, CUT, INTER, INTER])
+    bounds = SpeedBounds(np.arange(7.0), kinds, lim)
+    v_min, v_max = bounds(np.arange(6) + 0.5)
+    np.testing.assert_array_equal(v_min, lim.cut_speed_min * np.array([0, 1, 1, 1, 1, 0]))
+    assert np.all(v_max[1:5] <= lim.cut_speed_max)
+    assert np.all(bounds(np.array([0.0, 6.0]))[0] == 0.0)

@@ -170,11 +170,11 @@ class SpeedBounds:
     limits : Limits
 
     A gridpoint inside an interval takes that interval's bounds; one on a waypoint between two
-    intervals the tighter upper bound of both, and the window's lower bound when either is a
-    cut (the clay's entry and exit). An inter interval next to a cut interval takes the cut's
-    upper bound too: the sample before the entry is checked against the window (the export
-    checks every control interval that touches a cut against it). The piece's two ends (at
-    rest) have no lower bound.
+    intervals the tighter upper bound of both, and the higher lower bound. A cut interval and
+    the inter intervals next to it (the last step of the approach, the first of the retract)
+    take the window, both bounds: the tool passes the clay's entry and exit at the window's
+    speed, and the export checks every control interval that touches a cut against the window.
+    The piece's two ends (at rest) have no lower bound.
     """
 
     def __init__(self, s_waypoints: np.ndarray, kinds: np.ndarray, limits: Limits):
@@ -184,7 +184,10 @@ class SpeedBounds:
         cut = self.kinds == CUT
         near_cut = cut | np.r_[cut[1:], False] | np.r_[False, cut[:-1]]
         self.interval_max = np.where(near_cut, np.minimum(cap, limits.cut_speed_max), cap)
-        self.interval_min = np.where(cut, limits.cut_speed_min, 0.0)
+        # the leads' intervals next to the clay too: the wire touches the clay a little before
+        # the cut's first point and leaves it a little after its last, and the tool is still at
+        # the window's speed there (it gathers speed and sheds it farther out on the leads)
+        self.interval_min = np.where(near_cut, limits.cut_speed_min, 0.0)
 
     @classmethod
     def uniform(cls, segment: int, length: float, limits: Limits) -> "SpeedBounds":

@@ -39,7 +39,8 @@ tool_step          P_{-delta}(-|c_i - c_i-1|) (10)                 consecutive p
 regularisation     |c_i - c_i-1|^2 (11)                            consecutive pairs
 turntable_hold     (theta_i - theta_i-1)^2                          within each cut's run
 cut_timing         P_lambda on 1 - |q''(s)| / (a_max / v_min^2) and   cut runs' points and steps
-                   1 - |q'(s)| / (qd_max / v_min), s tool travel    touching a cut point
+                   1 - |q'(s)| / (qd_max / v_min), s tool travel    touching a cut point, and
+                                                                   inside those steps on the curve
 =================  ==============================================  =============================
 
 To add a term: a frozen dataclass with ``add(model, data, asm, fig)`` in the module of its

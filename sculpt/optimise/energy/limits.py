@@ -72,7 +72,9 @@ class CutTiming:
     """``cut_timing``: P_lambda on how far the joint curve bends and runs per metre of tool travel
     on the cuts, against what the joint acceleration and speed limits allow at the cut-speed
     window's lower bound (:meth:`..patch_geometry.PatchGeometry._cut_timing` says where and why).
-    A row is ``1 - |x| / bound``, ``x`` a joint's q''(s) at a point or q'(s) over a step; it
+    A row is ``1 - |x| / bound``, ``x`` a joint's q''(s) at a point or q'(s) over a step, s the
+    tool's own travel relative to the workpiece (its points may slide along the cut, away from
+    the plan's spacing, and bunched points are a joint curve the tool cannot run at speed); it
     enters below ``margin``: the fraction of the bound kept clear, since retime plans below the
     limits and follows a C2 curve between the points, which bends more there than the
     differences over the points say."""
@@ -83,10 +85,42 @@ class CutTiming:
     def add(self, model, data, asm, fig):
         q, D = data.q, data.derivatives
         act = Activation("one_sided", self.margin)
+        p, Jv = data.pose[:, :3, 3], (data.Jt[:, :3] if D else None)
         if len(model.timing_points):
-            res = terms.joint_curvature_per_length(q, model.timing_points, model.timing_before_m,
-                                                   model.timing_after_m, model.curvature_per_length)
+            res = terms.joint_curvature_per_length(q, model.timing_points, p, Jv, model.curvature_per_length,
+                                                   model.timing_points_floor_m)
             asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)
         if len(model.timing_steps):
-            res = terms.joint_rate_per_length(q, model.timing_steps, model.timing_step_m, model.rate_per_length)
+            res = terms.joint_rate_per_length(q, model.timing_steps, p, Jv, model.rate_per_length,
+                                              model.timing_steps_floor_m)
             asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)
+        if len(model.timing_between[0]):
+            res = between_bend(model, data, p, Jv)
+            asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)
+
+
+def between_bend(model, data, p: np.ndarray, Jv):
+    """The cut-timing rows at configurations inside the steps (``model.timing_between``): the
+    three-point q''(s) over (start point, configuration on the joint curve, end point), the tool's
+    travel between them its own, as a residual of the interval's four stencil points (through the
+    stencil weights too)."""
+    cell, tool, nq, D, q = model.cell, model.tool, model.nq, data.derivatives, data.q
+    start, idx, coef, dcoef, values = stencils(model, q, D, model.timing_between)
+    qb = np.einsum("mk,mkj->mj", coef, values)
+    if D:
+        pose_b, Jt_b = cell.tool_jacobians(qb, tool, data=data.cell_data)
+        Js = np.stack([Jv[start], Jt_b[:, :3], Jv[start + 1]], axis=1).reshape(-1, 3, nq)
+    else:
+        pose_b, Js = cell.tool_poses(qb, tool, data=data.cell_data), None
+    M = len(start)
+    Qs = np.stack([q[start], qb, q[start + 1]], axis=1).reshape(-1, nq)
+    Ps = np.stack([p[start], pose_b[:, :3, 3], p[start + 1]], axis=1).reshape(-1, 3)
+    res = terms.joint_curvature_per_length(Qs, 3 * np.arange(M) + 1, Ps, Js, model.curvature_per_length,
+                                           model.timing_between_floor_m)
+    m = np.repeat(np.arange(M), nq)
+    out = stencil_residual(res.r[:, 0], m, res.J[:, 1, 0] if D else None, (idx, coef, dcoef, values), nq)
+    if D:
+        # the stencil's second and third points are the interval's ends
+        out.J[:, 1, 0] += res.J[:, 0, 0]
+        out.J[:, 2, 0] += res.J[:, 2, 0]
+    return out

@@ -22,6 +22,13 @@ EXACT_SLACK_M = 1e-3
 GOUGE_LAMBDA_FRACTION = 0.25
 #: m: steps of a cut's run shorter than this are repeated poses, no travel to time
 MIN_TIMED_STEP_M = 1e-9
+#: The cut-timing rows take a step's length as at least this fraction of the plan's: points run
+#: together bound a row by what that floor gives instead of sending it to infinity.
+TIMING_STEP_FLOOR = 0.25
+#: where inside a step of a cut's run the cut-timing rows look at the joint curve too (fractions
+#: of the step): the tool's travel along the curve is least even a quarter from either end, and
+#: three rows a step still left the eye's lid below the window where five do not
+TIMING_BETWEEN_FRACTIONS = (1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6)
 #: the distance cutoff exceeds every margin (plus the penalty band) by this factor: distances are
 #: exact only within it
 CUTOFF_OVER_MARGINS = 1.5
@@ -83,6 +90,7 @@ class PatchGeometry:
         zeros = np.zeros(layout.T, np.int64)
         curve = [pc for pc in split_pieces(seg, layout.cut_id, zeros, zeros, layout.stop) if pc.last > pc.first]
         self.pieces = curve if int(params["swept_samples"]) else []
+        self.curve_pieces = curve
         # where retime checks the curve against the joint limits (a joint leaving them there is
         # interpolated monotonically instead: a motion no other check sees), the limits hold here
         inner = np.linspace(0.0, 1.0, LIMIT_CHECK_POINTS)[1:-1]
@@ -125,10 +133,11 @@ class PatchGeometry:
         qd_max / v_min, per joint. Faster than v_min is retime's choice, capped by the window's
         upper bound and these limits; it needs nothing more of the curve. The steps and the
         triples of points are those of a cut's run (its approach, cut and retract) that touch a
-        cut point: the entry and the exit are where the window starts to bind. The arc length of
-        a step is the plan's (the reference tool positions of the layout): the tool step terms
-        keep the points to that spacing, and with the spacing fixed the finite differences are
-        linear in q, their Gauss-Newton model exact and free of the kinematics."""
+        cut point or a lead's point next to one: the entry and the exit are where the window
+        starts to bind. The arc length of
+        a step is the tool's own travel (:class:`..energy.limits.CutTiming`): in phase 2 the
+        points slide along the cut, off the plan's spacing; the plan's steps (the reference tool
+        positions of the layout) choose the rows and give each step's floor."""
         seg, cid, T = layout.segment, layout.cut_id, layout.T
         v_min = float(cell.config["limits"]["cut_speed_min_mm_s"]) / 1000.0
         self.rate_per_length = np.asarray(cell.velocity_limit, float) / v_min
@@ -137,13 +146,29 @@ class PatchGeometry:
         engaged = (seg != FREE) & (cid >= 0)
         # step onto point i is h[i - 1]; a step within one cut's run of a measurable length
         within = engaged[1:] & engaged[:-1] & (cid[1:] == cid[:-1]) & (np.nan_to_num(h) > MIN_TIMED_STEP_M)
+        # a cut's points and the leads' points next to them: the curve at the clay's entry and
+        # exit follows the lead's next point too (its stencils span four points)
         cut = seg == CUT
+        cut = cut | np.r_[cut[1:], False] | np.r_[False, cut[:-1]]
         steps = np.flatnonzero(within & (cut[1:] | cut[:-1])) + 1
-        self.timing_steps, self.timing_step_m = steps, h[steps - 1]
+        self.timing_steps = steps
+        self.timing_steps_floor_m = TIMING_STEP_FLOOR * h[steps - 1]
         mid = np.arange(1, T - 1)
         keep = within[mid - 1] & within[mid] & (cut[mid - 1] | cut[mid] | cut[mid + 1]) if T > 2 else mid > 0
         self.timing_points = mid[keep]
-        self.timing_before_m, self.timing_after_m = h[self.timing_points - 1], h[self.timing_points]
+        self.timing_points_floor_m = TIMING_STEP_FLOOR * np.stack([h[self.timing_points - 1],
+                                                                   h[self.timing_points]], axis=1)
+        # the same bend between the points, on the curve retime follows: there the tool's travel
+        # along the joint curve speeds up and slows down within a step (the curve interpolates in
+        # joint space), which the differences over the points alone do not see
+        start, first, last = intervals(self.curve_pieces)
+        inside = np.isin(start, steps - 1)
+        frac = np.asarray(TIMING_BETWEEN_FRACTIONS, float)
+        n = int(inside.sum())
+        self.timing_between = tuple(np.repeat(a[inside], len(frac)) for a in (start, first, last)) \
+            + (np.tile(frac, n),)
+        hb, fb = h[self.timing_between[0]], self.timing_between[3]
+        self.timing_between_floor_m = TIMING_STEP_FLOOR * np.stack([fb * hb, (1.0 - fb) * hb], axis=1)
 
     def _collision_sets(self, cell, tool):
         self.pairs = cell.collision.self_pairs(tool)
