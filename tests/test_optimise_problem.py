@@ -296,8 +296,10 @@ def test_plane_matching_converges_to_zero_distance(cell_and_params):
     q_seed, lay_seed, _ = seed(cell, cell.tools["rect-10"], build_layout([(0, P, R)], p), p)
     assert np.all(np.abs(blade_heights(q_seed, lay_seed) - 0.0015) < 1e-4)     # the input: its wire 1.5 mm above
     h = blade_heights(res.q, res.layout)
-    # on the plane: the swept blade passes through the target samples under it (eq. 4)
-    assert np.max(np.abs(h)) < 0.5e-3 and np.median(np.abs(h)) < 0.25e-3, h
+    # on the plane: the swept blade passes through the target samples under it (eq. 4), on the
+    # near side of the gouge penalty, which starts at the surface
+    assert np.max(np.abs(h)) < 0.5e-3 and np.median(np.abs(h)) < 0.3e-3, h
+    assert np.all(h > -0.05e-3), h
     assert res.phases[-1]["energy"]["match"] < 10.0 * 0.97     # matching did something
 
 
@@ -358,7 +360,7 @@ def test_a_cut_the_optimiser_cannot_save_is_left_out(cell_and_params):
     V, F = slab()
     clay = Clay(V, F, 0.003)
     q_p = {**p, "phase1_iterations": 0, "phase2_iterations": 0, "repair_rounds": 0}
-    P0, R0 = straight_cut(0.0305, y=-0.012, n=9)
+    P0, R0 = straight_cut(0.031, y=-0.012, n=9)
     P1, R1 = straight_cut(0.022, y=0.012, n=9)
     res = optimise_patch(cell, cell.tools["rect-10"], [(0, P0, R0), (1, P1, R1)], clay, top_faces(V, F, 0.03),
                          q_p, label="drop")
@@ -782,13 +784,15 @@ def test_interpolation_error_is_a_constraint_on_engaged_steps(cell_and_params):
                         {**p, "constraint_weight_per_m2": 1.0, "joint_step_weight_per_m2": 0.0,
                          "tool_step_weight_per_m2": 0.0, "regularisation_weight_per_m2": 0.0,
                          "orthogonal_weight_per_m": 0.0, "smooth_weight_per_m": 0.0,
-                         "turntable_hold_weight_per_rad2": 0.0, "joint_limit_weight_per_rad2": 0.0},
+                         "turntable_hold_weight_per_rad2": 0.0, "joint_limit_weight_per_rad2": 0.0,
+                         "cut_timing_weight": 0.0},
                        weights=Weights(0.0, 0.0)).planned(q)
     g = only.evaluate(q, True)[0].grad
     for tt in (t - 1, t):
         e = np.zeros_like(q)
         e[tt, 0] = h
-        E = [only.evaluate(q + s * e, False)[0].energy["interpolation"] for s in (1, -1)]
+        # the whole of this energy: the gouge rows at the cut's points are in it too
+        E = [only.evaluate(q + s * e, False)[0].total for s in (1, -1)]
         assert (E[0] - E[1]) / (2 * h) == pytest.approx(g[tt, 0], rel=1e-5, abs=1e-12)
     free = np.flatnonzero(lay.segment == 0)
     q2 = q.copy()
@@ -1059,8 +1063,8 @@ def test_the_table_turns_where_the_free_run_is_clearest(cell_and_params):
 
 
 def test_the_turn_at_a_stop_is_kept_clear_and_its_gradient_is_exact(cell_and_params):
-    """The wire while the table turns at a stop (arm held, table between the angles before and
-    after the stop's free run, fixed from q_turns): its penalty's gradient against central
+    """The wire and the handle while the table turns at a stop (arm held, table between the angles
+    before and after the stop's free run, fixed from q_turns): its penalty's gradient against central
     differences at the stop's arm joints, zero at every other entry; the figure names the turn's
     least clearance, which is what the configurations of the turn measure."""
     from sculpt.core.trajectory import turn_configurations
@@ -1094,9 +1098,11 @@ def test_the_turn_at_a_stop_is_kept_clear_and_its_gradient_is_exact(cell_and_par
         assert abs(fd - g[t, j]) <= 1e-4 * max(1.0, abs(g[t]).max()), (j, fd, g[t, j])
     fig = with_turns.figures(q)
     Q, _ = turn_configurations(q, with_turns.turns)
-    X = cell.tool_positions(Q, tool, with_turns.P_coll)
-    assert fig.values["turn_tool_workpiece_m"][0] == pytest.approx(
-        clay.query(X.reshape(-1, 3), 1.0)[1].min() - 0.5 * tool.wire_diameter, abs=1e-9)    # the wire's surface
+    X = cell.tool_positions(Q, tool, tool.samples())
+    H = cell.tool_positions(Q, tool, tool.handle_spheres()[:, :3])
+    wire = clay.query(X.reshape(-1, 3), 1.0)[1].min() - 0.5 * tool.wire_diameter        # the wire's surface
+    handle = (clay.query(H.reshape(-1, 3), 1.0)[1].reshape(len(Q), -1) - tool.handle_spheres()[:, 3]).min()
+    assert fig.values["turn_tool_workpiece_m"][0] == pytest.approx(min(wire, handle), abs=1e-9)
 
 
 def test_the_tables_turn_at_a_stop_is_no_joint_step(cell_and_params):

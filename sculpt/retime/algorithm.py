@@ -68,6 +68,10 @@ KINEMATICS_BATCH = 20000
 PERIOD_ROUNDING_SLACK = 1e-9
 #: Relative overshoot of each slow-down, so that the slowed samples land inside the limits, not on them
 SLOWDOWN_SLACK = 1e-6
+#: Each slow-down after the first overshoots by this much more (relative): slowing a piece moves
+#: its samples along the profile, and those of a profile with sharp peaks between them creep up
+#: towards the peaks by a little each time
+SLOWDOWN_GROWTH = 5e-3
 
 
 @dataclass
@@ -295,8 +299,9 @@ def _time_pieces(pieces: list, paths: list, bounds: list, limits: Limits, kinema
                     f"waypoints {pt.piece.first}..{pt.piece.last}: samples still exceed a speed or acceleration "
                     f"limit by {100 * (worst - 1):.3g} % after {MAX_SCALINGS} slow-downs", file=file, field="q")
             else:
+                overshoot = (1.0 + SLOWDOWN_SLACK) * (1.0 + SLOWDOWN_GROWTH * pt.fix_scalings)
                 pt.fix_scalings += 1
-                pt.n_periods = int(np.ceil(pt.n_periods * worst * (1.0 + SLOWDOWN_SLACK)))
+                pt.n_periods = int(np.ceil(pt.n_periods * worst * overshoot))
                 pt.scale = pt.n_periods * dt / pt.duration_toppra
                 again[k] = pt
         mend = {k: (pt, s_k, samples, np.maximum(need, chord))

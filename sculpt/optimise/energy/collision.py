@@ -251,8 +251,9 @@ class ToolWorkpiece:
 @dataclass(frozen=True)
 class TableTurns:
     """``free_workpiece`` while the table turns at a stop, the arm at the stop's configuration:
-    the wire as in free motion against W; the table column is the turn's (fixed by the model:
-    the stop's own angle is only planned)."""
+    the wire and the handle's spheres (``model.P_turn``, ``model.turn_radius``) as in free motion
+    against W; the table column is the turn's (fixed by the model: the stop's own angle is only
+    planned)."""
 
     weight: float
 
@@ -260,13 +261,15 @@ class TableTurns:
         D, q, nq, cell = data.derivatives, data.q, model.nq, model.cell
         Q, tq = turn_configurations(q, model.turns)
         if D:
-            Xt, JXt = cell.tool_points(Q, model.tool, model.P_coll, data=data.cell_data)
+            Xt, JXt = cell.tool_points(Q, model.tool, model.P_turn, data=data.cell_data)
             JXt[..., -1] = 0.0
             JXt = JXt.reshape(-1, 3, nq)
         else:
-            Xt, JXt = cell.tool_positions(Q, model.tool, model.P_coll, data=data.cell_data), None
-        _, dWt, _, gWt, _ = model.clay.query(Xt.reshape(-1, 3), model.cutoff, key="turns")
-        dWt = dWt - model.wire_radius
+            Xt, JXt = cell.tool_positions(Q, model.tool, model.P_turn, data=data.cell_data), None
+        # a handle sphere's distance is exact as far out as a wire sample's, past its radius
+        radius = np.tile(model.turn_radius, len(Q))
+        _, dWt, _, gWt, _ = model.clay.query(Xt.reshape(-1, 3), model.cutoff + radius, key="turns")
+        dWt = dWt - radius
         tt = np.repeat(tq, Xt.shape[1])
         lam_f = model.free_margin
         asm.add("free_workpiece", self.weight, below_rows(model, D, dWt, np.arange(len(dWt)), lam_f, gWt, JXt, tt),
@@ -276,7 +279,8 @@ class TableTurns:
             now = [(t, float(q[a, -1]), float(q[b, -1])) for t, a, b in model.turn_rows]
             if now != model.turns:
                 Qn, tn = turn_configurations(q, now)
-                Xn = cell.tool_positions(Qn, model.tool, model.P_coll, data=data.cell_data)
-                dWt = model.clay.query(Xn.reshape(-1, 3), model.cutoff)[1] - model.wire_radius
+                Xn = cell.tool_positions(Qn, model.tool, model.P_turn, data=data.cell_data)
+                radius = np.tile(model.turn_radius, len(Qn))
+                dWt = model.clay.query(Xn.reshape(-1, 3), model.cutoff + radius)[1] - radius
                 tt = np.repeat(tn, Xn.shape[1])
             fig.put("turn_tool_workpiece_m", dWt, tt)

@@ -17,9 +17,6 @@ from .between import held, intervals
 
 #: distances are exact a millimetre past where a row may become active (m)
 EXACT_SLACK_M = 1e-3
-#: the gouge penalty's lambda as a fraction of the tolerance the hard check allows: the sweep
-#: between the points dips deeper than they do, so the penalty starts well short of the limit
-GOUGE_LAMBDA_FRACTION = 0.25
 #: m: steps of a cut's run shorter than this are repeated poses, no travel to time
 MIN_TIMED_STEP_M = 1e-9
 #: The cut-timing rows take a step's length as at least this fraction of the plan's: points run
@@ -76,6 +73,11 @@ class PatchGeometry:
         n_sec = min(int(params["secondary_samples"]), len(self.P_coll))
         self.secondary = np.unique(np.round(np.linspace(0, len(self.P_coll) - 1, n_sec)).astype(np.int64))
         self.wire_radius = 0.5 * tool.wire_diameter
+        # what must clear W while the table turns under the resting arm: the wire and the handle
+        # (the exported program checks both against the target there)
+        handle = tool.handle_spheres()
+        self.P_turn = np.vstack([self.P_coll, handle[:, :3]])
+        self.turn_radius = np.r_[np.full(len(self.P_coll), self.wire_radius), handle[:, 3]]
 
     def _motion(self, layout, params):
         """The swept surface's cut runs, the joint-curve pieces between points and where retime
@@ -180,8 +182,10 @@ class PatchGeometry:
         """The penalties' lambdas and how far from the clay distances must be exact."""
         self.band = p["penalty_band_m"]
         self.free_margin = p["free_workpiece_margin_m"]
-        # the gouge penalty starts inside the target, short of the hard check's tolerance
-        self.gouge_lambda = -GOUGE_LAMBDA_FRACTION * float(p["gouge_tolerance_m"])
+        # the gouge penalty starts at the target's surface, well short of the hard check's
+        # tolerance: a penalty settles past its lambda, and the wire dips deeper between the
+        # checked configurations than at them
+        self.gouge_lambda = 0.0
         # how far from the clay a wire sample between points is looked at: the deeper of the gouge
         # penalty and the free-motion margin, with the band and a millimetre
         self.between_reach = max(-self.gouge_lambda, float(p["free_workpiece_margin_m"])) \
