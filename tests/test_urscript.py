@@ -891,3 +891,27 @@ def test_every_turn_of_the_table_between_two_cuts_is_commanded(cell_setup):
     Q, at = turn_configurations(plan, step)
     assert set(at.tolist()) >= {k1, k2}
     assert np.degrees(Q[at == k1, 6]).min() == pytest.approx(-36.0) and np.degrees(Q[at == k2, 6]).max() == pytest.approx(108.0)
+
+
+def test_a_turn_the_trajectory_makes_at_a_stop_is_the_turn_commanded(cell_setup):
+    """Between two cuts of one patch the trajectory turns the table at a stop (its angle jumps
+    there with the arm at rest) by 187 deg the long way: the command turns the same way, the
+    sweep the optimiser checked, not the short way (173 deg the other way). Without the jump (the
+    table drifting between the cuts) the short way stays the rule."""
+    from types import SimpleNamespace
+
+    from sculpt.export.plan import cut_angles
+
+    cfg, cell, _ = cell_setup
+    step = cfg["turntable"]["step_deg"]
+    a0, a1 = np.radians(52.2), np.radians(52.2 - 187.2)
+    q = np.zeros((2000, cell.nq))
+    q[:1000, -1], q[1000:, -1] = a0, a1                   # the jump at sample 1000, between the cuts
+    q[:, 0] = np.r_[np.linspace(0.0, 0.5, 1000), np.linspace(0.5, 0.0, 1000)]   # the arm rests at 999-1000
+    timed = SimpleNamespace(q=q, patch_id=np.zeros(2000, np.int64), control_period=0.008)
+    cuts = [(2, 8), (1990, 1998)]
+    steps = cut_angles(timed, cell, cfg, cuts).steps
+    assert steps[1] - steps[0] == round(-187.2 / step)
+    q[500:1500, -1] = np.linspace(a0, a1, 1000)           # no jump: a turn over a thousand periods
+    steps = cut_angles(timed, cell, cfg, cuts).steps
+    assert steps[1] - steps[0] == round(172.8 / step)

@@ -44,6 +44,8 @@ from ..robot.model import TURN_TIE_DEG
 
 #: the arm's joints (the turntable, when there is one, is the next column)
 ARM_DOF = 6
+#: relative slack of "at rest" over one period (braking to rest within it at the joints' limits)
+STILL_SLACK = 1e-3
 
 
 def _as_joint_array(value, n: int, what: str) -> np.ndarray:
@@ -103,7 +105,8 @@ def turntable_steps(angles_rad: np.ndarray, step_deg: float, limits_deg, start_s
     more than half a turn (and TURN_TIE_DEG) between two cuts unless a limit
     forces it.
 
-    ``follow`` (C,) bool: the cuts reached through the rest pose (a patch's first): there the
+    ``follow`` (C,) bool: the cuts reached through the rest pose (a patch's first) or a stop where the
+    trajectory turns the table: there the
     command turns by the trajectory's own turn from the angle before (``start_rad`` for the
     first, default the start step's angle) wherever the limits allow, however long: at the rest
     pose the trajectory unwinds what the patch before wound the table; the short way round could
@@ -338,7 +341,18 @@ def cut_angles(timed: Timed, cell, cell_cfg: dict, cuts: list) -> CutAngles:
     # a patch's first cut is reached through the rest pose, where the trajectory's own turn holds
     first_of_patch = np.array([c == 0 or timed.patch_id[a] != timed.patch_id[cuts[c - 1][0]]
                                for c, (a, _) in enumerate(cuts)])
-    steps = turntable_steps(cut_angle, tt["step_deg"], tt["limits_deg"], start_step, first_of_patch,
+    # so is a cut after a stop where the trajectory turns the table (a jump of half a grid step in
+    # one period, the arm at rest: moving no more than braking to rest in one period allows, as
+    # stop_excess measures it): the optimiser planned that turn there and checked the tool's
+    # sweep over it
+    dq = np.diff(timed.q, axis=0)
+    amax = joint_accel_limit(cell, cell_cfg)[:ARM_DOF]
+    braking = 2.0 * np.abs(dq[:, :ARM_DOF]) / timed.control_period ** 2 / amax
+    still = np.max(braking, axis=1, initial=0.0) <= 1.0 + STILL_SLACK
+    jumps = np.flatnonzero((np.abs(dq[:, ARM_DOF]) > 0.5 * step_rad) & still) + 1
+    ends = np.r_[0, [b for _, b in cuts[:-1]]]
+    turned = np.array([bool(np.any((jumps > e) & (jumps <= a))) for e, (a, _) in zip(ends, cuts)])
+    steps = turntable_steps(cut_angle, tt["step_deg"], tt["limits_deg"], start_step, first_of_patch | turned,
                             timed.q[0, ARM_DOF])
     return CutAngles(tt, steps, start_step, cut_angle, first_of_patch)
 
