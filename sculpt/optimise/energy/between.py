@@ -20,14 +20,17 @@ from ...core.trajectory import CUT, FREE
 
 #: most configurations checked inside one interval between points by the energy's plans
 MAX_BETWEEN = 24
-#: most configurations the final check puts in one interval: four times the energy's density,
+#: most configurations the final check puts in one interval,
 #: as dense as the exporter's check of the timed motion (a gouge between two checked
 #: configurations up to half their spacing deep goes unseen)
 VERDICT_BETWEEN = 256
 #: largest turn (rad) of an arm joint between two configurations the energy checks in free motion
 BETWEEN_JOINT_STEP_RAD = 0.1
-#: the final check is this many times denser than the energy's plans (spacing and joint turn)
-VERDICT_DENSITY = 4.0
+#: the final check is this many times denser than the energy's plans (spacing and joint turn):
+#: a step's travel is measured between its ends, and a wire that swings out and back between two
+#: cut points travels farther (the bunny's head had one lift 9 mm off the clay and come back 1.2
+#: mm into it in the last twentieth of the step, between the checks at four times)
+VERDICT_DENSITY = 8.0
 #: a step's length below this (rad) counts as zero in the stencil weights' derivatives
 _TINY = 1e-300
 
