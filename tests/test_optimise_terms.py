@@ -14,7 +14,7 @@ import pytest
 
 import optimise_chain as chain
 from sculpt.optimise import activations as act
-from sculpt.optimise import terms
+from sculpt.optimise import joint_curve, terms
 from sculpt.optimise.residuals import Activation, Assembly, Residual, lower_banded
 
 H = 1e-6
@@ -463,18 +463,18 @@ def test_joint_curve_per_length():
     rows = np.arange(1, T - 1)
     floors = np.full((len(rows), 2), 1e-4)
     bound = np.array([10.0, 20.0, 5.0, 100.0])
-    res = terms.joint_curvature_per_length(parabola, rows, p, None, bound, floors)
+    res = joint_curve.joint_curvature_per_length(parabola, rows, p, None, bound, floors)
     np.testing.assert_allclose(res.r[:, 0], np.tile(1.0 - np.abs(curv) / bound, len(rows)), rtol=1e-9)
     assert res.J.shape[-1] == 0
     line = 0.3 + s[:, None] * np.array([1.0, -2.0, 0.5, 4.0])[None]
     steps = np.arange(1, T)
     rate_bound = np.array([2.0, 2.0, 1.0, 8.0])
-    res = terms.joint_rate_per_length(line, steps, p, None, rate_bound, np.full(T - 1, 1e-4))
+    res = joint_curve.joint_rate_per_length(line, steps, p, None, rate_bound, np.full(T - 1, 1e-4))
     np.testing.assert_allclose(res.r[:, 0], np.tile([0.5, 0.0, 0.5, 0.5], T - 1), atol=1e-12)
     # the tool standing still over a step while the joints move: the step counts as its floor
     still = p.copy()
     still[2] = still[1]
-    res = terms.joint_rate_per_length(line, np.array([2]), still, None, rate_bound, np.array([1e-3]))
+    res = joint_curve.joint_rate_per_length(line, np.array([2]), still, None, rate_bound, np.array([1e-3]))
     np.testing.assert_allclose(res.r[:, 0], 1.0 - np.abs(line[2] - line[1]) / 1e-3 / rate_bound, rtol=1e-12)
 
     # on the chain's own tool travel, with bounds at which some rows are past them and some not
@@ -486,13 +486,13 @@ def test_joint_curve_per_length():
 
     step = np.linalg.norm(np.diff(live(q0)[0], axis=0), axis=1)
     floors = 0.25 * np.stack([step[rows - 1], step[rows]], axis=1)
-    bend = 1.0 - terms.joint_curvature_per_length(q0, rows, live(q0)[0], None, np.ones(nq), floors).r[:, 0]
+    bend = 1.0 - joint_curve.joint_curvature_per_length(q0, rows, live(q0)[0], None, np.ones(nq), floors).r[:, 0]
     bound = np.full(nq, 2.0 * np.median(bend))
-    check_term(lambda q: terms.joint_curvature_per_length(q, rows, *live(q), bound, floors), q0,
+    check_term(lambda q: joint_curve.joint_curvature_per_length(q, rows, *live(q), bound, floors), q0,
                Activation("one_sided", 0.2))
-    value_only = terms.joint_curvature_per_length(q0, rows, live(q0)[0], None, bound, floors)
+    value_only = joint_curve.joint_curvature_per_length(q0, rows, live(q0)[0], None, bound, floors)
     np.testing.assert_array_equal(value_only.r,
-                                  terms.joint_curvature_per_length(q0, rows, *live(q0), bound, floors).r)
+                                  joint_curve.joint_curvature_per_length(q0, rows, *live(q0), bound, floors).r)
     rate_bound = np.full(nq, 2.0 * np.median(np.abs(np.diff(q0, axis=0)) / step[:, None]))
-    check_term(lambda q: terms.joint_rate_per_length(q, steps, *live(q), rate_bound, 0.25 * step), q0,
+    check_term(lambda q: joint_curve.joint_rate_per_length(q, steps, *live(q), rate_bound, 0.25 * step), q0,
                Activation("one_sided", 0.2), bands=1)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import terms
+from ..joint_curve import joint_curvature_per_length, joint_rate_per_length
 from ..residuals import Activation
 from .between import stencil_residual, stencils
 from .between_rows import figure_points
@@ -87,11 +88,11 @@ class CutTiming:
         act = Activation("one_sided", self.margin)
         p, Jv = data.pose[:, :3, 3], (data.Jt[:, :3] if D else None)
         if len(model.timing_points):
-            res = terms.joint_curvature_per_length(q, model.timing_points, p, Jv, model.curvature_per_length,
+            res = joint_curvature_per_length(q, model.timing_points, p, Jv, model.curvature_per_length,
                                                    model.timing_points_floor_m)
             asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)
         if len(model.timing_steps):
-            res = terms.joint_rate_per_length(q, model.timing_steps, p, Jv, model.rate_per_length,
+            res = joint_rate_per_length(q, model.timing_steps, p, Jv, model.rate_per_length,
                                               model.timing_steps_floor_m)
             asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)
         if len(model.timing_between[0]):
@@ -115,7 +116,7 @@ def between_bend(model, data, p: np.ndarray, Jv):
     M = len(start)
     Qs = np.stack([q[start], qb, q[start + 1]], axis=1).reshape(-1, nq)
     Ps = np.stack([p[start], pose_b[:, :3, 3], p[start + 1]], axis=1).reshape(-1, 3)
-    res = terms.joint_curvature_per_length(Qs, 3 * np.arange(M) + 1, Ps, Js, model.curvature_per_length,
+    res = joint_curvature_per_length(Qs, 3 * np.arange(M) + 1, Ps, Js, model.curvature_per_length,
                                            model.timing_between_floor_m)
     m = np.repeat(np.arange(M), nq)
     out = stencil_residual(res.r[:, 0], m, res.J[:, 1, 0] if D else None, (idx, coef, dcoef, values), nq)
