@@ -28,8 +28,7 @@ VERDICT_BETWEEN = 256
 BETWEEN_JOINT_STEP_RAD = 0.1
 #: the final check is this many times denser than the energy's plans (spacing and joint turn):
 #: a step's travel is measured between its ends, and a wire that swings out and back between two
-#: cut points travels farther (the bunny's head had one lift 9 mm off the clay and come back 1.2
-#: mm into it in the last twentieth of the step, between the checks at four times)
+#: cut points travels farther than that and can dip into the clay within a twentieth of the step
 VERDICT_DENSITY = 8.0
 #: a step's length below this (rad) counts as zero in the stencil weights' derivatives
 _TINY = 1e-300

@@ -24,7 +24,7 @@ MIN_TIMED_STEP_M = 1e-9
 TIMING_STEP_FLOOR = 0.25
 #: where inside a step of a cut's run the cut-timing rows look at the joint curve too (fractions
 #: of the step): the tool's travel along the curve is least even a quarter from either end, and
-#: three rows a step still left the eye's lid below the window where five do not
+#: five rows a step hold the eye's lids in the window where three do not
 TIMING_BETWEEN_FRACTIONS = (1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6)
 #: the distance cutoff exceeds every margin (plus the penalty band) by this factor: distances are
 #: exact only within it
