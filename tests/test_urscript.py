@@ -907,7 +907,7 @@ def test_a_turn_the_trajectory_makes_at_a_stop_is_the_turn_commanded(cell_setup)
     a0, a1 = np.radians(52.2), np.radians(52.2 - 187.2)
     q = np.zeros((2000, cell.nq))
     q[:1000, -1], q[1000:, -1] = a0, a1                   # the jump at sample 1000, between the cuts
-    q[:, 0] = np.r_[np.linspace(0.0, 0.5, 1000), np.linspace(0.5, 0.0, 1000)]   # the arm rests at 999-1000
+    q[:, 0] = np.r_[np.linspace(0.0, 0.5, 990), np.full(20, 0.5), np.linspace(0.5, 0.0, 990)]   # rests 990-1009
     timed = SimpleNamespace(q=q, patch_id=np.zeros(2000, np.int64), control_period=0.008)
     cuts = [(2, 8), (1990, 1998)]
     steps = cut_angles(timed, cell, cfg, cuts).steps

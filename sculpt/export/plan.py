@@ -44,8 +44,6 @@ from ..robot.model import TURN_TIE_DEG
 
 #: the arm's joints (the turntable, when there is one, is the next column)
 ARM_DOF = 6
-#: relative slack of "at rest" over one period (braking to rest within it at the joints' limits)
-STILL_SLACK = 1e-3
 
 
 def _as_joint_array(value, n: int, what: str) -> np.ndarray:
@@ -341,20 +339,23 @@ def cut_angles(timed: Timed, cell, cell_cfg: dict, cuts: list) -> CutAngles:
     # a patch's first cut is reached through the rest pose, where the trajectory's own turn holds
     first_of_patch = np.array([c == 0 or timed.patch_id[a] != timed.patch_id[cuts[c - 1][0]]
                                for c, (a, _) in enumerate(cuts)])
-    # so is a cut after a stop where the trajectory turns the table (a jump of half a grid step in
-    # one period, the arm at rest: moving no more than braking to rest in one period allows, as
-    # stop_excess measures it): the optimiser planned that turn there and checked the tool's
-    # sweep over it
-    dq = np.diff(timed.q, axis=0)
-    amax = joint_accel_limit(cell, cell_cfg)[:ARM_DOF]
-    braking = 2.0 * np.abs(dq[:, :ARM_DOF]) / timed.control_period ** 2 / amax
-    still = np.max(braking, axis=1, initial=0.0) <= 1.0 + STILL_SLACK
-    jumps = np.flatnonzero((np.abs(dq[:, ARM_DOF]) > 0.5 * step_rad) & still) + 1
+    # so is a cut after a stop where the trajectory turns the table: the optimiser planned that
+    # turn there and checked the tool's sweep over it
+    rest = np.flatnonzero(stop_excess(timed, joint_accel_limit(cell, cell_cfg)) <= 0.0)
+    jumps = table_jumps(timed, rest, step_rad)
     ends = np.r_[0, [b for _, b in cuts[:-1]]]
     turned = np.array([bool(np.any((jumps > e) & (jumps <= a))) for e, (a, _) in zip(ends, cuts)])
     steps = turntable_steps(cut_angle, tt["step_deg"], tt["limits_deg"], start_step, first_of_patch | turned,
                             timed.q[0, ARM_DOF])
     return CutAngles(tt, steps, start_step, cut_angle, first_of_patch)
+
+
+def table_jumps(timed: Timed, rest: np.ndarray, step_rad: float) -> np.ndarray:
+    """The samples among ``rest`` (where the arm is at rest, :func:`stop_excess`) where the
+    trajectory turns the table at a stop: its angle jumps there by more than half a grid step
+    from the sample before (no motion at rest moves the table that fast in one period)."""
+    k = rest[rest > 0]
+    return k[np.abs(timed.q[k, ARM_DOF] - timed.q[k - 1, ARM_DOF]) > 0.5 * step_rad]
 
 
 def _table_turns_in_gap(timed: Timed, angles: CutAngles, c: int, rest: np.ndarray):
@@ -363,9 +364,7 @@ def _table_turns_in_gap(timed: Timed, angles: CutAngles, c: int, rest: np.ndarra
     the (samples, steps) of the turns before it (a free run between patches turns twice: to the
     rest angle, then to the next cut's; the motion between was planned at the angle between)."""
     tt, steps = angles.tt, angles.steps
-    # a jump of half a grid step in one period: no motion at rest moves the table that fast
-    k = rest[rest > 0]
-    turn = k[np.abs(timed.q[k, ARM_DOF] - timed.q[k - 1, ARM_DOF]) > 0.5 * np.radians(tt["step_deg"])]
+    turn = table_jumps(timed, rest, angles.step_rad)
     via = None
     if len(turn) > 1 and steps is not None:
         prev = angles.start_step if c == 0 else int(steps[c - 1])
