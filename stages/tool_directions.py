@@ -85,13 +85,14 @@ class _PatchTable:
     realign_index: list    # index into realign
     step: list             # rad
     rate: list             # rad per m (inf: no limit)
+    smoothing: list        # m, width of the tangents' Gaussian (0: none)
 
 
 def _patch_table(tp, design: dict, tools: dict, args) -> _PatchTable:
     """Per-patch settings, validated before any work: each patch's tool must be the one its paths were spaced for."""
     names = list(tp.meta["patch_names"])
     tool_names = list(tools)
-    t = _PatchTable([], {}, [], [], [], [], [], [], [])
+    t = _PatchTable([], {}, [], [], [], [], [], [], [], [])
     spaced_for = tp.meta.get("tools") or [None] * len(names)
     for k, name in enumerate(names):
         ps = patch_settings(design, name)
@@ -117,9 +118,11 @@ def _patch_table(tp, design: dict, tools: dict, args) -> _PatchTable:
         t.step.append(np.radians(ps["max_normal_turn_deg"]))
         rate = ps["max_frame_turn_deg_per_mm"]
         t.rate.append(np.inf if rate is None else np.radians(rate) * 1e3)    # rad per m
+        t.smoothing.append(ps["tangent_smoothing_mm"] / 1e3)
         t.per_patch[name] = {"tool": tool.name, "blade": ps["blade"], "lead_deg": ps["lead_deg"],
                              "tilt_deg": ps["tilt_deg"], "realign": ps["realign"],
-                             "max_frame_turn_deg_per_mm": rate}
+                             "max_frame_turn_deg_per_mm": rate,
+                             "tangent_smoothing_mm": ps["tangent_smoothing_mm"]}
     return t
 
 
@@ -151,7 +154,8 @@ def _frames(tp, V, F, tools: dict, t: _PatchTable, curvature_rings: int):
                      curvature=curv, closed=a["path_closed"] if "path_closed" in a else None,
                      path_offset=path_offset,
                      max_step=np.asarray(t.step)[pp] if len(pp) else 0.0,
-                     max_turn_rate=np.asarray(t.rate)[pp] if len(pp) else None)
+                     max_turn_rate=np.asarray(t.rate)[pp] if len(pp) else None,
+                     tangent_smoothing=np.asarray(t.smoothing)[pp] if len(pp) else 0.0)
     return fr, pp, path_tool, path_blade, path_offset
 
 

@@ -12,6 +12,7 @@ from test_curvature import cylinder_mesh, sphere_mesh
 from sculpt.geometry.curvature import principal_curvatures
 from sculpt.core.errors import UserError
 from sculpt.frames import Realign, lead_tilt, path_tangents, tool_frames
+from sculpt.frames.surface import smooth_tangents
 from sculpt.geometry.surface import SurfaceDistance
 from sculpt.robot.tool import Tool
 
@@ -121,6 +122,39 @@ def test_closed_loop_seam_is_centred():
     np.testing.assert_allclose(T[0], T[-1], atol=1e-15)
     T_open, _ = path_tangents(P, np.array([0, len(a)]))
     assert _angle(T_open, exact)[[0, -1]].max() > 1e-4   # open treatment is one-sided at the seam
+
+
+def test_smoothed_tangents_keep_a_circle_and_lose_the_corners_of_a_zigzag():
+    """Averaged along the path, the tangents of an evenly sampled circle stay exact (the weights
+    are symmetric about every point, the seam of a closed one too), while a line whose points
+    lie up to 0.3 mm to either side at 3 mm steps (corners of over 10 deg) gets tangents within
+    1.5 deg of the line a few steps from its ends; width 0 keeps a path's own."""
+    R0 = 0.03
+    a = np.linspace(0.0, 2 * np.pi, 61)
+    P = np.stack([R0 * np.cos(a), R0 * np.sin(a), np.zeros_like(a)], axis=1)
+    P[-1] = P[0]
+    exact = np.stack([-np.sin(a), np.cos(a), 0 * a], axis=1)
+    off = np.array([0, len(a)])
+    T, ok = path_tangents(P, off, closed=np.array([True]))
+    S = smooth_tangents(P, T, ok, off, 0.004, closed=np.array([True]))
+    assert _angle(S, exact).max() < 1e-9
+    x = 0.003 * np.arange(30)
+    Z = np.stack([x, 0.0003 * np.random.default_rng(3).uniform(-1.0, 1.0, 30), 0 * x], axis=1)
+    off2 = np.array([0, 30, 60])
+    both = np.concatenate([Z, Z])
+    T2, ok2 = path_tangents(both, off2)
+    line = np.tile([1.0, 0.0, 0.0], (60, 1))
+    raw = np.degrees(_angle(T2[:30], line[:30]))
+    assert raw.max() > 10.0
+    S2 = smooth_tangents(both, T2, ok2, off2, np.array([0.003, 0.0]))
+    smoothed = np.degrees(_angle(S2[:30], line[:30]))
+    assert smoothed[3:-3].max() < 1.5 and smoothed.max() < 0.6 * raw.max()
+    np.testing.assert_array_equal(S2[30:], T2[30:])
+    # the facing of the frames follows the smoothed tangent
+    V, F = grid_square(10, 0.12)
+    C, face, bary = _on(V, F, Z + np.array([0.015, 0.06, 0.0]))
+    fr = tool_frames(C, face, bary, np.array([0, 30]), V, F, tangent_smoothing=0.003)
+    assert np.degrees(_angle(fr.rotation[3:-3, :, 0], line[3:27])).max() < 1.5
 
 
 def test_u_turn_has_no_frame_flip():

@@ -27,8 +27,8 @@ from ..core.config import DESIGN
 from ..geometry.curvature import Curvature, principal_curvatures
 from ..geometry.surface import vertex_normals
 from .realign import Realign, point_curvature, realignment, rotate_facing
-from .surface import (check_offsets, interpolated_normals, lead_tilt, path_ids, path_tangents, surface_frames,
-                      unit_rows)
+from .surface import (check_offsets, interpolated_normals, lead_tilt, path_ids, path_tangents, smooth_tangents,
+                      surface_frames, unit_rows)
 from .turns import limit_frame_turns, path_layer_offsets
 
 
@@ -40,7 +40,7 @@ class Frames:
     rotation: np.ndarray        #: (N, 3, 3) TCP rotations, columns facing, aligning, incline of the tool
     blade_rotation: np.ndarray  #: (N, 3, 3) blade frames on the surface (after lead/tilt)
     normal: np.ndarray          #: (N, 3) unit outward normal at each point
-    tangent: np.ndarray         #: (N, 3) unit path tangent projected on the tangent plane (before re-alignment)
+    tangent: np.ndarray         #: (N, 3) unit path tangent (smoothed) projected on the tangent plane (before re-alignment)
     realign_angle: np.ndarray   #: (N,) rad, rotation of the facing direction about the normal, |.| <= max_turn
     realigned: np.ndarray       #: (N,) bool, True where a non-zero re-alignment weight applies
     curvature: np.ndarray       #: (N,) largest absolute principal curvature at the point (1/m)
@@ -54,7 +54,8 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
                 path_setting: np.ndarray | None = None, curvature: Curvature | None = None,
                 closed: np.ndarray | None = None, path_offset: np.ndarray | None = None,
                 max_step: np.ndarray | float | None = None,
-                max_turn_rate: np.ndarray | float | None = None) -> Frames:
+                max_turn_rate: np.ndarray | float | None = None,
+                tangent_smoothing: np.ndarray | float = 0.0) -> Frames:
     """TCP poses for every point of every path (Section 4.4).
 
     Parameters
@@ -81,6 +82,8 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
         default the design schema's ``max_normal_turn_deg``
     max_turn_rate : scalar or (P,) rad/m (inf: none), largest turn of the frames of a finishing
         path per unit of its length (see the module docstring); default none
+    tangent_smoothing : scalar or (P,) m, width of the Gaussian along the path over which the
+        tangents that give the facing are averaged (:func:`.surface.smooth_tangents`); 0: none
 
     Returns
     -------
@@ -102,6 +105,8 @@ def tool_frames(points: np.ndarray, face: np.ndarray, bary: np.ndarray, path_off
     vn = vertex_normals(V, F)
     nrm = inclines(V, F, face, bary, normals, vn, rough_path[pid])
     T, t_ok = path_tangents(points, off, closed)
+    if np.any(np.asarray(tangent_smoothing) > 0) and n:
+        T = smooth_tangents(points, T, t_ok, off, tangent_smoothing, closed)
     R0, projected = surface_frames(nrm, T, t_ok, off)
     angle, realigned, kappa = facing_turns(points, face, bary, R0, off, V, F, vn, realign, path_setting,
                                            rough_path, curvature)

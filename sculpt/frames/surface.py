@@ -143,6 +143,49 @@ def path_tangents(points: np.ndarray, path_offsets: np.ndarray,
     return T[rep], ok[rep]
 
 
+#: Gaussian weights farther than this many sigmas along the path are dropped.
+SMOOTHING_REACH = 3.0
+
+
+def smooth_tangents(points: np.ndarray, tangents: np.ndarray, tangent_ok: np.ndarray, path_offsets: np.ndarray,
+                    sigma: np.ndarray | float, closed: np.ndarray | None = None) -> np.ndarray:
+    """Path tangents (N, 3) averaged along each path, with Gaussian weights of width ``sigma``
+    (scalar or (P,), m; 0: the path keeps its own) in arc length, and normalised.
+
+    Why: the facing of the tool frame is the tangent, and the wrist turns the tool with it. An
+    isoline of a field that is linear per face turns at every edge it crosses; at the path's step
+    those corners alternate, and the facing they give swings the wrist to and fro faster than
+    its acceleration allows at the cut speed (the corners of a 3 mm isoline on a coarse mesh
+    differ by 20 deg and more from step to step). Averaged over a few steps the facing keeps the
+    path's own turn and loses the corners. ``tangent_ok`` (N,) marks the tangents to average (the
+    others get the average of their neighbours, or stay as they are without any); a closed path
+    (``closed`` (P,) bool, its last point its first) averages across its seam."""
+    P = np.asarray(points, dtype=np.float64)
+    T = np.asarray(tangents, dtype=np.float64)
+    out = T.copy()
+    off = check_offsets(path_offsets, len(P))
+    n_paths = len(off) - 1
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n_paths,))
+    closed = np.zeros(n_paths, dtype=bool) if closed is None else np.asarray(closed, dtype=bool)
+    w_ok = np.asarray(tangent_ok, dtype=np.float64)
+    for k in np.flatnonzero(sig > 0):
+        a, b = off[k], off[k + 1]
+        if b - a < 3:
+            continue
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P[a:b], axis=0), axis=1))]
+        gap = np.abs(s[:, None] - s[None, :])
+        if closed[k]:
+            gap = np.minimum(gap, s[-1] - gap)
+        W = np.exp(-0.5 * (gap / sig[k]) ** 2) * (gap <= SMOOTHING_REACH * sig[k]) * w_ok[None, a:b]
+        if closed[k]:
+            W[:, -1] = 0.0                      # the seam's point once, not twice
+        avg, ok = unit_rows(W @ T[a:b], 1e-9)
+        out[a:b] = np.where(ok[:, None], avg, T[a:b])
+        if closed[k]:
+            out[b - 1] = out[a]
+    return out
+
+
 def _distinct_tangents(P: np.ndarray, off: np.ndarray, pid: np.ndarray,
                        closed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`path_tangents` of paths whose consecutive points are distinct."""

@@ -195,7 +195,8 @@ def patch_paths(dec: Decomposition, design: dict, cell: dict, name: str,
                      closed=a.get("path_closed"),
                      path_offset=np.asarray(a["path_offset"], dtype=np.float64) if "path_offset" in a else None,
                      max_step=np.full(n_paths, np.radians(ps["max_normal_turn_deg"])),
-                     max_turn_rate=np.full(n_paths, np.inf if rate is None else np.radians(rate) * 1e3))
+                     max_turn_rate=np.full(n_paths, np.inf if rate is None else np.radians(rate) * 1e3),
+                     tangent_smoothing=np.full(n_paths, ps["tangent_smoothing_mm"] / 1e3))
     return PatchToolpaths(name, np.asarray(a["points"]), np.asarray(a["path_offsets"], dtype=np.int64),
                           fr.position, fr.rotation, tool, res["corners"][p], list(res["warnings"]),
                           res["patches"][name])
