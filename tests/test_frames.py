@@ -128,7 +128,8 @@ def test_smoothed_tangents_keep_a_circle_and_lose_the_corners_of_a_zigzag():
     """Averaged along the path, the tangents of an evenly sampled circle stay exact (the weights
     are symmetric about every point, the seam of a closed one too), while a line whose points
     lie up to 0.3 mm to either side at 3 mm steps (corners of over 10 deg) gets tangents within
-    1.5 deg of the line a few steps from its ends; width 0 keeps a path's own."""
+    1.5 deg of the line a few steps from its ends, where the window narrows to keep the ends'
+    own tangents; width 0 keeps a path's own."""
     R0 = 0.03
     a = np.linspace(0.0, 2 * np.pi, 61)
     P = np.stack([R0 * np.cos(a), R0 * np.sin(a), np.zeros_like(a)], axis=1)
@@ -148,7 +149,8 @@ def test_smoothed_tangents_keep_a_circle_and_lose_the_corners_of_a_zigzag():
     assert raw.max() > 10.0
     S2 = smooth_tangents(both, T2, ok2, off2, np.array([0.003, 0.0]))
     smoothed = np.degrees(_angle(S2[:30], line[:30]))
-    assert smoothed[3:-3].max() < 1.5 and smoothed.max() < 0.6 * raw.max()
+    assert smoothed[3:-3].max() < 1.5 and smoothed[3:-3].max() < 0.4 * raw[3:-3].max()
+    np.testing.assert_allclose(S2[[0, 29]], T2[[0, 29]], atol=1e-12)      # the ends keep their own
     np.testing.assert_array_equal(S2[30:], T2[30:])
     # the facing of the frames follows the smoothed tangent
     V, F = grid_square(10, 0.12)

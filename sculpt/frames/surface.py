@@ -157,7 +157,9 @@ def smooth_tangents(points: np.ndarray, tangents: np.ndarray, tangent_ok: np.nda
     those corners alternate, and the facing they give swings the wrist to and fro faster than
     its acceleration allows at the cut speed (the corners of a 3 mm isoline on a coarse mesh
     differ by 20 deg and more from step to step). Averaged over a few steps the facing keeps the
-    path's own turn and loses the corners. ``tangent_ok`` (N,) marks the tangents to average (the
+    path's own turn and loses the corners. On an open path the width narrows to 0 at its ends
+    (the window, ``SMOOTHING_REACH`` widths either side, never passes an end), so the ends keep
+    their own tangents. ``tangent_ok`` (N,) marks the tangents to average (the
     others get the average of their neighbours, or stay as they are without any); a closed path
     (``closed`` (P,) bool, its last point its first) averages across its seam."""
     P = np.asarray(points, dtype=np.float64)
@@ -176,7 +178,14 @@ def smooth_tangents(points: np.ndarray, tangents: np.ndarray, tangent_ok: np.nda
         gap = np.abs(s[:, None] - s[None, :])
         if closed[k]:
             gap = np.minimum(gap, s[-1] - gap)
-        W = np.exp(-0.5 * (gap / sig[k]) ** 2) * (gap <= SMOOTHING_REACH * sig[k]) * w_ok[None, a:b]
+            width = np.full(b - a, sig[k])
+        else:
+            # narrower towards the ends, none at them: each window stays symmetric about its point
+            # and inside the path, and the end keeps its own tangent, the one the lead-in and the
+            # lead-out join the cut along
+            width = np.minimum(sig[k], np.minimum(s, s[-1] - s) / SMOOTHING_REACH)
+        width = np.maximum(width, 1e-12)[:, None]
+        W = np.exp(-0.5 * (gap / width) ** 2) * (gap <= SMOOTHING_REACH * width) * w_ok[None, a:b]
         if closed[k]:
             W[:, -1] = 0.0                      # the seam's point once, not twice
         avg, ok = unit_rows(W @ T[a:b], 1e-9)
