@@ -297,9 +297,8 @@ def test_plane_matching_converges_to_zero_distance(cell_and_params):
     assert np.all(np.abs(blade_heights(q_seed, lay_seed) - 0.0015) < 1e-4)     # the input: its wire 1.5 mm above
     h = blade_heights(res.q, res.layout)
     # on the plane: the swept blade passes through the target samples under it (eq. 4), on the
-    # near side of the gouge penalty, which starts at the surface; the point next to the entry
-    # a little higher, where the cut-timing rows of the descent onto the clay pull on it too
-    assert np.max(np.abs(h)) < 0.6e-3 and np.median(np.abs(h)) < 0.3e-3, h
+    # near side of the gouge penalty, which starts at the surface
+    assert np.max(np.abs(h)) < 0.5e-3 and np.median(np.abs(h)) < 0.3e-3, h
     assert np.all(h > -0.05e-3), h
     assert res.phases[-1]["energy"]["match"] < 10.0 * 0.97     # matching did something
 

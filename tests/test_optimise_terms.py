@@ -448,36 +448,33 @@ def test_stencil_terms_of_a_subset_of_the_samples():
 
 
 def test_joint_curve_per_length():
-    """The three-point second difference on the uneven grid of the tool's advance is exact on a
+    """The three-point second difference on the uneven grid of the tool's travel is exact on a
     parabola in arc length (its q''), the two-point one on a line; a step shorter than its floor
-    counts as the floor; both rows' Jacobians (through the tool's advance too) against finite
+    counts as the floor; both rows' Jacobians (through the tool's travel too) against finite
     differences, active or not, and the value-only form gives the same rows."""
     T, nq = Q0.shape
     rng = np.random.default_rng(11)
     h = rng.uniform(0.002, 0.004, T - 1)
     s = np.r_[0.0, np.cumsum(h)]
     # the tool runs along a line at these arc lengths: only the steps' lengths matter
-    e = np.array([0.6, 0.0, 0.8])
-    p = 0.1 + s[:, None] * e[None]
+    p = 0.1 + s[:, None] * np.array([0.6, 0.0, 0.8])[None]
     curv = np.array([3.0, -40.0, 7.0, 0.5])
     parabola = 0.5 * curv[None] * s[:, None] ** 2 + 0.1 * s[:, None]
     rows = np.arange(1, T - 1)
     floors = np.full((len(rows), 2), 1e-4)
-    along = np.broadcast_to(e, (len(rows), 2, 3))
     bound = np.array([10.0, 20.0, 5.0, 100.0])
-    res = joint_curve.joint_curvature_per_length(parabola, rows, p, None, bound, floors, along)
+    res = joint_curve.joint_curvature_per_length(parabola, rows, p, None, bound, floors)
     np.testing.assert_allclose(res.r[:, 0], np.tile(1.0 - np.abs(curv) / bound, len(rows)), rtol=1e-9)
     assert res.J.shape[-1] == 0
     line = 0.3 + s[:, None] * np.array([1.0, -2.0, 0.5, 4.0])[None]
     steps = np.arange(1, T)
     rate_bound = np.array([2.0, 2.0, 1.0, 8.0])
-    res = joint_curve.joint_rate_per_length(line, steps, p, None, rate_bound, np.full(T - 1, 1e-4),
-                                            np.broadcast_to(e, (T - 1, 3)))
+    res = joint_curve.joint_rate_per_length(line, steps, p, None, rate_bound, np.full(T - 1, 1e-4))
     np.testing.assert_allclose(res.r[:, 0], np.tile([0.5, 0.0, 0.5, 0.5], T - 1), atol=1e-12)
     # the tool standing still over a step while the joints move: the step counts as its floor
     still = p.copy()
     still[2] = still[1]
-    res = joint_curve.joint_rate_per_length(line, np.array([2]), still, None, rate_bound, np.array([1e-3]), e[None])
+    res = joint_curve.joint_rate_per_length(line, np.array([2]), still, None, rate_bound, np.array([1e-3]))
     np.testing.assert_allclose(res.r[:, 0], 1.0 - np.abs(line[2] - line[1]) / 1e-3 / rate_bound, rtol=1e-12)
 
     # on the chain's own tool travel, with bounds at which some rows are past them and some not
@@ -487,50 +484,15 @@ def test_joint_curve_per_length():
         p_, _, Jv, _ = chain.pose(q)
         return p_, Jv
 
-    d0 = np.diff(live(q0)[0], axis=0)
-    step = np.linalg.norm(d0, axis=1)
-    # directions a little off the steps' own, as the plan's are off the optimised motion
-    u = d0 + 0.2 * step[:, None] * rng.standard_normal(d0.shape)
-    u /= np.linalg.norm(u, axis=1)[:, None]
+    step = np.linalg.norm(np.diff(live(q0)[0], axis=0), axis=1)
     floors = 0.25 * np.stack([step[rows - 1], step[rows]], axis=1)
-    u_rows = np.stack([u[rows - 1], u[rows]], axis=1)
-    bend = 1.0 - joint_curve.joint_curvature_per_length(q0, rows, live(q0)[0], None, np.ones(nq), floors, u_rows).r[:, 0]
+    bend = 1.0 - joint_curve.joint_curvature_per_length(q0, rows, live(q0)[0], None, np.ones(nq), floors).r[:, 0]
     bound = np.full(nq, 2.0 * np.median(bend))
-    check_term(lambda q: joint_curve.joint_curvature_per_length(q, rows, *live(q), bound, floors, u_rows), q0,
+    check_term(lambda q: joint_curve.joint_curvature_per_length(q, rows, *live(q), bound, floors), q0,
                Activation("one_sided", 0.2))
-    value_only = joint_curve.joint_curvature_per_length(q0, rows, live(q0)[0], None, bound, floors, u_rows)
+    value_only = joint_curve.joint_curvature_per_length(q0, rows, live(q0)[0], None, bound, floors)
     np.testing.assert_array_equal(value_only.r,
-                                  joint_curve.joint_curvature_per_length(q0, rows, *live(q0), bound, floors, u_rows).r)
+                                  joint_curve.joint_curvature_per_length(q0, rows, *live(q0), bound, floors).r)
     rate_bound = np.full(nq, 2.0 * np.median(np.abs(np.diff(q0, axis=0)) / step[:, None]))
-    check_term(lambda q: joint_curve.joint_rate_per_length(q, steps, *live(q), rate_bound, 0.25 * step, u), q0,
+    check_term(lambda q: joint_curve.joint_rate_per_length(q, steps, *live(q), rate_bound, 0.25 * step), q0,
                Activation("one_sided", 0.2), bands=1)
-
-
-def test_joint_curve_counts_only_the_advance_along_the_cut():
-    """A tool that slides to and fro across the cut between its points advances no farther along
-    it: the rows are those of the straight run (a zigzag does not flatten the curve per metre);
-    a step backwards counts as its floor, so a row there is at its largest."""
-    T = 9
-    s = 0.003 * np.arange(T)
-    e = np.array([1.0, 0.0, 0.0])
-    straight = s[:, None] * e[None]
-    zigzag = straight + 0.004 * ((-1.0) ** np.arange(T))[:, None] * np.array([0.0, 1.0, 0.0])[None]
-    q = np.stack([np.sin(40 * s), s ** 2, np.cos(25 * s)], axis=1)
-    rows = np.arange(1, T - 1)
-    floors = np.full((len(rows), 2), 0.00075)
-    along = np.broadcast_to(e, (len(rows), 2, 3))
-    bound = np.full(3, 50.0)
-    a = joint_curve.joint_curvature_per_length(q, rows, straight, None, bound, floors, along)
-    b = joint_curve.joint_curvature_per_length(q, rows, zigzag, None, bound, floors, along)
-    np.testing.assert_allclose(a.r, b.r, rtol=1e-12)
-    # the travel of the zigzag's own moves is longer: measured by it, the rows would be smaller
-    own = np.diff(zigzag, axis=0)
-    own /= np.linalg.norm(own, axis=1)[:, None]
-    c = joint_curve.joint_curvature_per_length(q, rows, zigzag, None, bound, floors,
-                                               np.stack([own[rows - 1], own[rows]], axis=1))
-    assert np.all(1.0 - c.r <= 1.0 - a.r + 1e-12) and np.any(1.0 - c.r < 0.5 * (1.0 - a.r))
-    back = straight.copy()
-    back[4] = straight[3] - 0.001 * e
-    r = joint_curve.joint_rate_per_length(q, np.array([4]), back, None, bound, np.array([0.00075]),
-                                          e[None])
-    np.testing.assert_allclose(r.r[:, 0], 1.0 - np.abs(q[4] - q[3]) / 0.00075 / bound, rtol=1e-12)

@@ -1,13 +1,6 @@
 """Residuals on the joint curve per metre of tool travel: how far each joint bends and runs per
-metre the tool advances along the cut relative to the workpiece, against what the joint
-acceleration and speed limits allow at the cut-speed window's lower bound (the cut-timing term
-of :mod:`.energy`).
-
-The travel of a step is the tool's advance along a given direction (the plan's direction of that
-step), not the length of its move: a move sideways, across the cut, is no progress along it. Were
-it counted, a tool sliding to and fro along its blade from point to point would lengthen every
-step and so flatten every difference per metre: the rows would reward the zigzag that makes the
-joints swing most per millimetre of cut.
+metre the tool moves relative to the workpiece, against what the joint acceleration and speed
+limits allow at the cut-speed window's lower bound (the cut-timing term of :mod:`.energy`).
 
 Shapes as in :mod:`.terms`: q (T, nq) joint positions, p (T, 3) tool positions (m), Jv (T, 3, nq)
 their Jacobians. The rows are for P_lambda: negative where a joint passes its bound.
@@ -19,39 +12,39 @@ import numpy as np
 
 from .residuals import Residual
 
-def _arc_steps(p: np.ndarray, Jv, lo: np.ndarray, hi: np.ndarray, h_min: np.ndarray, direction: np.ndarray):
-    """The tool's advance over the steps lo -> hi (M,) along ``direction`` (M, 3), unit vectors:
-    h = (p_hi - p_lo) . u (M, 1) m, at least ``h_min`` (M,) (a step backwards counts as its floor
-    too), and dh/dq at both ends (M, nq) each (zero where h is held at its floor); None without
-    ``Jv``."""
-    u = np.asarray(direction, dtype=np.float64).reshape(len(lo), 3)
-    n = np.einsum("mx,mx->m", p[hi] - p[lo], u)
+_EPS = 1e-12
+
+
+def _arc_steps(p: np.ndarray, Jv, lo: np.ndarray, hi: np.ndarray, h_min: np.ndarray):
+    """The tool's travel over the steps lo -> hi (M,): h (M, 1) m, at least ``h_min`` (M,), and
+    dh/dq at both ends (M, nq) each (zero where h is held at its floor); None without ``Jv``."""
+    d = p[hi] - p[lo]
+    n = np.linalg.norm(d, axis=1)
     h = np.maximum(n, h_min)[:, None]
     if Jv is None or Jv.shape[-1] == 0:
         return h, None, None
-    u = np.where((n > h_min)[:, None], u, 0.0)
+    u = np.where((n > h_min)[:, None], d / np.maximum(n, _EPS)[:, None], 0.0)
     return h, -np.einsum("mx,mxk->mk", u, Jv[lo]), np.einsum("mx,mxk->mk", u, Jv[hi])
 
 
 def joint_curvature_per_length(q: np.ndarray, rows: np.ndarray, p: np.ndarray, Jv, bound: np.ndarray,
-                               h_min: np.ndarray, direction: np.ndarray) -> Residual:
+                               h_min: np.ndarray) -> Residual:
     """Residual ``1 - |q''(s)| / bound`` per (point, joint), q''(s) the joint curve's second
-    derivative with respect to the tool's advance s, by the three-point difference on the uneven
-    grid of the tool's own advance ``h0 = (p_i - p_i-1) . u0``, ``h1 = (p_i+1 - p_i) . u1``:
+    derivative with respect to the tool's arc length s, by the three-point difference on the
+    uneven grid of the tool's own travel ``h0 = |p_i - p_i-1|``, ``h1 = |p_i+1 - p_i|``:
     ``2 / (h0 + h1) ((q_i+1 - q_i) / h1 - (q_i - q_i-1) / h0)``.
 
     rows (M,) the middle points; p (T, 3) tool positions (m) and Jv (T, 3, nq) their Jacobians
     (None or zero-width: the residual's Jacobian is left zero-width, for a value-only evaluation);
     bound (nq,) rad/m^2, positive; h_min (M, 2) m, floors of h0 and h1 (a step shorter than its
     floor counts as its floor and its length's derivative as zero, so that points run together
-    bound the row instead of sending it to infinity); direction (M, 2, 3) the unit vectors u0,
-    u1 of the two steps. Negative where the curve bends more than ``bound``: for P_lambda.
+    bound the row instead of sending it to infinity). Negative where the curve bends more than
+    ``bound``: for P_lambda.
     """
     rows = np.asarray(rows, dtype=np.int64)
     h_min = np.asarray(h_min, dtype=np.float64).reshape(len(rows), 2)
-    u = np.asarray(direction, dtype=np.float64).reshape(len(rows), 2, 3)
-    h0, a_lo, a_hi = _arc_steps(p, Jv, rows - 1, rows, h_min[:, 0], u[:, 0])
-    h1, b_lo, b_hi = _arc_steps(p, Jv, rows, rows + 1, h_min[:, 1], u[:, 1])
+    h0, a_lo, a_hi = _arc_steps(p, Jv, rows - 1, rows, h_min[:, 0])
+    h1, b_lo, b_hi = _arc_steps(p, Jv, rows, rows + 1, h_min[:, 1])
     a0, a1 = q[rows] - q[rows - 1], q[rows + 1] - q[rows]
     c = 2.0 / (h0 + h1)
     coef = np.concatenate([c / h0, -c / h0 - c / h1, c / h1], axis=1)        # (M, 3)
@@ -69,13 +62,13 @@ def joint_curvature_per_length(q: np.ndarray, rows: np.ndarray, p: np.ndarray, J
 
 
 def joint_rate_per_length(q: np.ndarray, rows: np.ndarray, p: np.ndarray, Jv, bound: np.ndarray,
-                          h_min: np.ndarray, direction: np.ndarray) -> Residual:
+                          h_min: np.ndarray) -> Residual:
     """Residual ``1 - |q'(s)| / bound`` per (step, joint), q'(s) = (q_i - q_i-1) / h the joint
-    curve's rate per metre of tool advance over the step onto ``rows`` (M,), h = (p_i - p_i-1) . u
-    (at least h_min (M,)), u the step's unit ``direction`` (M, 3); bound (nq,) rad/m, positive.
-    For P_lambda, as :func:`joint_curvature_per_length`."""
+    curve's rate per metre of tool travel over the step onto ``rows`` (M,), h = |p_i - p_i-1|
+    (at least h_min (M,)); bound (nq,) rad/m, positive. For P_lambda, as
+    :func:`joint_curvature_per_length`."""
     rows = np.asarray(rows, dtype=np.int64)
-    h, lo, hi = _arc_steps(p, Jv, rows - 1, rows, np.asarray(h_min, dtype=np.float64), direction)
+    h, lo, hi = _arc_steps(p, Jv, rows - 1, rows, np.asarray(h_min, dtype=np.float64))
     x = (q[rows] - q[rows - 1]) / h
     points = np.stack([rows - 1, rows], axis=1)
     if lo is None:

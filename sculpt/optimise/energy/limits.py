@@ -74,9 +74,8 @@ class CutTiming:
     on the cuts, against what the joint acceleration and speed limits allow at the cut-speed
     window's lower bound (:meth:`..patch_geometry.PatchGeometry._cut_timing` says where and why).
     A row is ``1 - |x| / bound``, ``x`` a joint's q''(s) at a point or q'(s) over a step, s the
-    tool's own advance relative to the workpiece along the plan's direction of each step (its
-    points may slide along the cut, away from the plan's spacing, and bunched points are a joint
-    curve the tool cannot run at speed; a move across the cut advances nothing); it
+    tool's own travel relative to the workpiece (its points may slide along the cut, away from
+    the plan's spacing, and bunched points are a joint curve the tool cannot run at speed); it
     enters below ``margin``: the fraction of the bound kept clear, since retime plans below the
     limits and follows a C2 curve between the points, which bends more there than the
     differences over the points say."""
@@ -90,11 +89,11 @@ class CutTiming:
         p, Jv = data.pose[:, :3, 3], (data.Jt[:, :3] if D else None)
         if len(model.timing_points):
             res = joint_curvature_per_length(q, model.timing_points, p, Jv, model.curvature_per_length,
-                                             model.timing_points_floor_m, model.timing_points_direction)
+                                                   model.timing_points_floor_m)
             asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)
         if len(model.timing_steps):
             res = joint_rate_per_length(q, model.timing_steps, p, Jv, model.rate_per_length,
-                                        model.timing_steps_floor_m, model.timing_steps_direction)
+                                              model.timing_steps_floor_m)
             asm.add("cut_timing", self.weight, res.select(res.r[:, 0] < self.margin), act, D)
         if len(model.timing_between[0]):
             res = between_bend(model, data, p, Jv)
@@ -104,7 +103,7 @@ class CutTiming:
 def between_bend(model, data, p: np.ndarray, Jv):
     """The cut-timing rows at configurations inside the steps (``model.timing_between``): the
     three-point q''(s) over (start point, configuration on the joint curve, end point), the tool's
-    advance between them its own (along the plan's direction of the step), as a residual of the interval's four stencil points (through the
+    travel between them its own, as a residual of the interval's four stencil points (through the
     stencil weights too)."""
     cell, tool, nq, D, q = model.cell, model.tool, model.nq, data.derivatives, data.q
     start, idx, coef, dcoef, values = stencils(model, q, D, model.timing_between)
@@ -118,7 +117,7 @@ def between_bend(model, data, p: np.ndarray, Jv):
     Qs = np.stack([q[start], qb, q[start + 1]], axis=1).reshape(-1, nq)
     Ps = np.stack([p[start], pose_b[:, :3, 3], p[start + 1]], axis=1).reshape(-1, 3)
     res = joint_curvature_per_length(Qs, 3 * np.arange(M) + 1, Ps, Js, model.curvature_per_length,
-                                     model.timing_between_floor_m, model.timing_between_direction)
+                                           model.timing_between_floor_m)
     m = np.repeat(np.arange(M), nq)
     out = stencil_residual(res.r[:, 0], m, res.J[:, 1, 0] if D else None, (idx, coef, dcoef, values), nq)
     if D:

@@ -139,17 +139,12 @@ class PatchGeometry:
         starts to bind. The arc length of
         a step is the tool's own travel (:class:`..energy.limits.CutTiming`): in phase 2 the
         points slide along the cut, off the plan's spacing; the plan's steps (the reference tool
-        positions of the layout) choose the rows, give each step's floor and the direction along
-        which its travel counts (:mod:`..joint_curve`: a move across the cut is no progress)."""
+        positions of the layout) choose the rows and give each step's floor."""
         seg, cid, T = layout.segment, layout.cut_id, layout.T
         v_min = float(cell.config["limits"]["cut_speed_min_mm_s"]) / 1000.0
         self.rate_per_length = np.asarray(cell.velocity_limit, float) / v_min
         self.curvature_per_length = np.asarray(cell.acceleration_limit, float) / v_min ** 2
-        d = np.diff(layout.ref_position, axis=0) if T > 1 else np.zeros((0, 3))
-        h = np.linalg.norm(d, axis=1)
-        # unit directions of the plan's steps (step onto point i at i - 1); rows only use steps of
-        # a measurable length, the rest stay zero
-        u = np.divide(d, h[:, None], out=np.zeros_like(d), where=np.nan_to_num(h)[:, None] > MIN_TIMED_STEP_M)
+        h = np.linalg.norm(np.diff(layout.ref_position, axis=0), axis=1) if T > 1 else np.zeros(0)
         engaged = (seg != FREE) & (cid >= 0)
         # step onto point i is h[i - 1]; a step within one cut's run of a measurable length
         within = engaged[1:] & engaged[:-1] & (cid[1:] == cid[:-1]) & (np.nan_to_num(h) > MIN_TIMED_STEP_M)
@@ -160,13 +155,11 @@ class PatchGeometry:
         steps = np.flatnonzero(within & (cut[1:] | cut[:-1])) + 1
         self.timing_steps = steps
         self.timing_steps_floor_m = TIMING_STEP_FLOOR * h[steps - 1]
-        self.timing_steps_direction = u[steps - 1]
         mid = np.arange(1, T - 1)
         keep = within[mid - 1] & within[mid] & (cut[mid - 1] | cut[mid] | cut[mid + 1]) if T > 2 else mid > 0
         self.timing_points = mid[keep]
         self.timing_points_floor_m = TIMING_STEP_FLOOR * np.stack([h[self.timing_points - 1],
                                                                    h[self.timing_points]], axis=1)
-        self.timing_points_direction = np.stack([u[self.timing_points - 1], u[self.timing_points]], axis=1)
         # the same bend between the points, on the curve retime follows: there the tool's travel
         # along the joint curve speeds up and slows down within a step (the curve interpolates in
         # joint space), which the differences over the points alone do not see
@@ -178,7 +171,6 @@ class PatchGeometry:
             + (np.tile(frac, n),)
         hb, fb = h[self.timing_between[0]], self.timing_between[3]
         self.timing_between_floor_m = TIMING_STEP_FLOOR * np.stack([fb * hb, (1.0 - fb) * hb], axis=1)
-        self.timing_between_direction = np.repeat(u[self.timing_between[0]][:, None], 2, axis=1)
 
     def _collision_sets(self, cell, tool):
         self.pairs = cell.collision.self_pairs(tool)
