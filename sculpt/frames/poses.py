@@ -40,7 +40,7 @@ class Frames:
     rotation: np.ndarray        #: (N, 3, 3) TCP rotations, columns facing, aligning, incline of the tool
     blade_rotation: np.ndarray  #: (N, 3, 3) blade frames on the surface (after lead/tilt)
     normal: np.ndarray          #: (N, 3) unit outward normal at each point
-    tangent: np.ndarray         #: (N, 3) unit path tangent (smoothed) projected on the tangent plane (before re-alignment)
+    tangent: np.ndarray         #: (N, 3) unit path tangent (smoothed) on the tangent plane (before re-alignment)
     realign_angle: np.ndarray   #: (N,) rad, rotation of the facing direction about the normal, |.| <= max_turn
     realigned: np.ndarray       #: (N,) bool, True where a non-zero re-alignment weight applies
     curvature: np.ndarray       #: (N,) largest absolute principal curvature at the point (1/m)

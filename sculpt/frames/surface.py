@@ -154,7 +154,7 @@ def smooth_tangents(points: np.ndarray, tangents: np.ndarray, tangent_ok: np.nda
 
     Why: the facing of the tool frame is the tangent, and the wrist turns the tool with it. An
     isoline of a field that is linear per face turns at every edge it crosses; at the path's step
-    those corners alternate, and the facing they give swings the wrist to and fro faster than
+    those corners come irregularly, and the facing they give swings the wrist to and fro faster than
     its acceleration allows at the cut speed (the corners of a 3 mm isoline on a coarse mesh
     differ by 20 deg and more from step to step). Averaged over a few steps the facing keeps the
     path's own turn and loses the corners. On an open path the width narrows to 0 at its ends

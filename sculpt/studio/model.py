@@ -25,8 +25,8 @@ TOP_LEVEL_ORDER = ("schema", "version", "mesh", "units", "scale", "fit_size", "u
                    "geodesic", "strokes", "patches", "patch_order", "tool")
 #: per-patch fields in the schema's order ($defs.patch)
 PATCH_ORDER = ("corners", "corner_tolerance_mm", "distribution", "n_paths", "spacing_mm", "min_overlap", "step_mm",
-               "max_normal_turn_deg", "max_frame_turn_deg_per_mm", "tangent_smoothing_mm", "path_order", "style", "blade", "tool",
-               "lead_deg", "tilt_deg", "realign")
+               "max_normal_turn_deg", "max_frame_turn_deg_per_mm", "tangent_smoothing_mm", "path_order", "style",
+               "blade", "tool", "lead_deg", "tilt_deg", "realign")
 #: the patch entry whose settings every patch inherits
 ALL_PATCHES = "*"
 #: the style parameter that aligns the strokes, for the style kinds that have one ($defs.style); a
