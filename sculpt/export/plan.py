@@ -343,8 +343,10 @@ def cut_angles(timed: Timed, cell, cell_cfg: dict, cuts: list) -> CutAngles:
     # turn there and checked the tool's sweep over it
     rest = np.flatnonzero(stop_excess(timed, joint_accel_limit(cell, cell_cfg)) <= 0.0)
     jumps = table_jumps(timed, rest, step_rad)
+    # a jump in (end of the cut before, start of this one]: jumps are in time order
     ends = np.r_[0, [b for _, b in cuts[:-1]]]
-    turned = np.array([bool(np.any((jumps > e) & (jumps <= a))) for e, (a, _) in zip(ends, cuts)])
+    starts = np.array([a for a, _ in cuts])
+    turned = np.searchsorted(jumps, starts, side="right") > np.searchsorted(jumps, ends, side="right")
     steps = turntable_steps(cut_angle, tt["step_deg"], tt["limits_deg"], start_step, first_of_patch | turned,
                             timed.q[0, ARM_DOF])
     return CutAngles(tt, steps, start_step, cut_angle, first_of_patch)

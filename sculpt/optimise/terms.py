@@ -517,5 +517,3 @@ def joint_hold(q: np.ndarray, rows: np.ndarray, joint: int) -> Residual:
     r = (q[rows, joint] - q[rows - 1, joint])[:, None]
     return Residual(r, np.stack([rows - 1, rows], axis=1), J)
 
-
-# ----------------------------------------------------------------------------- the joint curve per tool length
